@@ -1,0 +1,161 @@
+//! Finds Debian's (or any) Embree 4, generates bindings from the headers of the library that is
+//! linked, and compiles the small C file that reports Embree's struct layouts for the ABI test.
+//!
+//! Search order: `EMBREE_DIR`, the project-local Debian 13 runtime in `.embree/` (made by
+//! `scripts/provision-embree`), then the system (pkg-config `embree4`, then standard paths).
+
+use std::env;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// Where Embree 4 was found, and whether it is the project-local Debian 13 runtime, which needs
+/// its own loader and libc at run time.
+struct Embree {
+    include: PathBuf,
+    lib: PathBuf,
+    local_runtime: bool,
+    origin: &'static str,
+}
+
+const PROVISION_HINT: &str = "run `scripts/provision-embree` (it installs libclang-dev and, on \
+Debian 12, unpacks Debian 13's Embree 4 into .embree/), or set EMBREE_DIR to an Embree 4 prefix";
+
+fn main() {
+    println!("cargo:rerun-if-env-changed=EMBREE_DIR");
+    println!("cargo:rerun-if-changed=build.rs");
+    println!("cargo:rerun-if-changed=src/ffi/abi.c");
+    println!("cargo:rerun-if-changed=.embree/.provisioned");
+
+    let embree = find_embree().unwrap_or_else(|| {
+        panic!("\n\nmicrowalk: Embree 4 not found.\nTo fix: {PROVISION_HINT}.\n\n");
+    });
+    println!("cargo:rustc-env=MICROWALK_EMBREE_ORIGIN={}", embree.origin);
+    link(&embree);
+    println!("cargo::rustc-check-cfg=cfg(embree_instance_array)");
+    let config = std::fs::read_to_string(embree.include.join("embree4/rtcore_config.h"))
+        .expect("read rtcore_config.h");
+    if config.contains("#define RTC_GEOMETRY_INSTANCE_ARRAY") {
+        println!("cargo:rustc-cfg=embree_instance_array");
+    }
+    generate_bindings(&embree);
+    compile_abi_probe(&embree);
+}
+
+fn find_embree() -> Option<Embree> {
+    if let Some(dir) = env::var_os("EMBREE_DIR") {
+        let dir = PathBuf::from(dir);
+        let lib = ["lib", "lib64", "lib/x86_64-linux-gnu"]
+            .iter()
+            .map(|l| dir.join(l))
+            .find(|l| has_embree_lib(l))
+            .unwrap_or_else(|| panic!("EMBREE_DIR={} has no lib*/libembree4.so", dir.display()));
+        return Some(Embree {
+            include: dir.join("include"),
+            lib,
+            local_runtime: false,
+            origin: "EMBREE_DIR",
+        });
+    }
+
+    let local = PathBuf::from(env::var("CARGO_MANIFEST_DIR").unwrap()).join(".embree/usr");
+    let local_lib = local.join("lib/x86_64-linux-gnu");
+    if has_embree_headers(&local.join("include")) && has_embree_lib(&local_lib) {
+        return Some(Embree {
+            include: local.join("include"),
+            lib: local_lib,
+            local_runtime: true,
+            origin: "the project-local Debian 13 runtime in .embree/",
+        });
+    }
+
+    if let Some(found) = pkg_config_embree4() {
+        return Some(found);
+    }
+    for (inc, lib) in [
+        ("/usr/include", "/usr/lib/x86_64-linux-gnu"),
+        ("/usr/include", "/usr/lib64"),
+        ("/usr/local/include", "/usr/local/lib"),
+    ] {
+        if has_embree_headers(Path::new(inc)) && has_embree_lib(Path::new(lib)) {
+            return Some(Embree {
+                include: inc.into(),
+                lib: lib.into(),
+                local_runtime: false,
+                origin: "the system",
+            });
+        }
+    }
+    None
+}
+
+fn has_embree_headers(include: &Path) -> bool {
+    include.join("embree4/rtcore.h").is_file()
+}
+
+fn has_embree_lib(lib: &Path) -> bool {
+    lib.join("libembree4.so").exists()
+}
+
+fn pkg_config_embree4() -> Option<Embree> {
+    let var = |name: &str| -> Option<PathBuf> {
+        let out = Command::new("pkg-config")
+            .args(["--variable", name, "embree4"])
+            .output()
+            .ok()?;
+        let s = String::from_utf8(out.stdout).ok()?;
+        let s = s.trim();
+        (out.status.success() && !s.is_empty()).then(|| PathBuf::from(s))
+    };
+    let include = var("includedir")?;
+    let lib = var("libdir")?;
+    (has_embree_headers(&include) && has_embree_lib(&lib)).then_some(Embree {
+        include,
+        lib,
+        local_runtime: false,
+        origin: "the system (pkg-config embree4)",
+    })
+}
+
+fn link(embree: &Embree) {
+    println!("cargo:rustc-link-search=native={}", embree.lib.display());
+    println!("cargo:rustc-link-lib=dylib=embree4");
+    if embree.local_runtime {
+        // Debian 13's libraries need glibc 2.38 and reference symbols that Debian 12's
+        // link-time libc lacks; at run time they must be loaded by Debian 13's own loader,
+        // with an RPATH (not RUNPATH, which libembree4 would not use for libtbb.so.12).
+        let lib = embree.lib.display();
+        println!("cargo:rustc-link-arg=-Wl,--allow-shlib-undefined");
+        println!("cargo:rustc-link-arg=-Wl,--dynamic-linker={lib}/ld-linux-x86-64.so.2");
+        println!("cargo:rustc-link-arg=-Wl,--disable-new-dtags,-rpath,{lib}");
+        println!("cargo:rustc-env=MICROWALK_EMBREE_LOCAL_RUNTIME={lib}");
+    }
+}
+
+fn generate_bindings(embree: &Embree) {
+    let header = embree.include.join("embree4/rtcore.h");
+    let bindings = bindgen::Builder::default()
+        .header(header.to_string_lossy())
+        .clang_arg(format!("-I{}", embree.include.display()))
+        .allowlist_function("rtc.*")
+        .allowlist_type("RTC.*")
+        .allowlist_var("RTC_.*")
+        .default_enum_style(bindgen::EnumVariation::Consts)
+        .prepend_enum_name(false)
+        .derive_default(true)
+        .derive_debug(true)
+        .layout_tests(false)
+        .generate()
+        .unwrap_or_else(|e| panic!("bindgen failed on {}: {e}. {PROVISION_HINT}", header.display()));
+    let out = PathBuf::from(env::var("OUT_DIR").unwrap()).join("embree_bindings.rs");
+    bindings.write_to_file(&out).expect("write bindings");
+}
+
+fn compile_abi_probe(embree: &Embree) {
+    cc::Build::new()
+        .file("src/ffi/abi.c")
+        .include(&embree.include)
+        .warnings(true)
+        .extra_warnings(true)
+        .warnings_into_errors(true)
+        .compile("microwalk_abi_probe");
+}

@@ -1,0 +1,16 @@
+//! A small safe layer over the raw Embree 4 bindings in [`crate::ffi`]: RAII handles that release
+//! what they own, Embree's error callback turned into [`Error`](crate::Error) values, and plain
+//! Rust ray and hit types.
+//!
+//! Every handle keeps its raw Embree handle reachable through `as_raw` so a renderer that has its
+//! own bindings can mix them with ours.
+
+mod device;
+mod geometry;
+mod ray;
+mod scene;
+
+pub use device::{Device, MemoryCounter};
+pub use geometry::{Geometry, GeometryKind};
+pub use ray::{Hit, Ray, INVALID_ID};
+pub use scene::Scene;

@@ -1,0 +1,69 @@
+//! The library's error type: everything that can go wrong building or tracing a displaced mesh,
+//! with Embree's own code and message where Embree reported it.
+
+use std::path::PathBuf;
+
+/// A microwalk error. Every variant's `Display` names the problem and where it is.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// Embree reported an error through its error callback or `rtcGetDeviceError`.
+    #[error("Embree error {name} ({code}): {message}")]
+    Embree {
+        /// Embree's `RTCError` code.
+        code: u32,
+        /// The code's name, e.g. `RTC_ERROR_INVALID_OPERATION`.
+        name: String,
+        /// The message Embree passed to its error callback (or the code's name if none came).
+        message: String,
+    },
+    /// The mesh has no triangles (or no vertices).
+    #[error("mesh is empty: {0}")]
+    EmptyMesh(&'static str),
+    /// Two per-vertex arrays disagree in length.
+    #[error("{what} has {got} entries but the mesh has {expected} vertices")]
+    LengthMismatch { what: &'static str, got: usize, expected: usize },
+    /// A coordinate is NaN or infinite.
+    #[error("{what} {index} is not finite: {value:?}")]
+    NonFinite { what: &'static str, index: usize, value: [f32; 3] },
+    /// A triangle refers to a vertex that does not exist.
+    #[error("triangle {triangle} refers to vertex {index}, but the mesh has {vertex_count} vertices")]
+    IndexOutOfRange { triangle: usize, index: u32, vertex_count: usize },
+    /// A triangle has (numerically) zero area.
+    #[error("triangle {triangle} has zero area (vertices {vertices:?})")]
+    ZeroAreaTriangle { triangle: usize, vertices: [u32; 3] },
+    /// A vertex normal is zero (or too short to normalise).
+    #[error("vertex normal {vertex} has zero length")]
+    ZeroNormal { vertex: usize },
+    /// A vertex normal points away from the side of a triangle it is used on, so the shell of
+    /// that triangle would fold through itself.
+    #[error(
+        "vertex normal {vertex} makes {angle_deg:.1} degrees with the face normal of triangle \
+         {triangle} (at most {limit_deg:.1} is supported): the displacement shell would fold"
+    )]
+    NormalTooTilted { triangle: usize, vertex: usize, angle_deg: f32, limit_deg: f32 },
+    /// The grid resolution is out of range.
+    #[error("grid resolution N = {n} is out of range (1 to {max})")]
+    Resolution { n: u32, max: u32 },
+    /// A displacement's bounds are not finite or have min > max.
+    #[error("displacement bounds of triangle {triangle} are invalid: [{min}, {max}]")]
+    InvalidBounds { triangle: usize, min: f32, max: f32 },
+    /// A height map could not be used.
+    #[error("height map {path:?}: {reason}")]
+    HeightMap { path: PathBuf, reason: String },
+    /// A mesh file could not be read.
+    #[error("mesh file {path:?}: {reason}")]
+    MeshFile { path: PathBuf, reason: String },
+    /// Memory needed exceeds what is allowed.
+    #[error("{what} needs {bytes} bytes, more than the budget of {budget} bytes")]
+    TooLarge { what: String, bytes: u64, budget: u64 },
+    /// Rust code called from an Embree callback panicked; the ray reported no hit.
+    #[error("a callback panicked inside Embree: {0}")]
+    CallbackPanic(String),
+    /// Any other invalid argument.
+    #[error("invalid argument: {0}")]
+    InvalidArgument(String),
+}
+
+/// Shorthand for results of this crate.
+pub type Result<T> = std::result::Result<T, Error>;
