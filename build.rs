@@ -145,7 +145,12 @@ fn generate_bindings(embree: &Embree) {
         .derive_debug(true)
         .layout_tests(false)
         .generate()
-        .unwrap_or_else(|e| panic!("bindgen failed on {}: {e}. {PROVISION_HINT}", header.display()));
+        .unwrap_or_else(|e| {
+            panic!(
+                "bindgen failed on {}: {e}. {PROVISION_HINT}",
+                header.display()
+            )
+        });
     let out = PathBuf::from(env::var("OUT_DIR").unwrap()).join("embree_bindings.rs");
     bindings.write_to_file(&out).expect("write bindings");
 }

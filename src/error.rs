@@ -22,26 +22,38 @@ pub enum Error {
     EmptyMesh(&'static str),
     /// Two per-vertex arrays disagree in length.
     #[error("{what} has {got} entries but the mesh has {expected} vertices")]
-    LengthMismatch { what: &'static str, got: usize, expected: usize },
+    LengthMismatch {
+        what: &'static str,
+        got: usize,
+        expected: usize,
+    },
     /// A coordinate is NaN or infinite.
     #[error("{what} {index} is not finite: {value:?}")]
-    NonFinite { what: &'static str, index: usize, value: [f32; 3] },
+    NonFinite {
+        what: &'static str,
+        index: usize,
+        value: [f32; 3],
+    },
     /// A triangle refers to a vertex that does not exist.
-    #[error("triangle {triangle} refers to vertex {index}, but the mesh has {vertex_count} vertices")]
-    IndexOutOfRange { triangle: usize, index: u32, vertex_count: usize },
+    #[error(
+        "triangle {triangle} refers to vertex {index}, but the mesh has {vertex_count} vertices"
+    )]
+    IndexOutOfRange {
+        triangle: usize,
+        index: u32,
+        vertex_count: usize,
+    },
     /// A triangle has (numerically) zero area.
     #[error("triangle {triangle} has zero area (vertices {vertices:?})")]
     ZeroAreaTriangle { triangle: usize, vertices: [u32; 3] },
     /// A vertex normal is zero (or too short to normalise).
     #[error("vertex normal {vertex} has zero length")]
     ZeroNormal { vertex: usize },
-    /// A vertex normal points away from the side of a triangle it is used on, so the shell of
-    /// that triangle would fold through itself.
-    #[error(
-        "vertex normal {vertex} makes {angle_deg:.1} degrees with the face normal of triangle \
-         {triangle} (at most {limit_deg:.1} is supported): the displacement shell would fold"
-    )]
-    NormalTooTilted { triangle: usize, vertex: usize, angle_deg: f32, limit_deg: f32 },
+    /// The vertex normals of a triangle, with its displacement bounds, make the shell fold
+    /// through itself (a normal on the wrong side of the face, or normals so tilted or a
+    /// displacement so large that the columns along the normals cross).
+    #[error("triangle {triangle}: the displacement shell folds: {reason}")]
+    ShellFolds { triangle: usize, reason: String },
     /// The grid resolution is out of range.
     #[error("grid resolution N = {n} is out of range (1 to {max})")]
     Resolution { n: u32, max: u32 },
@@ -56,7 +68,11 @@ pub enum Error {
     MeshFile { path: PathBuf, reason: String },
     /// Memory needed exceeds what is allowed.
     #[error("{what} needs {bytes} bytes, more than the budget of {budget} bytes")]
-    TooLarge { what: String, bytes: u64, budget: u64 },
+    TooLarge {
+        what: String,
+        bytes: u64,
+        budget: u64,
+    },
     /// Rust code called from an Embree callback panicked; the ray reported no hit.
     #[error("a callback panicked inside Embree: {0}")]
     CallbackPanic(String),

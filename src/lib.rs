@@ -1,8 +1,29 @@
 //! microwalk: ray tracing displacement-mapped triangles directly, as Embree 4 user geometry.
+//!
+//! Data flows mesh -> shell -> walk -> Embree hit: a [`mesh::DisplacedMesh`] holds the base
+//! triangles, vertex normals, grid resolution `N` and a [`displacement::Displacement`]; each
+//! triangle's [`shell`] bounds its displaced surface and tells where a ray enters it; the
+//! [`walk`] steps through the triangle's barycentric [`grid`] testing one [`microtriangle`] per
+//! cell; [`geometry`] registers it all with Embree as user geometry. [`pretess`] writes the same
+//! microtriangles as an ordinary Embree triangle mesh: the exact reference.
 
+// `!(x > y)` is how this crate rejects NaN along with small values; keep it readable as is.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+pub mod compare;
+pub mod displacement;
 pub mod embree;
 pub mod error;
 pub mod ffi;
+pub mod geometry;
+pub mod grid;
+pub mod mesh;
+pub mod microtriangle;
+pub mod pretess;
+pub mod rays;
+pub mod scenes;
+pub mod shell;
+pub mod walk;
 
 pub use error::{Error, Result};
 

@@ -6,7 +6,11 @@ use microwalk::ffi::abi::{c_layout, rust_layout};
 fn rust_layout_equals_c_layout() {
     let c = c_layout();
     let rust = rust_layout();
-    assert!(c.len() >= 50, "the C probe reported only {} entries", c.len());
+    assert!(
+        c.len() >= 50,
+        "the C probe reported only {} entries",
+        c.len()
+    );
     for (name, value) in &c {
         let r = rust.iter().find(|(n, _)| n == name).unwrap_or_else(|| {
             panic!("Rust does not check `{name}` (C says {value})");

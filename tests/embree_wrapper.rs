@@ -32,7 +32,9 @@ fn two_triangle_scene_is_hit_at_expected_t_prim_and_normal() {
     scene.commit().unwrap();
 
     // Below the diagonal y < x: triangle 0. Above: triangle 1.
-    let hit = scene.intersect1(&Ray::new(Vec3::new(0.75, 0.25, 2.0), -Vec3::Z)).unwrap();
+    let hit = scene
+        .intersect1(&Ray::new(Vec3::new(0.75, 0.25, 2.0), -Vec3::Z))
+        .unwrap();
     assert_eq!(hit.geom_id, id);
     assert_eq!(hit.prim_id, 0);
     assert!((hit.t - 2.0).abs() < 1e-6, "t = {}", hit.t);
@@ -42,9 +44,14 @@ fn two_triangle_scene_is_hit_at_expected_t_prim_and_normal() {
     let n = hit.ng.normalize();
     assert!((n - Vec3::Z).length() < 1e-6, "Ng = {:?}", hit.ng);
     // u, v: barycentrics of p1 and p2 in triangle 0 at (0.75, 0.25): 0.5 and 0.25.
-    assert!((hit.u - 0.5).abs() < 1e-6 && (hit.v - 0.25).abs() < 1e-6, "{hit:?}");
+    assert!(
+        (hit.u - 0.5).abs() < 1e-6 && (hit.v - 0.25).abs() < 1e-6,
+        "{hit:?}"
+    );
 
-    let hit = scene.intersect1(&Ray::new(Vec3::new(0.2, 0.7, -3.0), Vec3::Z)).unwrap();
+    let hit = scene
+        .intersect1(&Ray::new(Vec3::new(0.2, 0.7, -3.0), Vec3::Z))
+        .unwrap();
     assert_eq!(hit.prim_id, 1);
     assert!((hit.t - 3.0).abs() < 1e-6);
 
@@ -58,8 +65,14 @@ fn a_miss_reports_no_hit() {
     let mut scene = Scene::new(&device).unwrap();
     scene.attach(two_triangles(&device)).unwrap();
     scene.commit().unwrap();
-    assert_eq!(scene.intersect1(&Ray::new(Vec3::new(1.5, 0.5, 1.0), -Vec3::Z)), None);
-    assert_eq!(scene.intersect1(&Ray::new(Vec3::new(0.5, 0.5, 1.0), Vec3::Z)), None);
+    assert_eq!(
+        scene.intersect1(&Ray::new(Vec3::new(1.5, 0.5, 1.0), -Vec3::Z)),
+        None
+    );
+    assert_eq!(
+        scene.intersect1(&Ray::new(Vec3::new(0.5, 0.5, 1.0), Vec3::Z)),
+        None
+    );
     assert!(!scene.occluded1(&Ray::new(Vec3::new(1.5, 0.5, 1.0), -Vec3::Z)));
 }
 
@@ -94,7 +107,14 @@ fn invalid_calls_come_back_as_embree_errors() {
     let e = g.set_user_primitive_count(3).unwrap_err();
     assert_embree_error(&e, ffi::RTC_ERROR_INVALID_OPERATION);
     // A triangle mesh has one index buffer slot, 0.
-    let e = g.set_buffer(ffi::RTC_BUFFER_TYPE_INDEX, 7, ffi::RTC_FORMAT_UINT3, &[[0u32; 3]]).unwrap_err();
+    let e = g
+        .set_buffer(
+            ffi::RTC_BUFFER_TYPE_INDEX,
+            7,
+            ffi::RTC_FORMAT_UINT3,
+            &[[0u32; 3]],
+        )
+        .unwrap_err();
     assert_embree_error(&e, ffi::RTC_ERROR_INVALID_ARGUMENT);
     // The errors were consumed: the device is clean again.
     device.check().unwrap();
@@ -102,7 +122,11 @@ fn invalid_calls_come_back_as_embree_errors() {
 
 fn assert_embree_error(e: &Error, expected: u32) {
     match e {
-        Error::Embree { code, name, message } => {
+        Error::Embree {
+            code,
+            name,
+            message,
+        } => {
             assert_eq!(*code, expected, "{name}: {message}");
             assert!(name.starts_with("RTC_ERROR_"), "{name}");
             assert!(!message.is_empty());
@@ -146,8 +170,15 @@ fn memory_counter_rises_on_commit_and_returns_after_release() {
         scene.attach(g).unwrap();
         scene.commit().unwrap();
         let during = device.memory().current();
-        assert!(during > start + 10_000, "memory {start} -> {during} after commit");
+        assert!(
+            during > start + 10_000,
+            "memory {start} -> {during} after commit"
+        );
         assert!(device.memory().peak() >= during);
     }
-    assert_eq!(device.memory().current(), start, "memory not returned after release");
+    assert_eq!(
+        device.memory().current(),
+        start,
+        "memory not returned after release"
+    );
 }

@@ -71,7 +71,9 @@ extern "C" fn on_error(_user: *mut c_void, code: ffi::RTCError, message: *const 
         String::new()
     } else {
         // SAFETY: Embree passes a NUL-terminated string valid for the duration of the call.
-        unsafe { CStr::from_ptr(message) }.to_string_lossy().into_owned()
+        unsafe { CStr::from_ptr(message) }
+            .to_string_lossy()
+            .into_owned()
     };
     let _ = LAST_MESSAGE.try_with(|m| {
         if let Ok(mut m) = m.try_borrow_mut() {
@@ -130,7 +132,11 @@ pub(crate) fn check_raw(raw: ffi::RTCDevice) -> Result<()> {
         Some((c, text)) if c == code && !text.is_empty() => text,
         _ => error_text(code),
     };
-    Err(Error::Embree { code, name, message })
+    Err(Error::Embree {
+        code,
+        name,
+        message,
+    })
 }
 
 impl Device {
@@ -146,13 +152,18 @@ impl Device {
         // SAFETY: `config` is a valid NUL-terminated string for the duration of the call.
         let raw = unsafe { ffi::rtcNewDevice(config.as_ptr()) };
         if raw.is_null() {
-            return Err(check_raw(std::ptr::null_mut()).err().unwrap_or(Error::Embree {
-                code: ffi::RTC_ERROR_UNKNOWN,
-                name: error_name(ffi::RTC_ERROR_UNKNOWN),
-                message: "rtcNewDevice returned null without an error code".into(),
-            }));
+            return Err(check_raw(std::ptr::null_mut())
+                .err()
+                .unwrap_or(Error::Embree {
+                    code: ffi::RTC_ERROR_UNKNOWN,
+                    name: error_name(ffi::RTC_ERROR_UNKNOWN),
+                    message: "rtcNewDevice returned null without an error code".into(),
+                }));
         }
-        let inner = Arc::new(DeviceInner { raw, memory: MemoryCounter::default() });
+        let inner = Arc::new(DeviceInner {
+            raw,
+            memory: MemoryCounter::default(),
+        });
         let counter = &inner.memory as *const MemoryCounter as *mut c_void;
         // SAFETY: `raw` is a live device; `on_error` and `on_memory` never unwind; `counter`
         // points into the `Arc`, which outlives the device's use of it (see `on_memory`).
@@ -173,7 +184,9 @@ impl Device {
     /// Embree's version as a number, e.g. 40303 for 4.3.3.
     pub fn version(&self) -> u32 {
         // SAFETY: a property query on a live device.
-        unsafe { ffi::rtcGetDeviceProperty(self.inner.raw, ffi::RTC_DEVICE_PROPERTY_VERSION) as u32 }
+        unsafe {
+            ffi::rtcGetDeviceProperty(self.inner.raw, ffi::RTC_DEVICE_PROPERTY_VERSION) as u32
+        }
     }
 
     /// A raw device property (`RTC_DEVICE_PROPERTY_*`).
@@ -181,7 +194,7 @@ impl Device {
         // SAFETY: a property query on a live device; unknown properties set an error code.
         let v = unsafe { ffi::rtcGetDeviceProperty(self.inner.raw, property) };
         self.check()?;
-        Ok(v as isize)
+        Ok(v)
     }
 
     /// Bytes Embree holds for this device, as its memory monitor reports them.

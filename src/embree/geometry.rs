@@ -53,8 +53,16 @@ impl Geometry {
         // SAFETY: creating a geometry on a live device; null is handled below.
         let raw = unsafe { ffi::rtcNewGeometry(device.as_raw(), kind.raw()) };
         device.check()?;
-        assert!(!raw.is_null(), "rtcNewGeometry returned null without an error code");
-        Ok(Geometry { raw, device: device.clone(), kind, keep: Vec::new() })
+        assert!(
+            !raw.is_null(),
+            "rtcNewGeometry returned null without an error code"
+        );
+        Ok(Geometry {
+            raw,
+            device: device.clone(),
+            kind,
+            keep: Vec::new(),
+        })
     }
 
     /// The raw handle, valid while this `Geometry` lives. Do not release it.
@@ -82,9 +90,8 @@ impl Geometry {
         let stride = std::mem::size_of::<T>();
         // SAFETY: Embree allocates `data.len()` items of `stride` bytes (plus its own padding)
         // and returns a pointer to them, or null with an error code set.
-        let ptr = unsafe {
-            ffi::rtcSetNewGeometryBuffer(self.raw, ty, slot, format, stride, data.len())
-        };
+        let ptr =
+            unsafe { ffi::rtcSetNewGeometryBuffer(self.raw, ty, slot, format, stride, data.len()) };
         self.device.check()?;
         if !data.is_empty() {
             // SAFETY: `ptr` points to at least `data.len() * stride` writable bytes owned by
@@ -104,7 +111,12 @@ impl Geometry {
 
     /// Triangle indices (`RTC_BUFFER_TYPE_INDEX`, slot 0, `UINT3`).
     pub fn set_triangles(&mut self, triangles: &[[u32; 3]]) -> Result<()> {
-        self.set_buffer(ffi::RTC_BUFFER_TYPE_INDEX, 0, ffi::RTC_FORMAT_UINT3, triangles)
+        self.set_buffer(
+            ffi::RTC_BUFFER_TYPE_INDEX,
+            0,
+            ffi::RTC_FORMAT_UINT3,
+            triangles,
+        )
     }
 
     /// The geometry mask, ANDed with each ray's mask (Embree's default is 1).
@@ -167,6 +179,29 @@ impl Geometry {
         ptr
     }
 
+    /// Registers the callbacks of a user geometry and their user data.
+    ///
+    /// # Safety
+    /// `user` must stay valid for as long as Embree can call the callbacks (e.g. it points into
+    /// state given to [`Geometry::keep`]), and the callbacks must not unwind and must only
+    /// read `user` as the type it points to.
+    pub(crate) unsafe fn set_user_callbacks(
+        &mut self,
+        user: *const std::ffi::c_void,
+        bounds: ffi::RTCBoundsFunction,
+        intersect: ffi::RTCIntersectFunctionN,
+        occluded: ffi::RTCOccludedFunctionN,
+    ) -> Result<()> {
+        // SAFETY: live geometry; the caller guarantees `user` outlives Embree's use of it.
+        unsafe {
+            ffi::rtcSetGeometryUserData(self.raw, user as *mut std::ffi::c_void);
+            ffi::rtcSetGeometryBoundsFunction(self.raw, bounds, std::ptr::null_mut());
+            ffi::rtcSetGeometryIntersectFunction(self.raw, intersect);
+            ffi::rtcSetGeometryOccludedFunction(self.raw, occluded);
+        }
+        self.device.check()
+    }
+
     /// The kept state of type `T`, if any.
     pub fn kept<T: Any>(&self) -> Option<&T> {
         self.keep.iter().find_map(|b| b.downcast_ref::<T>())
@@ -191,6 +226,8 @@ impl Drop for Geometry {
 
 impl std::fmt::Debug for Geometry {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Geometry").field("kind", &self.kind).finish()
+        f.debug_struct("Geometry")
+            .field("kind", &self.kind)
+            .finish()
     }
 }

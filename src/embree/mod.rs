@@ -12,5 +12,5 @@ mod scene;
 
 pub use device::{Device, MemoryCounter};
 pub use geometry::{Geometry, GeometryKind};
-pub use ray::{Hit, Ray, INVALID_ID};
+pub use ray::{Hit, INVALID_ID, Ray};
 pub use scene::Scene;

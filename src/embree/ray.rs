@@ -22,12 +22,23 @@ pub struct Ray {
 impl Ray {
     /// A ray over `[0, inf)` with every mask bit set.
     pub fn new(origin: Vec3, dir: Vec3) -> Ray {
-        Ray { origin, dir, tnear: 0.0, tfar: f32::INFINITY, mask: u32::MAX, time: 0.0 }
+        Ray {
+            origin,
+            dir,
+            tnear: 0.0,
+            tfar: f32::INFINITY,
+            mask: u32::MAX,
+            time: 0.0,
+        }
     }
 
     /// The same ray restricted to `[tnear, tfar]`.
     pub fn segment(self, tnear: f32, tfar: f32) -> Ray {
-        Ray { tnear, tfar, ..self }
+        Ray {
+            tnear,
+            tfar,
+            ..self
+        }
     }
 
     /// The point at parameter `t`.
@@ -55,7 +66,10 @@ impl Ray {
 
     /// Embree's `RTCRayHit` with no hit recorded yet.
     pub fn to_raw_hit(&self) -> ffi::RTCRayHit {
-        ffi::RTCRayHit { ray: self.to_raw(), hit: empty_raw_hit() }
+        ffi::RTCRayHit {
+            ray: self.to_raw(),
+            hit: empty_raw_hit(),
+        }
     }
 }
 

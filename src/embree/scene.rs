@@ -43,8 +43,16 @@ impl Scene {
         // SAFETY: creating a scene on a live device; null comes with an error code.
         let raw = unsafe { ffi::rtcNewScene(device.as_raw()) };
         device.check()?;
-        assert!(!raw.is_null(), "rtcNewScene returned null without an error code");
-        Ok(Scene { raw, device: device.clone(), geometries: BTreeMap::new(), committed: false })
+        assert!(
+            !raw.is_null(),
+            "rtcNewScene returned null without an error code"
+        );
+        Ok(Scene {
+            raw,
+            device: device.clone(),
+            geometries: BTreeMap::new(),
+            committed: false,
+        })
     }
 
     /// The raw handle, valid while this `Scene` lives. Do not release it.
@@ -118,11 +126,17 @@ impl Scene {
         let mut b = ffi::RTCBounds::default();
         // SAFETY: `b` is a valid, 16-byte aligned `RTCBounds` (bindgen keeps the C alignment).
         unsafe { ffi::rtcGetSceneBounds(self.raw, &mut b) };
-        (Vec3::new(b.lower_x, b.lower_y, b.lower_z), Vec3::new(b.upper_x, b.upper_y, b.upper_z))
+        (
+            Vec3::new(b.lower_x, b.lower_y, b.lower_z),
+            Vec3::new(b.upper_x, b.upper_y, b.upper_z),
+        )
     }
 
     fn assert_committed(&self) {
-        assert!(self.committed, "microwalk: trace on a Scene that was changed but not committed");
+        assert!(
+            self.committed,
+            "microwalk: trace on a Scene that was changed but not committed"
+        );
     }
 
     /// The first hit along `ray`, or `None`.
@@ -165,7 +179,9 @@ impl Scene {
             match n {
                 4 => ffi::rtcIntersect4(valid.0.as_ptr(), self.raw, p.cast(), std::ptr::null_mut()),
                 8 => ffi::rtcIntersect8(valid.0.as_ptr(), self.raw, p.cast(), std::ptr::null_mut()),
-                _ => ffi::rtcIntersect16(valid.0.as_ptr(), self.raw, p.cast(), std::ptr::null_mut()),
+                _ => {
+                    ffi::rtcIntersect16(valid.0.as_ptr(), self.raw, p.cast(), std::ptr::null_mut())
+                }
             }
         }
         // SAFETY: the packet is initialised and of width n.
@@ -219,7 +235,10 @@ impl Scene {
 /// `with_hit`, and returns it with its valid mask.
 fn fill_packet(rays: &[Option<Ray>], with_hit: bool) -> (Box<PacketBuffer>, ValidMask) {
     let n = rays.len();
-    assert!(matches!(n, 4 | 8 | 16), "ray packets have 4, 8 or 16 lanes, not {n}");
+    assert!(
+        matches!(n, 4 | 8 | 16),
+        "ray packets have 4, 8 or 16 lanes, not {n}"
+    );
     let mut buf: Box<PacketBuffer> = Box::new(MaybeUninit::zeroed());
     let mut valid = ValidMask([0; 16]);
     for (v, r) in valid.0.iter_mut().zip(rays) {
@@ -230,7 +249,9 @@ fn fill_packet(rays: &[Option<Ray>], with_hit: bool) -> (Box<PacketBuffer>, Vali
     let (r, h) = unsafe { Soa::ray_hit(buf.as_mut_ptr().cast(), n as u32) };
     let blank = empty_raw_hit();
     for (i, ray) in rays.iter().enumerate() {
-        let ray = ray.unwrap_or(Ray::new(Vec3::ZERO, Vec3::Z).segment(0.0, -1.0)).to_raw();
+        let ray = ray
+            .unwrap_or(Ray::new(Vec3::ZERO, Vec3::Z).segment(0.0, -1.0))
+            .to_raw();
         // SAFETY: i < n; each index is the field of the same name in `RTCRayN`/`RTCHitN`.
         unsafe {
             r.set_f(ray::ORG_X, i, ray.org_x);

@@ -27,7 +27,12 @@ pub fn c_layout() -> Vec<(String, usize)> {
         let ptr = microwalk_abi_entries(&mut count);
         std::slice::from_raw_parts(ptr, count)
             .iter()
-            .map(|e| (CStr::from_ptr(e.name).to_string_lossy().into_owned(), e.value))
+            .map(|e| {
+                (
+                    CStr::from_ptr(e.name).to_string_lossy().into_owned(),
+                    e.value,
+                )
+            })
             .collect()
     }
 }
@@ -65,8 +70,14 @@ pub fn rust_layout() -> Vec<(String, usize)> {
         size RTCIntersectArguments; context;
         size RTCOccludedArguments; context;
     };
-    v.push(("value RTC_INVALID_GEOMETRY_ID".into(), RTC_INVALID_GEOMETRY_ID as usize));
-    v.push(("value RTC_MAX_INSTANCE_LEVEL_COUNT".into(), RTC_MAX_INSTANCE_LEVEL_COUNT as usize));
+    v.push((
+        "value RTC_INVALID_GEOMETRY_ID".into(),
+        RTC_INVALID_GEOMETRY_ID as usize,
+    ));
+    v.push((
+        "value RTC_MAX_INSTANCE_LEVEL_COUNT".into(),
+        RTC_MAX_INSTANCE_LEVEL_COUNT as usize,
+    ));
     // Debian's 4.3.3 defines RTC_GEOMETRY_INSTANCE_ARRAY, which adds `instPrimID` to `RTCHit`;
     // build.rs sets this cfg when the linked headers do.
     #[cfg(embree_instance_array)]

@@ -2,7 +2,12 @@
 //! (see `build.rs`), plus the SoA accessors of Embree's ray packets, which are `static inline`
 //! in C and so not generated. Nothing here is hand-edited binding text.
 
-#![allow(non_upper_case_globals, non_camel_case_types, non_snake_case, dead_code)]
+#![allow(
+    non_upper_case_globals,
+    non_camel_case_types,
+    non_snake_case,
+    dead_code
+)]
 #![allow(clippy::all)]
 #![allow(unsafe_op_in_unsafe_fn)]
 

@@ -48,12 +48,18 @@ impl Soa {
     /// `ptr` must point to an `RTCRayN` of width `n` that stays valid and unaliased by other
     /// writers for as long as the view is used.
     pub unsafe fn ray(ptr: *mut RTCRayN, n: u32) -> Soa {
-        Soa { base: ptr.cast(), n: n as usize }
+        Soa {
+            base: ptr.cast(),
+            n: n as usize,
+        }
     }
 
     /// The hit part of an `RTCHitN` of width `n`. Same safety contract as [`Soa::ray`].
     pub unsafe fn hit(ptr: *mut RTCHitN, n: u32) -> Soa {
-        Soa { base: ptr.cast(), n: n as usize }
+        Soa {
+            base: ptr.cast(),
+            n: n as usize,
+        }
     }
 
     /// The ray and hit parts of an `RTCRayHitN` of width `n`, which is an `RTCRayN` followed by
@@ -61,7 +67,13 @@ impl Soa {
     pub unsafe fn ray_hit(ptr: *mut RTCRayHitN, n: u32) -> (Soa, Soa) {
         let base: *mut u32 = ptr.cast();
         let n = n as usize;
-        (Soa { base, n }, Soa { base: base.add(ray::WORDS * n), n })
+        (
+            Soa { base, n },
+            Soa {
+                base: base.add(ray::WORDS * n),
+                n,
+            },
+        )
     }
 
     /// Reads float field `field` of lane `i`.

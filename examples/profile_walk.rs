@@ -1,0 +1,46 @@
+//! Times the walk and pretess separately on a built-in scene and prints the walk's counters.
+//! `cargo run --release --example profile_walk -- terrain 16 100000`
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use microwalk::compare::{pretess_scene, walk_scene};
+use microwalk::embree::Device;
+use microwalk::geometry::callback_log;
+use microwalk::mesh::DisplacedMesh;
+
+fn main() -> microwalk::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let name = args.get(1).map_or("terrain", |s| s.as_str());
+    let n: u32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(16);
+    let count: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(100_000);
+    let spec = microwalk::scenes::builtin(name)?;
+    let device = Device::new()?;
+    let mesh = Arc::new(DisplacedMesh::new(spec.mesh, n, spec.displacement)?);
+    let rays = microwalk::rays::random_rays(&mesh, count, 1);
+    let t = Instant::now();
+    let walk = walk_scene(&device, &mesh)?;
+    println!("walk build {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
+    let t = Instant::now();
+    let pre = pretess_scene(&device, &mesh, 16 << 30)?;
+    println!("pretess build {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
+    let t = Instant::now();
+    let hits = rays.iter().filter(|r| walk.intersect1(r).is_some()).count();
+    let dt = t.elapsed().as_secs_f64();
+    let log = callback_log(walk.geometry(0).unwrap()).unwrap();
+    let (calls, cells, heights) = log.counters();
+    println!(
+        "walk: {hits} hits, {:.2} us/ray, {:.2} callbacks/ray, {:.2} cells/ray, {:.2} heights/ray",
+        dt * 1e6 / count as f64,
+        calls as f64 / count as f64,
+        cells as f64 / count as f64,
+        heights as f64 / count as f64
+    );
+    let t = Instant::now();
+    let hits = rays.iter().filter(|r| pre.intersect1(r).is_some()).count();
+    println!(
+        "pretess: {hits} hits, {:.2} us/ray",
+        t.elapsed().as_secs_f64() * 1e6 / count as f64
+    );
+    Ok(())
+}

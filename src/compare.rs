@@ -1,0 +1,164 @@
+//! `compare`: the walk against `pretess`, ray for ray, on the same scene.
+
+use std::sync::Arc;
+
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::displacement::Displacement;
+use crate::embree::{Device, Hit, Ray, Scene};
+use crate::error::Result;
+use crate::grid::Cell;
+use crate::mesh::DisplacedMesh;
+use crate::{geometry, pretess, rays};
+
+/// Agreement of the walk with `pretess` over a set of rays.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Agreement {
+    pub rays: u64,
+    pub both_hit: u64,
+    pub both_miss: u64,
+    /// One method hits and the other misses.
+    pub hit_mismatch: u64,
+    /// Of the rays both hit, those where both report the same base triangle and cell.
+    pub same_microtriangle: u64,
+    /// Of the rays both hit on different microtriangles, those whose `t` differ by more than
+    /// 1e-6 of the scene diagonal (a different cell at the same `t` is a hit on a shared edge).
+    pub different_microtriangle_far: u64,
+    /// Largest `|t_walk - t_pretess|` over the rays both hit, as a distance along the ray.
+    pub max_abs_t_err: f64,
+    /// The same over rays meeting the hit microtriangle at more than 0.57 degrees
+    /// (`|cos| >= 0.01` to its normal): at grazing incidence single-precision `t` of either
+    /// method is ill-conditioned.
+    pub max_abs_t_err_non_grazing: f64,
+    /// Largest distance between the walk's `t` and the same microtriangle intersected in
+    /// double precision, and the same for `pretess`: who is closer to exact.
+    pub max_walk_t_err_vs_f64: f64,
+    pub max_pretess_t_err_vs_f64: f64,
+    pub scene_diagonal: f64,
+}
+
+/// The cell a walk hit is in, from its base barycentrics.
+pub fn walk_cell(hit: &Hit, n: u32) -> (u32, Cell) {
+    let w = [
+        1.0 - hit.u as f64 - hit.v as f64,
+        hit.u as f64,
+        hit.v as f64,
+    ];
+    (hit.prim_id, Cell::containing(w, n))
+}
+
+/// A committed scene holding `mesh` traced by the walk.
+pub fn walk_scene<D: Displacement>(device: &Device, mesh: &Arc<DisplacedMesh<D>>) -> Result<Scene> {
+    let mut scene = Scene::new(device)?;
+    scene.attach(geometry::user_geometry(device, mesh.clone())?)?;
+    scene.commit()?;
+    Ok(scene)
+}
+
+/// A committed scene holding `mesh`'s microtriangles as Embree triangles (robust mode).
+pub fn pretess_scene<D: Displacement>(
+    device: &Device,
+    mesh: &DisplacedMesh<D>,
+    budget: u64,
+) -> Result<Scene> {
+    let mut scene = Scene::new(device)?;
+    scene.set_flags(crate::ffi::RTC_SCENE_FLAG_ROBUST);
+    scene.attach(pretess::geometry(device, mesh, budget)?)?;
+    scene.commit()?;
+    Ok(scene)
+}
+
+/// The scene's diagonal: of the box of all shells.
+pub fn diagonal<D: Displacement>(mesh: &DisplacedMesh<D>) -> f64 {
+    let (lo, hi) = (0..mesh.triangle_count() as u32)
+        .map(|p| mesh.shell_box(p))
+        .fold(
+            (glam::Vec3::INFINITY, glam::Vec3::NEG_INFINITY),
+            |(l, h), (a, b)| (l.min(a), h.max(b)),
+        );
+    (hi - lo).as_dvec3().length()
+}
+
+/// Traces `rays` with both scenes and tallies the agreement.
+pub fn agreement<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    walk: &Scene,
+    pretess: &Scene,
+    rays: &[Ray],
+    diagonal: f64,
+) -> Agreement {
+    let n = mesh.n();
+    let tally = |a: Agreement, ray: &Ray| {
+        let mut a = a;
+        a.rays += 1;
+        match (walk.intersect1(ray), pretess.intersect1(ray)) {
+            (None, None) => a.both_miss += 1,
+            (Some(_), None) | (None, Some(_)) => a.hit_mismatch += 1,
+            (Some(w), Some(p)) => {
+                a.both_hit += 1;
+                let len = ray.dir.as_dvec3().length();
+                let err = (w.t as f64 - p.t as f64).abs() * len;
+                a.max_abs_t_err = a.max_abs_t_err.max(err);
+                let (prim, cell) = pretess::locate(p.prim_id, n);
+                let pts = cell
+                    .vertices()
+                    .map(|g| mesh.surface_vertex(prim, &g).point.as_dvec3());
+                let ng = (pts[1] - pts[0]).cross(pts[2] - pts[0]);
+                let (o, d) = (ray.origin.as_dvec3(), ray.dir.as_dvec3());
+                let cos = d.dot(ng).abs() / (len * ng.length());
+                if cos >= 0.01 {
+                    a.max_abs_t_err_non_grazing = a.max_abs_t_err_non_grazing.max(err);
+                }
+                if walk_cell(&w, n) == (prim, cell) {
+                    a.same_microtriangle += 1;
+                    let exact = (pts[0] - o).dot(ng) / d.dot(ng);
+                    let (we, pe) = (
+                        (w.t as f64 - exact).abs() * len,
+                        (p.t as f64 - exact).abs() * len,
+                    );
+                    a.max_walk_t_err_vs_f64 = a.max_walk_t_err_vs_f64.max(we);
+                    a.max_pretess_t_err_vs_f64 = a.max_pretess_t_err_vs_f64.max(pe);
+                } else if err > 1e-6 * diagonal {
+                    a.different_microtriangle_far += 1;
+                }
+            }
+        }
+        a
+    };
+    let mut total = rays
+        .par_chunks(4096)
+        .map(|chunk| chunk.iter().fold(Agreement::default(), tally))
+        .reduce(Agreement::default, merge);
+    total.scene_diagonal = diagonal;
+    total
+}
+
+fn merge(a: Agreement, b: Agreement) -> Agreement {
+    Agreement {
+        rays: a.rays + b.rays,
+        both_hit: a.both_hit + b.both_hit,
+        both_miss: a.both_miss + b.both_miss,
+        hit_mismatch: a.hit_mismatch + b.hit_mismatch,
+        same_microtriangle: a.same_microtriangle + b.same_microtriangle,
+        different_microtriangle_far: a.different_microtriangle_far + b.different_microtriangle_far,
+        max_abs_t_err: a.max_abs_t_err.max(b.max_abs_t_err),
+        max_abs_t_err_non_grazing: a.max_abs_t_err_non_grazing.max(b.max_abs_t_err_non_grazing),
+        max_walk_t_err_vs_f64: a.max_walk_t_err_vs_f64.max(b.max_walk_t_err_vs_f64),
+        max_pretess_t_err_vs_f64: a.max_pretess_t_err_vs_f64.max(b.max_pretess_t_err_vs_f64),
+        scene_diagonal: a.scene_diagonal.max(b.scene_diagonal),
+    }
+}
+
+/// The whole comparison: build both scenes for `mesh`, shoot `count` seeded rays.
+pub fn compare<D: Displacement>(
+    device: &Device,
+    mesh: Arc<DisplacedMesh<D>>,
+    count: usize,
+    seed: u64,
+) -> Result<Agreement> {
+    let walk = walk_scene(device, &mesh)?;
+    let pre = pretess_scene(device, &mesh, 16 << 30)?;
+    let rays = rays::random_rays(&mesh, count, seed);
+    Ok(agreement(&mesh, &walk, &pre, &rays, diagonal(&mesh)))
+}

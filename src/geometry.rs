@@ -1,0 +1,381 @@
+//! The displaced mesh as Embree user geometry: one user primitive per base triangle, whose
+//! bounds are its shell's box and whose intersect and occluded callbacks run the walk.
+//!
+//! The callbacks are `extern "C"` trampolines monomorphised over the displacement type. They
+//! read shared, immutable state through `&` (Embree calls them from many threads at once),
+//! never unwind into Embree (a panic is caught, the lane reports no hit, and the panic's text is
+//! recorded in the geometry's [`CallbackLog`]), and hand every candidate hit to Embree's filter
+//! functions before accepting it.
+
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::Arc;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use glam::Vec3;
+
+use crate::displacement::Displacement;
+use crate::embree::{Device, Geometry, GeometryKind};
+use crate::error::{Error, Result};
+use crate::ffi;
+use crate::ffi::packet::{Soa, hit, ray};
+use crate::mesh::DisplacedMesh;
+use crate::walk::{MicroHit, WalkRay, WalkStats, walk};
+
+/// What the callbacks of one displaced geometry did: panics caught and work counted.
+#[derive(Debug, Default)]
+pub struct CallbackLog {
+    panic: Mutex<Option<String>>,
+    rays: AtomicU64,
+    cells: AtomicU64,
+    heights: AtomicU64,
+}
+
+impl CallbackLog {
+    /// The first panic caught in a callback since the last call, as an error.
+    pub fn take_error(&self) -> Option<Error> {
+        let mut slot = self.panic.lock().unwrap_or_else(|p| p.into_inner());
+        slot.take().map(Error::CallbackPanic)
+    }
+
+    /// `(rays walked, microtriangles tested, height evaluations)` since the last reset.
+    pub fn counters(&self) -> (u64, u64, u64) {
+        (
+            self.rays.load(Ordering::Relaxed),
+            self.cells.load(Ordering::Relaxed),
+            self.heights.load(Ordering::Relaxed),
+        )
+    }
+
+    pub fn reset_counters(&self) {
+        self.rays.store(0, Ordering::Relaxed);
+        self.cells.store(0, Ordering::Relaxed);
+        self.heights.store(0, Ordering::Relaxed);
+    }
+
+    fn record_panic(&self, payload: Box<dyn std::any::Any + Send>) {
+        let text = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "non-string panic payload".into());
+        let mut slot = self.panic.lock().unwrap_or_else(|p| p.into_inner());
+        slot.get_or_insert(text);
+    }
+
+    fn count(&self, stats: &WalkStats, rays: u64) {
+        self.rays.fetch_add(rays, Ordering::Relaxed);
+        self.cells.fetch_add(stats.cells, Ordering::Relaxed);
+        self.heights.fetch_add(stats.heights, Ordering::Relaxed);
+    }
+}
+
+/// The state Embree's callbacks point at, owned by the `Geometry`.
+struct CallbackState<D: Displacement> {
+    mesh: Arc<DisplacedMesh<D>>,
+    log: Arc<CallbackLog>,
+}
+
+/// An Embree user geometry tracing `mesh` by the walk. Attach it to a scene with
+/// [`Scene::attach`](crate::embree::Scene::attach); the geometry owns (a share of) the mesh, so
+/// the callbacks' data lives as long as Embree can call them.
+pub fn user_geometry<D: Displacement>(
+    device: &Device,
+    mesh: Arc<DisplacedMesh<D>>,
+) -> Result<Geometry> {
+    let count = u32::try_from(mesh.triangle_count())
+        .map_err(|_| Error::InvalidArgument("more than 2^32 base triangles".into()))?;
+    let mut g = Geometry::new(device, GeometryKind::User)?;
+    g.set_user_primitive_count(count)?;
+    let log = Arc::new(CallbackLog::default());
+    let state = g.keep(Box::new(CallbackState {
+        mesh,
+        log: log.clone(),
+    }));
+    g.keep(Box::new(log));
+    // SAFETY: `state` points into a box owned by `g` for as long as the Embree geometry lives;
+    // the trampolines are instantiated for the same `D` and never unwind.
+    unsafe {
+        g.set_user_callbacks(
+            state.cast(),
+            Some(bounds_callback::<D>),
+            Some(intersect_callback::<D>),
+            Some(occluded_callback::<D>),
+        )?;
+    }
+    Ok(g)
+}
+
+/// The callback log of a geometry made by [`user_geometry`].
+pub fn callback_log(geometry: &Geometry) -> Option<&Arc<CallbackLog>> {
+    geometry.kept::<Arc<CallbackLog>>()
+}
+
+/// Runs `f`, catching a panic: the panic is recorded in `log` and `fallback` returned.
+fn guarded<R>(log: &CallbackLog, fallback: R, f: impl FnOnce() -> R) -> R {
+    match catch_unwind(AssertUnwindSafe(f)) {
+        Ok(r) => r,
+        Err(payload) => {
+            // Recording must not unwind either: a panic while recording is swallowed.
+            let _ = catch_unwind(AssertUnwindSafe(|| log.record_panic(payload)));
+            fallback
+        }
+    }
+}
+
+unsafe extern "C" fn bounds_callback<D: Displacement>(
+    args: *const ffi::RTCBoundsFunctionArguments,
+) {
+    // SAFETY: Embree passes valid arguments whose user pointer is the `CallbackState<D>` that
+    // `user_geometry::<D>` registered, alive while the geometry is.
+    let args = unsafe { &*args };
+    let state = unsafe { &*(args.geometryUserPtr as *const CallbackState<D>) };
+    let (lo, hi) = guarded(&state.log, (Vec3::INFINITY, Vec3::NEG_INFINITY), || {
+        state.mesh.shell_box(args.primID)
+    });
+    // SAFETY: `bounds_o` points to an `RTCBounds` Embree owns for the duration of the call.
+    // Bounds with lower > upper (after a panic) make Embree drop the primitive.
+    let b = unsafe { &mut *args.bounds_o };
+    (b.lower_x, b.lower_y, b.lower_z) = (lo.x, lo.y, lo.z);
+    (b.upper_x, b.upper_y, b.upper_z) = (hi.x, hi.y, hi.z);
+}
+
+/// One lane of a ray packet, read from Embree's SoA layout.
+struct Lane {
+    origin: Vec3,
+    dir: Vec3,
+    tnear: f32,
+    tfar: f32,
+}
+
+/// # Safety
+/// `r` views a valid `RTCRayN` and `i` is below its width.
+unsafe fn read_lane(r: &Soa, i: usize) -> Lane {
+    // SAFETY: per the function's contract.
+    unsafe {
+        Lane {
+            origin: Vec3::new(r.f(ray::ORG_X, i), r.f(ray::ORG_Y, i), r.f(ray::ORG_Z, i)),
+            dir: Vec3::new(r.f(ray::DIR_X, i), r.f(ray::DIR_Y, i), r.f(ray::DIR_Z, i)),
+            tnear: r.f(ray::TNEAR, i),
+            tfar: r.f(ray::TFAR, i),
+        }
+    }
+}
+
+/// Walks `prim` for one lane and offers hits to `accept`, nearest first, until it takes one.
+/// After a rejected hit the walk resumes just behind it. Returns the accepted hit.
+fn first_accepted<D: Displacement>(
+    state: &CallbackState<D>,
+    prim: u32,
+    lane: &Lane,
+    any: bool,
+    mut accept: impl FnMut(&MicroHit) -> bool,
+) -> Option<MicroHit> {
+    if !(lane.tnear <= lane.tfar) || lane.tnear.is_nan() {
+        return None;
+    }
+    let walk_ray = WalkRay::new(lane.origin, lane.dir)?;
+    let mut stats = WalkStats::default();
+    let mut tmin = lane.tnear;
+    let mut found = None;
+    // Each rejected hit moves tmin strictly forward, so this ends; bound it all the same.
+    for _ in 0..1024 {
+        let Some(h) = walk(
+            &state.mesh,
+            prim,
+            &walk_ray,
+            tmin,
+            lane.tfar,
+            any,
+            &mut stats,
+        ) else {
+            break;
+        };
+        if accept(&h) {
+            found = Some(h);
+            break;
+        }
+        tmin = h.t.next_up();
+    }
+    state.log.count(&stats, 1);
+    found
+}
+
+unsafe extern "C" fn intersect_callback<D: Displacement>(
+    args: *const ffi::RTCIntersectFunctionNArguments,
+) {
+    // SAFETY: Embree passes valid arguments for the duration of the call; the user pointer is
+    // our `CallbackState<D>` (see `bounds_callback`); `valid` has `N` entries and `rayhit` is
+    // an `RTCRayHitN` of width `N`.
+    let args = unsafe { &*args };
+    let state = unsafe { &*(args.geometryUserPtr as *const CallbackState<D>) };
+    let n = args.N as usize;
+    let valid = unsafe { std::slice::from_raw_parts_mut(args.valid, n) };
+    let (rays, hits) = unsafe { Soa::ray_hit(args.rayhit, args.N) };
+    // SAFETY: the context is valid for the call (Embree always passes one).
+    let context = unsafe { &*args.context };
+    for (i, v) in valid.iter_mut().enumerate() {
+        if *v != -1 {
+            continue;
+        }
+        *v = 0;
+        // SAFETY: i < N.
+        let lane = unsafe { read_lane(&rays, i) };
+        let accepted = guarded(&state.log, None, || {
+            first_accepted(state, args.primID, &lane, false, |h| {
+                // SAFETY: builds this lane's candidate as Embree's 1-wide ray and hit, asks
+                // Embree's filters (which may read and write only those), as the Embree
+                // documentation prescribes for user geometry.
+                unsafe { filter_intersection(args, context, &rays, i, h) }
+            })
+        });
+        if let Some(h) = accepted {
+            let ng = h.normal();
+            // SAFETY: i < N; the fields written are this lane's hit and tfar.
+            unsafe {
+                rays.set_f(ray::TFAR, i, h.t);
+                hits.set_f(hit::NG_X, i, ng.x);
+                hits.set_f(hit::NG_Y, i, ng.y);
+                hits.set_f(hit::NG_Z, i, ng.z);
+                hits.set_f(hit::U, i, h.u);
+                hits.set_f(hit::V, i, h.v);
+                hits.set_u(hit::PRIM_ID, i, args.primID);
+                hits.set_u(hit::GEOM_ID, i, args.geomID);
+                hits.set_inst_id(i, 0, context.instID[0]);
+                #[cfg(embree_instance_array)]
+                hits.set_inst_prim_id(i, 0, context.instPrimID[0]);
+            }
+            *v = -1;
+        }
+    }
+}
+
+/// Candidate `h` of primitive `prim` of geometry `geom` as an `RTCHit`.
+fn candidate(
+    prim: u32,
+    geom: u32,
+    context: &ffi::RTCRayQueryContext,
+    h: &MicroHit,
+    ng: Vec3,
+) -> ffi::RTCHit {
+    ffi::RTCHit {
+        Ng_x: ng.x,
+        Ng_y: ng.y,
+        Ng_z: ng.z,
+        u: h.u,
+        v: h.v,
+        primID: prim,
+        geomID: geom,
+        instID: context.instID,
+        #[cfg(embree_instance_array)]
+        instPrimID: context.instPrimID,
+    }
+}
+
+/// Offers candidate `h` of lane `i` to Embree's intersection filters; true if accepted.
+///
+/// # Safety
+/// `args` and `context` are the callback's; `rays` views its ray packet and `i < N`.
+unsafe fn filter_intersection(
+    args: &ffi::RTCIntersectFunctionNArguments,
+    context: &ffi::RTCRayQueryContext,
+    rays: &Soa,
+    i: usize,
+    h: &MicroHit,
+) -> bool {
+    let lane = unsafe { read_lane(rays, i) };
+    let mut single = ffi::RTCRayHit {
+        ray: crate::embree::Ray {
+            origin: lane.origin,
+            dir: lane.dir,
+            tnear: lane.tnear,
+            tfar: h.t,
+            // SAFETY: i < N, MASK and TIME are fields of RTCRayN.
+            mask: unsafe { rays.u(ray::MASK, i) },
+            time: unsafe { rays.f(ray::TIME, i) },
+        }
+        .to_raw(),
+        hit: candidate(args.primID, args.geomID, context, h, h.normal()),
+    };
+    let mut mask: i32 = -1;
+    let fargs = ffi::RTCFilterFunctionNArguments {
+        valid: &mut mask,
+        geometryUserPtr: args.geometryUserPtr,
+        context: args.context,
+        ray: (&mut single.ray as *mut ffi::RTCRay).cast(),
+        hit: (&mut single.hit as *mut ffi::RTCHit).cast(),
+        N: 1,
+    };
+    // SAFETY: `fargs` describes a valid 1-wide ray and hit living on this stack frame.
+    unsafe { ffi::rtcInvokeIntersectFilterFromGeometry(args, &fargs) };
+    mask == -1
+}
+
+unsafe extern "C" fn occluded_callback<D: Displacement>(
+    args: *const ffi::RTCOccludedFunctionNArguments,
+) {
+    // SAFETY: as in `intersect_callback`, with `ray` an `RTCRayN` of width `N`.
+    let args = unsafe { &*args };
+    let state = unsafe { &*(args.geometryUserPtr as *const CallbackState<D>) };
+    let n = args.N as usize;
+    let valid = unsafe { std::slice::from_raw_parts_mut(args.valid, n) };
+    let rays = unsafe { Soa::ray(args.ray, args.N) };
+    let context = unsafe { &*args.context };
+    for (i, v) in valid.iter_mut().enumerate() {
+        if *v != -1 {
+            continue;
+        }
+        *v = 0;
+        // SAFETY: i < N.
+        let lane = unsafe { read_lane(&rays, i) };
+        let occluded = guarded(&state.log, None, || {
+            first_accepted(state, args.primID, &lane, true, |h| {
+                // SAFETY: as for the intersection filter.
+                unsafe { filter_occlusion(args, context, &rays, i, h) }
+            })
+        })
+        .is_some();
+        if occluded {
+            // SAFETY: i < N; tfar = -inf marks an occluded lane.
+            unsafe { rays.set_f(ray::TFAR, i, f32::NEG_INFINITY) };
+            *v = -1;
+        }
+    }
+}
+
+/// Offers candidate `h` of lane `i` to Embree's occlusion filters; true if accepted.
+///
+/// # Safety
+/// As [`filter_intersection`].
+unsafe fn filter_occlusion(
+    args: &ffi::RTCOccludedFunctionNArguments,
+    context: &ffi::RTCRayQueryContext,
+    rays: &Soa,
+    i: usize,
+    h: &MicroHit,
+) -> bool {
+    let lane = unsafe { read_lane(rays, i) };
+    let mut single = crate::embree::Ray {
+        origin: lane.origin,
+        dir: lane.dir,
+        tnear: lane.tnear,
+        tfar: h.t,
+        mask: unsafe { rays.u(ray::MASK, i) },
+        time: unsafe { rays.f(ray::TIME, i) },
+    }
+    .to_raw();
+    // Shadow rays compute no shading data: occlusion candidates carry Ng = 0.
+    let mut hit = candidate(args.primID, args.geomID, context, h, Vec3::ZERO);
+    let mut mask: i32 = -1;
+    let fargs = ffi::RTCFilterFunctionNArguments {
+        valid: &mut mask,
+        geometryUserPtr: args.geometryUserPtr,
+        context: args.context,
+        ray: (&mut single as *mut ffi::RTCRay).cast(),
+        hit: (&mut hit as *mut ffi::RTCHit).cast(),
+        N: 1,
+    };
+    // SAFETY: `fargs` describes a valid 1-wide ray and hit living on this stack frame.
+    unsafe { ffi::rtcInvokeOccludedFilterFromGeometry(args, &fargs) };
+    mask == -1
+}

@@ -1,0 +1,433 @@
+//! The model: a base triangle mesh with vertex normals, a grid resolution `N` and a
+//! displacement, validated once at construction.
+//!
+//! Conventions, stated once: a base triangle `(P0, P1, P2)` has the geometric normal
+//! `Ng = (P1 - P0) x (P2 - P0)` (Embree's), barycentric coordinates `w = (w0, w1, w2)` with
+//! Embree's `u = w1, v = w2`; the displaced surface is `S(w) = P(w) + h(w) n(w)` with the
+//! unnormalised blend `n(w) = Σ wᵢ nᵢ` of the unit vertex normals.
+
+use glam::{DVec3, Vec2, Vec3};
+
+use crate::displacement::{BasePoint, BaseTriangle, Displacement};
+use crate::error::{Error, Result};
+use crate::grid::GridVertex;
+
+/// The largest grid resolution: `N²` microtriangle indices must fit in a `u32`.
+pub const MAX_N: u32 = 32768;
+
+/// A base mesh as a renderer hands it over.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MeshData {
+    pub positions: Vec<Vec3>,
+    /// One normal per vertex, shared by the triangles that share the vertex (any length but
+    /// zero; normalised here).
+    pub normals: Vec<Vec3>,
+    /// Optional texture coordinates, one per vertex.
+    pub uvs: Option<Vec<Vec2>>,
+    pub triangles: Vec<[u32; 3]>,
+}
+
+/// What the walk knows of one base triangle beyond its vertices.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TriangleInfo {
+    /// The displacement's bounds `[min, max]`; heights are clamped to them.
+    pub bounds: [f32; 2],
+    /// The shell's height range: the bounds, padded by a hair so that the shell strictly
+    /// contains every microtriangle.
+    pub shell: [f32; 2],
+    /// `+1` when the vertex normals lie on the side of `Ng`, `-1` when on the other.
+    pub sigma: f32,
+}
+
+/// A displaced triangle mesh: what the walk traces and `pretess` tessellates.
+pub struct DisplacedMesh<D: Displacement> {
+    positions: Vec<Vec3>,
+    normals: Vec<Vec3>,
+    uvs: Option<Vec<Vec2>>,
+    triangles: Vec<[u32; 3]>,
+    info: Vec<TriangleInfo>,
+    n: u32,
+    displacement: D,
+}
+
+/// A grid vertex of one base triangle, undisplaced and displaced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceVertex {
+    /// Undisplaced position `P(w)`.
+    pub base: Vec3,
+    /// Blended normal `n(w)` (unnormalised).
+    pub normal: Vec3,
+    pub uv: Vec2,
+    /// Clamped height.
+    pub height: f32,
+    /// Displaced position `P(w) + h n(w)`.
+    pub point: Vec3,
+}
+
+fn check_finite3(what: &'static str, v: &[Vec3]) -> Result<()> {
+    match v.iter().position(|p| !p.is_finite()) {
+        Some(index) => Err(Error::NonFinite {
+            what,
+            index,
+            value: v[index].to_array(),
+        }),
+        None => Ok(()),
+    }
+}
+
+/// A total order on vertices by their data (position, then normal, then uv), so that the two
+/// triangles sharing an edge interpolate along it from the same end, whatever their indices.
+fn vertex_key(p: Vec3, n: Vec3, uv: Vec2) -> [u32; 8] {
+    let b = |x: f32| {
+        let bits = x.to_bits();
+        // Map IEEE order to unsigned order.
+        if bits >> 31 == 1 {
+            !bits
+        } else {
+            bits | 1 << 31
+        }
+    };
+    [
+        b(p.x),
+        b(p.y),
+        b(p.z),
+        b(n.x),
+        b(n.y),
+        b(n.z),
+        b(uv.x),
+        b(uv.y),
+    ]
+}
+
+impl<D: Displacement> DisplacedMesh<D> {
+    /// Validates `data` and builds the mesh.
+    ///
+    /// Errors name the first problem found: an empty mesh, arrays of different lengths, a
+    /// NaN or infinite coordinate, an index out of range, a zero-area triangle, a zero-length
+    /// normal, an `N` out of `1..=MAX_N`, invalid displacement bounds, or vertex normals and
+    /// bounds that fold the shell.
+    pub fn new(data: MeshData, n: u32, displacement: D) -> Result<Self> {
+        let MeshData {
+            positions,
+            normals,
+            uvs,
+            triangles,
+        } = data;
+        if positions.is_empty() {
+            return Err(Error::EmptyMesh("no vertices"));
+        }
+        if triangles.is_empty() {
+            return Err(Error::EmptyMesh("no triangles"));
+        }
+        if n == 0 || n > MAX_N {
+            return Err(Error::Resolution { n, max: MAX_N });
+        }
+        let expected = positions.len();
+        if normals.len() != expected {
+            return Err(Error::LengthMismatch {
+                what: "normals",
+                got: normals.len(),
+                expected,
+            });
+        }
+        if let Some(uv) = &uvs {
+            if uv.len() != expected {
+                return Err(Error::LengthMismatch {
+                    what: "uvs",
+                    got: uv.len(),
+                    expected,
+                });
+            }
+            if let Some(index) = uv.iter().position(|t| !t.is_finite()) {
+                let value = [uv[index].x, uv[index].y, 0.0];
+                return Err(Error::NonFinite {
+                    what: "uv",
+                    index,
+                    value,
+                });
+            }
+        }
+        check_finite3("position", &positions)?;
+        check_finite3("normal", &normals)?;
+        let mut unit = Vec::with_capacity(normals.len());
+        for (vertex, nv) in normals.iter().enumerate() {
+            let len = nv.as_dvec3().length();
+            if !(len > 1e-30) {
+                return Err(Error::ZeroNormal { vertex });
+            }
+            unit.push((nv.as_dvec3() / len).as_vec3());
+        }
+        for (triangle, t) in triangles.iter().enumerate() {
+            for &index in t {
+                if index as usize >= expected {
+                    return Err(Error::IndexOutOfRange {
+                        triangle,
+                        index,
+                        vertex_count: expected,
+                    });
+                }
+            }
+            let [a, b, c] = t.map(|i| positions[i as usize].as_dvec3());
+            let (e1, e2) = (b - a, c - a);
+            let area2 = e1.cross(e2).length();
+            let scale = e1
+                .length_squared()
+                .max(e2.length_squared())
+                .max((c - b).length_squared());
+            if !(area2 > 1e-7 * scale) {
+                return Err(Error::ZeroAreaTriangle {
+                    triangle,
+                    vertices: *t,
+                });
+            }
+        }
+        let mut mesh = DisplacedMesh {
+            positions,
+            normals: unit,
+            uvs,
+            triangles,
+            info: Vec::new(),
+            n,
+            displacement,
+        };
+        mesh.info = (0..mesh.triangles.len())
+            .map(|t| mesh.triangle_info(t))
+            .collect::<Result<_>>()?;
+        Ok(mesh)
+    }
+
+    /// Bounds, shell range and orientation of triangle `t`, checking that the shell does not
+    /// fold: the Jacobian of `(w, s) -> P(w) + s n(w)` must keep one sign over the triangle and
+    /// the shell's height range.
+    fn triangle_info(&self, t: usize) -> Result<TriangleInfo> {
+        let tri = self.base_triangle(t as u32);
+        let bounds = self.displacement.bounds(&tri);
+        let [lo, hi] = bounds;
+        if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+            return Err(Error::InvalidBounds {
+                triangle: t,
+                min: lo,
+                max: hi,
+            });
+        }
+        let [p0, p1, p2] = tri.positions.map(|p| p.as_dvec3());
+        let ng = (p1 - p0).cross(p2 - p0);
+        let idx = self.triangles[t];
+        let nv = idx.map(|i| self.normals[i as usize].as_dvec3());
+        let dots = nv.map(|n| n.dot(ng.normalize()));
+        let sigma = if dots.iter().all(|&d| d > 0.0) {
+            1.0
+        } else if dots.iter().all(|&d| d < 0.0) {
+            -1.0
+        } else {
+            return Err(Error::ShellFolds {
+                triangle: t,
+                reason: format!(
+                    "its vertex normals lie on both sides of the face (cosines to Ng {:.3}, \
+                     {:.3}, {:.3})",
+                    dots[0], dots[1], dots[2]
+                ),
+            });
+        };
+        let diameter = (p1 - p0)
+            .length()
+            .max((p2 - p1).length())
+            .max((p0 - p2).length());
+        let pad = 1e-5 * diameter + 1e-5 * (lo.abs().max(hi.abs()) as f64);
+        let shell = [(lo as f64 - pad) as f32, (hi as f64 + pad) as f32];
+        // det J(w, s) = n(w) . ((E1 + s N1) x (E2 + s N2)): linear in w, quadratic in s. It keeps
+        // the sign of sigma over the triangle iff it does at each vertex normal, for all s.
+        let (e1, e2) = (p1 - p0, p2 - p0);
+        let (m1, m2) = (nv[1] - nv[0], nv[2] - nv[0]);
+        let (c0, c1, c2) = (e1.cross(e2), e1.cross(m2) + m1.cross(e2), m1.cross(m2));
+        let (s0, s1) = (shell[0] as f64, shell[1] as f64);
+        for (k, n) in nv.iter().enumerate() {
+            let q = |s: f64| sigma * n.dot(c0 + s * c1 + s * s * c2);
+            let (a, b) = (n.dot(c2) * sigma, n.dot(c1) * sigma);
+            let mut worst = q(s0).min(q(s1));
+            if a > 0.0 {
+                let vertex_s = -b / (2.0 * a);
+                if vertex_s > s0 && vertex_s < s1 {
+                    worst = worst.min(q(vertex_s));
+                }
+            }
+            if !(worst > 1e-6 * c0.length() * n.length()) {
+                return Err(Error::ShellFolds {
+                    triangle: t,
+                    reason: format!(
+                        "along vertex normal {} (of vertex {}) the columns over the triangle cross \
+                         within the height range [{lo}, {hi}]: use smoother normals, a finer base \
+                         mesh or a smaller displacement",
+                        k, idx[k]
+                    ),
+                });
+            }
+        }
+        Ok(TriangleInfo {
+            bounds,
+            shell,
+            sigma: sigma as f32,
+        })
+    }
+
+    pub fn n(&self) -> u32 {
+        self.n
+    }
+
+    pub fn displacement(&self) -> &D {
+        &self.displacement
+    }
+
+    pub fn triangle_count(&self) -> usize {
+        self.triangles.len()
+    }
+
+    pub fn triangles(&self) -> &[[u32; 3]] {
+        &self.triangles
+    }
+
+    pub fn positions(&self) -> &[Vec3] {
+        &self.positions
+    }
+
+    /// Unit vertex normals.
+    pub fn normals(&self) -> &[Vec3] {
+        &self.normals
+    }
+
+    pub fn uvs(&self) -> Option<&[Vec2]> {
+        self.uvs.as_deref()
+    }
+
+    pub fn info(&self, prim: u32) -> &TriangleInfo {
+        &self.info[prim as usize]
+    }
+
+    /// Vertex `l` (0, 1, 2) of triangle `prim`: position, unit normal, uv.
+    #[inline]
+    pub fn corner(&self, prim: u32, l: usize) -> (Vec3, Vec3, Vec2) {
+        let i = self.triangles[prim as usize][l] as usize;
+        let uv = self.uvs.as_ref().map_or(Vec2::ZERO, |u| u[i]);
+        (self.positions[i], self.normals[i], uv)
+    }
+
+    /// The base triangle `prim` as the displacement sees it.
+    pub fn base_triangle(&self, prim: u32) -> BaseTriangle {
+        let c = [0, 1, 2].map(|l| self.corner(prim, l));
+        BaseTriangle {
+            prim,
+            positions: c.map(|c| c.0),
+            uvs: c.map(|c| c.2),
+        }
+    }
+
+    /// Grid vertex `g` of triangle `prim`, displaced.
+    ///
+    /// Computed so that a grid point on a shared edge or vertex is bit-identical from every
+    /// triangle that contains it: vertices are copied, edge points are interpolated from the
+    /// edge's lower end in [`vertex_key`] order with the same weights, and the height is asked
+    /// for at that same base point.
+    #[inline]
+    pub fn surface_vertex(&self, prim: u32, g: &GridVertex) -> SurfaceVertex {
+        let (base, normal, uv) = self.interpolate(prim, g);
+        let nf = self.n as f32;
+        let at = BasePoint {
+            prim,
+            bary: g.map(|x| x as f32 / nf),
+            position: base,
+            uv,
+        };
+        let [lo, hi] = self.info[prim as usize].bounds;
+        let h = self.displacement.height(&at);
+        // NaN heights become the lower bound; all others are clamped into the bounds.
+        let height = if h >= lo { h.min(hi) } else { lo };
+        SurfaceVertex {
+            base,
+            normal,
+            uv,
+            height,
+            point: base + normal * height,
+        }
+    }
+
+    /// The line of grid vertex `g`: its base point and blended normal, bit-identical to
+    /// [`surface_vertex`](Self::surface_vertex)'s.
+    #[inline]
+    pub fn grid_line(&self, prim: u32, g: &GridVertex) -> (Vec3, Vec3) {
+        let (base, normal, _) = self.interpolate(prim, g);
+        (base, normal)
+    }
+
+    /// Base point, blended normal and uv at grid vertex `g`, canonically interpolated.
+    #[inline]
+    fn interpolate(&self, prim: u32, g: &GridVertex) -> (Vec3, Vec3, Vec2) {
+        let nf = self.n as f32;
+        let c = [0, 1, 2].map(|l| self.corner(prim, l));
+        let nonzero = g.iter().filter(|&&x| x != 0).count();
+        match nonzero {
+            1 => {
+                let l = g.iter().position(|&x| x != 0).unwrap();
+                c[l]
+            }
+            2 => {
+                let z = g.iter().position(|&x| x == 0).unwrap();
+                let (mut a, mut b) = ((z + 1) % 3, (z + 2) % 3);
+                if vertex_key(c[a].0, c[a].1, c[a].2) > vertex_key(c[b].0, c[b].1, c[b].2) {
+                    std::mem::swap(&mut a, &mut b);
+                }
+                let (wa, wb) = (g[a] as f32 / nf, g[b] as f32 / nf);
+                (
+                    c[a].0 * wa + c[b].0 * wb,
+                    c[a].1 * wa + c[b].1 * wb,
+                    c[a].2 * wa + c[b].2 * wb,
+                )
+            }
+            _ => {
+                let w = g.map(|x| x as f32 / nf);
+                (
+                    c[0].0 * w[0] + c[1].0 * w[1] + c[2].0 * w[2],
+                    c[0].1 * w[0] + c[1].1 * w[1] + c[2].1 * w[2],
+                    c[0].2 * w[0] + c[1].2 * w[1] + c[2].2 * w[2],
+                )
+            }
+        }
+    }
+
+    /// The six corners of triangle `prim`'s shell: `[bottom, top]`, each `[v0, v1, v2]`.
+    pub fn shell_corners(&self, prim: u32) -> [[DVec3; 3]; 2] {
+        let [lo, hi] = self.info[prim as usize].shell;
+        let c = [0, 1, 2].map(|l| self.corner(prim, l));
+        let at = |s: f32| c.map(|(p, n, _)| p.as_dvec3() + s as f64 * n.as_dvec3());
+        [at(lo), at(hi)]
+    }
+
+    /// The axis-aligned box of triangle `prim`'s shell (which contains every microtriangle).
+    pub fn shell_box(&self, prim: u32) -> (Vec3, Vec3) {
+        let corners = self.shell_corners(prim);
+        let mut lo = DVec3::INFINITY;
+        let mut hi = DVec3::NEG_INFINITY;
+        for p in corners.iter().flatten() {
+            lo = lo.min(*p);
+            hi = hi.max(*p);
+        }
+        // Round outwards so the f32 box still contains the f64 corners.
+        let down = |x: f64| {
+            let f = x as f32;
+            if f as f64 > x { f.next_down() } else { f }
+        };
+        let up = |x: f64| {
+            let f = x as f32;
+            if (f as f64) < x { f.next_up() } else { f }
+        };
+        (
+            Vec3::new(down(lo.x), down(lo.y), down(lo.z)),
+            Vec3::new(up(hi.x), up(hi.y), up(hi.z)),
+        )
+    }
+
+    /// The interpolated uv at barycentric `(u, v)` of triangle `prim` (Embree's convention).
+    pub fn uv_at(&self, prim: u32, u: f32, v: f32) -> Vec2 {
+        let c = [0, 1, 2].map(|l| self.corner(prim, l).2);
+        c[0] * (1.0 - u - v) + c[1] * u + c[2] * v
+    }
+}

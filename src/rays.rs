@@ -1,0 +1,83 @@
+//! Seeded random rays for comparing methods: from outside at the surface, grazing it, and from
+//! inside the shell and the object.
+
+use glam::Vec3;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+
+use crate::displacement::Displacement;
+use crate::embree::Ray;
+use crate::mesh::DisplacedMesh;
+
+/// A point of the base mesh: random triangle, uniform barycentrics. Returns the base point,
+/// the blended unit normal and the triangle's height bounds.
+fn random_base_point<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    rng: &mut Pcg64Mcg,
+) -> (Vec3, Vec3, [f32; 2]) {
+    let prim = rng.random_range(0..mesh.triangle_count()) as u32;
+    let (mut a, mut b): (f32, f32) = (rng.random(), rng.random());
+    if a + b > 1.0 {
+        (a, b) = (1.0 - a, 1.0 - b);
+    }
+    let c = [0, 1, 2].map(|l| mesh.corner(prim, l));
+    let p = c[0].0 * (1.0 - a - b) + c[1].0 * a + c[2].0 * b;
+    let n = (c[0].1 * (1.0 - a - b) + c[1].1 * a + c[2].1 * b).normalize();
+    (p, n, mesh.info(prim).bounds)
+}
+
+fn random_unit(rng: &mut Pcg64Mcg) -> Vec3 {
+    loop {
+        let v = Vec3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        );
+        let l = v.length_squared();
+        if l > 1e-4 && l <= 1.0 {
+            return v / l.sqrt();
+        }
+    }
+}
+
+/// The bounding sphere (centre, radius) of the mesh's base vertices.
+pub fn bounding_sphere<D: Displacement>(mesh: &DisplacedMesh<D>) -> (Vec3, f32) {
+    let (lo, hi) = mesh
+        .positions()
+        .iter()
+        .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(l, h), p| {
+            (l.min(*p), h.max(*p))
+        });
+    ((lo + hi) * 0.5, ((hi - lo) * 0.5).length())
+}
+
+/// `count` rays, deterministic in `seed`: 40% from outside aimed at the surface, 30% grazing
+/// (within 5 degrees of the base surface), 30% starting inside the shell in random directions.
+pub fn random_rays<D: Displacement>(mesh: &DisplacedMesh<D>, count: usize, seed: u64) -> Vec<Ray> {
+    let mut rng = Pcg64Mcg::seed_from_u64(seed);
+    let (centre, radius) = bounding_sphere(mesh);
+    let radius = radius.max(1e-30);
+    (0..count)
+        .map(|i| {
+            let (p, n, [lo, hi]) = random_base_point(mesh, &mut rng);
+            let h = rng.random_range(lo..=hi);
+            let on_surface = p + n * h;
+            match i % 10 {
+                0..=3 => {
+                    let origin = centre + random_unit(&mut rng) * (2.0 * radius);
+                    Ray::new(origin, on_surface - origin)
+                }
+                4..=6 => {
+                    let t = (random_unit(&mut rng) - n * n.dot(random_unit(&mut rng)))
+                        .cross(n)
+                        .normalize_or(n.any_orthonormal_vector());
+                    let angle = rng.random_range(-5.0f32..5.0).to_radians();
+                    let dir = t * angle.cos() + n * angle.sin();
+                    let back = rng.random_range(0.05..0.6) * radius;
+                    Ray::new(on_surface - dir * back, dir)
+                }
+                _ => Ray::new(on_surface, random_unit(&mut rng)),
+            }
+        })
+        .collect()
+}

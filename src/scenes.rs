@@ -1,0 +1,325 @@
+//! Built-in scenes: base meshes with normals, a displacement and a camera.
+
+use std::f32::consts::PI;
+use std::path::Path;
+
+use glam::{Vec2, Vec3};
+
+use crate::displacement::{Builtin, Fbm, Sine};
+use crate::error::{Error, Result};
+use crate::mesh::MeshData;
+
+/// A pinhole camera.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    pub eye: Vec3,
+    pub target: Vec3,
+    pub up: Vec3,
+    /// Vertical field of view in degrees.
+    pub fov_deg: f32,
+}
+
+impl Camera {
+    /// The primary ray direction (unnormalised) through pixel `(x, y)` of a `w x h` image,
+    /// `y` down.
+    pub fn dir(&self, x: f32, y: f32, w: u32, h: u32) -> Vec3 {
+        let f = (self.target - self.eye).normalize();
+        let r = f.cross(self.up).normalize();
+        let u = r.cross(f);
+        let tan = (self.fov_deg.to_radians() * 0.5).tan();
+        let aspect = w as f32 / h as f32;
+        let sx = (2.0 * (x + 0.5) / w as f32 - 1.0) * tan * aspect;
+        let sy = (1.0 - 2.0 * (y + 0.5) / h as f32) * tan;
+        f + sx * r + sy * u
+    }
+}
+
+/// A scene: what to displace, how, and from where to look.
+#[derive(Clone)]
+pub struct SceneSpec {
+    pub name: String,
+    pub mesh: MeshData,
+    pub displacement: Builtin,
+    pub camera: Camera,
+}
+
+/// The names [`builtin`] knows.
+pub const NAMES: [&str; 3] = ["triangle", "terrain", "sphere"];
+
+/// A built-in scene by name: `triangle` (one triangle with tilted normals and a sine ripple),
+/// `terrain` (2,048 triangles over gentle hills with fbm noise), `sphere` (a closed icosphere of
+/// 1,280 triangles with fbm noise).
+pub fn builtin(name: &str) -> Result<SceneSpec> {
+    match name {
+        "triangle" => Ok(triangle()),
+        "terrain" => Ok(terrain(32)),
+        "sphere" => Ok(sphere(3)),
+        _ => Err(Error::InvalidArgument(format!(
+            "unknown scene {name:?} (built-in scenes: {})",
+            NAMES.join(", ")
+        ))),
+    }
+}
+
+fn triangle() -> SceneSpec {
+    let positions = vec![
+        Vec3::new(0.0, 0.0, 0.0),
+        Vec3::new(1.0, 0.0, 0.0),
+        Vec3::new(0.2, 0.9, 0.0),
+    ];
+    // Vertex normals tilted 10 to 17 degrees from the face normal, in different directions.
+    let normals = vec![
+        Vec3::new(-0.2, -0.15, 1.0).normalize(),
+        Vec3::new(0.3, -0.1, 1.0).normalize(),
+        Vec3::new(0.0, 0.25, 1.0).normalize(),
+    ];
+    let uvs = Some(vec![
+        Vec2::new(0.0, 0.0),
+        Vec2::new(1.0, 0.0),
+        Vec2::new(0.2, 0.9),
+    ]);
+    SceneSpec {
+        name: "triangle".into(),
+        mesh: MeshData {
+            positions,
+            normals,
+            uvs,
+            triangles: vec![[0, 1, 2]],
+        },
+        displacement: Builtin::Sine(Sine {
+            amplitude: 0.04,
+            frequency: 6.0,
+            axis: Vec3::new(1.0, 0.4, 0.0).normalize(),
+        }),
+        camera: Camera {
+            eye: Vec3::new(0.45, -1.1, 0.9),
+            target: Vec3::new(0.42, 0.35, 0.0),
+            up: Vec3::Z,
+            fov_deg: 45.0,
+        },
+    }
+}
+
+/// Hills `z = f(x, y)` over `[-1, 1]²`, `cells` quads a side, with analytic normals.
+pub fn terrain(cells: u32) -> SceneSpec {
+    let f = |x: f32, y: f32| 0.12 * (1.3 * x).sin() * (1.1 * y + 0.4).cos();
+    let grad = |x: f32, y: f32| {
+        Vec2::new(
+            0.12 * 1.3 * (1.3 * x).cos() * (1.1 * y + 0.4).cos(),
+            -0.12 * 1.1 * (1.3 * x).sin() * (1.1 * y + 0.4).sin(),
+        )
+    };
+    let mut positions = Vec::new();
+    let mut normals = Vec::new();
+    let mut uvs = Vec::new();
+    for j in 0..=cells {
+        for i in 0..=cells {
+            let (u, v) = (i as f32 / cells as f32, j as f32 / cells as f32);
+            let (x, y) = (2.0 * u - 1.0, 2.0 * v - 1.0);
+            positions.push(Vec3::new(x, y, f(x, y)));
+            let g = grad(x, y);
+            normals.push(Vec3::new(-g.x, -g.y, 1.0).normalize());
+            uvs.push(Vec2::new(u, v));
+        }
+    }
+    let row = cells + 1;
+    let mut triangles = Vec::new();
+    for j in 0..cells {
+        for i in 0..cells {
+            let a = j * row + i;
+            triangles.push([a, a + 1, a + row + 1]);
+            triangles.push([a, a + row + 1, a + row]);
+        }
+    }
+    SceneSpec {
+        name: "terrain".into(),
+        mesh: MeshData {
+            positions,
+            normals,
+            uvs: Some(uvs),
+            triangles,
+        },
+        displacement: Builtin::Fbm(Fbm {
+            amplitude: 0.08,
+            frequency: 2.0,
+            octaves: 5,
+            lacunarity: 2.0,
+            gain: 0.5,
+            seed: 7,
+        }),
+        camera: Camera {
+            eye: Vec3::new(-1.6, -1.9, 0.75),
+            target: Vec3::new(0.1, 0.1, -0.05),
+            up: Vec3::Z,
+            fov_deg: 40.0,
+        },
+    }
+}
+
+/// A unit icosphere subdivided `levels` times (20·4^levels triangles), normals radial.
+pub fn sphere(levels: u32) -> SceneSpec {
+    let t = (1.0 + 5f32.sqrt()) / 2.0;
+    let mut positions: Vec<Vec3> = [
+        [-1.0, t, 0.0],
+        [1.0, t, 0.0],
+        [-1.0, -t, 0.0],
+        [1.0, -t, 0.0],
+        [0.0, -1.0, t],
+        [0.0, 1.0, t],
+        [0.0, -1.0, -t],
+        [0.0, 1.0, -t],
+        [t, 0.0, -1.0],
+        [t, 0.0, 1.0],
+        [-t, 0.0, -1.0],
+        [-t, 0.0, 1.0],
+    ]
+    .iter()
+    .map(|p| Vec3::from_array(*p).normalize())
+    .collect();
+    let mut triangles: Vec<[u32; 3]> = vec![
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ];
+    for _ in 0..levels {
+        let mut mid = std::collections::HashMap::new();
+        let mut next = Vec::with_capacity(triangles.len() * 4);
+        let mut midpoint = |a: u32, b: u32, positions: &mut Vec<Vec3>| {
+            *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
+                positions.push(((positions[a as usize] + positions[b as usize]) * 0.5).normalize());
+                positions.len() as u32 - 1
+            })
+        };
+        for [a, b, c] in triangles {
+            let ab = midpoint(a, b, &mut positions);
+            let bc = midpoint(b, c, &mut positions);
+            let ca = midpoint(c, a, &mut positions);
+            next.extend([[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]);
+        }
+        triangles = next;
+    }
+    let normals = positions.clone();
+    let uvs = positions
+        .iter()
+        .map(|p| Vec2::new(0.5 + p.z.atan2(p.x) / (2.0 * PI), 0.5 + p.y.asin() / PI))
+        .collect();
+    SceneSpec {
+        name: "sphere".into(),
+        mesh: MeshData {
+            positions,
+            normals,
+            uvs: Some(uvs),
+            triangles,
+        },
+        displacement: Builtin::Fbm(Fbm {
+            amplitude: 0.06,
+            frequency: 2.5,
+            octaves: 4,
+            lacunarity: 2.0,
+            gain: 0.5,
+            seed: 3,
+        }),
+        camera: Camera {
+            eye: Vec3::new(0.0, -3.2, 1.2),
+            target: Vec3::ZERO,
+            up: Vec3::Z,
+            fov_deg: 40.0,
+        },
+    }
+}
+
+/// Loads an OBJ mesh (all its models, merged), computing area-weighted vertex normals when the
+/// file has none.
+pub fn load_obj(path: &Path) -> Result<MeshData> {
+    let err = |reason: String| Error::MeshFile {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let options = tobj::LoadOptions {
+        triangulate: true,
+        single_index: true,
+        ..Default::default()
+    };
+    let (models, _) = tobj::load_obj(path, &options).map_err(|e| err(e.to_string()))?;
+    let mut data = MeshData::default();
+    let mut have_normals = true;
+    let mut uvs = Vec::new();
+    for m in &models {
+        let mesh = &m.mesh;
+        let base = data.positions.len() as u32;
+        let count = mesh.positions.len() / 3;
+        data.positions.extend(
+            mesh.positions
+                .chunks_exact(3)
+                .map(|p| Vec3::new(p[0], p[1], p[2])),
+        );
+        if mesh.normals.len() == mesh.positions.len() {
+            data.normals.extend(
+                mesh.normals
+                    .chunks_exact(3)
+                    .map(|n| Vec3::new(n[0], n[1], n[2])),
+            );
+        } else {
+            have_normals = false;
+        }
+        if mesh.texcoords.len() / 2 == count {
+            uvs.extend(
+                mesh.texcoords
+                    .chunks_exact(2)
+                    .map(|t| Vec2::new(t[0], t[1])),
+            );
+        } else {
+            uvs.extend(std::iter::repeat_n(Vec2::ZERO, count));
+        }
+        data.triangles.extend(
+            mesh.indices
+                .chunks_exact(3)
+                .map(|t| [t[0] + base, t[1] + base, t[2] + base]),
+        );
+    }
+    if data.triangles.is_empty() {
+        return Err(err("no triangles".into()));
+    }
+    if !have_normals {
+        data.normals = vertex_normals(&data.positions, &data.triangles);
+    }
+    data.uvs = Some(uvs);
+    Ok(data)
+}
+
+/// Area-weighted vertex normals (indices are not checked here: `DisplacedMesh::new` does).
+pub fn vertex_normals(positions: &[Vec3], triangles: &[[u32; 3]]) -> Vec<Vec3> {
+    let mut n = vec![Vec3::ZERO; positions.len()];
+    for t in triangles {
+        let Some([a, b, c]) = t
+            .iter()
+            .map(|&i| positions.get(i as usize).copied())
+            .collect::<Option<Vec<_>>>()
+            .map(|v| [v[0], v[1], v[2]])
+        else {
+            continue;
+        };
+        let face = (b - a).cross(c - a);
+        for &i in t {
+            n[i as usize] += face;
+        }
+    }
+    n
+}

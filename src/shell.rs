@@ -1,0 +1,208 @@
+//! The shell: the bounding volume of one displaced triangle and where a ray crosses it.
+//!
+//! With the unnormalised normal blend, every displaced point lies on a segment
+//! `P(w) + s n(w)`, `s ∈ [min, max]`, so the shell is bounded by two flat *caps* (the bottom
+//! triangle at `Pᵢ + min nᵢ`, the top at `Pᵢ + max nᵢ`) and three *side patches*, exact bilinear
+//! patches `p(u) + s n(u)` over the base edges. The walk starts where the ray (as a line) enters
+//! the shell and stops where it leaves (Smits, Shirley & Stark 2000, "Initialization"); a ray can
+//! be inside the shell over several intervals, which are walked in turn.
+
+use glam::DVec3;
+
+/// Where the ray line crosses the shell's boundary.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Crossing {
+    /// Ray parameter.
+    pub t: f64,
+    /// Barycentric position of the crossing in the base triangle.
+    pub w: [f64; 3],
+    /// Whether the ray enters the shell here (else it leaves).
+    pub entering: bool,
+    /// The side patch crossed: `Some(a)` for the patch over base edge `a -> a+1 (mod 3)`;
+    /// `None` for a cap.
+    pub side: Option<usize>,
+}
+
+/// The ray as the shell and the walk see it, in double precision.
+#[derive(Debug, Clone, Copy)]
+pub struct Line {
+    pub o: DVec3,
+    pub d: DVec3,
+}
+
+/// A triangle's shell: base vertices, unit vertex normals, height range and orientation.
+#[derive(Debug, Clone, Copy)]
+pub struct Shell {
+    pub p: [DVec3; 3],
+    pub n: [DVec3; 3],
+    pub lo: f64,
+    pub hi: f64,
+    /// `+1` if the normals face along `Ng = (P1 - P0) x (P2 - P0)`, else `-1`.
+    pub sigma: f64,
+}
+
+/// Up to eight crossings: two caps, and each side patch at most twice.
+#[derive(Debug, Clone, Copy)]
+pub struct Crossings {
+    pub list: [Crossing; 8],
+    pub len: usize,
+}
+
+impl Crossings {
+    fn push(&mut self, c: Crossing) {
+        if self.len < self.list.len() {
+            self.list[self.len] = c;
+            self.len += 1;
+        }
+    }
+
+    pub fn as_slice(&self) -> &[Crossing] {
+        &self.list[..self.len]
+    }
+}
+
+/// How far outside `[0, 1]` an edge or cap parameter may fall and still count, so that a ray
+/// through a seam between two shell faces is seen by at least one of them.
+const EDGE_TOL: f64 = 1e-9;
+
+impl Shell {
+    /// Every crossing of the ray line with the shell's boundary, sorted by `t`.
+    pub fn crossings(&self, ray: &Line) -> Crossings {
+        let blank = Crossing {
+            t: 0.0,
+            w: [0.0; 3],
+            entering: false,
+            side: None,
+        };
+        let mut out = Crossings {
+            list: [blank; 8],
+            len: 0,
+        };
+        for (s, outward) in [(self.lo, -1.0), (self.hi, 1.0)] {
+            let c = [0, 1, 2].map(|i| self.p[i] + s * self.n[i]);
+            if let Some(x) = cap_crossing(ray, &c, outward * self.sigma) {
+                out.push(x);
+            }
+        }
+        for a in 0..3 {
+            self.side_crossings(ray, a, &mut out);
+        }
+        out.list[..out.len].sort_by(|x, y| x.t.total_cmp(&y.t));
+        out
+    }
+
+    /// Crossings with the side patch over edge `a -> b = a + 1`: the roots in `u` of
+    /// `d · (n(u) x (o - p(u))) = c0 + c1 u + c2 u²`, where the ray meets the line
+    /// `p(u) + s n(u)`, kept if `s` is within the shell's height range.
+    fn side_crossings(&self, ray: &Line, a: usize, out: &mut Crossings) {
+        let (b, c) = ((a + 1) % 3, (a + 2) % 3);
+        let (pa, e) = (self.p[a], self.p[b] - self.p[a]);
+        let (na, m) = (self.n[a], self.n[b] - self.n[a]);
+        let q = ray.o - pa;
+        let c0 = ray.d.dot(na.cross(q));
+        let c1 = ray.d.dot(m.cross(q) - na.cross(e));
+        let c2 = -ray.d.dot(m.cross(e));
+        let mut roots = [f64::NAN; 2];
+        let scale = c0.abs().max(c1.abs());
+        if c2.abs() <= 1e-12 * scale {
+            if c1 != 0.0 {
+                roots[0] = -c0 / c1;
+            }
+        } else {
+            let disc = c1 * c1 - 4.0 * c2 * c0;
+            if disc >= 0.0 {
+                let qq = -0.5 * (c1 + c1.signum() * disc.sqrt());
+                roots[0] = qq / c2;
+                if qq != 0.0 {
+                    roots[1] = c0 / qq;
+                }
+            }
+        }
+        for u in roots {
+            if !(-EDGE_TOL..=1.0 + EDGE_TOL).contains(&u) {
+                continue;
+            }
+            let u = u.clamp(0.0, 1.0);
+            let (p, n) = (pa + u * e, na + u * m);
+            // Closest approach of the ray line and the line p + s n (they meet at a root).
+            let dn = ray.d.cross(n);
+            let dn2 = dn.length_squared();
+            if !(dn2 > 0.0) {
+                continue;
+            }
+            let r = p - ray.o;
+            let t = r.cross(n).dot(dn) / dn2;
+            let s = r.cross(ray.d).dot(dn) / dn2;
+            let slack = EDGE_TOL * (self.hi - self.lo).abs().max(1e-30);
+            if !(s >= self.lo - slack && s <= self.hi + slack) {
+                continue;
+            }
+            let outward = self.sigma * (e + s * m).cross(n);
+            let mut w = [0.0; 3];
+            w[a] = 1.0 - u;
+            w[b] = u;
+            w[c] = 0.0;
+            out.push(Crossing {
+                t,
+                w,
+                entering: ray.d.dot(outward) < 0.0,
+                side: Some(a),
+            });
+        }
+    }
+}
+
+/// The crossing with a cap triangle `c`, whose outward normal is `orient * (c1-c0) x (c2-c0)`.
+fn cap_crossing(ray: &Line, c: &[DVec3; 3], orient: f64) -> Option<Crossing> {
+    let (e1, e2) = (c[1] - c[0], c[2] - c[0]);
+    let pv = ray.d.cross(e2);
+    let det = e1.dot(pv);
+    if det == 0.0 || !det.is_finite() {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let tv = ray.o - c[0];
+    let w1 = tv.dot(pv) * inv;
+    let qv = tv.cross(e1);
+    let w2 = ray.d.dot(qv) * inv;
+    let w0 = 1.0 - w1 - w2;
+    if !(w0 >= -EDGE_TOL && w1 >= -EDGE_TOL && w2 >= -EDGE_TOL) {
+        return None;
+    }
+    let t = e2.dot(qv) * inv;
+    let clamp = |x: f64| x.max(0.0);
+    let (w0, w1, w2) = (clamp(w0), clamp(w1), clamp(w2));
+    let sum = w0 + w1 + w2;
+    let outward = orient * e1.cross(e2);
+    Some(Crossing {
+        t,
+        w: [w0 / sum, w1 / sum, w2 / sum],
+        entering: ray.d.dot(outward) < 0.0,
+        side: None,
+    })
+}
+
+/// The intervals `[entry, exit]` where the ray line is inside the shell, in order of `t`: each
+/// entering crossing opens one and the next leaving crossing closes it; `None` as exit means
+/// the walk runs until it leaves the triangle.
+pub fn intervals(crossings: &Crossings) -> impl Iterator<Item = (Crossing, Option<Crossing>)> + '_ {
+    let list = crossings.as_slice();
+    let mut i = 0;
+    std::iter::from_fn(move || {
+        while i < list.len() && !list[i].entering {
+            i += 1;
+        }
+        if i >= list.len() {
+            return None;
+        }
+        let entry = list[i];
+        i += 1;
+        // Coincident extra entries (a ray through a seam of two faces) stay in this interval.
+        while i < list.len() && list[i].entering {
+            i += 1;
+        }
+        let exit = (i < list.len()).then(|| list[i]);
+        i += 1;
+        Some((entry, exit))
+    })
+}
