@@ -83,8 +83,7 @@ pub fn user_geometry<D: Displacement>(
     device: &Device,
     mesh: Arc<DisplacedMesh<D>>,
 ) -> Result<Geometry> {
-    let count = u32::try_from(mesh.triangle_count())
-        .map_err(|_| Error::InvalidArgument("more than 2^32 base triangles".into()))?;
+    let count = mesh.patch_count();
     let mut g = Geometry::new(device, GeometryKind::User)?;
     g.set_user_primitive_count(count)?;
     let log = Arc::new(CallbackLog::default());
@@ -131,7 +130,7 @@ unsafe extern "C" fn bounds_callback<D: Displacement>(
     let args = unsafe { &*args };
     let state = unsafe { &*(args.geometryUserPtr as *const CallbackState<D>) };
     let (lo, hi) = guarded(&state.log, (Vec3::INFINITY, Vec3::NEG_INFINITY), || {
-        state.mesh.shell_box(args.primID)
+        state.mesh.patch_box(args.primID)
     });
     // SAFETY: `bounds_o` points to an `RTCBounds` Embree owns for the duration of the call.
     // Bounds with lower > upper (after a panic) make Embree drop the primitive.
@@ -239,7 +238,7 @@ unsafe extern "C" fn intersect_callback<D: Displacement>(
                 hits.set_f(hit::NG_Z, i, ng.z);
                 hits.set_f(hit::U, i, h.u);
                 hits.set_f(hit::V, i, h.v);
-                hits.set_u(hit::PRIM_ID, i, args.primID);
+                hits.set_u(hit::PRIM_ID, i, state.mesh.patch(args.primID).prim);
                 hits.set_u(hit::GEOM_ID, i, args.geomID);
                 hits.set_inst_id(i, 0, context.instID[0]);
                 #[cfg(embree_instance_array)]
@@ -295,7 +294,7 @@ unsafe fn filter_intersection(
             time: unsafe { rays.f(ray::TIME, i) },
         }
         .to_raw(),
-        hit: candidate(args.primID, args.geomID, context, h, h.normal()),
+        hit: candidate(h.prim, args.geomID, context, h, h.normal()),
     };
     let mut mask: i32 = -1;
     let fargs = ffi::RTCFilterFunctionNArguments {
@@ -365,7 +364,7 @@ unsafe fn filter_occlusion(
     }
     .to_raw();
     // Shadow rays compute no shading data: occlusion candidates carry Ng = 0.
-    let mut hit = candidate(args.primID, args.geomID, context, h, Vec3::ZERO);
+    let mut hit = candidate(h.prim, args.geomID, context, h, Vec3::ZERO);
     let mut mask: i32 = -1;
     let fargs = ffi::RTCFilterFunctionNArguments {
         valid: &mut mask,

@@ -19,6 +19,7 @@ pub mod geometry;
 pub mod grid;
 pub mod mesh;
 pub mod microtriangle;
+pub mod patch;
 pub mod pretess;
 pub mod rays;
 pub mod scenes;

@@ -6,11 +6,14 @@
 //! Embree's `u = w1, v = w2`; the displaced surface is `S(w) = P(w) + h(w) n(w)` with the
 //! unnormalised blend `n(w) = Σ wᵢ nᵢ` of the unit vertex normals.
 
-use glam::{DVec3, Vec2, Vec3};
+use glam::{Vec2, Vec3};
+use rayon::prelude::*;
 
 use crate::displacement::{BasePoint, BaseTriangle, Displacement};
 use crate::error::{Error, Result};
 use crate::grid::GridVertex;
+use crate::patch::{self, Patch};
+use crate::shell::Shell;
 
 /// The largest grid resolution: `N²` microtriangle indices must fit in a `u32`.
 pub const MAX_N: u32 = 32768;
@@ -48,6 +51,11 @@ pub struct DisplacedMesh<D: Displacement> {
     info: Vec<TriangleInfo>,
     n: u32,
     displacement: D,
+    /// Patches per side `P` (see [`crate::patch`]).
+    per_side: u32,
+    /// The displacement's bounds over each patch (clamped into its triangle's), by patch id:
+    /// `P²` pairs of floats per base triangle, the only per-triangle cache.
+    patch_bounds: Vec<[f32; 2]>,
 }
 
 /// A grid vertex of one base triangle, undisplaced and displaced.
@@ -189,11 +197,114 @@ impl<D: Displacement> DisplacedMesh<D> {
             info: Vec::new(),
             n,
             displacement,
+            per_side: 1,
+            patch_bounds: Vec::new(),
         };
         mesh.info = (0..mesh.triangles.len())
             .map(|t| mesh.triangle_info(t))
             .collect::<Result<_>>()?;
+        mesh.set_patches(patch::default_per_side(n))?;
         Ok(mesh)
+    }
+
+    /// Cuts each base triangle into `per_side²` patches (Embree primitives with their own
+    /// shells); `per_side` must divide `N`. The microtriangles do not change.
+    pub fn with_patches(mut self, per_side: u32) -> Result<Self> {
+        self.set_patches(per_side)?;
+        Ok(self)
+    }
+
+    fn set_patches(&mut self, per_side: u32) -> Result<()> {
+        if per_side == 0 || !self.n.is_multiple_of(per_side) {
+            return Err(Error::InvalidArgument(format!(
+                "{per_side} patches a side do not divide the grid resolution N = {}",
+                self.n
+            )));
+        }
+        let count = self.triangles.len() as u64 * (per_side as u64).pow(2);
+        if count > u32::MAX as u64 {
+            return Err(Error::InvalidArgument(format!(
+                "{count} patches are more than 2^32"
+            )));
+        }
+        self.per_side = per_side;
+        let bounds: Vec<[f32; 2]> = (0..count as u32)
+            .into_par_iter()
+            .map(|id| self.compute_patch_bounds(id))
+            .collect();
+        self.patch_bounds = bounds;
+        Ok(())
+    }
+
+    fn compute_patch_bounds(&self, id: u32) -> [f32; 2] {
+        let patch = self.patch(id);
+        let [lo, hi] = self.info[patch.prim as usize].bounds;
+        if self.per_side == 1 {
+            return [lo, hi];
+        }
+        let corners = patch.corners.map(|g| self.interpolate(patch.prim, &g));
+        let sub = BaseTriangle {
+            prim: patch.prim,
+            positions: corners.map(|c| c.0),
+            uvs: corners.map(|c| c.2),
+        };
+        let [a, b] = self.displacement.bounds(&sub);
+        if !(a <= b) {
+            return [lo, hi];
+        }
+        [a.clamp(lo, hi), b.clamp(lo, hi)]
+    }
+
+    /// Patches per side `P`.
+    pub fn patches_per_side(&self) -> u32 {
+        self.per_side
+    }
+
+    /// Patches in all: `P²` per base triangle; the Embree primitive count.
+    pub fn patch_count(&self) -> u32 {
+        self.patch_bounds.len() as u32
+    }
+
+    /// Patch `id` (`prim * P² + index`).
+    #[inline]
+    pub fn patch(&self, id: u32) -> Patch {
+        Patch::from_id(id, self.per_side, self.n)
+    }
+
+    /// The displacement's bounds over patch `id`, clamped into its triangle's.
+    #[inline]
+    pub fn patch_bounds(&self, id: u32) -> [f32; 2] {
+        self.patch_bounds[id as usize]
+    }
+
+    /// The shell of patch `id`: its corners' base points and blended normals, its padded height
+    /// range, and its triangle's orientation.
+    pub fn patch_shell(&self, id: u32) -> Shell {
+        let patch = self.patch(id);
+        let lines = patch.corners.map(|g| self.grid_line(patch.prim, &g));
+        let p = lines.map(|l| l.0.as_dvec3());
+        let diameter = (p[1] - p[0])
+            .length()
+            .max((p[2] - p[1]).length())
+            .max((p[0] - p[2]).length());
+        let [lo, hi] = patch::padded(self.patch_bounds(id), diameter);
+        Shell {
+            p,
+            n: lines.map(|l| l.1.as_dvec3()),
+            lo: lo as f64,
+            hi: hi as f64,
+            sigma: self.info[patch.prim as usize].sigma as f64,
+        }
+    }
+
+    /// The axis-aligned box of patch `id`'s shell (which contains its microtriangles).
+    pub fn patch_box(&self, id: u32) -> (Vec3, Vec3) {
+        let s = self.patch_shell(id);
+        patch::outward_box(
+            [s.lo, s.hi]
+                .into_iter()
+                .flat_map(|h| (0..3).map(move |i| s.p[i] + h * s.n[i])),
+        )
     }
 
     /// Bounds, shell range and orientation of triangle `t`, checking that the shell does not
@@ -393,35 +504,14 @@ impl<D: Displacement> DisplacedMesh<D> {
         }
     }
 
-    /// The six corners of triangle `prim`'s shell: `[bottom, top]`, each `[v0, v1, v2]`.
-    pub fn shell_corners(&self, prim: u32) -> [[DVec3; 3]; 2] {
+    /// The axis-aligned box of base triangle `prim`'s whole shell.
+    pub fn shell_box(&self, prim: u32) -> (Vec3, Vec3) {
         let [lo, hi] = self.info[prim as usize].shell;
         let c = [0, 1, 2].map(|l| self.corner(prim, l));
-        let at = |s: f32| c.map(|(p, n, _)| p.as_dvec3() + s as f64 * n.as_dvec3());
-        [at(lo), at(hi)]
-    }
-
-    /// The axis-aligned box of triangle `prim`'s shell (which contains every microtriangle).
-    pub fn shell_box(&self, prim: u32) -> (Vec3, Vec3) {
-        let corners = self.shell_corners(prim);
-        let mut lo = DVec3::INFINITY;
-        let mut hi = DVec3::NEG_INFINITY;
-        for p in corners.iter().flatten() {
-            lo = lo.min(*p);
-            hi = hi.max(*p);
-        }
-        // Round outwards so the f32 box still contains the f64 corners.
-        let down = |x: f64| {
-            let f = x as f32;
-            if f as f64 > x { f.next_down() } else { f }
-        };
-        let up = |x: f64| {
-            let f = x as f32;
-            if (f as f64) < x { f.next_up() } else { f }
-        };
-        (
-            Vec3::new(down(lo.x), down(lo.y), down(lo.z)),
-            Vec3::new(up(hi.x), up(hi.y), up(hi.z)),
+        patch::outward_box(
+            [lo, hi]
+                .into_iter()
+                .flat_map(|s| c.map(|(p, n, _)| p.as_dvec3() + s as f64 * n.as_dvec3())),
         )
     }
 

@@ -15,10 +15,11 @@
 use glam::Vec3;
 
 use crate::displacement::Displacement;
-use crate::grid::{Cell, GridVertex, across, inside};
+use crate::grid::{Cell, GridVertex, across};
 use crate::mesh::DisplacedMesh;
-use crate::microtriangle::{WatertightRay, normal};
-use crate::shell::{Crossing, Line, Shell, intervals};
+use crate::microtriangle::{WatertightRay, normal, refine};
+use crate::patch::Patch;
+use crate::shell::{Crossing, Line, intervals};
 
 /// A ray as the walk takes it.
 #[derive(Debug, Clone, Copy)]
@@ -47,6 +48,8 @@ impl WalkRay {
 /// The first microtriangle a walk hit.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MicroHit {
+    /// The base triangle (Embree's `primID`).
+    pub prim: u32,
     pub t: f32,
     /// Barycentric coordinates of the hit point in the base triangle (Embree's `u`, `v`).
     pub u: f32,
@@ -62,6 +65,43 @@ impl MicroHit {
     pub fn normal(&self) -> Vec3 {
         normal(self.points[0], self.points[1], self.points[2])
     }
+}
+
+/// Embree's `(u, v)` of the point with weights `lambda` on the microtriangle of `cell`, whose
+/// grid vertices are `g`. Rounded to single precision, a point within rounding of a cell edge
+/// could land in the neighbour; such points are pulled towards the cell's centre by the least
+/// amount (at most a millionth of a cell) that keeps [`Cell::containing`] on `cell`, so that a
+/// hit's microtriangle can always be recovered from its `(u, v)`.
+pub fn cell_barycentrics(lambda: [f64; 3], g: [&GridVertex; 3], cell: Cell, n: u32) -> [f32; 2] {
+    let nf = n as f64;
+    let w = |k: usize| {
+        (lambda[0] * g[0][k] as f64 + lambda[1] * g[1][k] as f64 + lambda[2] * g[2][k] as f64) / nf
+    };
+    let centre = |k: usize| (g[0][k] + g[1][k] + g[2][k]) as f64 / (3.0 * nf);
+    let mut pull = 0.0;
+    loop {
+        let at = |k: usize| ((1.0 - pull) * w(k) + pull * centre(k)) as f32;
+        let (u, v) = (at(1), at(2));
+        let back = [1.0 - u as f64 - v as f64, u as f64, v as f64];
+        if Cell::containing(back, n) == cell || pull >= 1e-6 {
+            return [u, v];
+        }
+        pull = if pull == 0.0 { 1e-9 } else { pull * 4.0 };
+    }
+}
+
+/// The barycentric weights of `w` in the triangle with barycentric corners `v` (2-D, in the
+/// `(w1, w2)` plane).
+fn barycentric_in(v: &[[f64; 3]; 3], w: [f64; 3]) -> [f64; 3] {
+    let (x1, y1) = (v[1][1] - v[0][1], v[1][2] - v[0][2]);
+    let (x2, y2) = (v[2][1] - v[0][1], v[2][2] - v[0][2]);
+    let (px, py) = (w[1] - v[0][1], w[2] - v[0][2]);
+    let det = x1 * y2 - x2 * y1;
+    let l1 = ((px * y2 - x2 * py) / det).clamp(0.0, 1.0);
+    let l2 = ((x1 * py - px * y1) / det).clamp(0.0, 1.0);
+    let l0 = (1.0 - l1 - l2).max(0.0);
+    let s = l0 + l1 + l2;
+    [l0 / s, l1 / s, l2 / s]
 }
 
 /// Work counters of walks, for the benchmarks.
@@ -87,9 +127,12 @@ struct Vertex {
 struct Walker<'a, D: Displacement> {
     mesh: &'a DisplacedMesh<D>,
     prim: u32,
+    patch: Patch,
     ray: &'a WalkRay,
     sigma: f64,
     n: i32,
+    /// Cells a side of the patch.
+    m: i32,
     tmin: f32,
     tmax: f32,
     /// Stop at the first hit found, not the nearest (occlusion).
@@ -98,39 +141,39 @@ struct Walker<'a, D: Displacement> {
     stats: &'a mut WalkStats,
 }
 
-/// The nearest microtriangle of base triangle `prim` hit by `ray` with `t` in `[tmin, tmax]`
-/// (with `any`, the first one found).
+/// The nearest microtriangle of patch `patch_id` (see [`crate::patch`]) hit by `ray` with `t`
+/// in `[tmin, tmax]` (with `any`, the first one found).
 pub fn walk<D: Displacement>(
     mesh: &DisplacedMesh<D>,
-    prim: u32,
+    patch_id: u32,
     ray: &WalkRay,
     tmin: f32,
     tmax: f32,
     any: bool,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
-    let info = mesh.info(prim);
-    let corners = [0, 1, 2].map(|l| mesh.corner(prim, l));
-    let shell = Shell {
-        p: corners.map(|c| c.0.as_dvec3()),
-        n: corners.map(|c| c.1.as_dvec3()),
-        lo: info.shell[0] as f64,
-        hi: info.shell[1] as f64,
-        sigma: info.sigma as f64,
-    };
-    let crossings = shell.crossings(&ray.line);
+    let patch = mesh.patch(patch_id);
     let mut w = Walker {
         mesh,
-        prim,
+        prim: patch.prim,
+        patch,
         ray,
-        sigma: shell.sigma,
+        sigma: mesh.info(patch.prim).sigma as f64,
         n: mesh.n() as i32,
+        m: (mesh.n() / mesh.patches_per_side()) as i32,
         tmin,
         tmax,
         any,
         best: None,
         stats,
     };
+    let [lo, hi] = mesh.patch_bounds(patch_id);
+    if lo == hi {
+        w.flat();
+        return w.best;
+    }
+    let shell = mesh.patch_shell(patch_id);
+    let crossings = shell.crossings(&ray.line);
     for (entry, exit) in intervals(&crossings) {
         let t_hi = w.best.map_or(tmax, |b| b.t) as f64;
         if entry.t > t_hi {
@@ -186,18 +229,21 @@ impl<D: Displacement> Walker<'_, D> {
         else {
             return;
         };
-        let nf = self.n as f32;
-        let bary = |k: usize| {
-            (hit.lambda[0] * a.g[k] as f32
-                + hit.lambda[1] * b.g[k] as f32
-                + hit.lambda[2] * c.g[k] as f32)
-                / nf
+        let line = &self.ray.line;
+        let (o, d) = (line.o.as_vec3(), line.d.as_vec3());
+        let (t, lambda) = match refine(o, d, a.point, b.point, c.point) {
+            Some((t, l)) if (t as f32) >= self.tmin && (t as f32) <= tmax => (t as f32, l),
+            Some(_) => return,
+            None => (hit.t, hit.lambda.map(|l| l as f64)),
         };
+        let cell = Cell::from_vertices(&[a.g, b.g, c.g], self.n as u32);
+        let [u, v] = cell_barycentrics(lambda, [&a.g, &b.g, &c.g], cell, self.n as u32);
         self.best = Some(MicroHit {
-            t: hit.t,
-            u: bary(1),
-            v: bary(2),
-            cell: Cell::from_vertices(&[a.g, b.g, c.g], self.n as u32),
+            prim: self.prim,
+            t,
+            u,
+            v,
+            cell,
             points: [a.point, b.point, c.point],
         });
     }
@@ -205,18 +251,18 @@ impl<D: Displacement> Walker<'_, D> {
     /// Walks one interval of the ray inside the shell, from its entry to its exit cell.
     fn interval(&mut self, entry: &Crossing, exit: Option<&Crossing>) {
         let n = self.n;
-        let stop = exit.map(|x| Cell::containing(x.w, n as u32));
+        let stop = exit.map(|x| Cell::containing(self.patch.to_base(x.w, n as u32), n as u32));
         // The start: the cell the ray enters, as a counter-clockwise triple (p, q, r) whose
         // edge p -> q is the one it leaves by (p's line negative, q's positive).
         let start = match entry.side {
             Some(a) => self.side_start(a, entry.w),
-            None => self.cap_start(entry.w),
+            None => self.cap_start(self.patch.to_base(entry.w, n as u32)),
         };
         let Some([mut p, mut q, mut r]) = start else {
             self.fallback(entry, exit);
             return;
         };
-        let limit = 6 * n as usize + 8;
+        let limit = 6 * self.m as usize + 8;
         for _ in 0..limit {
             if self.best.is_some() && self.any {
                 return;
@@ -228,8 +274,8 @@ impl<D: Displacement> Walker<'_, D> {
             // in front of this one where the columns twist.
             let had_hit = self.best.is_some();
             let g = across(&p.g, &q.g, &r.g);
-            if !inside(&g) {
-                return; // left the base triangle
+            if !self.patch.contains(&g) {
+                return; // left the patch
             }
             let s = self.vertex(g);
             self.test(&q, &p, &s);
@@ -241,29 +287,23 @@ impl<D: Displacement> Walker<'_, D> {
         }
     }
 
-    /// The start at a side patch crossing over base edge `a -> a+1`: the boundary cell whose
-    /// boundary edge the ray crosses inwards, searched around the crossing's position so that
-    /// rounding cannot put it one cell off.
-    fn side_start(&mut self, a: usize, w: [f64; 3]) -> Option<[Vertex; 3]> {
+    /// The start at a crossing of the side over patch edge `a -> a+1` at patch barycentrics
+    /// `l`: the boundary cell whose boundary edge the ray crosses inwards, searched around the
+    /// crossing so that rounding cannot put it one cell off.
+    fn side_start(&mut self, a: usize, l: [f64; 3]) -> Option<[Vertex; 3]> {
         let (b, c) = ((a + 1) % 3, (a + 2) % 3);
-        let n = self.n;
-        let on_edge = |k: i32| {
-            let mut g = [0; 3];
-            g[a] = n - k;
-            g[b] = k;
-            g
-        };
-        let k0 = ((w[b] * n as f64).floor() as i32).clamp(0, n - 1);
+        let (m, corners) = (self.m, self.patch.corners);
+        let step = |to: usize| [0, 1, 2].map(|k| (corners[to][k] - corners[a][k]) / m);
+        let (along, inward) = (step(b), step(c));
+        let on_edge = |k: i32| [0, 1, 2].map(|i| corners[a][i] + k * along[i]);
+        let k0 = ((l[b] * m as f64).floor() as i32).clamp(0, m - 1);
         for dk in [0, -1, 1, -2, 2] {
             let k = k0 + dk;
-            if k < 0 || k >= n || !self.positive(&on_edge(k)) || self.positive(&on_edge(k + 1)) {
+            if k < 0 || k >= m || !self.positive(&on_edge(k)) || self.positive(&on_edge(k + 1)) {
                 continue;
             }
             let (x, y) = (self.vertex(on_edge(k)), self.vertex(on_edge(k + 1)));
-            let mut tg = x.g;
-            tg[a] -= 1;
-            tg[c] += 1;
-            let z = self.vertex(tg);
+            let z = self.vertex([0, 1, 2].map(|i| x.g[i] + inward[i]));
             self.test(&x, &y, &z);
             return Some(if z.positive { [y, z, x] } else { [z, x, y] });
         }
@@ -273,7 +313,7 @@ impl<D: Displacement> Walker<'_, D> {
     /// The start at a cap crossing: the cell under the crossing, left by its one edge that
     /// the ray crosses outwards.
     fn cap_start(&mut self, w: [f64; 3]) -> Option<[Vertex; 3]> {
-        let cell = Cell::containing(w, self.n as u32);
+        let cell = self.cell_in_patch(w);
         let [a, b, c] = cell.vertices().map(|g| self.vertex(g));
         self.test(&a, &b, &c);
         if !a.positive && b.positive {
@@ -287,6 +327,75 @@ impl<D: Displacement> Walker<'_, D> {
         }
     }
 
+    /// The cell containing base barycentrics `w`, or if rounding put that cell outside the
+    /// patch, the patch cell nearest to it.
+    fn cell_in_patch(&self, w: [f64; 3]) -> Cell {
+        let n = self.n as u32;
+        let cell = Cell::containing(w, n);
+        if cell.vertices().iter().all(|g| self.patch.contains(g)) {
+            return cell;
+        }
+        // Pull the point a little towards the patch centre until it lands inside.
+        let c = self.patch.corners;
+        let centre = [0, 1, 2].map(|k| (c[0][k] + c[1][k] + c[2][k]) as f64 / (3.0 * n as f64));
+        let mut f = 1e-6;
+        loop {
+            let p = [0, 1, 2].map(|k| (1.0 - f) * w[k] + f * centre[k]);
+            let cell = Cell::containing(p, n);
+            if f >= 1.0 || cell.vertices().iter().all(|g| self.patch.contains(g)) {
+                return cell;
+            }
+            f *= 4.0;
+        }
+    }
+
+    /// A patch whose heights are all one value is the flat triangle through its displaced
+    /// corners, tiled exactly by its microtriangles: one triangle test instead of a walk.
+    fn flat(&mut self) {
+        let [a, b, c] = self.patch.corners.map(|g| self.vertex(g));
+        let tmax = self.tmax;
+        let Some(hit) = self
+            .ray
+            .watertight
+            .intersect(a.point, b.point, c.point, self.tmin, tmax)
+        else {
+            return;
+        };
+        self.stats.cells += 1;
+        let line = &self.ray.line;
+        let (t, lambda) = match refine(
+            line.o.as_vec3(),
+            line.d.as_vec3(),
+            a.point,
+            b.point,
+            c.point,
+        ) {
+            Some((t, l)) if (t as f32) >= self.tmin && (t as f32) <= tmax => (t as f32, l),
+            Some(_) => return,
+            None => (hit.t, hit.lambda.map(|l| l as f64)),
+        };
+        let n = self.n as u32;
+        let w = [0, 1, 2].map(|k| {
+            (lambda[0] * a.g[k] as f64 + lambda[1] * b.g[k] as f64 + lambda[2] * c.g[k] as f64)
+                / n as f64
+        });
+        let cell = self.cell_in_patch(w);
+        let g = cell.vertices();
+        // The hit point's weights in its own cell, from its position in the flat patch.
+        let verts = g.map(|v| v.map(|x| x as f64 / n as f64));
+        let local = barycentric_in(&verts, w);
+        let [u, v] = cell_barycentrics(local, [&g[0], &g[1], &g[2]], cell, n);
+        let points = g.map(|v| self.mesh.surface_vertex(self.prim, &v).point);
+        self.best = Some(MicroHit {
+            prim: self.prim,
+            t,
+            u,
+            v,
+            cell,
+            points,
+        });
+    }
+
     /// When the side tests give no start (a ray along the normals, or through a grid line
     /// within rounding), test every cell near the interval's ends instead.
     fn fallback(&mut self, entry: &Crossing, exit: Option<&Crossing>) {
@@ -296,13 +405,13 @@ impl<D: Displacement> Walker<'_, D> {
         let mut lo = [u32::MAX; 2];
         let mut hi = [0u32; 2];
         for x in ends.iter().flatten() {
-            let c = Cell::containing(x.w, n);
+            let c = self.cell_in_patch(self.patch.to_base(x.w, n));
             for (k, v) in [c.i, c.j].into_iter().enumerate() {
                 lo[k] = lo[k].min(v);
                 hi[k] = hi[k].max(v);
             }
         }
-        let entry_cell = Cell::containing(entry.w, n);
+        let entry_cell = self.cell_in_patch(self.patch.to_base(entry.w, n));
         let span = |k: usize| {
             let (l, h) = (lo[k].saturating_sub(1), (hi[k] + 1).min(n - 1));
             if h - l > 32 {
@@ -322,6 +431,9 @@ impl<D: Displacement> Walker<'_, D> {
                     }
                     let k = n - 1 - i - j - upper as u32;
                     let cell = Cell { i, j, k, upper };
+                    if !cell.vertices().iter().all(|g| self.patch.contains(g)) {
+                        continue;
+                    }
                     let [a, b, c] = cell.vertices().map(|g| self.vertex(g));
                     self.test(&a, &b, &c);
                     if self.any && self.best.is_some() {

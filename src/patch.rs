@@ -1,0 +1,144 @@
+//! Patches: each base triangle's grid cut into `P x P` sub-triangles of `m = N / P` cells a
+//! side (the cells of the grid at resolution `P`, scaled by `m`), registered with Embree as one
+//! user primitive each. Each patch gets its own shell from the displacement's bounds over it,
+//! so Embree's BVH does the coarse levels of the hierarchy: a ray is only walked through the
+//! patches whose tight box it enters.
+
+use glam::{DVec3, Vec3};
+
+use crate::grid::{Cell, GridVertex};
+
+/// The largest number of patches a side: `P² ≤ 64` primitives per base triangle keeps
+/// Embree's BVH a few megabytes for thousands of triangles.
+pub const MAX_PER_SIDE: u32 = 8;
+
+/// The default patches per side for resolution `N`: the largest divisor of `N` not above
+/// [`MAX_PER_SIDE`] that leaves patches at least two cells a side (1 for small or prime `N`).
+pub fn default_per_side(n: u32) -> u32 {
+    (1..=MAX_PER_SIDE.min(n / 2))
+        .rev()
+        .find(|p| n.is_multiple_of(*p))
+        .unwrap_or(1)
+}
+
+/// A patch of a base triangle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Patch {
+    /// The base triangle.
+    pub prim: u32,
+    /// The patch as a cell of the grid at resolution `P`.
+    pub cell: Cell,
+    /// Its corner grid vertices (at resolution `N`), counter-clockwise.
+    pub corners: [GridVertex; 3],
+}
+
+impl Patch {
+    /// Patch `id` (`prim * P² + cell.index(P)`) of a mesh with `per_side` patches a side at
+    /// resolution `n`.
+    pub fn from_id(id: u32, per_side: u32, n: u32) -> Patch {
+        let per = per_side * per_side;
+        let cell = Cell::from_index(id % per, per_side);
+        let m = (n / per_side) as i32;
+        Patch {
+            prim: id / per,
+            cell,
+            corners: cell.vertices().map(|v| v.map(|x| x * m)),
+        }
+    }
+
+    /// Whether grid vertex `g` lies in the patch: a lower patch is where every coordinate is at
+    /// least its corners' minimum, an upper one where every coordinate is at most their maximum.
+    #[inline]
+    pub fn contains(&self, g: &GridVertex) -> bool {
+        let c = &self.corners;
+        (0..3).all(|k| {
+            let (lo, hi) = (
+                c[0][k].min(c[1][k]).min(c[2][k]),
+                c[0][k].max(c[1][k]).max(c[2][k]),
+            );
+            if self.cell.upper {
+                g[k] <= hi
+            } else {
+                g[k] >= lo
+            }
+        })
+    }
+
+    /// The grid position (in base-triangle barycentrics) of patch-local barycentrics `l`.
+    pub fn to_base(&self, l: [f64; 3], n: u32) -> [f64; 3] {
+        let c = &self.corners;
+        let nf = n as f64;
+        [0, 1, 2]
+            .map(|k| (l[0] * c[0][k] as f64 + l[1] * c[1][k] as f64 + l[2] * c[2][k] as f64) / nf)
+    }
+}
+
+/// The shell's height range for bounds `[lo, hi]` of a (sub-)triangle of the given diameter,
+/// padded by a hair so that the shell strictly contains its microtriangles despite rounding.
+pub fn padded(bounds: [f32; 2], diameter: f64) -> [f32; 2] {
+    let [lo, hi] = bounds;
+    let pad = 1e-5 * diameter + 1e-5 * (lo.abs().max(hi.abs()) as f64);
+    [(lo as f64 - pad) as f32, (hi as f64 + pad) as f32]
+}
+
+/// The f32 box containing the points, rounded outwards.
+pub fn outward_box(points: impl IntoIterator<Item = DVec3>) -> (Vec3, Vec3) {
+    let mut lo = DVec3::INFINITY;
+    let mut hi = DVec3::NEG_INFINITY;
+    for p in points {
+        lo = lo.min(p);
+        hi = hi.max(p);
+    }
+    let down = |x: f64| {
+        let f = x as f32;
+        if f as f64 > x { f.next_down() } else { f }
+    };
+    let up = |x: f64| {
+        let f = x as f32;
+        if (f as f64) < x { f.next_up() } else { f }
+    };
+    (
+        Vec3::new(down(lo.x), down(lo.y), down(lo.z)),
+        Vec3::new(up(hi.x), up(hi.y), up(hi.z)),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn patches_tile_the_grid_exactly_once() {
+        for (n, p) in [(8u32, 4u32), (12, 3), (64, 8), (6, 1)] {
+            let mut owner = vec![None; (n * n) as usize];
+            for id in 0..p * p {
+                let patch = Patch::from_id(id, p, n);
+                for idx in 0..n * n {
+                    let cell = Cell::from_index(idx, n);
+                    if cell.vertices().iter().all(|g| patch.contains(g)) {
+                        assert!(
+                            owner[idx as usize].is_none(),
+                            "cell {cell:?} in two patches"
+                        );
+                        owner[idx as usize] = Some(id);
+                    }
+                }
+            }
+            assert!(
+                owner.iter().all(|o| o.is_some()),
+                "N={n} P={p}: a cell in no patch"
+            );
+        }
+    }
+
+    #[test]
+    fn default_per_side_divides_n() {
+        for n in 1..200 {
+            let p = default_per_side(n);
+            assert_eq!(n % p, 0);
+            assert!(p <= MAX_PER_SIDE && (p == 1 || n / p >= 2));
+        }
+        assert_eq!(default_per_side(64), 8);
+        assert_eq!(default_per_side(7), 1);
+    }
+}

@@ -1,0 +1,189 @@
+//! Every construction error comes back as its own readable error, never a panic.
+
+use glam::{Vec2, Vec3};
+use microwalk::Error;
+use microwalk::displacement::{BasePoint, BaseTriangle, Builtin, Constant, Displacement, Sine};
+use microwalk::mesh::{DisplacedMesh, MAX_N, MeshData};
+
+fn good() -> MeshData {
+    MeshData {
+        positions: vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(1.0, 1.0, 0.0)],
+        normals: vec![Vec3::Z; 4],
+        uvs: Some(vec![Vec2::ZERO, Vec2::X, Vec2::Y, Vec2::ONE]),
+        triangles: vec![[0, 1, 2], [1, 3, 2]],
+    }
+}
+
+struct BadBounds;
+impl Displacement for BadBounds {
+    fn height(&self, _: &BasePoint) -> f32 {
+        0.0
+    }
+    fn bounds(&self, _: &BaseTriangle) -> [f32; 2] {
+        [1.0, -1.0]
+    }
+}
+
+fn build(data: MeshData, n: u32) -> Result<(), Error> {
+    DisplacedMesh::new(data, n, Builtin::Constant(Constant(0.01))).map(|_| ())
+}
+
+#[test]
+fn the_good_mesh_builds() {
+    build(good(), 8).unwrap();
+    build(good(), 1).unwrap();
+    build(good(), MAX_N).unwrap();
+}
+
+#[test]
+fn each_bad_input_is_its_own_readable_error() {
+    type Case = (
+        &'static str,
+        Box<dyn Fn(&mut MeshData, &mut u32)>,
+        &'static str,
+    );
+    let cases: Vec<Case> = vec![
+        (
+            "no vertices",
+            Box::new(|m, _| *m = MeshData::default()),
+            "mesh is empty: no vertices",
+        ),
+        (
+            "no triangles",
+            Box::new(|m, _| m.triangles.clear()),
+            "mesh is empty: no triangles",
+        ),
+        (
+            "N = 0",
+            Box::new(|_, n| *n = 0),
+            "grid resolution N = 0 is out of range",
+        ),
+        (
+            "N too large",
+            Box::new(|_, n| *n = MAX_N + 1),
+            "is out of range (1 to 32768)",
+        ),
+        (
+            "NaN position",
+            Box::new(|m, _| m.positions[2].y = f32::NAN),
+            "position 2 is not finite",
+        ),
+        (
+            "infinite position",
+            Box::new(|m, _| m.positions[1].x = f32::INFINITY),
+            "position 1 is not finite",
+        ),
+        (
+            "NaN normal",
+            Box::new(|m, _| m.normals[3].z = f32::NAN),
+            "normal 3 is not finite",
+        ),
+        (
+            "infinite normal",
+            Box::new(|m, _| m.normals[0].x = f32::NEG_INFINITY),
+            "normal 0 is not finite",
+        ),
+        (
+            "NaN uv",
+            Box::new(|m, _| m.uvs.as_mut().unwrap()[1].x = f32::NAN),
+            "uv 1 is not finite",
+        ),
+        (
+            "zero normal",
+            Box::new(|m, _| m.normals[2] = Vec3::ZERO),
+            "vertex normal 2 has zero length",
+        ),
+        (
+            "missing normals",
+            Box::new(|m, _| m.normals.clear()),
+            "normals has 0 entries but the mesh has 4 vertices",
+        ),
+        (
+            "short uvs",
+            Box::new(|m, _| m.uvs = Some(vec![Vec2::ZERO])),
+            "uvs has 1 entries but the mesh has 4 vertices",
+        ),
+        (
+            "index out of range",
+            Box::new(|m, _| m.triangles[1][1] = 9),
+            "triangle 1 refers to vertex 9, but the mesh has 4 vertices",
+        ),
+        (
+            "zero-area triangle",
+            Box::new(|m, _| m.triangles[0] = [0, 1, 1]),
+            "triangle 0 has zero area",
+        ),
+        (
+            "collinear triangle",
+            Box::new(|m, _| m.positions[2] = Vec3::new(2.0, 0.0, 0.0)),
+            "triangle 0 has zero area",
+        ),
+        (
+            "normals on both sides",
+            Box::new(|m, _| m.normals[1] = -Vec3::Z),
+            "triangle 0: the displacement shell folds: its vertex normals lie on both sides",
+        ),
+    ];
+    let mut seen = std::collections::HashSet::new();
+    for (name, mutate, expected) in cases {
+        let (mut data, mut n) = (good(), 8);
+        mutate(&mut data, &mut n);
+        let err = build(data, n).expect_err(name);
+        let text = err.to_string();
+        assert!(
+            text.contains(expected),
+            "{name}: got {text:?}, expected it to contain {expected:?}"
+        );
+        assert!(
+            seen.insert(text.clone()),
+            "{name}: the same text as another case: {text}"
+        );
+    }
+}
+
+#[test]
+fn invalid_displacement_bounds_are_an_error() {
+    let err = DisplacedMesh::new(good(), 4, BadBounds)
+        .map(|_| ())
+        .unwrap_err();
+    assert!(
+        matches!(err, Error::InvalidBounds { triangle: 0, .. }),
+        "{err}"
+    );
+    assert!(
+        err.to_string()
+            .contains("displacement bounds of triangle 0 are invalid")
+    );
+}
+
+#[test]
+fn a_displacement_that_folds_the_shell_is_rejected() {
+    // Normals tilted 80 degrees towards each other: with heights ranging over the size of the
+    // triangle the columns along the normals cross (at a height of about 0.7).
+    let mut data = good();
+    let tilt = |x: f32, y: f32| Vec3::new(x, y, 0.18).normalize();
+    data.normals = vec![
+        tilt(1.0, 1.0),
+        tilt(-1.0, 1.0),
+        tilt(1.0, -1.0),
+        tilt(-1.0, -1.0),
+    ];
+    let sine = Builtin::Sine(Sine {
+        amplitude: 1.0,
+        frequency: 1.0,
+        axis: Vec3::X,
+    });
+    let err = DisplacedMesh::new(data.clone(), 8, sine)
+        .map(|_| ())
+        .unwrap_err();
+    let text = err.to_string();
+    assert!(matches!(err, Error::ShellFolds { .. }), "{text}");
+    assert!(
+        text.contains("the columns over the triangle cross"),
+        "{text}"
+    );
+    // The same normals with a small displacement, or a large constant one (a thin shell above
+    // the crossing), are fine.
+    DisplacedMesh::new(data.clone(), 8, Builtin::Constant(Constant(0.01))).unwrap();
+    DisplacedMesh::new(data, 8, Builtin::Constant(Constant(1.0))).unwrap();
+}

@@ -1,0 +1,307 @@
+//! The walk inside Embree: ray packets, filter functions, instances, threads and panics.
+
+use std::sync::Arc;
+
+use glam::{Affine3A, Quat, Vec3};
+use microwalk::compare::{pretess_scene, walk_scene};
+use microwalk::displacement::{BasePoint, BaseTriangle, Displacement};
+use microwalk::embree::{Device, Geometry, GeometryKind, Hit, INVALID_ID, Ray, Scene};
+use microwalk::error::Error;
+use microwalk::ffi;
+use microwalk::geometry::{callback_log, user_geometry};
+use microwalk::mesh::DisplacedMesh;
+use microwalk::{rays, scenes};
+
+fn sphere(n: u32) -> Arc<DisplacedMesh<microwalk::displacement::Builtin>> {
+    let spec = scenes::sphere(2);
+    Arc::new(DisplacedMesh::new(spec.mesh, n, spec.displacement).unwrap())
+}
+
+#[test]
+fn packets_of_4_8_16_agree_with_single_rays() {
+    let device = Device::new().unwrap();
+    let mesh = sphere(8);
+    let scene = walk_scene(&device, &mesh).unwrap();
+    let rays = rays::random_rays(&mesh, 16 * 64, 11);
+    for width in [4usize, 8, 16] {
+        for (c, chunk) in rays.chunks(width).enumerate() {
+            // Leave some lanes invalid.
+            let lanes: Vec<Option<Ray>> = chunk
+                .iter()
+                .enumerate()
+                .map(|(i, r)| ((i + c) % 5 != 4).then_some(*r))
+                .collect();
+            let hits = scene.intersect_packet(&lanes);
+            let occluded = scene.occluded_packet(&lanes);
+            for (i, lane) in lanes.iter().enumerate() {
+                let single = lane.and_then(|r| scene.intersect1(&r));
+                assert_eq!(hits[i], single, "width {width} chunk {c} lane {i}");
+                assert_eq!(occluded[i], lane.is_some_and(|r| scene.occluded1(&r)));
+                assert_eq!(
+                    occluded[i],
+                    single.is_some(),
+                    "width {width} chunk {c} lane {i}"
+                );
+            }
+        }
+    }
+}
+
+/// Rejects every hit.
+unsafe extern "C" fn reject_all(args: *const ffi::RTCFilterFunctionNArguments) {
+    // SAFETY: Embree passes valid filter arguments whose `valid` has `N` entries.
+    unsafe {
+        let args = &*args;
+        for i in 0..args.N as usize {
+            *args.valid.add(i) = 0;
+        }
+    }
+}
+
+/// Rejects hits on front faces (geometric normal against the ray), so rays pass through the
+/// near side of a closed surface and hit its far side from inside.
+unsafe extern "C" fn reject_front_faces(args: *const ffi::RTCFilterFunctionNArguments) {
+    // SAFETY: valid arguments for `N` lanes; RTCRayN and RTCHitN are SoA arrays of `N` floats
+    // per field (rtcore_ray.h): dir is fields 4..7 of the ray, Ng fields 0..3 of the hit.
+    unsafe {
+        let args = &*args;
+        let n = args.N as usize;
+        let (ray, hit) = (args.ray as *const f32, args.hit as *const f32);
+        for i in 0..n {
+            let d = [4, 5, 6].map(|f| *ray.add(f * n + i));
+            let g = [0, 1, 2].map(|f| *hit.add(f * n + i));
+            if d[0] * g[0] + d[1] * g[1] + d[2] * g[2] < 0.0 {
+                *args.valid.add(i) = 0;
+            }
+        }
+    }
+}
+
+fn filtered_scene(device: &Device, mut g: Geometry, filter: ffi::RTCFilterFunctionN) -> Scene {
+    g.set_intersect_filter(filter);
+    g.set_occluded_filter(filter);
+    let mut scene = Scene::new(device).unwrap();
+    scene.set_flags(ffi::RTC_SCENE_FLAG_ROBUST);
+    scene.attach(g).unwrap();
+    scene.commit().unwrap();
+    scene
+}
+
+#[test]
+fn a_filter_rejecting_every_hit_lets_rays_pass_through() {
+    let device = Device::new().unwrap();
+    let mesh = sphere(4);
+    let plain = walk_scene(&device, &mesh).unwrap();
+    let scene = filtered_scene(
+        &device,
+        user_geometry(&device, mesh.clone()).unwrap(),
+        Some(reject_all),
+    );
+    let rays = rays::random_rays(&mesh, 2000, 5);
+    let hit = rays
+        .iter()
+        .filter(|r| plain.intersect1(r).is_some())
+        .count();
+    assert!(hit > 1000, "only {hit} rays hit without the filter");
+    for r in &rays {
+        assert_eq!(scene.intersect1(r), None);
+        assert!(!scene.occluded1(r));
+    }
+}
+
+#[test]
+fn a_filter_rejecting_front_faces_finds_the_same_back_faces_as_pretess() {
+    let device = Device::new().unwrap();
+    let mesh = sphere(6);
+    let walk = filtered_scene(
+        &device,
+        user_geometry(&device, mesh.clone()).unwrap(),
+        Some(reject_front_faces),
+    );
+    let pre = filtered_scene(
+        &device,
+        microwalk::pretess::geometry(&device, &mesh, 1 << 30).unwrap(),
+        Some(reject_front_faces),
+    );
+    let (centre, radius) = rays::bounding_sphere(&mesh);
+    let mut through = 0;
+    for i in 0..3000 {
+        // From outside towards the sphere: the first accepted hit is on the far side.
+        let a = i as f32 * 2.399;
+        let origin = centre + Vec3::new(a.cos(), a.sin(), 0.3 * (a * 0.7).sin()) * 3.0 * radius;
+        let target = centre + Vec3::new((a * 1.3).sin(), (a * 0.9).cos(), (a * 2.1).sin()) * 0.5;
+        let ray = Ray::new(origin, target - origin);
+        let (w, p) = (walk.intersect1(&ray), pre.intersect1(&ray));
+        assert_eq!(
+            w.is_some(),
+            p.is_some(),
+            "ray {i}: walk {w:?} pretess {p:?}"
+        );
+        if let (Some(w), Some(p)) = (w, p) {
+            through += 1;
+            assert!(
+                (w.t - p.t).abs() <= 1e-5 * (1.0 + p.t),
+                "ray {i}: walk {w:?} pretess {p:?}"
+            );
+            assert!(w.ng.dot(ray.dir) >= 0.0);
+        }
+        assert_eq!(walk.occluded1(&ray), pre.occluded1(&ray), "ray {i}");
+    }
+    assert!(through > 2500, "only {through} rays reached a back face");
+}
+
+fn instanced(device: &Device, object: Scene, xfm: &Affine3A) -> (Scene, u32) {
+    let mut inst = Geometry::new(device, GeometryKind::Instance).unwrap();
+    inst.set_instanced_scene(Arc::new(object)).unwrap();
+    inst.set_transform(xfm).unwrap();
+    let mut world = Scene::new(device).unwrap();
+    // A plain triangle first, so the instance's id is not 0.
+    let mut tri = Geometry::new(device, GeometryKind::Triangle).unwrap();
+    tri.set_vertices(&[
+        Vec3::new(50.0, 0.0, 0.0),
+        Vec3::new(51.0, 0.0, 0.0),
+        Vec3::new(50.0, 1.0, 0.0),
+    ])
+    .unwrap();
+    tri.set_triangles(&[[0, 1, 2]]).unwrap();
+    world.attach(tri).unwrap();
+    let id = world.attach(inst).unwrap();
+    world.commit().unwrap();
+    (world, id)
+}
+
+#[test]
+fn under_an_instance_the_hit_is_transformed_and_carries_the_inst_id() {
+    let device = Device::new().unwrap();
+    let mesh = sphere(8);
+    let xfm = Affine3A::from_scale_rotation_translation(
+        Vec3::splat(2.5),
+        Quat::from_euler(glam::EulerRot::XYZ, 0.3, -0.7, 1.1),
+        Vec3::new(10.0, -4.0, 3.0),
+    );
+    let (world, inst_id) = instanced(&device, walk_scene(&device, &mesh).unwrap(), &xfm);
+    let object = walk_scene(&device, &mesh).unwrap();
+    let (pre_world, _) = instanced(
+        &device,
+        pretess_scene(&device, &mesh, 1 << 30).unwrap(),
+        &xfm,
+    );
+    let mut hits = 0;
+    for r in rays::random_rays(&mesh, 3000, 9) {
+        let world_ray = Ray::new(xfm.transform_point3(r.origin), xfm.transform_vector3(r.dir));
+        let w = world.intersect1(&world_ray);
+        let o = object.intersect1(&r);
+        let p = pre_world.intersect1(&world_ray);
+        assert_eq!(w.is_some(), o.is_some(), "{r:?}");
+        assert_eq!(w.is_some(), p.is_some(), "{r:?}");
+        let (Some(w), Some(o), Some(p)) = (w, o, p) else {
+            continue;
+        };
+        hits += 1;
+        assert_eq!(w.inst_id, inst_id);
+        assert_eq!(o.inst_id, INVALID_ID);
+        assert_eq!((w.geom_id, w.prim_id), (o.geom_id, o.prim_id));
+        assert!(
+            (w.t - o.t).abs() <= 2e-5 * (1.0 + o.t),
+            "world {w:?} object {o:?}"
+        );
+        assert!(
+            (w.t - p.t).abs() <= 2e-5 * (1.0 + p.t),
+            "walk {w:?} pretess {p:?}"
+        );
+        // Embree reports instanced normals in object space, as pretess shows.
+        assert!(
+            w.ng.normalize().dot(p.ng.normalize()) > 0.999,
+            "walk {w:?} pretess {p:?}"
+        );
+        let world_hit = world_ray.at(w.t);
+        assert!((xfm.inverse().transform_point3(world_hit) - r.at(o.t)).length() < 1e-4);
+    }
+    assert!(hits > 1500);
+}
+
+/// A primary-ray image as raw bytes: t, primID, u, v per pixel.
+fn image_bytes(scene: &Scene, camera: &scenes::Camera, size: u32) -> Vec<u8> {
+    use rayon::prelude::*;
+    (0..size * size)
+        .into_par_iter()
+        .flat_map_iter(|p| {
+            let (x, y) = ((p % size) as f32, (p / size) as f32);
+            let h = scene.intersect1(&Ray::new(camera.eye, camera.dir(x, y, size, size)));
+            let (t, prim, u, v) = h.map_or((-1.0, u32::MAX, 0.0, 0.0), |h: Hit| {
+                (h.t, h.prim_id, h.u, h.v)
+            });
+            [t.to_bits(), prim, u.to_bits(), v.to_bits()]
+                .into_iter()
+                .flat_map(u32::to_le_bytes)
+        })
+        .collect()
+}
+
+#[test]
+fn an_image_from_two_threads_equals_one_from_one_thread() {
+    let device = Device::with_config("threads=2").unwrap();
+    let spec = scenes::builtin("terrain").unwrap();
+    let camera = spec.camera;
+    let mesh = Arc::new(DisplacedMesh::new(spec.mesh, 16, spec.displacement).unwrap());
+    let scene = walk_scene(&device, &mesh).unwrap();
+    let pool = |n| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap()
+    };
+    let one = pool(1).install(|| image_bytes(&scene, &camera, 96));
+    let two = pool(2).install(|| image_bytes(&scene, &camera, 96));
+    assert_eq!(one.len(), 96 * 96 * 16);
+    assert!(one == two, "images differ");
+    let hit_pixels = one.chunks(16).filter(|p| p[4..8] != [255; 4]).count();
+    assert!(hit_pixels > 96 * 96 / 4, "only {hit_pixels} pixels hit");
+}
+
+/// A displacement that panics on part of the mesh.
+struct Panicky;
+
+impl Displacement for Panicky {
+    fn height(&self, at: &BasePoint) -> f32 {
+        if at.position.x > 0.5 {
+            panic!("height asked at x = {} > 0.5", at.position.x);
+        }
+        0.01
+    }
+
+    fn bounds(&self, _: &BaseTriangle) -> [f32; 2] {
+        [0.0, 0.02]
+    }
+}
+
+#[test]
+fn a_panic_in_a_callback_reports_no_hit_and_is_recorded() {
+    let device = Device::new().unwrap();
+    let spec = scenes::sphere(1);
+    let mesh = Arc::new(DisplacedMesh::new(spec.mesh, 4, Panicky).unwrap());
+    let mut scene = Scene::new(&device).unwrap();
+    let id = scene.attach(user_geometry(&device, mesh).unwrap()).unwrap();
+    scene.commit().unwrap();
+    let log = callback_log(scene.geometry(id).unwrap()).unwrap().clone();
+    assert!(log.take_error().is_none());
+    // Far from x > 0.5: hits as usual.
+    let left = scene
+        .intersect1(&Ray::new(Vec3::new(-3.0, 0.0, 0.0), Vec3::X))
+        .unwrap();
+    assert!((left.t - (3.0 - 1.01)).abs() < 0.02, "{left:?}");
+    assert!(log.take_error().is_none());
+    // Into the panicking half: no hit, no crash, and the panic is recorded.
+    let right = scene.intersect1(&Ray::new(Vec3::new(3.0, 0.0, 0.0), -Vec3::X));
+    let shadow = scene.occluded1(&Ray::new(Vec3::new(3.0, 0.1, 0.0), -Vec3::X).segment(0.0, 2.5));
+    match log.take_error() {
+        Some(Error::CallbackPanic(text)) => assert!(text.contains("> 0.5"), "{text}"),
+        other => {
+            panic!("expected a recorded panic, got {other:?} (hit {right:?}, shadow {shadow})")
+        }
+    }
+    // The ray may still hit the far side (x < 0.5) after the near side's walk panicked.
+    if let Some(h) = right {
+        assert!(h.t > 3.0, "{h:?}");
+    }
+}
