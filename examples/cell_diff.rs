@@ -13,17 +13,36 @@ fn main() -> microwalk::Result<()> {
     let n: u32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(64);
     let count: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(100_000);
     let seed: u64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(1);
-    let spec = microwalk::scenes::builtin(name)?;
+    let mut spec =
+        microwalk::scenes::builtin(name.strip_prefix("obj:").map_or(name, |_| "triangle"))?;
+    if let Some(path) = name.strip_prefix("obj:") {
+        spec.mesh = microwalk::scenes::load_obj(std::path::Path::new(path))?;
+        spec.displacement = microwalk::displacement::Builtin::Fbm(microwalk::displacement::Fbm {
+            amplitude: std::env::var("AMP")
+                .ok()
+                .and_then(|a| a.parse().ok())
+                .unwrap_or(0.05),
+            frequency: 3.0,
+            octaves: 5,
+            lacunarity: 2.0,
+            gain: 0.5,
+            seed: 1,
+        });
+    }
     let device = Device::new()?;
     let mesh = Arc::new(DisplacedMesh::new(spec.mesh, n, spec.displacement)?);
     let rays = microwalk::rays::random_rays(&mesh, count, seed);
     let walk = walk_scene(&device, &mesh)?;
     let pre = pretess_scene(&device, &mesh, 16 << 30)?;
     for (i, r) in rays.iter().enumerate() {
-        if let (Some(w), Some(p)) = (walk.intersect1(r), pre.intersect1(r)) {
-            let wc = walk_cell(&w, n);
+        let (wh, ph) = (walk.intersect1(r), pre.intersect1(r));
+        if wh.is_some() != ph.is_some() {
+            println!("ray {i} (kind {}): walk {wh:?} pretess {ph:?}", i % 10);
+        }
+        if let (Some(w), Some(p)) = (wh, ph) {
+            let wc = walk_cell(&mesh, &w);
             let pc = microwalk::pretess::locate(p.prim_id, n);
-            if wc != pc {
+            if wc != pc && (w.t - p.t).abs() > 1e-5 {
                 println!(
                     "ray {i} (kind {}): walk t {} {:?} uv ({}, {}) | pretess t {} {:?} | dt {:.2e}",
                     i % 10,

@@ -1,5 +1,5 @@
 //! Times the walk and pretess separately on a built-in scene and prints the walk's counters.
-//! `cargo run --release --example profile_walk -- terrain 16 100000`
+//! `cargo run --release --example profile_walk -- terrain 16 100000 [patches-per-side]`
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -16,7 +16,19 @@ fn main() -> microwalk::Result<()> {
     let count: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(100_000);
     let spec = microwalk::scenes::builtin(name)?;
     let device = Device::new()?;
-    let mesh = Arc::new(DisplacedMesh::new(spec.mesh, n, spec.displacement)?);
+    let mut mesh = DisplacedMesh::new(spec.mesh, n, spec.displacement)?;
+    if let Some(p) = args.get(4).and_then(|s| s.parse().ok()) {
+        mesh = mesh.with_patches(p)?;
+    }
+    let twisted = (0..mesh.triangle_count() as u32)
+        .filter(|&p| mesh.info(p).reach > 0.0)
+        .count();
+    println!(
+        "{} patches a side, {twisted} of {} triangles with twisted walls",
+        mesh.patches_per_side(),
+        mesh.triangle_count()
+    );
+    let mesh = Arc::new(mesh);
     let rays = microwalk::rays::random_rays(&mesh, count, 1);
     let t = Instant::now();
     let walk = walk_scene(&device, &mesh)?;

@@ -8,7 +8,6 @@ use serde::Serialize;
 use crate::displacement::Displacement;
 use crate::embree::{Device, Hit, Ray, Scene};
 use crate::error::Result;
-use crate::grid::Cell;
 use crate::mesh::DisplacedMesh;
 use crate::{geometry, pretess, rays};
 
@@ -38,14 +37,9 @@ pub struct Agreement {
     pub scene_diagonal: f64,
 }
 
-/// The cell a walk hit is in, from its base barycentrics.
-pub fn walk_cell(hit: &Hit, n: u32) -> (u32, Cell) {
-    let w = [
-        1.0 - hit.u as f64 - hit.v as f64,
-        hit.u as f64,
-        hit.v as f64,
-    ];
-    (hit.prim_id, Cell::containing(w, n))
+/// The base triangle and cell a walk hit is in.
+pub fn walk_cell<D: Displacement>(mesh: &DisplacedMesh<D>, hit: &Hit) -> (u32, crate::grid::Cell) {
+    (hit.prim_id, mesh.locate(hit.prim_id, hit.u, hit.v).cell)
 }
 
 /// A committed scene holding `mesh` traced by the walk.
@@ -110,7 +104,7 @@ pub fn agreement<D: Displacement>(
                 if cos >= 0.01 {
                     a.max_abs_t_err_non_grazing = a.max_abs_t_err_non_grazing.max(err);
                 }
-                if walk_cell(&w, n) == (prim, cell) {
+                if walk_cell(mesh, &w) == (prim, cell) {
                     a.same_microtriangle += 1;
                     let exact = (pts[0] - o).dot(ng) / d.dot(ng);
                     let (we, pe) = (

@@ -11,7 +11,7 @@ use rayon::prelude::*;
 
 use crate::displacement::{BasePoint, BaseTriangle, Displacement};
 use crate::error::{Error, Result};
-use crate::grid::GridVertex;
+use crate::grid::{Cell, GridVertex};
 use crate::patch::{self, Patch};
 use crate::shell::Shell;
 
@@ -40,6 +40,12 @@ pub struct TriangleInfo {
     pub shell: [f32; 2],
     /// `+1` when the vertex normals lie on the side of `Ng`, `-1` when on the other.
     pub sigma: f32,
+    /// How far (in barycentric units of the triangle) a microtriangle can reach outside the
+    /// column of its cell: zero where the walls between cells are planar (normals coplanar with
+    /// the grid lines, as on a sphere or under constant normals), else a bound on the chord's
+    /// deviation from the twisted wall `p(u) + s n(u)`. Where it is not zero the walk also tests
+    /// the cells beside its path and widens the shell's sides by it.
+    pub reach: f32,
 }
 
 /// A displaced triangle mesh: what the walk traces and `pretess` tessellates.
@@ -56,6 +62,16 @@ pub struct DisplacedMesh<D: Displacement> {
     /// The displacement's bounds over each patch (clamped into its triangle's), by patch id:
     /// `P²` pairs of floats per base triangle, the only per-triangle cache.
     patch_bounds: Vec<[f32; 2]>,
+}
+
+/// Where on the mesh a hit lies: see [`DisplacedMesh::locate`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Located {
+    pub cell: Cell,
+    /// The cell's number in `0..N²` ([`Cell::index`]).
+    pub index: u32,
+    /// The interpolated texture coordinate.
+    pub uv: Vec2,
 }
 
 /// A grid vertex of one base triangle, undisplaced and displaced.
@@ -281,8 +297,24 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// range, and its triangle's orientation.
     pub fn patch_shell(&self, id: u32) -> Shell {
         let patch = self.patch(id);
-        let lines = patch.corners.map(|g| self.grid_line(patch.prim, &g));
-        let p = lines.map(|l| l.0.as_dvec3());
+        let info = &self.info[patch.prim as usize];
+        let (p, n) = if info.reach > 0.0 {
+            // Widened by `reach` (in triangle barycentrics) around the patch's centre.
+            let c = [0, 1, 2].map(|l| self.corner(patch.prim, l));
+            let g = patch.corners.map(|g| g.map(|x| x as f64 / self.n as f64));
+            let centre = [0, 1, 2].map(|k| (g[0][k] + g[1][k] + g[2][k]) / 3.0);
+            let grow = 1.0 + info.reach as f64 * self.per_side as f64;
+            let w = g.map(|g| [0, 1, 2].map(|k| centre[k] + grow * (g[k] - centre[k])));
+            let at = |w: &[f64; 3], f: fn(&(Vec3, Vec3, Vec2)) -> Vec3| {
+                (0..3)
+                    .map(|l| w[l] * f(&c[l]).as_dvec3())
+                    .sum::<glam::DVec3>()
+            };
+            (w.map(|w| at(&w, |c| c.0)), w.map(|w| at(&w, |c| c.1)))
+        } else {
+            let lines = patch.corners.map(|g| self.grid_line(patch.prim, &g));
+            (lines.map(|l| l.0.as_dvec3()), lines.map(|l| l.1.as_dvec3()))
+        };
         let diameter = (p[1] - p[0])
             .length()
             .max((p[2] - p[1]).length())
@@ -290,10 +322,10 @@ impl<D: Displacement> DisplacedMesh<D> {
         let [lo, hi] = patch::padded(self.patch_bounds(id), diameter);
         Shell {
             p,
-            n: lines.map(|l| l.1.as_dvec3()),
+            n,
             lo: lo as f64,
             hi: hi as f64,
-            sigma: self.info[patch.prim as usize].sigma as f64,
+            sigma: info.sigma as f64,
         }
     }
 
@@ -374,10 +406,36 @@ impl<D: Displacement> DisplacedMesh<D> {
                 });
             }
         }
+        // A microtriangle edge between grid vertices a, b one cell apart is the chord
+        // (1-u)(p_a + h_a n_a) + u (p_b + h_b n_b); the wall through them is p(u) + s n(u). They
+        // differ by u(1-u)(h_a - h_b)(n_a - n_b), at most (max - min)|Δn|/4 with Δn = (n_j - n_i)/N
+        // along edge direction (i, j); only its part across the wall matters.
+        let mut twist = 0.0f64;
+        for (i, j) in [(0, 1), (1, 2), (2, 0)] {
+            let e = [p0, p1, p2][j] - [p0, p1, p2][i];
+            let dn = nv[j] - nv[i];
+            for n in &nv {
+                let across = e.cross(*n).normalize_or_zero();
+                twist = twist.max(dn.dot(across).abs());
+            }
+        }
+        let deviation = (shell[1] - shell[0]) as f64 * twist / (4.0 * self.n as f64);
+        // Below single-precision resolution of the coordinates a deviation changes nothing.
+        let scale = [p0, p1, p2]
+            .iter()
+            .map(|p| p.abs().max_element())
+            .fold(diameter, f64::max);
+        let inradius = ng.length() / ((p1 - p0).length() + (p2 - p1).length() + (p0 - p2).length());
+        let reach = if deviation > 2f64.powi(-23) * scale {
+            (2.0 * deviation / inradius) as f32
+        } else {
+            0.0
+        };
         Ok(TriangleInfo {
             bounds,
             shell,
             sigma: sigma as f32,
+            reach,
         })
     }
 
@@ -513,6 +571,19 @@ impl<D: Displacement> DisplacedMesh<D> {
                 .into_iter()
                 .flat_map(|s| c.map(|(p, n, _)| p.as_dvec3() + s as f64 * n.as_dvec3())),
         )
+    }
+
+    /// The microtriangle a hit of this mesh lies on, from the hit's `primID`, `u` and `v`:
+    /// its cell, the cell's number within the base triangle, and the interpolated uv there.
+    /// The walk rounds a hit's `(u, v)` into the cell it hit, so this recovers it exactly.
+    pub fn locate(&self, prim: u32, u: f32, v: f32) -> Located {
+        let w = [1.0 - u as f64 - v as f64, u as f64, v as f64];
+        let cell = Cell::containing(w, self.n);
+        Located {
+            cell,
+            index: cell.index(self.n),
+            uv: self.uv_at(prim, u, v),
+        }
     }
 
     /// The interpolated uv at barycentric `(u, v)` of triangle `prim` (Embree's convention).

@@ -133,6 +133,9 @@ struct Walker<'a, D: Displacement> {
     n: i32,
     /// Cells a side of the patch.
     m: i32,
+    /// How much the shell was widened around the patch's centre (1: not at all); where it was,
+    /// the walk also tests the cells beside its path.
+    grow: f64,
     tmin: f32,
     tmax: f32,
     /// Stop at the first hit found, not the nearest (occlusion).
@@ -161,6 +164,7 @@ pub fn walk<D: Displacement>(
         sigma: mesh.info(patch.prim).sigma as f64,
         n: mesh.n() as i32,
         m: (mesh.n() / mesh.patches_per_side()) as i32,
+        grow: 1.0 + mesh.info(patch.prim).reach as f64 * mesh.patches_per_side() as f64,
         tmin,
         tmax,
         any,
@@ -251,17 +255,22 @@ impl<D: Displacement> Walker<'_, D> {
     /// Walks one interval of the ray inside the shell, from its entry to its exit cell.
     fn interval(&mut self, entry: &Crossing, exit: Option<&Crossing>) {
         let n = self.n;
-        let stop = exit.map(|x| Cell::containing(self.patch.to_base(x.w, n as u32), n as u32));
+        let stop = exit.map(|x| Cell::containing(self.to_base(x.w), n as u32));
+        let stop_inside = stop.is_some_and(|c| c.vertices().iter().all(|g| self.patch.contains(g)));
         // The start: the cell the ray enters, as a counter-clockwise triple (p, q, r) whose
         // edge p -> q is the one it leaves by (p's line negative, q's positive).
         let start = match entry.side {
-            Some(a) => self.side_start(a, entry.w),
-            None => self.cap_start(self.patch.to_base(entry.w, n as u32)),
+            Some(a) if self.grow == 1.0 => self.side_start(a, entry.w),
+            _ => self.cap_start(self.to_base(entry.w)),
         };
         let Some([mut p, mut q, mut r]) = start else {
             self.fallback(entry, exit);
             return;
         };
+        if self.grow != 1.0 {
+            self.test_beside(&q, &r, &p);
+            self.test_beside(&r, &p, &q);
+        }
         let limit = 6 * self.m as usize + 8;
         for _ in 0..limit {
             if self.best.is_some() && self.any {
@@ -275,7 +284,27 @@ impl<D: Displacement> Walker<'_, D> {
             let had_hit = self.best.is_some();
             let g = across(&p.g, &q.g, &r.g);
             if !self.patch.contains(&g) {
-                return; // left the patch
+                if stop_inside && !had_hit {
+                    // Left the patch before the exit cell: where the ray runs nearly along the
+                    // normals, the grid is too coarse for the side tests to follow it.
+                    self.fallback(entry, exit);
+                } else if let (Some(x), true, false) = (exit, self.grow != 1.0, had_hit) {
+                    // Twisted walls, and the shell widened past the patch: the ray may go on
+                    // in the margin, over microtriangles reaching out of their columns. Test
+                    // the patch's cells from here to the exit.
+                    let here = Cell::from_vertices(&[p.g, q.g, r.g], n as u32);
+                    let there = self.cell_in_patch(self.to_base(x.w));
+                    let (i0, i1) = (here.i.min(there.i), here.i.max(there.i));
+                    let (j0, j1) = (here.j.min(there.j), here.j.max(there.j));
+                    let last = n as u32 - 1;
+                    self.test_box(
+                        i0.saturating_sub(1),
+                        (i1 + 1).min(last),
+                        j0.saturating_sub(1),
+                        (j1 + 1).min(last),
+                    );
+                }
+                return;
             }
             let s = self.vertex(g);
             self.test(&q, &p, &s);
@@ -283,8 +312,42 @@ impl<D: Displacement> Walker<'_, D> {
                 return;
             }
             // The new cell is (q, p, s); it was entered across q -> p.
-            (p, q, r) = if s.positive { (p, s, q) } else { (s, q, p) };
+            let positive = s.positive;
+            (p, q, r) = if positive { (p, s, q) } else { (s, q, p) };
+            if self.grow != 1.0 {
+                // Twisted walls: the neighbour across the edge the ray does not cross may reach
+                // into this cell's column. That edge is q -> r (far vertex p) if the new vertex
+                // was positive, else r -> p (far vertex q).
+                if positive {
+                    self.test_beside(&q, &r, &p);
+                } else {
+                    self.test_beside(&r, &p, &q);
+                }
+            }
         }
+        self.fallback(entry, exit);
+    }
+
+    /// Tests the neighbour across edge `x -> y` (counter-clockwise) of the cell whose third
+    /// vertex is `far`, if it is in the patch.
+    fn test_beside(&mut self, x: &Vertex, y: &Vertex, far: &Vertex) {
+        let g = across(&x.g, &y.g, &far.g);
+        if self.patch.contains(&g) {
+            let z = self.vertex(g);
+            self.test(y, x, &z);
+        }
+    }
+
+    /// Base-triangle barycentrics of a crossing at shell barycentrics `l` (the shell may be
+    /// widened around the patch's centre).
+    fn to_base(&self, l: [f64; 3]) -> [f64; 3] {
+        let n = self.n as u32;
+        let w = self.patch.to_base(l, n);
+        if self.grow == 1.0 {
+            return w;
+        }
+        let centre = self.patch.to_base([1.0 / 3.0; 3], n);
+        [0, 1, 2].map(|k| centre[k] + self.grow * (w[k] - centre[k]))
     }
 
     /// The start at a crossing of the side over patch edge `a -> a+1` at patch barycentrics
@@ -396,8 +459,9 @@ impl<D: Displacement> Walker<'_, D> {
         });
     }
 
-    /// When the side tests give no start (a ray along the normals, or through a grid line
-    /// within rounding), test every cell near the interval's ends instead.
+    /// When the side tests give no start or lose the ray (a ray nearly along the normals, or
+    /// through a grid line within rounding), test every cell of the patch between the
+    /// interval's ends, one cell around (only around each end if that box is very large).
     fn fallback(&mut self, entry: &Crossing, exit: Option<&Crossing>) {
         self.stats.fallbacks += 1;
         let n = self.n as u32;
@@ -405,24 +469,39 @@ impl<D: Displacement> Walker<'_, D> {
         let mut lo = [u32::MAX; 2];
         let mut hi = [0u32; 2];
         for x in ends.iter().flatten() {
-            let c = self.cell_in_patch(self.patch.to_base(x.w, n));
+            let c = self.cell_in_patch(self.to_base(x.w));
             for (k, v) in [c.i, c.j].into_iter().enumerate() {
                 lo[k] = lo[k].min(v);
                 hi[k] = hi[k].max(v);
             }
         }
-        let entry_cell = self.cell_in_patch(self.patch.to_base(entry.w, n));
-        let span = |k: usize| {
-            let (l, h) = (lo[k].saturating_sub(1), (hi[k] + 1).min(n - 1));
-            if h - l > 32 {
-                // A long interval: only the entry's neighbourhood.
-                let v = [entry_cell.i, entry_cell.j][k];
-                (v.saturating_sub(1), (v + 1).min(n - 1))
-            } else {
-                (l, h)
-            }
-        };
+        let span = |k: usize| (lo[k].saturating_sub(1), (hi[k] + 1).min(n - 1));
         let ((i0, i1), (j0, j1)) = (span(0), span(1));
+        if (i1 - i0 + 1) * (j1 - j0 + 1) > 4096 {
+            for x in ends.iter().flatten() {
+                let w = self.to_base(x.w);
+                self.test_around(w);
+            }
+            return;
+        }
+        self.test_box(i0, i1, j0, j1);
+    }
+
+    /// Tests the cells of the patch within one cell of the one containing `w`.
+    fn test_around(&mut self, w: [f64; 3]) {
+        let n = self.n as u32;
+        let c = self.cell_in_patch(w);
+        self.test_box(
+            c.i.saturating_sub(1),
+            (c.i + 1).min(n - 1),
+            c.j.saturating_sub(1),
+            (c.j + 1).min(n - 1),
+        );
+    }
+
+    /// Tests every cell of the patch with `i` in `i0..=i1` and `j` in `j0..=j1`.
+    fn test_box(&mut self, i0: u32, i1: u32, j0: u32, j1: u32) {
+        let n = self.n as u32;
         for i in i0..=i1 {
             for j in j0..=j1 {
                 for upper in [false, true] {
