@@ -30,6 +30,19 @@ fn main() {
         panic!("\n\nmicrowalk: Embree 4 not found.\nTo fix: {PROVISION_HINT}.\n\n");
     });
     println!("cargo:rustc-env=MICROWALK_EMBREE_ORIGIN={}", embree.origin);
+    // For the tests that build C programs against include/microwalk.h and the static library.
+    println!(
+        "cargo:rustc-env=MICROWALK_EMBREE_INCLUDE={}",
+        embree.include.display()
+    );
+    println!(
+        "cargo:rustc-env=MICROWALK_EMBREE_LIB={}",
+        embree.lib.display()
+    );
+    println!(
+        "cargo:rustc-env=MICROWALK_TARGET={}",
+        env::var("TARGET").unwrap()
+    );
     link(&embree);
     println!("cargo::rustc-check-cfg=cfg(embree_instance_array)");
     let config = std::fs::read_to_string(embree.include.join("embree4/rtcore_config.h"))

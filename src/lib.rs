@@ -10,8 +10,10 @@
 // `!(x > y)` is how this crate rejects NaN along with small values; keep it readable as is.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod capi;
 pub mod compare;
 pub mod displacement;
+pub mod embed;
 pub mod embree;
 pub mod error;
 pub mod ffi;

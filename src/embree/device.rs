@@ -49,6 +49,8 @@ impl MemoryCounter {
 struct DeviceInner {
     raw: ffi::RTCDevice,
     memory: MemoryCounter,
+    /// Whether we installed the error and memory callbacks (not on a device from `from_raw`).
+    callbacks: bool,
 }
 
 /// An Embree device. Cheap to clone (shared ownership); released when the last clone, scene and
@@ -163,6 +165,7 @@ impl Device {
         let inner = Arc::new(DeviceInner {
             raw,
             memory: MemoryCounter::default(),
+            callbacks: true,
         });
         let counter = &inner.memory as *const MemoryCounter as *mut c_void;
         // SAFETY: `raw` is a live device; `on_error` and `on_memory` never unwind; `counter`
@@ -172,6 +175,34 @@ impl Device {
             ffi::rtcSetDeviceMemoryMonitorFunction(raw, Some(on_memory), counter);
         }
         let device = Device { inner };
+        device.check()?;
+        Ok(device)
+    }
+
+    /// A `Device` for a raw device that someone else made (a renderer with its own bindings):
+    /// retains it, releasing that reference when the last clone goes, and installs nothing on
+    /// it. The device's error and memory callbacks stay its owner's, so [`memory`](Self::memory)
+    /// reads zero and errors carry Embree's text for the code (`rtcGetErrorString`): the
+    /// detailed message goes to the owner's error callback, if any. Errors are read with
+    /// `rtcGetDeviceError`, which also reads (and clears) an error the owner left unread on
+    /// this thread.
+    ///
+    /// # Safety
+    /// `raw` must be null or a live device of the linked Embree library.
+    pub unsafe fn from_raw(raw: ffi::RTCDevice) -> Result<Device> {
+        if raw.is_null() {
+            return Err(Error::InvalidArgument("the RTCDevice is null".into()));
+        }
+        // SAFETY: `raw` is a live device (the caller's contract); the reference taken here is
+        // released in `DeviceInner::drop`.
+        unsafe { ffi::rtcRetainDevice(raw) };
+        let device = Device {
+            inner: Arc::new(DeviceInner {
+                raw,
+                memory: MemoryCounter::default(),
+                callbacks: false,
+            }),
+        };
         device.check()?;
         Ok(device)
     }
@@ -211,12 +242,15 @@ impl Device {
 impl Drop for DeviceInner {
     fn drop(&mut self) {
         // SAFETY: the last Rust owner is going; unset the callbacks whose user data is this
-        // struct, then drop our reference. Scenes and geometries hold `Device` clones, so none
-        // of ours is alive. A renderer that retained the raw handle itself keeps a device with
-        // no callbacks pointing at freed memory.
+        // struct (if we installed them: a device from `from_raw` keeps its owner's), then drop
+        // our reference. Scenes and geometries hold `Device` clones, so none of ours is alive.
+        // A renderer that retained the raw handle itself keeps a device with no callbacks
+        // pointing at freed memory.
         unsafe {
-            ffi::rtcSetDeviceMemoryMonitorFunction(self.raw, None, std::ptr::null_mut());
-            ffi::rtcSetDeviceErrorFunction(self.raw, None, std::ptr::null_mut());
+            if self.callbacks {
+                ffi::rtcSetDeviceMemoryMonitorFunction(self.raw, None, std::ptr::null_mut());
+                ffi::rtcSetDeviceErrorFunction(self.raw, None, std::ptr::null_mut());
+            }
             ffi::rtcReleaseDevice(self.raw);
         }
     }

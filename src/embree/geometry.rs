@@ -207,6 +207,19 @@ impl Geometry {
         self.keep.iter().find_map(|b| b.downcast_ref::<T>())
     }
 
+    /// Gives up the wrapper, for a geometry that a scene microwalk does not own will hold (see
+    /// [`crate::embed`]): returns the raw handle, carrying one Embree reference that is now the
+    /// caller's to release, and the state the geometry's callbacks point into. That state must
+    /// stay alive for as long as Embree can call the callbacks; it is boxed, so moving the
+    /// [`KeptState`] does not move it.
+    pub fn into_raw_parts(mut self) -> (ffi::RTCGeometry, KeptState) {
+        let keep = std::mem::take(&mut self.keep);
+        // SAFETY: retaining a live geometry. Dropping `self` releases the wrapper's reference,
+        // so the returned handle holds exactly one.
+        unsafe { ffi::rtcRetainGeometry(self.raw) };
+        (self.raw, KeptState(keep))
+    }
+
     /// Commits the geometry (Embree's `rtcCommitGeometry`).
     pub fn commit(&mut self) -> Result<()> {
         // SAFETY: committing a live geometry; errors are reported through the error code.
@@ -221,6 +234,26 @@ impl Drop for Geometry {
         // `Scene` that owns this `Geometry`, so this only runs once no scene of ours uses it.
         // `keep` is dropped after this body, so state stays valid through the release.
         unsafe { ffi::rtcReleaseGeometry(self.raw) }
+    }
+}
+
+/// The state a [`Geometry`]'s callbacks (or an instance's scene) use, taken out of the wrapper by
+/// [`Geometry::into_raw_parts`]. Dropping it frees that state: only do so once Embree can no
+/// longer call the geometry's callbacks.
+pub struct KeptState(Vec<Box<dyn Any + Send + Sync>>);
+
+impl KeptState {
+    /// The kept state of type `T`, if any.
+    pub fn get<T: Any>(&self) -> Option<&T> {
+        self.0.iter().find_map(|b| b.downcast_ref::<T>())
+    }
+}
+
+impl std::fmt::Debug for KeptState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("KeptState")
+            .field("items", &self.0.len())
+            .finish()
     }
 }
 

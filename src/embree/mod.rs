@@ -10,7 +10,8 @@ mod geometry;
 mod ray;
 mod scene;
 
+pub(crate) use device::check_raw;
 pub use device::{Device, MemoryCounter};
-pub use geometry::{Geometry, GeometryKind};
+pub use geometry::{Geometry, GeometryKind, KeptState};
 pub use ray::{Hit, INVALID_ID, Ray};
 pub use scene::Scene;

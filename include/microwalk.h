@@ -1,0 +1,259 @@
+/*
+ * microwalk.h: the C and C++ interface of microwalk, which ray traces displacement-mapped
+ * triangles directly (no tessellation) as Embree 4 user geometry in your own RTCDevice and
+ * RTCScene.
+ *
+ * Link with libmicrowalk.a (plus -lembree4 and the system libraries a Rust static library
+ * needs, on Linux: -lgcc_s -lutil -lrt -lpthread -lm -ldl -lc) or with libmicrowalk.so.
+ * This header is written by hand; microwalk's test suite checks it against the library
+ * (names, values, layouts) and compiles it with -Wall -Wextra -Werror as C99 and C++17.
+ * Guide: docs/c-api.md.
+ *
+ * Conventions, stated once:
+ * - Every function that can fail returns an mw_status; MW_OK is 0. On failure nothing was
+ *   created, output handles are set to NULL (output ids to RTC_INVALID_GEOMETRY_ID), and
+ *   mw_last_error() describes the problem. No function aborts or unwinds on bad input.
+ * - A required pointer that is NULL gives MW_ERROR_NULL_POINTER. Handles are checked for NULL
+ *   only: a freed, foreign or garbage pointer is undefined behaviour, as with any C library.
+ * - Barycentric coordinates follow Embree: a point of a triangle (p0, p1, p2) is
+ *   (1 - u - v) p0 + u p1 + v p2, and Ng = (p1 - p0) x (p2 - p0).
+ * - The displaced surface of a triangle is S(u, v) = P(u, v) + h(u, v) n(u, v), with P the
+ *   base point and n the linear blend of the unit vertex normals. Heights are clamped to each
+ *   triangle's displacement bounds; a NaN height becomes the lower bound.
+ * - Each base triangle is cut into N x N microtriangles. A hit on a displaced geometry reports
+ *   primID = the base triangle and (u, v) = the base barycentrics of the hit point; Ng is the
+ *   hit microtriangle's (unnormalised) normal. mw_mesh_hit() tells which microtriangle.
+ * - All functions may be called from any thread. mw_last_error() is per thread.
+ */
+#ifndef MICROWALK_H
+#define MICROWALK_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#include <embree4/rtcore.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* ------------------------------------------------------------------------------------------
+ * Status codes and error text
+ * ---------------------------------------------------------------------------------------- */
+
+typedef enum mw_status {
+    MW_OK = 0,
+    /* A required pointer argument is NULL. */
+    MW_ERROR_NULL_POINTER = 1,
+    /* An argument is out of range, a count overflows, a pointer is misaligned, or a handle
+     * was not made by microwalk (or was given back already). */
+    MW_ERROR_INVALID_ARGUMENT = 2,
+    /* A coordinate or parameter is NaN or infinite. */
+    MW_ERROR_NON_FINITE = 3,
+    /* A vertex, triangle or microtriangle index is out of range. */
+    MW_ERROR_INDEX_OUT_OF_RANGE = 4,
+    /* The mesh has no vertices or no triangles. */
+    MW_ERROR_EMPTY_MESH = 5,
+    /* A triangle has (numerically) zero area. */
+    MW_ERROR_ZERO_AREA_TRIANGLE = 6,
+    /* A vertex normal has (near) zero length. */
+    MW_ERROR_ZERO_NORMAL = 7,
+    /* A triangle's vertex normals and displacement bounds make its shell fold through itself
+     * (normals on both sides of the face, or too tilted for the height range). */
+    MW_ERROR_SHELL_FOLDS = 8,
+    /* The grid resolution N is out of range (1 to 32768). */
+    MW_ERROR_RESOLUTION = 9,
+    /* Displacement bounds are not finite or have min > max. */
+    MW_ERROR_INVALID_BOUNDS = 10,
+    /* A height map cannot be read or used (size, format, file). */
+    MW_ERROR_HEIGHT_MAP = 11,
+    /* Embree reported an error. */
+    MW_ERROR_EMBREE = 12,
+    /* An internal error (a bug in microwalk), caught before it reached you. */
+    MW_ERROR_PANIC = 13
+} mw_status;
+
+/* The error text of the last mw_ call on this thread, "" if it succeeded, e.g.
+ * "mw_mesh_new: triangle 3 refers to vertex 9, but the mesh has 8 vertices".
+ * Never NULL. Valid until the next mw_ call on this thread; copy it to keep it. */
+const char *mw_last_error(void);
+
+/* The name of a status code, e.g. "MW_ERROR_NULL_POINTER"; "MW_STATUS_UNKNOWN" for any
+ * other value. A static string. */
+const char *mw_status_name(mw_status status);
+
+/* ------------------------------------------------------------------------------------------
+ * Displacements
+ *
+ * A displacement is made once and may be used by many meshes; each mesh keeps its own
+ * reference, so the handle may be freed right after the meshes are made.
+ * ---------------------------------------------------------------------------------------- */
+
+typedef struct mw_displacement mw_displacement;
+
+/* The caller's height function: the height at the point (u, v) of base triangle prim, whose
+ * undisplaced position is p (p[0], p[1], p[2]). Points on an edge or vertex shared by two
+ * triangles get bit-identical p from both, so a height that depends on p alone is continuous.
+ *
+ * It is called while Embree traces rays, from many threads at once, and by
+ * mw_mesh_microtriangle: it must be thread-safe, must not change the scenes being traced, and
+ * must not throw (a C++ exception escaping it terminates the process). Its result is clamped
+ * to the triangle's bounds; NaN becomes the lower bound. */
+typedef float (*mw_height_fn)(void *user, unsigned int prim, float u, float v,
+                              const float p[3]);
+
+/* Frees the user pointer of a callback displacement; called once, from whichever thread drops
+ * the last reference (mw_displacement_free, mw_mesh_free, mw_detach, mw_geometry_release). */
+typedef void (*mw_free_fn)(void *user);
+
+/* The same height everywhere: the base surface offset along its normals. */
+mw_status mw_displacement_constant(float height, mw_displacement **out);
+
+/* A plane wave: h = amplitude * sin(2 pi frequency (p . axis)), axis[3] used as given. */
+mw_status mw_displacement_sine(float amplitude, float frequency, const float axis[3],
+                               mw_displacement **out);
+
+/* Fractal gradient noise of the base position: octaves (0 to 64) of Perlin noise, the first
+ * with the given amplitude and frequency (cells per unit length), each next one scaled by
+ * gain and lacunarity. Deterministic for a seed. */
+mw_status mw_displacement_fbm(float amplitude, float frequency, uint32_t octaves,
+                              float lacunarity, float gain, uint32_t seed,
+                              mw_displacement **out);
+
+/* A grayscale height map over the mesh's texture coordinates: h = offset + amplitude * t,
+ * with the texel value t in [0, 1], sampled bilinearly, clamped at the edges. u runs left to
+ * right, v bottom to top. texels holds texel_count = width * height values in rows, TOP row
+ * first (as images are stored); they are copied. 8-bit values mean t = value / 255. */
+mw_status mw_displacement_height_map_luma8(const uint8_t *texels, size_t texel_count,
+                                           uint32_t width, uint32_t height, float amplitude,
+                                           float offset, mw_displacement **out);
+
+/* As mw_displacement_height_map_luma8, with 16-bit values: t = value / 65535. */
+mw_status mw_displacement_height_map_luma16(const uint16_t *texels, size_t texel_count,
+                                            uint32_t width, uint32_t height, float amplitude,
+                                            float offset, mw_displacement **out);
+
+/* A grayscale (8- or 16-bit, alpha ignored) PNG file as a height map, as above. */
+mw_status mw_displacement_height_map_file(const char *path, float amplitude, float offset,
+                                          mw_displacement **out);
+
+/* The caller's height function. bounds holds 2 * triangle_count floats, min and max of the
+ * height over each triangle in turn (conservative: heights outside are clamped to them; they
+ * size the shell each ray walks through, so tighter is faster). The bounds are copied.
+ * The mesh using it must have exactly triangle_count triangles.
+ * On success the displacement owns user and calls free_user(user) (if not NULL) when its last
+ * reference goes; on failure it does not. */
+mw_status mw_displacement_callback(mw_height_fn height, const float *bounds,
+                                   size_t triangle_count, void *user, mw_free_fn free_user,
+                                   mw_displacement **out);
+
+/* Releases the handle. NULL is ignored. */
+void mw_displacement_free(mw_displacement *displacement);
+
+/* ------------------------------------------------------------------------------------------
+ * Meshes
+ * ---------------------------------------------------------------------------------------- */
+
+typedef struct mw_mesh mw_mesh;
+
+/* A displaced triangle mesh. All arrays are copied:
+ *   positions  3 * vertex_count floats (x, y, z per vertex)
+ *   normals    3 * vertex_count floats, one normal per vertex, any nonzero length
+ *   uvs        2 * vertex_count floats, or NULL for none (height maps then sample uv = 0)
+ *   indices    3 * triangle_count vertex indices, counter-clockwise as Embree's
+ *   n          the grid resolution: N x N microtriangles per triangle, 1 to 32768
+ * Checked: NULL pointers, counts, NaN or infinite data (MW_ERROR_NON_FINITE), indices
+ * (MW_ERROR_INDEX_OUT_OF_RANGE), zero-area triangles, zero normals, N, the displacement's
+ * bounds and a folding shell. The first problem found is reported. */
+mw_status mw_mesh_new(const float *positions, const float *normals, const float *uvs,
+                      size_t vertex_count, const uint32_t *indices, size_t triangle_count,
+                      uint32_t n, const mw_displacement *displacement, mw_mesh **out);
+
+/* Releases the handle. NULL is ignored. Safe at any time, even while scenes holding
+ * geometries of the mesh are traced: each geometry keeps the mesh data alive itself. */
+void mw_mesh_free(mw_mesh *mesh);
+
+/* ------------------------------------------------------------------------------------------
+ * Geometries in your Embree scenes
+ *
+ * Lifetime. A displaced geometry's callbacks read microwalk state (a reference to the mesh).
+ * Embree 4 tells nobody when a geometry is destroyed, so that state is kept until you give it
+ * back, in one of two ways:
+ *
+ *   1. mw_mesh_attach(mesh, scene, &geomID) ... mw_detach(scene, geomID)
+ *      The scene holds the geometry. mw_detach detaches it and frees the state; call it
+ *      before releasing the scene, while no thread commits or traces the scene, and commit
+ *      the scene (and scenes instancing it) before tracing it again.
+ *
+ *   2. mw_mesh_new_geometry(mesh, device, &geometry) ... mw_geometry_release(geometry)
+ *      You hold the geometry (one Embree reference) and attach it where you like, also to
+ *      several scenes or by ID. mw_geometry_release replaces rtcReleaseGeometry: call it
+ *      once no scene can trace the geometry any more (every scene holding it released, or
+ *      detached from it and committed again). It releases your reference and the state.
+ *
+ * Freeing the mesh handle is always safe. Forgetting to give a geometry back is a leak (its
+ * state and mesh stay allocated until the process ends, or until Embree hands out a new
+ * geometry at the destroyed one's address), never a crash. Giving it back while a scene can
+ * still trace it is undefined behaviour, exactly as freeing a buffer Embree still uses.
+ *
+ * The geometry's user data pointer belongs to microwalk: do not change it. You may set its
+ * mask, filter functions, build quality etc. and commit it again. microwalk installs nothing
+ * on your device; it reads Embree errors with rtcGetDeviceError, so read errors your own
+ * calls left pending on the thread before calling these functions.
+ * ---------------------------------------------------------------------------------------- */
+
+/* Makes a committed user geometry of the mesh on the scene's device, attaches it to the scene
+ * and writes its geomID. The scene holds the only reference; commit the scene before tracing.
+ * The geometry belongs to this scene: attach the mesh again to use it in another one. */
+mw_status mw_mesh_attach(const mw_mesh *mesh, RTCScene scene, unsigned int *out_geom_id);
+
+/* Detaches geometry geom_id, attached to scene by mw_mesh_attach, and frees its state.
+ * MW_ERROR_INVALID_ARGUMENT, touching nothing, if no such attachment is registered. */
+mw_status mw_detach(RTCScene scene, unsigned int geom_id);
+
+/* Makes a committed user geometry of the mesh on device and writes it to *out, with one
+ * Embree reference that is yours. Give it back with mw_geometry_release. */
+mw_status mw_mesh_new_geometry(const mw_mesh *mesh, RTCDevice device, RTCGeometry *out);
+
+/* Gives back a geometry made by mw_mesh_new_geometry: releases your reference and its state.
+ * MW_ERROR_INVALID_ARGUMENT, touching nothing, if geometry was not made by
+ * mw_mesh_new_geometry or was given back already. */
+mw_status mw_geometry_release(RTCGeometry geometry);
+
+/* ------------------------------------------------------------------------------------------
+ * Hits
+ * ---------------------------------------------------------------------------------------- */
+
+/* Which microtriangle a hit is on. Cells are labelled as in Smits, Shirley & Stark (2000):
+ * (i, j, k) is the component-wise minimum of the cell's three grid vertices, each a triple
+ * (p, q, r) with p + q + r = N at barycentric (p, q, r) / N of (p0, p1, p2). */
+typedef struct mw_hit_info {
+    uint32_t i, j, k;
+    /* 1 for an upper cell (i + j + k = N - 2), 0 for a lower one (i + j + k = N - 1). */
+    uint32_t upper;
+    /* The microtriangle's number in 0 .. N*N - 1 within its base triangle:
+     * i (2N - i) + 2 j + upper. */
+    uint32_t index;
+    /* The texture coordinate interpolated at (u, v); (0, 0) when the mesh has no uvs. */
+    float uv[2];
+} mw_hit_info;
+
+/* The microtriangle and texture coordinate of a hit reported on a geometry of mesh, from the
+ * hit's primID, u and v (with instancing: the mesh of the geometry geomID names in the
+ * instanced scene). (u, v) slightly outside the triangle are clamped into it; on a boundary
+ * between microtriangles either may be reported. Errors: MW_ERROR_INDEX_OUT_OF_RANGE for a
+ * prim the mesh does not have, MW_ERROR_NON_FINITE for NaN or infinite u or v. */
+mw_status mw_mesh_hit(const mw_mesh *mesh, unsigned int prim, float u, float v,
+                      mw_hit_info *out);
+
+/* The three displaced vertices of microtriangle index (0 .. N*N - 1) of triangle prim,
+ * counter-clockwise as the base triangle, written to out_vertices[9] (x, y, z each). Calls
+ * the height function. MW_ERROR_INDEX_OUT_OF_RANGE for a prim or index out of range. */
+mw_status mw_mesh_microtriangle(const mw_mesh *mesh, unsigned int prim, uint32_t index,
+                                float out_vertices[9]);
+
+#ifdef __cplusplus
+} /* extern "C" */
+#endif
+
+#endif /* MICROWALK_H */

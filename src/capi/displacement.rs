@@ -1,0 +1,367 @@
+//! `mw_displacement`: the height field of a C mesh, a built-in one or a caller's callback.
+
+use std::ffi::{CStr, c_char, c_uint, c_void};
+use std::sync::Arc;
+
+use glam::Vec3;
+
+use super::{Failure, MwStatus, array, finite, guard, guard_void, out_slot};
+use crate::displacement::{
+    BasePoint, BaseTriangle, Builtin, Constant, Displacement, Fbm, HeightMap, Sine,
+};
+use crate::error::Error;
+
+/// `mw_height_fn`: `float height(void *user, unsigned prim, float u, float v, const float p[3])`.
+pub type MwHeightFn =
+    unsafe extern "C" fn(user: *mut c_void, prim: c_uint, u: f32, v: f32, p: *const f32) -> f32;
+
+/// `mw_free_fn`: `void free_user(void *user)`.
+pub type MwFreeFn = unsafe extern "C" fn(user: *mut c_void);
+
+/// The most octaves an fbm displacement may have (more only cost time: by then the octaves'
+/// frequencies are far below f32 resolution).
+pub const MAX_OCTAVES: u32 = 64;
+
+/// A caller's height function with caller-given per-triangle bounds.
+pub struct Callback {
+    height: MwHeightFn,
+    user: *mut c_void,
+    free_user: Option<MwFreeFn>,
+    bounds: Vec<[f32; 2]>,
+}
+
+// SAFETY: the header requires `height` to be callable from many threads at once with `user`,
+// and `free_user` from any thread (once, when the last reference goes); the bounds are plain
+// data. Nothing else is shared.
+unsafe impl Send for Callback {}
+// SAFETY: as above: `&Callback` only calls `height`, which the caller made thread-safe.
+unsafe impl Sync for Callback {}
+
+impl Displacement for Callback {
+    #[inline]
+    fn height(&self, at: &BasePoint) -> f32 {
+        let p = at.position.to_array();
+        // SAFETY: `height` is the caller's function with its `user` pointer; `p` is three
+        // floats alive for the call. A NaN result is clamped by the mesh like any height.
+        unsafe { (self.height)(self.user, at.prim, at.bary[1], at.bary[2], p.as_ptr()) }
+    }
+
+    fn bounds(&self, triangle: &BaseTriangle) -> [f32; 2] {
+        // A triangle without bounds (not possible through `mw_mesh_new`, which checks the
+        // count) gets invalid ones, which the mesh rejects.
+        self.bounds
+            .get(triangle.prim as usize)
+            .copied()
+            .unwrap_or([f32::NAN, f32::NAN])
+    }
+}
+
+impl Drop for Callback {
+    fn drop(&mut self) {
+        if let Some(free_user) = self.free_user {
+            // SAFETY: the caller's free function, called once, with the pointer it gave.
+            unsafe { free_user(self.user) }
+        }
+    }
+}
+
+enum Kind {
+    Builtin(Builtin),
+    Callback(Callback),
+}
+
+/// The displacement of a mesh made through the C ABI: shared (cheap to clone), dispatched by
+/// a `match` so that the walk stays monomorphic.
+#[derive(Clone)]
+pub struct CDisplacement(Arc<Kind>);
+
+impl CDisplacement {
+    /// A built-in displacement.
+    pub fn builtin(builtin: Builtin) -> CDisplacement {
+        CDisplacement(Arc::new(Kind::Builtin(builtin)))
+    }
+
+    /// For a callback displacement, the number of triangles it has bounds for.
+    pub fn bounds_count(&self) -> Option<usize> {
+        match &*self.0 {
+            Kind::Builtin(_) => None,
+            Kind::Callback(c) => Some(c.bounds.len()),
+        }
+    }
+}
+
+impl Displacement for CDisplacement {
+    #[inline]
+    fn height(&self, at: &BasePoint) -> f32 {
+        match &*self.0 {
+            Kind::Builtin(d) => d.height(at),
+            Kind::Callback(d) => d.height(at),
+        }
+    }
+
+    fn bounds(&self, triangle: &BaseTriangle) -> [f32; 2] {
+        match &*self.0 {
+            Kind::Builtin(d) => d.bounds(triangle),
+            Kind::Callback(d) => d.bounds(triangle),
+        }
+    }
+}
+
+/// The opaque `mw_displacement`.
+pub struct MwDisplacement {
+    pub(crate) displacement: CDisplacement,
+}
+
+fn new_handle(kind: Kind) -> *mut MwDisplacement {
+    Box::into_raw(Box::new(MwDisplacement {
+        displacement: CDisplacement(Arc::new(kind)),
+    }))
+}
+
+/// `mw_displacement_constant`: the same height everywhere.
+///
+/// # Safety
+/// `out` is NULL or writable (see `include/microwalk.h`).
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_displacement_constant(
+    height: f32,
+    out: *mut *mut MwDisplacement,
+) -> MwStatus {
+    guard("mw_displacement_constant", || {
+        // SAFETY: the function's contract.
+        let out = unsafe { out_slot(out, "out") }?;
+        finite("height", height)?;
+        *out = new_handle(Kind::Builtin(Builtin::Constant(Constant(height))));
+        Ok(())
+    })
+}
+
+/// `mw_displacement_sine`: `amplitude * sin(2 pi frequency (p . axis))`.
+///
+/// # Safety
+/// `axis` is NULL or three readable floats; `out` is NULL or writable.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_displacement_sine(
+    amplitude: f32,
+    frequency: f32,
+    axis: *const f32,
+    out: *mut *mut MwDisplacement,
+) -> MwStatus {
+    guard("mw_displacement_sine", || {
+        // SAFETY: the function's contract.
+        let out = unsafe { out_slot(out, "out") }?;
+        let a = unsafe { array(axis, 3, "axis") }?;
+        finite("amplitude", amplitude)?;
+        finite("frequency", frequency)?;
+        let axis = Vec3::new(a[0], a[1], a[2]);
+        if !axis.is_finite() {
+            return Err(Failure::new(
+                MwStatus::NonFinite,
+                format!("axis is not finite: {:?}", axis.to_array()),
+            ));
+        }
+        *out = new_handle(Kind::Builtin(Builtin::Sine(Sine {
+            amplitude,
+            frequency,
+            axis,
+        })));
+        Ok(())
+    })
+}
+
+/// `mw_displacement_fbm`: fractal gradient noise of the base position.
+///
+/// # Safety
+/// `out` is NULL or writable.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_displacement_fbm(
+    amplitude: f32,
+    frequency: f32,
+    octaves: u32,
+    lacunarity: f32,
+    gain: f32,
+    seed: u32,
+    out: *mut *mut MwDisplacement,
+) -> MwStatus {
+    guard("mw_displacement_fbm", || {
+        // SAFETY: the function's contract.
+        let out = unsafe { out_slot(out, "out") }?;
+        finite("amplitude", amplitude)?;
+        finite("frequency", frequency)?;
+        finite("lacunarity", lacunarity)?;
+        finite("gain", gain)?;
+        if octaves > MAX_OCTAVES {
+            return Err(Failure::invalid(format!(
+                "octaves = {octaves} is out of range (0 to {MAX_OCTAVES})"
+            )));
+        }
+        *out = new_handle(Kind::Builtin(Builtin::Fbm(Fbm {
+            amplitude,
+            frequency,
+            octaves,
+            lacunarity,
+            gain,
+            seed,
+        })));
+        Ok(())
+    })
+}
+
+fn height_map(map: crate::Result<HeightMap>, out: &mut *mut MwDisplacement) -> Result<(), Failure> {
+    *out = new_handle(Kind::Builtin(Builtin::HeightMap(map?)));
+    Ok(())
+}
+
+/// `mw_displacement_height_map_luma8`: an 8-bit grayscale image, rows top first.
+///
+/// # Safety
+/// `texels` is NULL or `texel_count` readable bytes; `out` is NULL or writable.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_displacement_height_map_luma8(
+    texels: *const u8,
+    texel_count: usize,
+    width: u32,
+    height: u32,
+    amplitude: f32,
+    offset: f32,
+    out: *mut *mut MwDisplacement,
+) -> MwStatus {
+    guard("mw_displacement_height_map_luma8", || {
+        // SAFETY: the function's contract.
+        let out = unsafe { out_slot(out, "out") }?;
+        let texels = unsafe { array(texels, texel_count, "texels") }?;
+        height_map(
+            HeightMap::from_luma8(width, height, texels, amplitude, offset),
+            out,
+        )
+    })
+}
+
+/// `mw_displacement_height_map_luma16`: a 16-bit grayscale image, rows top first.
+///
+/// # Safety
+/// `texels` is NULL or `texel_count` readable `uint16_t`; `out` is NULL or writable.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_displacement_height_map_luma16(
+    texels: *const u16,
+    texel_count: usize,
+    width: u32,
+    height: u32,
+    amplitude: f32,
+    offset: f32,
+    out: *mut *mut MwDisplacement,
+) -> MwStatus {
+    guard("mw_displacement_height_map_luma16", || {
+        // SAFETY: the function's contract.
+        let out = unsafe { out_slot(out, "out") }?;
+        let texels = unsafe { array(texels, texel_count, "texels") }?;
+        height_map(
+            HeightMap::from_luma16(width, height, texels.to_vec(), amplitude, offset),
+            out,
+        )
+    })
+}
+
+/// `mw_displacement_height_map_file`: a grayscale PNG file.
+///
+/// # Safety
+/// `path` is NULL or a NUL-terminated string; `out` is NULL or writable.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_displacement_height_map_file(
+    path: *const c_char,
+    amplitude: f32,
+    offset: f32,
+    out: *mut *mut MwDisplacement,
+) -> MwStatus {
+    guard("mw_displacement_height_map_file", || {
+        // SAFETY: the function's contract.
+        let out = unsafe { out_slot(out, "out") }?;
+        if path.is_null() {
+            return Err(Failure::null("path"));
+        }
+        // SAFETY: non-null and NUL-terminated per the contract.
+        let bytes = unsafe { CStr::from_ptr(path) }.to_bytes();
+        let path = path_from_bytes(bytes);
+        height_map(HeightMap::open(path, amplitude, offset), out)
+    })
+}
+
+#[cfg(unix)]
+fn path_from_bytes(bytes: &[u8]) -> std::path::PathBuf {
+    use std::os::unix::ffi::OsStrExt;
+    std::ffi::OsStr::from_bytes(bytes).into()
+}
+
+#[cfg(not(unix))]
+fn path_from_bytes(bytes: &[u8]) -> std::path::PathBuf {
+    String::from_utf8_lossy(bytes).into_owned().into()
+}
+
+/// `mw_displacement_callback`: the caller's height function with per-triangle bounds.
+///
+/// # Safety
+/// `bounds` is NULL or `2 * triangle_count` readable floats; `height` and `free_user` are
+/// NULL or functions as the header describes them; `out` is NULL or writable.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_displacement_callback(
+    height: Option<MwHeightFn>,
+    bounds: *const f32,
+    triangle_count: usize,
+    user: *mut c_void,
+    free_user: Option<MwFreeFn>,
+    out: *mut *mut MwDisplacement,
+) -> MwStatus {
+    guard("mw_displacement_callback", || {
+        // SAFETY: the function's contract.
+        let out = unsafe { out_slot(out, "out") }?;
+        let Some(height) = height else {
+            return Err(Failure::null("height"));
+        };
+        if triangle_count == 0 {
+            return Err(Failure::new(
+                MwStatus::EmptyMesh,
+                "triangle_count is 0: a callback displacement needs bounds for every triangle",
+            ));
+        }
+        let count = triangle_count.checked_mul(2).ok_or_else(|| {
+            Failure::invalid(format!("triangle_count {triangle_count} is too large"))
+        })?;
+        // SAFETY: the function's contract.
+        let flat = unsafe { array(bounds, count, "bounds") }?;
+        let bounds: Vec<[f32; 2]> = flat.chunks_exact(2).map(|b| [b[0], b[1]]).collect();
+        if let Some((triangle, b)) = bounds
+            .iter()
+            .enumerate()
+            .find(|(_, b)| !(b[0].is_finite() && b[1].is_finite() && b[0] <= b[1]))
+        {
+            return Err(Error::InvalidBounds {
+                triangle,
+                min: b[0],
+                max: b[1],
+            }
+            .into());
+        }
+        // Only now does the displacement own `user` (and free it when dropped).
+        *out = new_handle(Kind::Callback(Callback {
+            height,
+            user,
+            free_user,
+            bounds,
+        }));
+        Ok(())
+    })
+}
+
+/// `mw_displacement_free`: releases the handle (meshes made with it keep their own reference).
+///
+/// # Safety
+/// `displacement` is NULL or a handle from an `mw_displacement_*` function, not freed yet.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_displacement_free(displacement: *mut MwDisplacement) {
+    guard_void("mw_displacement_free", || {
+        if !displacement.is_null() {
+            // SAFETY: a handle made by `Box::into_raw` in this module, freed once (contract).
+            drop(unsafe { Box::from_raw(displacement) });
+        }
+    })
+}

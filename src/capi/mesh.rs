@@ -1,0 +1,324 @@
+//! `mw_mesh`: a displaced mesh from caller arrays, its geometries in the caller's Embree scenes,
+//! and queries of the hits Embree reports for it.
+
+use std::ffi::c_uint;
+use std::sync::Arc;
+
+use glam::{Vec2, Vec3};
+
+use super::displacement::{CDisplacement, MwDisplacement};
+use super::{Failure, MwStatus, array, guard, guard_void, out_slot};
+use crate::embed;
+use crate::ffi;
+use crate::grid::Cell;
+use crate::mesh::{DisplacedMesh, MeshData};
+
+/// The opaque `mw_mesh`: one share of the mesh. Geometries made from it hold their own.
+pub struct MwMesh {
+    pub(crate) mesh: Arc<DisplacedMesh<CDisplacement>>,
+}
+
+/// `mw_hit_info`: the microtriangle a hit is on, and the texture coordinate there.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct MwHitInfo {
+    /// The cell's `(i, j, k)` label in the base triangle's grid.
+    pub i: u32,
+    pub j: u32,
+    pub k: u32,
+    /// 1 for an upper cell (`i + j + k = N - 2`), 0 for a lower one (`N - 1`).
+    pub upper: u32,
+    /// The microtriangle's number in `0 .. N*N - 1` within its base triangle.
+    pub index: u32,
+    /// The interpolated texture coordinate (0, 0 when the mesh has none).
+    pub uv: [f32; 2],
+}
+
+/// The mesh behind a handle.
+///
+/// # Safety
+/// `mesh` is NULL or a live handle from `mw_mesh_new`.
+unsafe fn mesh_ref<'a>(
+    mesh: *const MwMesh,
+) -> Result<&'a Arc<DisplacedMesh<CDisplacement>>, Failure> {
+    if mesh.is_null() {
+        return Err(Failure::null("mesh"));
+    }
+    // SAFETY: a live handle per the contract.
+    Ok(unsafe { &(*mesh).mesh })
+}
+
+/// `mw_mesh_new`: validates the arrays and builds the mesh.
+///
+/// # Safety
+/// Each pointer is NULL or points to the number of readable items the header gives it
+/// (`uvs` may be NULL: no texture coordinates); `out` is NULL or writable.
+#[unsafe(no_mangle)]
+#[allow(clippy::too_many_arguments)]
+pub unsafe extern "C" fn mw_mesh_new(
+    positions: *const f32,
+    normals: *const f32,
+    uvs: *const f32,
+    vertex_count: usize,
+    indices: *const u32,
+    triangle_count: usize,
+    n: u32,
+    displacement: *const MwDisplacement,
+    out: *mut *mut MwMesh,
+) -> MwStatus {
+    guard("mw_mesh_new", || {
+        // SAFETY: the function's contract, for this and every array below.
+        let out = unsafe { out_slot(out, "out") }?;
+        if displacement.is_null() {
+            return Err(Failure::null("displacement"));
+        }
+        // SAFETY: a live handle per the contract.
+        let displacement = unsafe { &(*displacement).displacement };
+        let floats = |k: usize| {
+            vertex_count.checked_mul(k).ok_or_else(|| {
+                Failure::invalid(format!("vertex_count {vertex_count} is too large"))
+            })
+        };
+        let p = unsafe { array(positions, floats(3)?, "positions") }?;
+        let nv = unsafe { array(normals, floats(3)?, "normals") }?;
+        let uv = if uvs.is_null() {
+            None
+        } else {
+            Some(unsafe { array(uvs, floats(2)?, "uvs") }?)
+        };
+        let index_count = triangle_count.checked_mul(3).ok_or_else(|| {
+            Failure::invalid(format!("triangle_count {triangle_count} is too large"))
+        })?;
+        let idx = unsafe { array(indices, index_count, "indices") }?;
+        if let Some(count) = displacement.bounds_count()
+            && count != triangle_count
+        {
+            return Err(Failure::invalid(format!(
+                "the callback displacement has bounds for {count} triangles but the mesh has \
+                 {triangle_count}"
+            )));
+        }
+        let vec3 = |a: &[f32]| a.chunks_exact(3).map(Vec3::from_slice).collect();
+        let data = MeshData {
+            positions: vec3(p),
+            normals: vec3(nv),
+            uvs: uv.map(|a| a.chunks_exact(2).map(Vec2::from_slice).collect()),
+            triangles: idx.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
+        };
+        let mesh = DisplacedMesh::new(data, n, displacement.clone())?;
+        *out = Box::into_raw(Box::new(MwMesh {
+            mesh: Arc::new(mesh),
+        }));
+        Ok(())
+    })
+}
+
+/// `mw_mesh_free`: releases the handle. Safe at any time: geometries made from the mesh keep
+/// their own reference.
+///
+/// # Safety
+/// `mesh` is NULL or a handle from `mw_mesh_new`, not freed yet.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_mesh_free(mesh: *mut MwMesh) {
+    guard_void("mw_mesh_free", || {
+        if !mesh.is_null() {
+            // SAFETY: a handle made by `Box::into_raw` in `mw_mesh_new`, freed once (contract).
+            drop(unsafe { Box::from_raw(mesh) });
+        }
+    })
+}
+
+/// `mw_mesh_attach`: makes a geometry of the mesh on the scene's device and attaches it.
+///
+/// # Safety
+/// `mesh` is NULL or live; `scene` is NULL or a live `RTCScene` that is not being committed or
+/// traced; `out_geom_id` is NULL or writable.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_mesh_attach(
+    mesh: *const MwMesh,
+    scene: ffi::RTCScene,
+    out_geom_id: *mut c_uint,
+) -> MwStatus {
+    guard("mw_mesh_attach", || {
+        if out_geom_id.is_null() {
+            return Err(Failure::null("out_geom_id"));
+        }
+        if !out_geom_id.is_aligned() {
+            return Err(Failure::invalid("out_geom_id is not aligned"));
+        }
+        // SAFETY: non-null, aligned and writable per the contract.
+        let out = unsafe { &mut *out_geom_id };
+        *out = ffi::RTC_INVALID_GEOMETRY_ID;
+        // SAFETY: the function's contract.
+        let mesh = unsafe { mesh_ref(mesh) }?;
+        if scene.is_null() {
+            return Err(Failure::null("scene"));
+        }
+        // SAFETY: a live scene, not being committed or traced (the contract).
+        *out = unsafe { embed::attach(scene, mesh.clone()) }?;
+        Ok(())
+    })
+}
+
+/// `mw_detach`: detaches a geometry attached by `mw_mesh_attach` and frees its state.
+///
+/// # Safety
+/// `scene` is NULL or a live `RTCScene` that is not being committed or traced.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_detach(scene: ffi::RTCScene, geom_id: c_uint) -> MwStatus {
+    guard("mw_detach", || {
+        if scene.is_null() {
+            return Err(Failure::null("scene"));
+        }
+        // SAFETY: the function's contract; `detach` checks the pair is registered before it
+        // touches the scene.
+        unsafe { embed::detach(scene, geom_id) }?;
+        Ok(())
+    })
+}
+
+/// `mw_mesh_new_geometry`: a committed geometry of the mesh on `device`, owned by the caller.
+///
+/// # Safety
+/// `mesh` is NULL or live; `device` is NULL or a live `RTCDevice`; `out` is NULL or writable.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_mesh_new_geometry(
+    mesh: *const MwMesh,
+    device: ffi::RTCDevice,
+    out: *mut ffi::RTCGeometry,
+) -> MwStatus {
+    guard("mw_mesh_new_geometry", || {
+        // SAFETY: the function's contract.
+        let out = unsafe { out_slot(out, "out") }?;
+        let mesh = unsafe { mesh_ref(mesh) }?;
+        if device.is_null() {
+            return Err(Failure::null("device"));
+        }
+        // SAFETY: a live device per the contract.
+        *out = unsafe { embed::new_geometry(device, mesh.clone()) }?;
+        Ok(())
+    })
+}
+
+/// `mw_geometry_release`: gives back a geometry from `mw_mesh_new_geometry`.
+///
+/// # Safety
+/// No scene can trace `geometry` any more (see the header).
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_geometry_release(geometry: ffi::RTCGeometry) -> MwStatus {
+    guard("mw_geometry_release", || {
+        if geometry.is_null() {
+            return Err(Failure::null("geometry"));
+        }
+        // SAFETY: the function's contract; `release_geometry` checks the handle is registered
+        // before it touches it.
+        unsafe { embed::release_geometry(geometry) }?;
+        Ok(())
+    })
+}
+
+/// Checks that `prim` is a triangle of `mesh`.
+fn check_prim(mesh: &DisplacedMesh<CDisplacement>, prim: c_uint) -> Result<(), Failure> {
+    if (prim as usize) < mesh.triangle_count() {
+        Ok(())
+    } else {
+        Err(Failure::new(
+            MwStatus::IndexOutOfRange,
+            format!(
+                "prim {prim} is out of range: the mesh has {} triangles",
+                mesh.triangle_count()
+            ),
+        ))
+    }
+}
+
+/// `mw_mesh_hit`: the microtriangle and texture coordinate at a hit's `(primID, u, v)`.
+///
+/// # Safety
+/// `mesh` is NULL or live; `out` is NULL or writable.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_mesh_hit(
+    mesh: *const MwMesh,
+    prim: c_uint,
+    u: f32,
+    v: f32,
+    out: *mut MwHitInfo,
+) -> MwStatus {
+    guard("mw_mesh_hit", || {
+        if out.is_null() {
+            return Err(Failure::null("out"));
+        }
+        if !out.is_aligned() {
+            return Err(Failure::invalid("out is not aligned"));
+        }
+        // SAFETY: non-null, aligned and writable per the contract.
+        let out = unsafe { &mut *out };
+        *out = MwHitInfo::default();
+        // SAFETY: the function's contract.
+        let mesh = unsafe { mesh_ref(mesh) }?;
+        check_prim(mesh, prim)?;
+        if !(u.is_finite() && v.is_finite()) {
+            return Err(Failure::new(
+                MwStatus::NonFinite,
+                format!("u and v are not both finite: ({u}, {v})"),
+            ));
+        }
+        let n = mesh.n();
+        let w = [1.0 - u as f64 - v as f64, u as f64, v as f64];
+        let cell = Cell::containing(w, n);
+        let uv = mesh.uv_at(prim, u, v);
+        *out = MwHitInfo {
+            i: cell.i,
+            j: cell.j,
+            k: cell.k,
+            upper: cell.upper as u32,
+            index: cell.index(n),
+            uv: uv.to_array(),
+        };
+        Ok(())
+    })
+}
+
+/// `mw_mesh_microtriangle`: the three displaced vertices of microtriangle `index` of `prim`.
+///
+/// # Safety
+/// `mesh` is NULL or live; `out_vertices` is NULL or 9 writable floats.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_mesh_microtriangle(
+    mesh: *const MwMesh,
+    prim: c_uint,
+    index: u32,
+    out_vertices: *mut f32,
+) -> MwStatus {
+    guard("mw_mesh_microtriangle", || {
+        if out_vertices.is_null() {
+            return Err(Failure::null("out_vertices"));
+        }
+        if !out_vertices.is_aligned() {
+            return Err(Failure::invalid("out_vertices is not aligned"));
+        }
+        // SAFETY: non-null, aligned, 9 writable floats per the contract.
+        let out = unsafe { std::slice::from_raw_parts_mut(out_vertices, 9) };
+        out.fill(0.0);
+        // SAFETY: the function's contract.
+        let mesh = unsafe { mesh_ref(mesh) }?;
+        check_prim(mesh, prim)?;
+        let n = mesh.n();
+        let cells = n as u64 * n as u64;
+        if index as u64 >= cells {
+            return Err(Failure::new(
+                MwStatus::IndexOutOfRange,
+                format!(
+                    "microtriangle index {index} is out of range: with N = {n} a triangle has \
+                     {cells} microtriangles"
+                ),
+            ));
+        }
+        let cell = Cell::from_index(index, n);
+        for (l, g) in cell.vertices().iter().enumerate() {
+            let p = mesh.surface_vertex(prim, g).point;
+            out[3 * l..3 * l + 3].copy_from_slice(&p.to_array());
+        }
+        Ok(())
+    })
+}

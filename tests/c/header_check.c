@@ -1,0 +1,102 @@
+/*
+ * Checks include/microwalk.h against the library: compiled by tests/capi_c.rs as C99 and as
+ * C++17 with -Wall -Wextra -Werror, linked with libmicrowalk.a (and with libmicrowalk.so),
+ * and run. It takes the address of every declared function (a missing or misnamed symbol
+ * fails the link), checks that every status code's name in the library matches its name in
+ * the header, and prints the layout of mw_hit_info for the Rust side to compare.
+ */
+#include <stddef.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "microwalk.h"
+
+#define STATUS(name) {name, #name}
+
+struct status_entry {
+    mw_status code;
+    const char *name;
+};
+
+static const struct status_entry statuses[] = {
+    STATUS(MW_OK),
+    STATUS(MW_ERROR_NULL_POINTER),
+    STATUS(MW_ERROR_INVALID_ARGUMENT),
+    STATUS(MW_ERROR_NON_FINITE),
+    STATUS(MW_ERROR_INDEX_OUT_OF_RANGE),
+    STATUS(MW_ERROR_EMPTY_MESH),
+    STATUS(MW_ERROR_ZERO_AREA_TRIANGLE),
+    STATUS(MW_ERROR_ZERO_NORMAL),
+    STATUS(MW_ERROR_SHELL_FOLDS),
+    STATUS(MW_ERROR_RESOLUTION),
+    STATUS(MW_ERROR_INVALID_BOUNDS),
+    STATUS(MW_ERROR_HEIGHT_MAP),
+    STATUS(MW_ERROR_EMBREE),
+    STATUS(MW_ERROR_PANIC),
+};
+
+#define FUNCTION(f) {(const void *)(size_t)&f, #f}
+
+struct function_entry {
+    const void *address;
+    const char *name;
+};
+
+int main(void) {
+    /* Casting function pointers through size_t keeps -Wpedantic quiet in C and C++. */
+    const struct function_entry functions[] = {
+        FUNCTION(mw_last_error),
+        FUNCTION(mw_status_name),
+        FUNCTION(mw_displacement_constant),
+        FUNCTION(mw_displacement_sine),
+        FUNCTION(mw_displacement_fbm),
+        FUNCTION(mw_displacement_height_map_luma8),
+        FUNCTION(mw_displacement_height_map_luma16),
+        FUNCTION(mw_displacement_height_map_file),
+        FUNCTION(mw_displacement_callback),
+        FUNCTION(mw_displacement_free),
+        FUNCTION(mw_mesh_new),
+        FUNCTION(mw_mesh_free),
+        FUNCTION(mw_mesh_attach),
+        FUNCTION(mw_detach),
+        FUNCTION(mw_mesh_new_geometry),
+        FUNCTION(mw_geometry_release),
+        FUNCTION(mw_mesh_hit),
+        FUNCTION(mw_mesh_microtriangle),
+    };
+    int failures = 0;
+    size_t count = sizeof functions / sizeof functions[0];
+    for (size_t i = 0; i < count; i++) {
+        if (!functions[i].address) {
+            printf("missing %s\n", functions[i].name);
+            failures++;
+        }
+        printf("function %s\n", functions[i].name);
+    }
+    for (size_t i = 0; i < sizeof statuses / sizeof statuses[0]; i++) {
+        const char *name = mw_status_name(statuses[i].code);
+        printf("status %s %d\n", statuses[i].name, (int)statuses[i].code);
+        if (strcmp(name, statuses[i].name) != 0) {
+            printf("mismatch: the library names %d %s\n", (int)statuses[i].code, name);
+            failures++;
+        }
+    }
+    if (strcmp(mw_status_name((mw_status)99), "MW_STATUS_UNKNOWN") != 0) {
+        printf("mismatch: unknown status\n");
+        failures++;
+    }
+    if (strcmp(mw_last_error(), "") != 0) {
+        printf("mismatch: last error is not empty at start\n");
+        failures++;
+    }
+    printf("layout sizeof mw_hit_info %u\n", (unsigned)sizeof(mw_hit_info));
+    printf("layout offsetof mw_hit_info.i %u\n", (unsigned)offsetof(mw_hit_info, i));
+    printf("layout offsetof mw_hit_info.j %u\n", (unsigned)offsetof(mw_hit_info, j));
+    printf("layout offsetof mw_hit_info.k %u\n", (unsigned)offsetof(mw_hit_info, k));
+    printf("layout offsetof mw_hit_info.upper %u\n", (unsigned)offsetof(mw_hit_info, upper));
+    printf("layout offsetof mw_hit_info.index %u\n", (unsigned)offsetof(mw_hit_info, index));
+    printf("layout offsetof mw_hit_info.uv %u\n", (unsigned)offsetof(mw_hit_info, uv));
+    printf("layout sizeof mw_status %u\n", (unsigned)sizeof(mw_status));
+    printf("%s\n", failures ? "FAILED" : "OK");
+    return failures ? 1 : 0;
+}
