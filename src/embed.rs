@@ -135,14 +135,14 @@ pub unsafe fn release_geometry(geometry: ffi::RTCGeometry) -> Result<()> {
         let mut entries = registry();
         let Some(i) = entries.iter().position(|e| e.geometry == key) else {
             return Err(Error::InvalidArgument(format!(
-                "geometry {geometry:p} was not made by microwalk's new_geometry, or was \
-                 released already"
+                "geometry {geometry:p} was not made by new_geometry (mw_mesh_new_geometry), \
+                 or was released already"
             )));
         };
         if let Owner::Scene { id, .. } = entries[i].owner {
             return Err(Error::InvalidArgument(format!(
-                "geometry {geometry:p} was attached to a scene by attach (geomID {id}): \
-                 give it back with detach"
+                "geometry {geometry:p} was attached to a scene by attach (mw_mesh_attach) as \
+                 geomID {id}: give it back with detach (mw_detach)"
             )));
         }
         entries.swap_remove(i)
@@ -218,8 +218,8 @@ pub unsafe fn detach(scene: ffi::RTCScene, id: u32) -> Result<()> {
         // The newest match: an older one would be of a destroyed scene at the same address.
         let Some(i) = entries.iter().rposition(|e| e.owner == owner) else {
             return Err(Error::InvalidArgument(format!(
-                "no geometry was attached to scene {scene:p} under geomID {id} by microwalk's \
-                 attach, or it was detached already"
+                "no geometry was attached to scene {scene:p} as geomID {id} by attach \
+                 (mw_mesh_attach), or it was detached already"
             )));
         };
         entries.remove(i)

@@ -295,3 +295,35 @@ pub(crate) fn finite(name: &str, value: f32) -> Result<(), Failure> {
         ))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn last_error() -> String {
+        // SAFETY: never NULL, NUL-terminated.
+        unsafe { std::ffi::CStr::from_ptr(mw_last_error()) }
+            .to_string_lossy()
+            .into_owned()
+    }
+
+    #[test]
+    fn a_panic_becomes_a_status_and_text_not_an_unwind() {
+        let status = guard("mw_test", || panic!("boom"));
+        assert_eq!(status, MwStatus::Panic);
+        let text = last_error();
+        assert!(text.starts_with("mw_test: internal error"), "{text}");
+        assert!(text.ends_with("boom"), "{text}");
+        guard_void("mw_test_void", || panic!("again"));
+        assert!(last_error().contains("again"));
+        assert_eq!(guard("mw_test", || Ok(())), MwStatus::Ok);
+        assert_eq!(last_error(), "");
+    }
+
+    #[test]
+    fn error_text_keeps_interior_nuls_visible() {
+        let status = guard("mw_test", || Err(Failure::invalid("a\0b")));
+        assert_eq!(status, MwStatus::InvalidArgument);
+        assert_eq!(last_error(), "mw_test: a\u{FFFD}b");
+    }
+}
