@@ -113,7 +113,7 @@ fn error_text_and_status_names() {
 
 #[test]
 fn procedural_displacements_reject_bad_arguments() {
-    let mut d = 1usize as *mut MwDisplacement; // not NULL: must be cleared on failure
+    let mut d = std::ptr::dangling_mut::<MwDisplacement>(); // not NULL: cleared on failure
     unsafe {
         expect(
             mw_displacement_constant(0.0, null_mut()),
@@ -442,7 +442,7 @@ fn callback_displacements_reject_bad_arguments_and_free_user_once() {
 #[test]
 fn mesh_new_rejects_bad_arguments() {
     let d = constant(0.05);
-    let mut mesh = 1usize as *mut MwMesh;
+    let mut mesh = std::ptr::dangling_mut::<MwMesh>();
     let (p, n, i) = (POSITIONS.as_ptr(), NORMALS.as_ptr(), INDICES.as_ptr());
     unsafe {
         let call = |p, n, uv, vc, i, tc, res, d, out| mw_mesh_new(p, n, uv, vc, i, tc, res, d, out);

@@ -1,0 +1,358 @@
+//! The C ABI and the Rust `embed` API doing their jobs: a caller's height callback traced from
+//! many threads gives exactly the hits of the same displacement in Rust, NaN heights are
+//! clamped, the hit queries name the microtriangle that was hit, and geometries attached to
+//! raw Embree handles trace like microwalk's own scenes and give all their state back.
+
+use std::collections::HashSet;
+use std::ffi::{CStr, c_uint, c_void};
+use std::ptr::{null, null_mut};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use microwalk::capi::*;
+use microwalk::compare::walk_scene;
+use microwalk::displacement::{BasePoint, Displacement, Fbm, Sine};
+use microwalk::embree::{Device, Hit, Ray, Scene};
+use microwalk::grid::Cell;
+use microwalk::mesh::{DisplacedMesh, MeshData};
+use microwalk::{embed, ffi, rays, scenes};
+
+/// Tests that count registered geometries or mesh references run one at a time.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+#[track_caller]
+fn ok(status: MwStatus) {
+    // SAFETY: never NULL.
+    let text = unsafe { CStr::from_ptr(mw_last_error()) };
+    assert_eq!(status, MwStatus::Ok, "{text:?}");
+}
+
+/// A mesh through `mw_mesh_new` from `data`.
+fn c_mesh(data: &MeshData, n: u32, d: *const MwDisplacement) -> *mut MwMesh {
+    let flat = |v: &[Vec3]| v.iter().flat_map(|p| p.to_array()).collect::<Vec<f32>>();
+    let (p, nv) = (flat(&data.positions), flat(&data.normals));
+    let uv: Option<Vec<f32>> = data
+        .uvs
+        .as_ref()
+        .map(|u| u.iter().flat_map(|t| t.to_array()).collect());
+    let idx: Vec<u32> = data.triangles.iter().flatten().copied().collect();
+    let mut mesh = null_mut();
+    // SAFETY: the arrays hold what the counts say.
+    ok(unsafe {
+        mw_mesh_new(
+            p.as_ptr(),
+            nv.as_ptr(),
+            uv.as_ref().map_or(null(), |u| u.as_ptr()),
+            data.positions.len(),
+            idx.as_ptr(),
+            data.triangles.len(),
+            n,
+            d,
+            &mut mesh,
+        )
+    });
+    mesh
+}
+
+// ---------------------------------------------------------------------------------------------
+// A caller's callback
+// ---------------------------------------------------------------------------------------------
+
+const RIPPLE: Sine = Sine {
+    amplitude: 0.03,
+    frequency: 3.0,
+    axis: Vec3::new(0.6, 0.8, 0.0),
+};
+
+static CALLS: AtomicU64 = AtomicU64::new(0);
+static THREADS: Mutex<Option<HashSet<std::thread::ThreadId>>> = Mutex::new(None);
+static RIPPLE_FREED: AtomicUsize = AtomicUsize::new(0);
+
+thread_local! {
+    static SEEN: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// A C-style height function: the same sine as `RIPPLE`, through the C signature.
+unsafe extern "C" fn ripple(user: *mut c_void, prim: c_uint, u: f32, v: f32, p: *const f32) -> f32 {
+    CALLS.fetch_add(1, Ordering::Relaxed);
+    if !SEEN.get() {
+        SEEN.set(true);
+        let mut t = THREADS.lock().unwrap();
+        t.get_or_insert_with(HashSet::new)
+            .insert(std::thread::current().id());
+    }
+    // SAFETY: `user` is the `Sine` the test passed; `p` is three floats.
+    let (sine, p) = unsafe { (&*(user as *const Sine), std::slice::from_raw_parts(p, 3)) };
+    sine.height(&BasePoint {
+        prim,
+        bary: [1.0 - u - v, u, v],
+        position: Vec3::from_slice(p),
+        uv: glam::Vec2::ZERO,
+    })
+}
+
+unsafe extern "C" fn ripple_free(user: *mut c_void) {
+    assert_eq!(user as *const Sine, &RIPPLE as *const Sine);
+    RIPPLE_FREED.fetch_add(1, Ordering::SeqCst);
+}
+
+#[test]
+fn a_callback_traced_from_many_threads_hits_exactly_like_the_rust_displacement() {
+    let _serial = serial();
+    let data = scenes::terrain(8).mesh;
+    let n = 12;
+    let rust_mesh = Arc::new(DisplacedMesh::new(data.clone(), n, RIPPLE).unwrap());
+    // The caller's bounds: here exactly the ones the Rust displacement computes.
+    let bounds: Vec<f32> = (0..rust_mesh.triangle_count() as u32)
+        .flat_map(|t| RIPPLE.bounds(&rust_mesh.base_triangle(t)))
+        .collect();
+    let mut d = null_mut();
+    // SAFETY: `bounds` holds 2 floats per triangle; RIPPLE is a static, alive for ever.
+    ok(unsafe {
+        mw_displacement_callback(
+            Some(ripple),
+            bounds.as_ptr(),
+            rust_mesh.triangle_count(),
+            &RIPPLE as *const Sine as *mut c_void,
+            Some(ripple_free),
+            &mut d,
+        )
+    });
+    let mesh = c_mesh(&data, n, d);
+    // SAFETY: live handles, each freed once. The mesh holds the displacement.
+    unsafe { mw_displacement_free(d) };
+
+    let device = Device::new().unwrap();
+    let mut scene = Scene::new(&device).unwrap();
+    let mut id = 0;
+    // SAFETY: a live mesh and scene.
+    ok(unsafe { mw_mesh_attach(mesh, scene.as_raw(), &mut id) });
+    // Freeing the handle right away is safe: the geometry holds the mesh.
+    unsafe { mw_mesh_free(mesh) };
+    assert_eq!(RIPPLE_FREED.load(Ordering::SeqCst), 0);
+    scene.commit().unwrap();
+    let reference = walk_scene(&device, &rust_mesh).unwrap();
+
+    let rays = rays::random_rays(&rust_mesh, 6000, 11);
+    let c_hits: Vec<Option<Hit>> = rays.par_iter().map(|r| scene.intersect1(r)).collect();
+    let c_occluded: Vec<bool> = rays.par_iter().map(|r| scene.occluded1(r)).collect();
+    for (i, r) in rays.iter().enumerate() {
+        let want = reference.intersect1(r);
+        assert_eq!(c_hits[i].is_some(), want.is_some(), "ray {i}");
+        if let (Some(c), Some(w)) = (c_hits[i], want) {
+            assert_eq!(c, Hit { geom_id: id, ..w }, "ray {i}");
+        }
+        assert_eq!(c_occluded[i], reference.occluded1(r), "ray {i}");
+    }
+    let hits = c_hits.iter().flatten().count();
+    assert!(hits > 3000, "only {hits} of {} rays hit", rays.len());
+    assert!(CALLS.load(Ordering::Relaxed) > 0);
+    let threads = THREADS.lock().unwrap().as_ref().map_or(0, |t| t.len());
+    if rayon::current_num_threads() > 1 {
+        assert!(threads > 1, "the callback ran on {threads} thread(s) only");
+    }
+
+    // SAFETY: no thread traces the scene now; it is released after the detach.
+    ok(unsafe { mw_detach(scene.as_raw(), id) });
+    // The geometry's state held the last reference to the displacement.
+    assert_eq!(RIPPLE_FREED.load(Ordering::SeqCst), 1);
+}
+
+unsafe extern "C" fn nan(_: *mut c_void, _: c_uint, _: f32, _: f32, _: *const f32) -> f32 {
+    f32::NAN
+}
+
+#[test]
+fn nan_heights_become_the_lower_bound() {
+    let _serial = serial();
+    let data = MeshData {
+        positions: vec![Vec3::ZERO, Vec3::X, Vec3::Y],
+        normals: vec![Vec3::Z; 3],
+        uvs: None,
+        triangles: vec![[0, 1, 2]],
+    };
+    let bounds = [-0.2f32, 0.3];
+    let mut d = null_mut();
+    // SAFETY: one triangle's bounds; no user data.
+    ok(unsafe {
+        mw_displacement_callback(Some(nan), bounds.as_ptr(), 1, null_mut(), None, &mut d)
+    });
+    let mesh = c_mesh(&data, 5, d);
+    unsafe { mw_displacement_free(d) };
+    let device = Device::new().unwrap();
+    let mut scene = Scene::new(&device).unwrap();
+    let mut id = 0;
+    ok(unsafe { mw_mesh_attach(mesh, scene.as_raw(), &mut id) });
+    scene.commit().unwrap();
+    let hit = scene
+        .intersect1(&Ray::new(Vec3::new(0.2, 0.3, 1.0), -Vec3::Z))
+        .expect("a hit on the clamped surface");
+    assert!((hit.t - 1.2).abs() < 1e-5, "t = {}", hit.t);
+    ok(unsafe { mw_detach(scene.as_raw(), id) });
+    unsafe { mw_mesh_free(mesh) };
+}
+
+// ---------------------------------------------------------------------------------------------
+// Hit queries
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn hit_queries_name_the_microtriangle_that_was_hit() {
+    let _serial = serial();
+    let data = scenes::terrain(4).mesh;
+    let n = 7;
+    let mut d = null_mut();
+    ok(unsafe { mw_displacement_fbm(0.08, 2.0, 4, 2.0, 0.5, 3, &mut d) });
+    let mesh = c_mesh(&data, n, d);
+    unsafe { mw_displacement_free(d) };
+    let rust_mesh = DisplacedMesh::new(
+        data.clone(),
+        n,
+        Fbm {
+            amplitude: 0.08,
+            frequency: 2.0,
+            octaves: 4,
+            lacunarity: 2.0,
+            gain: 0.5,
+            seed: 3,
+        },
+    )
+    .unwrap();
+    let device = Device::new().unwrap();
+    let mut scene = Scene::new(&device).unwrap();
+    let mut id = 0;
+    ok(unsafe { mw_mesh_attach(mesh, scene.as_raw(), &mut id) });
+    scene.commit().unwrap();
+
+    let mut checked = 0;
+    for r in rays::random_rays(&rust_mesh, 3000, 5) {
+        let Some(hit) = scene.intersect1(&r) else {
+            continue;
+        };
+        let w = [
+            1.0 - hit.u as f64 - hit.v as f64,
+            hit.u as f64,
+            hit.v as f64,
+        ];
+        // Skip hits within a hair of a cell boundary, where either cell may be reported.
+        let x: Vec<f64> = w.iter().map(|c| c * n as f64).collect();
+        let near = |t: f64| (t - t.round()).abs() < 1e-3;
+        if near(x[0]) || near(x[1]) || near(x[2]) || near(x[0].fract() + x[1].fract()) {
+            continue;
+        }
+        let mut info = MwHitInfo::default();
+        ok(unsafe { mw_mesh_hit(mesh, hit.prim_id, hit.u, hit.v, &mut info) });
+        let cell = Cell::containing(w, n);
+        assert_eq!(
+            (info.i, info.j, info.k, info.upper, info.index),
+            (cell.i, cell.j, cell.k, cell.upper as u32, cell.index(n))
+        );
+        assert_eq!(Cell::from_index(info.index, n), cell);
+        let uv = rust_mesh.uv_at(hit.prim_id, hit.u, hit.v);
+        assert_eq!(info.uv, uv.to_array());
+
+        // The hit point lies on the microtriangle the query returns, and Ng is its normal.
+        let mut v = [0.0f32; 9];
+        ok(unsafe { mw_mesh_microtriangle(mesh, hit.prim_id, info.index, v.as_mut_ptr()) });
+        let [a, b, c] = [0, 3, 6].map(|k| Vec3::from_slice(&v[k..k + 3]).as_dvec3());
+        for (l, g) in cell.vertices().iter().enumerate() {
+            let want = rust_mesh.surface_vertex(hit.prim_id, g).point.as_dvec3();
+            assert_eq!([a, b, c][l], want);
+        }
+        let normal = (b - a).cross(c - a).normalize();
+        let p = r.at(hit.t).as_dvec3();
+        let scale = (b - a).length().max((c - a).length());
+        assert!(
+            (p - a).dot(normal).abs() < 1e-4 * scale.max(1.0),
+            "off the plane"
+        );
+        assert!(hit.ng.as_dvec3().normalize().dot(normal) > 0.9999);
+        checked += 1;
+    }
+    assert!(checked > 500, "only {checked} hits checked");
+    ok(unsafe { mw_detach(scene.as_raw(), id) });
+    unsafe { mw_mesh_free(mesh) };
+}
+
+// ---------------------------------------------------------------------------------------------
+// The Rust embed API on raw Embree handles
+// ---------------------------------------------------------------------------------------------
+
+/// A ray traced with raw calls, as a renderer with its own bindings would.
+fn raw_intersect(scene: ffi::RTCScene, ray: &Ray) -> Option<Hit> {
+    let mut rh = ray.to_raw_hit();
+    // SAFETY: a committed scene and an initialised RTCRayHit of the linked headers.
+    unsafe { ffi::rtcIntersect1(scene, &mut rh, null_mut()) };
+    Hit::from_raw(&rh)
+}
+
+#[test]
+fn embed_attaches_to_raw_handles_and_gives_all_state_back() {
+    let _serial = serial();
+    let spec = scenes::builtin("sphere").unwrap();
+    let mesh = Arc::new(DisplacedMesh::new(spec.mesh, 6, spec.displacement).unwrap());
+    let before = embed::registered_count();
+
+    // A device and scenes made with raw calls: microwalk owns none of them.
+    // SAFETY: plain Embree calls on handles this test owns; each is released once at the end.
+    unsafe {
+        let device = ffi::rtcNewDevice(c"".as_ptr());
+        assert!(!device.is_null());
+        let scene = ffi::rtcNewScene(device);
+        let other = ffi::rtcNewScene(device);
+
+        let id = embed::attach(scene, mesh.clone()).unwrap();
+        ffi::rtcCommitScene(scene);
+        let g = embed::new_geometry(device, mesh.clone()).unwrap();
+        let other_id = ffi::rtcAttachGeometry(other, g);
+        ffi::rtcCommitScene(other);
+        assert_eq!(ffi::rtcGetDeviceError(device), ffi::RTC_ERROR_NONE);
+        assert_eq!(embed::registered_count(), before + 2);
+        assert_eq!(Arc::strong_count(&mesh), 3, "each geometry holds the mesh");
+        assert!(embed::take_callback_error(g).is_none());
+
+        let reference_device = Device::new().unwrap();
+        let reference = walk_scene(&reference_device, &mesh).unwrap();
+        let rays = rays::random_rays(&mesh, 2000, 3);
+        let mut hits = 0;
+        for r in &rays {
+            let want = reference.intersect1(r);
+            let got = raw_intersect(scene, r);
+            assert_eq!(got, want.map(|w| Hit { geom_id: id, ..w }));
+            let got = raw_intersect(other, r);
+            assert_eq!(
+                got,
+                want.map(|w| Hit {
+                    geom_id: other_id,
+                    ..w
+                })
+            );
+            hits += want.is_some() as usize;
+        }
+        assert!(hits > 1000, "{hits}");
+
+        // Giving back: a detach for the attached geometry, a release for ours.
+        assert!(embed::release_geometry(ffi::rtcGetGeometry(scene, id)).is_err());
+        embed::detach(scene, id).unwrap();
+        assert!(embed::detach(scene, id).is_err());
+        ffi::rtcReleaseScene(scene);
+        ffi::rtcReleaseScene(other);
+        embed::release_geometry(g).unwrap();
+        assert!(embed::release_geometry(g).is_err());
+        assert_eq!(ffi::rtcGetDeviceError(device), ffi::RTC_ERROR_NONE);
+        ffi::rtcReleaseDevice(device);
+    }
+    assert_eq!(embed::registered_count(), before);
+    assert_eq!(
+        Arc::strong_count(&mesh),
+        1,
+        "every geometry's state was freed"
+    );
+}
