@@ -150,6 +150,7 @@ pub unsafe extern "C" fn mw_displacement_sine(
     guard("mw_displacement_sine", || {
         // SAFETY: the function's contract.
         let out = unsafe { out_slot(out, "out") }?;
+        // SAFETY: `axis` is NULL or three readable floats (the contract).
         let a = unsafe { array(axis, 3, "axis") }?;
         finite("amplitude", amplitude)?;
         finite("frequency", frequency)?;
@@ -229,6 +230,7 @@ pub unsafe extern "C" fn mw_displacement_height_map_luma8(
     guard("mw_displacement_height_map_luma8", || {
         // SAFETY: the function's contract.
         let out = unsafe { out_slot(out, "out") }?;
+        // SAFETY: `texels` is NULL or `texel_count` readable values (the contract).
         let texels = unsafe { array(texels, texel_count, "texels") }?;
         height_map(
             HeightMap::from_luma8(width, height, texels, amplitude, offset),
@@ -254,6 +256,7 @@ pub unsafe extern "C" fn mw_displacement_height_map_luma16(
     guard("mw_displacement_height_map_luma16", || {
         // SAFETY: the function's contract.
         let out = unsafe { out_slot(out, "out") }?;
+        // SAFETY: `texels` is NULL or `texel_count` readable values (the contract).
         let texels = unsafe { array(texels, texel_count, "texels") }?;
         height_map(
             HeightMap::from_luma16(width, height, texels.to_vec(), amplitude, offset),

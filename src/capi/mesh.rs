@@ -67,7 +67,7 @@ pub unsafe extern "C" fn mw_mesh_new(
     out: *mut *mut MwMesh,
 ) -> MwStatus {
     guard("mw_mesh_new", || {
-        // SAFETY: the function's contract, for this and every array below.
+        // SAFETY: `out` is NULL or writable (the contract).
         let out = unsafe { out_slot(out, "out") }?;
         if displacement.is_null() {
             return Err(Failure::null("displacement"));
@@ -79,16 +79,21 @@ pub unsafe extern "C" fn mw_mesh_new(
                 Failure::invalid(format!("vertex_count {vertex_count} is too large"))
             })
         };
+        // SAFETY: each array is NULL or holds the count of readable floats the header gives it
+        // (the contract); `array` checks NULL, alignment and size before making a slice.
         let p = unsafe { array(positions, floats(3)?, "positions") }?;
+        // SAFETY: as above.
         let nv = unsafe { array(normals, floats(3)?, "normals") }?;
         let uv = if uvs.is_null() {
             None
         } else {
+            // SAFETY: as above.
             Some(unsafe { array(uvs, floats(2)?, "uvs") }?)
         };
         let index_count = triangle_count.checked_mul(3).ok_or_else(|| {
             Failure::invalid(format!("triangle_count {triangle_count} is too large"))
         })?;
+        // SAFETY: as above, `3 * triangle_count` indices.
         let idx = unsafe { array(indices, index_count, "indices") }?;
         if let Some(count) = displacement.bounds_count()
             && count != triangle_count
@@ -188,8 +193,9 @@ pub unsafe extern "C" fn mw_mesh_new_geometry(
     out: *mut ffi::RTCGeometry,
 ) -> MwStatus {
     guard("mw_mesh_new_geometry", || {
-        // SAFETY: the function's contract.
+        // SAFETY: `out` is NULL or writable (the contract).
         let out = unsafe { out_slot(out, "out") }?;
+        // SAFETY: `mesh` is NULL or live (the contract).
         let mesh = unsafe { mesh_ref(mesh) }?;
         if device.is_null() {
             return Err(Failure::null("device"));
