@@ -31,18 +31,11 @@ fn main() {
     });
     println!("cargo:rustc-env=MICROWALK_EMBREE_ORIGIN={}", embree.origin);
     // For the tests that build C programs against include/microwalk.h and the static library.
-    println!(
-        "cargo:rustc-env=MICROWALK_EMBREE_INCLUDE={}",
-        embree.include.display()
-    );
-    println!(
-        "cargo:rustc-env=MICROWALK_EMBREE_LIB={}",
-        embree.lib.display()
-    );
-    println!(
-        "cargo:rustc-env=MICROWALK_TARGET={}",
-        env::var("TARGET").unwrap()
-    );
+    let (include, lib) = (embree.include.display(), embree.lib.display());
+    let target = env::var("TARGET").unwrap();
+    println!("cargo:rustc-env=MICROWALK_EMBREE_INCLUDE={include}");
+    println!("cargo:rustc-env=MICROWALK_EMBREE_LIB={lib}");
+    println!("cargo:rustc-env=MICROWALK_TARGET={target}");
     link(&embree);
     println!("cargo::rustc-check-cfg=cfg(embree_instance_array)");
     let config = std::fs::read_to_string(embree.include.join("embree4/rtcore_config.h"))

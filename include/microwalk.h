@@ -92,7 +92,7 @@ const char *mw_status_name(mw_status status);
 typedef struct mw_displacement mw_displacement;
 
 /* The caller's height function: the height at the point (u, v) of base triangle prim, whose
- * undisplaced position is p (p[0], p[1], p[2]). Points on an edge or vertex shared by two
+ * undisplaced position is p (p[0], p[1], p[2], valid during the call). Points on an edge or vertex shared by two
  * triangles get bit-identical p from both, so a height that depends on p alone is continuous.
  *
  * It is called while Embree traces rays, from many threads at once, and by

@@ -3,7 +3,7 @@
 //! (`tests/capi_c.rs` checks the two against each other). Built into `libmicrowalk.a` and
 //! `libmicrowalk.so`; `docs/c-api.md` is the guide.
 //!
-//! Every function body runs under [`guard`]: arguments are checked (null pointers, counts,
+//! Every function body runs under `guard`: arguments are checked (null pointers, counts,
 //! alignment, NaN data, indices) before anything is read, errors become a status code and text,
 //! and a panic (a microwalk bug) is caught and reported as [`MwStatus::Panic`] instead of
 //! unwinding into C. Handles are boxes: a handle pointer is checked for null, but a dangling or

@@ -212,7 +212,7 @@ impl Geometry {
     /// caller's to release, and the state the geometry's callbacks point into. That state must
     /// stay alive for as long as Embree can call the callbacks; it is boxed, so moving the
     /// [`KeptState`] does not move it.
-    pub fn into_raw_parts(mut self) -> (ffi::RTCGeometry, KeptState) {
+    pub(crate) fn into_raw_parts(mut self) -> (ffi::RTCGeometry, KeptState) {
         let keep = std::mem::take(&mut self.keep);
         // SAFETY: retaining a live geometry. Dropping `self` releases the wrapper's reference,
         // so the returned handle holds exactly one.
@@ -240,11 +240,11 @@ impl Drop for Geometry {
 /// The state a [`Geometry`]'s callbacks (or an instance's scene) use, taken out of the wrapper by
 /// [`Geometry::into_raw_parts`]. Dropping it frees that state: only do so once Embree can no
 /// longer call the geometry's callbacks.
-pub struct KeptState(Vec<Box<dyn Any + Send + Sync>>);
+pub(crate) struct KeptState(Vec<Box<dyn Any + Send + Sync>>);
 
 impl KeptState {
     /// The kept state of type `T`, if any.
-    pub fn get<T: Any>(&self) -> Option<&T> {
+    pub(crate) fn get<T: Any>(&self) -> Option<&T> {
         self.0.iter().find_map(|b| b.downcast_ref::<T>())
     }
 }

@@ -12,6 +12,7 @@ mod scene;
 
 pub(crate) use device::check_raw;
 pub use device::{Device, MemoryCounter};
-pub use geometry::{Geometry, GeometryKind, KeptState};
+pub(crate) use geometry::KeptState;
+pub use geometry::{Geometry, GeometryKind};
 pub use ray::{Hit, INVALID_ID, Ray};
 pub use scene::Scene;
