@@ -56,8 +56,13 @@ fn compiler(cpp: bool) -> Command {
         "-ffp-contract=off",
     ]);
     cmd.arg(format!("-I{MANIFEST}/include"));
-    // Embree's headers are not ours to keep -Wpedantic clean (an enumerator of 0xffffffff).
-    cmd.arg("-isystem").arg(env!("MICROWALK_EMBREE_INCLUDE"));
+    // Embree's headers are not ours to keep -Wpedantic clean (an enumerator of 0xffffffff):
+    // include them as system headers. The standard directories are that already, and naming
+    // them with -isystem would upset the C++ library's #include_next.
+    let embree = env!("MICROWALK_EMBREE_INCLUDE");
+    if !["/usr/include", "/usr/local/include"].contains(&embree.trim_end_matches('/')) {
+        cmd.arg("-isystem").arg(embree);
+    }
     cmd
 }
 

@@ -742,6 +742,11 @@ fn hit_queries_reject_bad_arguments() {
         // Slightly outside the triangle: clamped, not an error.
         expect_ok(mw_mesh_hit(mesh, 0, -1e-7, 1.0 + 1e-7, &mut info));
         assert!(info.index < 16);
+        // Far outside (finite): clamped too, whatever the hit that produced it.
+        for (u, v) in [(1e30, -1e30), (f32::MAX, f32::MAX), (-f32::MAX, 0.5)] {
+            expect_ok(mw_mesh_hit(mesh, 0, u, v, &mut info));
+            assert!(info.index < 16);
+        }
 
         expect(
             mw_mesh_microtriangle(null(), 0, 0, vertices.as_mut_ptr()),
