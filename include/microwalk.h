@@ -240,9 +240,10 @@ typedef struct mw_hit_info {
 
 /* The microtriangle and texture coordinate of a hit reported on a geometry of mesh, from the
  * hit's primID, u and v (with instancing: the mesh of the geometry geomID names in the
- * instanced scene). (u, v) slightly outside the triangle are clamped into it; on a boundary
- * between microtriangles either may be reported. Errors: MW_ERROR_INDEX_OUT_OF_RANGE for a
- * prim the mesh does not have, MW_ERROR_NON_FINITE for NaN or infinite u or v. */
+ * instanced scene). microwalk rounds each hit's (u, v) into the cell it hit, so this names
+ * the hit microtriangle exactly, even for a hit on a cell's edge. Other (u, v) outside the
+ * triangle are clamped into it. Errors: MW_ERROR_INDEX_OUT_OF_RANGE for a prim the mesh does
+ * not have, MW_ERROR_NON_FINITE for NaN or infinite u or v. */
 mw_status mw_mesh_hit(const mw_mesh *mesh, unsigned int prim, float u, float v,
                       mw_hit_info *out);
 

@@ -232,21 +232,17 @@ fn hit_queries_name_the_microtriangle_that_was_hit() {
     scene.commit().unwrap();
 
     let mut checked = 0;
-    for r in rays::random_rays(&rust_mesh, 3000, 5) {
+    for r in rays::random_rays(&rust_mesh, 4000, 5) {
         let Some(hit) = scene.intersect1(&r) else {
             continue;
         };
+        // The walk rounds a hit's (u, v) into the cell it hit, so even a hit on a cell's edge
+        // names its own microtriangle.
         let w = [
             1.0 - hit.u as f64 - hit.v as f64,
             hit.u as f64,
             hit.v as f64,
         ];
-        // Skip hits within a hair of a cell boundary, where either cell may be reported.
-        let x: Vec<f64> = w.iter().map(|c| c * n as f64).collect();
-        let near = |t: f64| (t - t.round()).abs() < 1e-3;
-        if near(x[0]) || near(x[1]) || near(x[2]) || near(x[0].fract() + x[1].fract()) {
-            continue;
-        }
         let mut info = MwHitInfo::default();
         ok(unsafe { mw_mesh_hit(mesh, hit.prim_id, hit.u, hit.v, &mut info) });
         let cell = Cell::containing(w, n);
