@@ -10,7 +10,9 @@ mod geometry;
 mod ray;
 mod scene;
 
+pub(crate) use device::check_raw;
 pub use device::{Device, MemoryCounter};
+pub(crate) use geometry::KeptState;
 pub use geometry::{Geometry, GeometryKind};
 pub use ray::{Hit, INVALID_ID, Ray};
 pub use scene::Scene;
