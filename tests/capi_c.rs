@@ -322,7 +322,7 @@ mod reference {
     }
 
     /// The grey level of one pixel, as `shade` in render.c computes it.
-    fn shade(hit: Option<&Hit>, n: u32, mesh: &DisplacedMesh<Builtin>, ids: [u32; 3]) -> u8 {
+    fn shade(hit: Option<&Hit>, mesh: &DisplacedMesh<Builtin>, ids: [u32; 3]) -> u8 {
         let [ground_id, patch_id, instance_id] = ids;
         let Some(hit) = hit else {
             return (0.1f32 * 255.0 + 0.5) as u8;
@@ -339,7 +339,7 @@ mod reference {
             (0.5, false)
         };
         if displaced {
-            let (prim, cell) = walk_cell(hit, n);
+            let (prim, cell) = walk_cell(mesh, hit);
             if cell.upper {
                 base *= 0.75;
             }
@@ -394,7 +394,6 @@ mod reference {
                 let hit = scene.intersect1(&Ray::new(eye, dir));
                 image.push(shade(
                     hit.as_ref(),
-                    mesh.n(),
                     &mesh,
                     [ground_id, patch_id, instance_id],
                 ));
