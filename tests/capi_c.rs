@@ -22,7 +22,34 @@ const MANIFEST: &str = env!("CARGO_MANIFEST_DIR");
 /// `target/<profile>`: where cargo put the library (this binary is in its `deps/`).
 fn profile_dir() -> PathBuf {
     let exe = std::env::current_exe().unwrap();
-    exe.parent().unwrap().parent().unwrap().to_path_buf()
+    let dir = exe.parent().unwrap().parent().unwrap().to_path_buf();
+    ensure_libraries(&dir);
+    dir
+}
+
+/// `cargo test` builds the library only as an rlib; the C programs need the static and shared
+/// libraries of the same sources, so build them (once per test run; a no-op when up to date).
+fn ensure_libraries(profile: &std::path::Path) {
+    static BUILT: std::sync::Once = std::sync::Once::new();
+    BUILT.call_once(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.args([
+            "build",
+            "--lib",
+            "--manifest-path",
+            &format!("{MANIFEST}/Cargo.toml"),
+        ]);
+        if profile.file_name().is_some_and(|n| n == "release") {
+            cmd.arg("--release");
+        }
+        cmd.env("CARGO_TARGET_DIR", profile.parent().unwrap());
+        let status = cmd.status().expect("run cargo to build the C libraries");
+        assert!(
+            status.success(),
+            "building libmicrowalk.a and libmicrowalk.so failed"
+        );
+    });
 }
 
 /// A fresh scratch directory for one test's programs and outputs.
