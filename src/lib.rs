@@ -10,6 +10,7 @@
 // `!(x > y)` is how this crate rejects NaN along with small values; keep it readable as is.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod bench;
 pub mod capi;
 pub mod compare;
 pub mod displacement;
@@ -19,11 +20,16 @@ pub mod error;
 pub mod ffi;
 pub mod geometry;
 pub mod grid;
+pub mod heap;
 pub mod mesh;
+pub mod metrics;
 pub mod microtriangle;
+pub mod oracle;
 pub mod patch;
+pub mod plot;
 pub mod pretess;
 pub mod rays;
+pub mod render;
 pub mod scenes;
 pub mod shell;
 pub mod walk;

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use glam::{Vec2, Vec3};
 
-use crate::displacement::{Builtin, Fbm, Sine};
+use crate::displacement::{Builtin, Fbm, HeightMap, Sine};
 use crate::error::{Error, Result};
 use crate::mesh::MeshData;
 
@@ -44,16 +44,18 @@ pub struct SceneSpec {
 }
 
 /// The names [`builtin`] knows.
-pub const NAMES: [&str; 3] = ["triangle", "terrain", "sphere"];
+pub const NAMES: [&str; 4] = ["triangle", "terrain", "sphere", "vase"];
 
 /// A built-in scene by name: `triangle` (one triangle with tilted normals and a sine ripple),
 /// `terrain` (2,048 triangles over gentle hills with fbm noise), `sphere` (a closed icosphere of
-/// 1,280 triangles with fbm noise).
+/// 1,280 triangles with fbm noise), `vase` (the showcase: a vase of revolution, 4,096 triangles,
+/// with fluted ridges and rings from a height map, standing on a floor).
 pub fn builtin(name: &str) -> Result<SceneSpec> {
     match name {
         "triangle" => Ok(triangle()),
         "terrain" => Ok(terrain(32)),
         "sphere" => Ok(sphere(3)),
+        "vase" => Ok(vase(64, 32)),
         _ => Err(Error::InvalidArgument(format!(
             "unknown scene {name:?} (built-in scenes: {})",
             NAMES.join(", ")
@@ -241,6 +243,99 @@ pub fn sphere(levels: u32) -> SceneSpec {
             target: Vec3::ZERO,
             up: Vec3::Z,
             fov_deg: 40.0,
+        },
+    }
+}
+
+/// The vase's radius at height `z` in `[0, VASE_HEIGHT]`: a foot, a belly, a neck and a lip.
+fn vase_radius(z: f32) -> f32 {
+    let g = |c: f32, w: f32| (-((z - c) / w).powi(2)).exp();
+    0.16 + 0.26 * g(0.55, 0.38) + 0.05 * g(1.48, 0.1) + 0.04 * g(0.03, 0.08)
+}
+
+/// The vase's height.
+const VASE_HEIGHT: f32 = 1.55;
+
+/// The showcase: a vase of revolution, `around` segments around and `rings` up (2 triangles
+/// each), on a floor of two triangles. Normals are the analytic normals of the surface of
+/// revolution. The displacement is a 16-bit height map over the vase's uv (`u` the angle,
+/// `v` the height): 24 flutes between a plain foot and neck, three raised rings on the
+/// shoulder, and a flat floor (the floor's uv all sample the map's flat bottom row). Column 0
+/// and the last column of the map are equal, so the seam at `u = 0 = 1` matches.
+pub fn vase(around: u32, rings: u32) -> SceneSpec {
+    let mut positions = Vec::new();
+    let mut normals = Vec::new();
+    let mut uvs = Vec::new();
+    let dz = 1e-3;
+    for j in 0..=rings {
+        let v = j as f32 / rings as f32;
+        let z = v * VASE_HEIGHT;
+        let r = vase_radius(z);
+        let dr = (vase_radius(z + dz) - vase_radius(z - dz)) / (2.0 * dz);
+        for i in 0..=around {
+            let u = i as f32 / around as f32;
+            let a = u * 2.0 * PI;
+            let (c, s) = (a.cos(), a.sin());
+            positions.push(Vec3::new(r * c, r * s, z));
+            normals.push(Vec3::new(c, s, -dr).normalize());
+            uvs.push(Vec2::new(u, v));
+        }
+    }
+    let row = around + 1;
+    let mut triangles = Vec::new();
+    for j in 0..rings {
+        for i in 0..around {
+            let a = j * row + i;
+            triangles.push([a, a + 1, a + row + 1]);
+            triangles.push([a, a + row + 1, a + row]);
+        }
+    }
+    // The floor, a little below the foot so the foot's shell does not cross it.
+    let base = positions.len() as u32;
+    let f = 1.6;
+    for (x, y) in [(-f, -f), (f, -f), (f, f), (-f, f)] {
+        positions.push(Vec3::new(x, y, -0.002));
+        normals.push(Vec3::Z);
+        uvs.push(Vec2::new(0.5, 0.0));
+    }
+    triangles.push([base, base + 1, base + 2]);
+    triangles.push([base, base + 2, base + 3]);
+
+    let (w, h) = (769u32, 385u32);
+    let smooth = |x: f32| x.clamp(0.0, 1.0).powi(2) * (3.0 - 2.0 * x.clamp(0.0, 1.0));
+    let mut texels = Vec::with_capacity((w * h) as usize);
+    // Rows top first (v = 1 at the top row).
+    for row in 0..h {
+        let v = 1.0 - row as f32 / (h - 1) as f32;
+        for col in 0..w {
+            let u = col as f32 / (w - 1) as f32;
+            // Flutes: smooth rounded ridges, fading in above the foot and out below the neck.
+            let flute = (0.5 - 0.5 * (2.0 * PI * 24.0 * u).cos()).powf(0.7);
+            let band = smooth((v - 0.06) / 0.1) * smooth((0.62 - v) / 0.08);
+            // Rings on the shoulder.
+            let ring = |c: f32| (-((v - c) / 0.012).powi(2)).exp();
+            let rings = ring(0.70) + ring(0.745) + ring(0.79);
+            let height = (0.8 * flute * band + rings).min(1.0);
+            let height = if v <= 0.01 { 0.0 } else { height };
+            texels.push((height * 65535.0).round() as u16);
+        }
+    }
+    let map = HeightMap::from_luma16(w, h, texels, 0.025, 0.0)
+        .expect("the vase's height map is well formed");
+    SceneSpec {
+        name: "vase".into(),
+        mesh: MeshData {
+            positions,
+            normals,
+            uvs: Some(uvs),
+            triangles,
+        },
+        displacement: Builtin::HeightMap(map),
+        camera: Camera {
+            eye: Vec3::new(0.35, -2.9, 1.45),
+            target: Vec3::new(0.0, 0.0, 0.62),
+            up: Vec3::Z,
+            fov_deg: 36.0,
         },
     }
 }

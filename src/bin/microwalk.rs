@@ -12,6 +12,10 @@ use microwalk::embree::{Device, Geometry, GeometryKind, Ray, Scene};
 use microwalk::mesh::DisplacedMesh;
 use microwalk::scenes::{self, SceneSpec};
 
+/// Counts the Rust heap, so that `bench` reports our bytes beside Embree's.
+#[global_allocator]
+static ALLOC: microwalk::heap::CountingAlloc = microwalk::heap::CountingAlloc;
+
 #[derive(Parser)]
 #[command(
     version,
@@ -28,6 +32,111 @@ enum Command {
     Info,
     /// Shoot seeded random rays at a scene with the walk and with pretess; report agreement.
     Compare(CompareArgs),
+    /// Time and error of walk, pretess and subdiv on the scene camera's rays, against Embree's
+    /// displaced subdivision at a high rate (the oracle).
+    Bench(BenchArgs),
+    /// Render a shaded image of a scene (diffuse plus shadow rays) with one method.
+    Render(RenderArgs),
+}
+
+/// `8GiB`, `512MiB`, `100KiB`, `4096` (bytes).
+fn parse_bytes(s: &str) -> std::result::Result<u64, String> {
+    let t = s.trim();
+    let (num, mul) = [("GiB", 1u64 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10), ("B", 1)]
+        .iter()
+        .find_map(|(suffix, m)| t.strip_suffix(suffix).map(|n| (n, *m)))
+        .unwrap_or((t, 1));
+    let v: f64 = num
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a size like 8GiB, 512MiB or 4096"))?;
+    Ok((v * mul as f64) as u64)
+}
+
+/// `640x480`.
+fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("{s:?} is not a size like 640x480"))?;
+    let w: u32 = w.trim().parse().map_err(|_| format!("bad width in {s:?}"))?;
+    let h: u32 = h.trim().parse().map_err(|_| format!("bad height in {s:?}"))?;
+    if w == 0 || h == 0 {
+        return Err(format!("{s:?}: width and height must be positive"));
+    }
+    Ok((w, h))
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    #[command(flatten)]
+    scene: SceneArgs,
+    /// Write the report as JSON here ("-" for standard output).
+    #[arg(long)]
+    json: Option<String>,
+    /// Draw trace time against error (log-log) into this PNG.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// A run of under a minute: 96x72 rays and a 1 GiB budget.
+    #[arg(long)]
+    quick: bool,
+    /// Rays: one per pixel of a WxH image of the scene camera (default 256x192; quick 96x72).
+    #[arg(long, value_parser = parse_size)]
+    size: Option<(u32, u32)>,
+    /// Memory one build may take, estimated before building (default 8GiB; quick 1GiB).
+    #[arg(long, value_parser = parse_bytes)]
+    budget: Option<u64>,
+    /// The reference subdiv rate (default: the finest of the subdiv rates within the budget).
+    #[arg(long)]
+    oracle_rate: Option<u32>,
+    /// Largest walk and pretess N (powers of two from 4).
+    #[arg(long, default_value_t = 1024)]
+    max_n: u32,
+    /// Largest subdiv rate L (powers of two from 4; Embree's limit is 4096).
+    #[arg(long, default_value_t = 1024)]
+    max_l: u32,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum MethodArg {
+    Walk,
+    Pretess,
+    Subdiv,
+}
+
+impl MethodArg {
+    fn method(self) -> microwalk::bench::Method {
+        match self {
+            MethodArg::Walk => microwalk::bench::Method::Walk,
+            MethodArg::Pretess => microwalk::bench::Method::Pretess,
+            MethodArg::Subdiv => microwalk::bench::Method::Subdiv,
+        }
+    }
+}
+
+#[derive(Args)]
+struct RenderArgs {
+    #[command(flatten)]
+    scene: SceneArgs,
+    #[arg(long, value_enum, default_value = "walk")]
+    method: MethodArg,
+    /// Grid resolution N (walk, pretess) or tessellation rate L (subdiv).
+    #[arg(long, default_value_t = 64)]
+    n: u32,
+    #[arg(long, value_parser = parse_size, default_value = "640x480")]
+    size: (u32, u32),
+    #[arg(long, default_value = "render.png")]
+    out: PathBuf,
+    /// Also write a false-colour image of the depth difference to the oracle (to the --out
+    /// name with "-diff" before the extension).
+    #[arg(long)]
+    diff: bool,
+    /// The oracle's rate for --diff (default: the finest power of two up to 1024 within the
+    /// budget).
+    #[arg(long)]
+    oracle_rate: Option<u32>,
+    /// Memory a build may take, estimated before building.
+    #[arg(long, value_parser = parse_bytes, default_value = "4GiB")]
+    budget: u64,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -108,6 +217,8 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Info => info(),
         Command::Compare(args) => compare(args),
+        Command::Bench(args) => bench(args),
+        Command::Render(args) => render(args),
     }
 }
 
@@ -157,6 +268,134 @@ fn compare(args: CompareArgs) -> Result<()> {
         )?;
     }
     write_json(&args.json, &value)
+}
+
+fn bench(args: BenchArgs) -> Result<()> {
+    use microwalk::bench::{self, BenchConfig};
+    let spec = args.scene.load()?;
+    let mut config = if args.quick {
+        BenchConfig::quick()
+    } else {
+        BenchConfig::full()
+    };
+    if let Some((w, h)) = args.size {
+        (config.width, config.height) = (w, h);
+    }
+    if let Some(b) = args.budget {
+        config.budget = b;
+    }
+    config.walk_ns = bench::doublings(4, args.max_n);
+    config.pretess_ns = bench::doublings(4, args.max_n);
+    config.subdiv_rates = bench::doublings(4, args.max_l.min(4096));
+    config.oracle_rate = args.oracle_rate;
+    let device = Device::new()?;
+    let bar = indicatif::ProgressBar::new(1);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} {msg}",
+        )?
+        .progress_chars("=> "),
+    );
+    let start = std::time::Instant::now();
+    let report = bench::run(&device, &spec, &config, &mut |done, total, what| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+        bar.set_message(what.to_string());
+    })?;
+    bar.finish_and_clear();
+    let seconds = start.elapsed().as_secs_f64();
+    if args.json.as_deref() != Some("-") {
+        print!("{}", bench::table(&report));
+        println!("total {seconds:.1} s");
+    }
+    for s in &report.skipped {
+        eprintln!(
+            "microwalk bench: skipped {} at {}: {}",
+            s.method.name(),
+            s.n,
+            s.reason
+        );
+    }
+    if let Some(path) = &args.plot {
+        microwalk::plot::time_vs_error(&report, path, 900, 640)?;
+        eprintln!("plot written to {}", path.display());
+    }
+    let mut value = serde_json::to_value(&report)?;
+    value["seconds"] = seconds.into();
+    write_json(&args.json, &value)
+}
+
+fn render(args: RenderArgs) -> Result<()> {
+    use microwalk::bench;
+    let spec = args.scene.load()?;
+    let device = Device::new()?;
+    let method = args.method.method();
+    let built = bench::build(&device, &spec, method, args.n, args.budget)?;
+    let (w, h) = args.size;
+    let probe = DisplacedMesh::new(spec.mesh.clone(), 1, spec.displacement.clone())?;
+    let diagonal = microwalk::compare::diagonal(&probe);
+    let frame = microwalk::render::render(
+        &built.scene,
+        &spec.camera,
+        w,
+        h,
+        (1e-4 * diagonal) as f32,
+    );
+    frame.image.save(&args.out)?;
+    let mrays = (frame.rays.len() as u64 + frame.shadow_rays) as f64
+        / (frame.primary + frame.shadow).as_secs_f64()
+        / 1e6;
+    println!(
+        "{} {} {} = {}: build {:.1} ms ({}), primary {} rays {:.1} ms, shadow {} rays {:.1} ms \
+         ({mrays:.3} Mrays/s on {} threads) -> {}",
+        spec.name,
+        method.name(),
+        if method == bench::Method::Subdiv { "L" } else { "N" },
+        args.n,
+        built.build_ms,
+        bench::human_bytes(built.memory_bytes()),
+        frame.rays.len(),
+        frame.primary.as_secs_f64() * 1e3,
+        frame.shadow_rays,
+        frame.shadow.as_secs_f64() * 1e3,
+        rayon::current_num_threads(),
+        args.out.display()
+    );
+    if args.diff {
+        let rate = match args.oracle_rate {
+            Some(r) => r,
+            None => bench::doublings(4, 1024)
+                .into_iter()
+                .rev()
+                .find(|&l| {
+                    bench::estimate_bytes(bench::Method::Subdiv, spec.mesh.triangles.len(), l)
+                        <= args.budget
+                })
+                .context("no oracle rate fits the budget")?,
+        };
+        drop(built);
+        let oracle = bench::build(&device, &spec, bench::Method::Subdiv, rate, args.budget)?;
+        let (reference, _) = microwalk::metrics::trace(&oracle.scene, &frame.rays);
+        let e = microwalk::metrics::errors(&frame.hits, &reference, &frame.rays, diagonal);
+        let img = microwalk::render::depth_diff(&frame.hits, &reference, &frame.rays, diagonal, w, h);
+        let stem = args.out.file_stem().unwrap_or_default().to_string_lossy();
+        let ext = args.out.extension().map_or("png".into(), |e| e.to_string_lossy());
+        let path = args.out.with_file_name(format!("{stem}-diff.{ext}"));
+        img.save(&path)?;
+        println!(
+            "against subdiv L = {rate} (built in {:.1} ms): mismatch {:.3e}, rms rel t {:.3e}, \
+             p99 {:.3e}, max {:.3e}, normals {:.3} deg -> {} (log10 of |dt|/diagonal from -7, \
+             blue, to -2, red; white: hit/miss mismatch)",
+            oracle.build_ms,
+            e.mismatch_frac,
+            e.rms_rel_t_err,
+            e.p99_rel_t_err,
+            e.max_rel_t_err,
+            e.mean_normal_angle_deg,
+            path.display()
+        );
+    }
+    Ok(())
 }
 
 fn info() -> Result<()> {

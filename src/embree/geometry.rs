@@ -202,6 +202,46 @@ impl Geometry {
         self.device.check()
     }
 
+    /// Registers the displacement function of a subdivision geometry and its user data
+    /// (`rtcSetGeometryUserData`, `rtcSetGeometryDisplacementFunction`).
+    ///
+    /// # Safety
+    /// `user` must stay valid for as long as Embree can call `displacement` (e.g. it points into
+    /// state given to [`Geometry::keep`]); the function must not unwind and must only read
+    /// `user` as the type it points to. Embree calls it at commit time, from several threads.
+    pub(crate) unsafe fn set_displacement_function(
+        &mut self,
+        user: *const std::ffi::c_void,
+        displacement: ffi::RTCDisplacementFunctionN,
+    ) -> Result<()> {
+        // SAFETY: live geometry; the caller guarantees `user` outlives Embree's use of it.
+        unsafe {
+            ffi::rtcSetGeometryUserData(self.raw, user as *mut std::ffi::c_void);
+            ffi::rtcSetGeometryDisplacementFunction(self.raw, displacement);
+        }
+        self.device.check()
+    }
+
+    /// The tessellation rate of a subdivision geometry: segments per edge (Embree clamps it to
+    /// 1..=4096).
+    pub fn set_tessellation_rate(&mut self, rate: f32) -> Result<()> {
+        // SAFETY: a setter on a live geometry; a wrong geometry type sets an error code.
+        unsafe { ffi::rtcSetGeometryTessellationRate(self.raw, rate) }
+        self.device.check()
+    }
+
+    /// The subdivision mode (`RTC_SUBDIVISION_MODE_*`) of topology `topology` of a subdivision
+    /// geometry.
+    pub fn set_subdivision_mode(
+        &mut self,
+        topology: u32,
+        mode: ffi::RTCSubdivisionMode,
+    ) -> Result<()> {
+        // SAFETY: a setter on a live geometry; a bad topology id sets an error code.
+        unsafe { ffi::rtcSetGeometrySubdivisionMode(self.raw, topology, mode) }
+        self.device.check()
+    }
+
     /// The kept state of type `T`, if any.
     pub fn kept<T: Any>(&self) -> Option<&T> {
         self.keep.iter().find_map(|b| b.downcast_ref::<T>())

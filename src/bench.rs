@@ -1,0 +1,507 @@
+//! `bench`: the three ways of getting a displaced surface into Embree, side by side on the same
+//! scene and the same camera rays: `walk` (ours, at grid resolution N), `pretess` (the walk's
+//! microtriangles as plain Embree triangles) and `subdiv` (Embree's displaced subdivision at
+//! tessellation rate L, [`crate::oracle`]).
+//!
+//! Every row is built, traced on all cores, and its hits kept. The finest `subdiv` rate that
+//! fits the memory budget (or the one asked for) is the reference every row is measured against;
+//! each row is also measured against the reference at half that rate, and the difference shows
+//! how much the figures still depend on the oracle's own resolution (the doubling check).
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::compare;
+use crate::embree::{Device, Hit, Ray, Scene};
+use crate::error::{Error, Result};
+use crate::geometry;
+use crate::heap;
+use crate::mesh::DisplacedMesh;
+use crate::metrics::{self, ErrorMetrics};
+use crate::oracle;
+use crate::scenes::SceneSpec;
+
+/// The three methods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    Walk,
+    Pretess,
+    Subdiv,
+}
+
+impl Method {
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Walk => "walk",
+            Method::Pretess => "pretess",
+            Method::Subdiv => "subdiv",
+        }
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Method> {
+        match s {
+            "walk" => Ok(Method::Walk),
+            "pretess" => Ok(Method::Pretess),
+            "subdiv" => Ok(Method::Subdiv),
+            _ => Err(Error::InvalidArgument(format!(
+                "unknown method {s:?} (walk, pretess or subdiv)"
+            ))),
+        }
+    }
+}
+
+/// Bytes a method is expected to need for `triangles` base triangles at resolution `n` (N or
+/// L), Embree's and ours, before it is built. `pretess`: its vertex and index buffers
+/// ([`crate::pretess::buffer_bytes`]) held three times over while it is built (per-triangle lists, the
+/// merged lists, Embree's copy) plus Embree's BVH; `subdiv`: [`oracle::estimate_bytes`]; `walk`:
+/// the base mesh.
+pub fn estimate_bytes(method: Method, triangles: usize, n: u32) -> u64 {
+    let t = triangles as u64;
+    let n64 = n as u64;
+    match method {
+        Method::Walk => t * 200,
+        Method::Pretess => {
+            let buffers = t * ((n64 + 1) * (n64 + 2) / 2 * 12 + n64 * n64 * 12);
+            buffers * 5
+        }
+        Method::Subdiv => oracle::estimate_bytes(triangles, n),
+    }
+}
+
+/// A built scene and what building it cost.
+pub struct Built {
+    pub scene: Scene,
+    /// Wall time of mesh validation, geometry setup and commit.
+    pub build_ms: f64,
+    /// Bytes Embree holds for it after the commit (its memory monitor).
+    pub embree_bytes: i64,
+    /// The most bytes Embree held during the build.
+    pub embree_peak_bytes: i64,
+    /// Rust heap kept alive by it after the build, when the counting allocator is installed.
+    pub heap_bytes: Option<i64>,
+    /// The most Rust heap used during the build above what was live before it.
+    pub heap_peak_bytes: Option<i64>,
+}
+
+impl Built {
+    /// Embree's bytes plus ours.
+    pub fn memory_bytes(&self) -> i64 {
+        self.embree_bytes + self.heap_bytes.unwrap_or(0).max(0)
+    }
+}
+
+/// Builds `spec` with `method` at resolution `n`, refusing (with [`Error::TooLarge`], before
+/// allocating anything) when [`estimate_bytes`] exceeds `budget`.
+pub fn build(
+    device: &Device,
+    spec: &SceneSpec,
+    method: Method,
+    n: u32,
+    budget: u64,
+) -> Result<Built> {
+    let estimate = estimate_bytes(method, spec.mesh.triangles.len(), n);
+    if estimate > budget {
+        return Err(Error::TooLarge {
+            what: format!(
+                "{} at {} = {n} on {} triangles (estimated)",
+                method.name(),
+                if method == Method::Subdiv { "L" } else { "N" },
+                spec.mesh.triangles.len()
+            ),
+            bytes: estimate,
+            budget,
+        });
+    }
+    let (embree0, heap0) = (device.memory().current(), heap::current());
+    device.memory().reset_peak();
+    heap::reset_peak();
+    let start = Instant::now();
+    let mesh_n = if method == Method::Subdiv { 1 } else { n };
+    let mesh = DisplacedMesh::new(spec.mesh.clone(), mesh_n, spec.displacement.clone())?;
+    let scene = match method {
+        Method::Walk => compare::walk_scene(device, &Arc::new(mesh))?,
+        Method::Pretess => {
+            // The microtriangles are in Embree's buffers now: pretess keeps nothing of ours.
+            let scene = compare::pretess_scene(device, &mesh, budget)?;
+            drop(mesh);
+            scene
+        }
+        Method::Subdiv => oracle::subdiv_scene(device, Arc::new(mesh), n as f32)?,
+    };
+    let build_ms = start.elapsed().as_secs_f64() * 1e3;
+    let heap_bytes = heap::current().zip(heap0).map(|(a, b)| a - b);
+    let heap_peak_bytes = heap::peak().zip(heap0).map(|(a, b)| a - b);
+    Ok(Built {
+        scene,
+        build_ms,
+        embree_bytes: device.memory().current() - embree0,
+        embree_peak_bytes: device.memory().peak() - embree0,
+        heap_bytes,
+        heap_peak_bytes,
+    })
+}
+
+/// What to run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenchConfig {
+    /// Camera rays: one per pixel of a `width x height` image of the scene's camera.
+    pub width: u32,
+    pub height: u32,
+    pub walk_ns: Vec<u32>,
+    pub pretess_ns: Vec<u32>,
+    /// `subdiv` rates, ascending. The finest one built is the reference unless `oracle_rate`.
+    pub subdiv_rates: Vec<u32>,
+    /// The reference rate; `None`: the finest of `subdiv_rates` within the budget.
+    pub oracle_rate: Option<u32>,
+    /// Bytes any one build may need (estimated beforehand).
+    pub budget: u64,
+}
+
+/// Powers of two from `lo` to `hi`.
+pub fn doublings(lo: u32, hi: u32) -> Vec<u32> {
+    std::iter::successors(Some(lo), |&n| n.checked_mul(2))
+        .take_while(|&n| n <= hi)
+        .collect()
+}
+
+impl BenchConfig {
+    /// The full run: walk N = 4..1024, pretess the same N, subdiv L = 4..1024 (each within an
+    /// 8 GiB budget), on 256 x 192 rays.
+    pub fn full() -> BenchConfig {
+        BenchConfig {
+            width: 256,
+            height: 192,
+            walk_ns: doublings(4, 1024),
+            pretess_ns: doublings(4, 1024),
+            subdiv_rates: doublings(4, 1024),
+            oracle_rate: None,
+            budget: 8 << 30,
+        }
+    }
+
+    /// A run that finishes in under a minute on 2 cores: 96 x 72 rays, walk N = 4..1024,
+    /// pretess and subdiv within a 1 GiB budget.
+    pub fn quick() -> BenchConfig {
+        BenchConfig {
+            width: 96,
+            height: 72,
+            budget: 1 << 30,
+            ..BenchConfig::full()
+        }
+    }
+}
+
+/// One measured row.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    pub method: Method,
+    /// N for walk and pretess, L for subdiv.
+    pub n: u32,
+    pub build_ms: f64,
+    pub trace_ms: f64,
+    pub mrays_per_s: f64,
+    /// Embree's bytes plus our heap, kept after the build.
+    pub memory_bytes: i64,
+    pub embree_bytes: i64,
+    pub heap_bytes: Option<i64>,
+    /// Peaks during the build (Embree's, and our heap's above what was live before).
+    pub embree_peak_bytes: i64,
+    pub heap_peak_bytes: Option<i64>,
+    pub hits: u64,
+    /// Against the reference at `oracle_rate`.
+    pub mismatch_frac: f64,
+    pub rms_rel_t_err: f64,
+    pub p99_rel_t_err: f64,
+    pub max_rel_t_err: f64,
+    pub mean_normal_angle_deg: f64,
+    /// The same two figures against the reference at half the rate (the doubling check).
+    pub mismatch_frac_half_ref: f64,
+    pub rms_rel_t_err_half_ref: f64,
+    /// Walk only: microtriangles tested per ray walked into a shell.
+    pub cells_per_walk: Option<f64>,
+    /// Walk only: walks (one per base triangle whose shell a ray's box test reached) per ray.
+    pub walks_per_ray: Option<f64>,
+    /// This row is the reference itself.
+    pub reference: bool,
+}
+
+/// A configuration left out, and why.
+#[derive(Debug, Clone, Serialize)]
+pub struct Skipped {
+    pub method: Method,
+    pub n: u32,
+    pub reason: String,
+}
+
+/// Everything a bench run measured.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    pub scene: String,
+    pub rays: u64,
+    pub width: u32,
+    pub height: u32,
+    pub triangles: usize,
+    pub threads: usize,
+    pub oracle_rate: u32,
+    pub oracle_check_rate: u32,
+    pub scene_diagonal: f64,
+    pub budget_bytes: u64,
+    pub rows: Vec<Row>,
+    pub skipped: Vec<Skipped>,
+}
+
+/// Progress as the bench goes: `(done, total, what is being done now)`.
+pub type Progress<'a> = dyn FnMut(usize, usize, &str) + 'a;
+
+struct Measured {
+    method: Method,
+    n: u32,
+    built: Built,
+    trace_ms: f64,
+    hits: Vec<Option<Hit>>,
+    cells_per_walk: Option<f64>,
+    walks_per_ray: Option<f64>,
+}
+
+fn measure(
+    device: &Device,
+    spec: &SceneSpec,
+    method: Method,
+    n: u32,
+    budget: u64,
+    rays: &[Ray],
+) -> Result<Measured> {
+    let built = build(device, spec, method, n, budget)?;
+    let log = (method == Method::Walk)
+        .then(|| built.scene.geometry(0).and_then(geometry::callback_log))
+        .flatten()
+        .cloned();
+    if let Some(l) = &log {
+        l.reset_counters();
+    }
+    let (hits, elapsed) = metrics::trace(&built.scene, rays);
+    let (mut cells_per_walk, mut walks_per_ray) = (None, None);
+    if let Some(l) = &log {
+        if let Some(e) = l.take_error() {
+            return Err(e);
+        }
+        let (walks, cells, _) = l.counters();
+        cells_per_walk = Some(cells as f64 / walks.max(1) as f64);
+        walks_per_ray = Some(walks as f64 / rays.len().max(1) as f64);
+    }
+    Ok(Measured {
+        method,
+        n,
+        built,
+        trace_ms: elapsed.as_secs_f64() * 1e3,
+        hits,
+        cells_per_walk,
+        walks_per_ray,
+    })
+}
+
+/// Runs the bench on `spec` (its camera's rays), reporting progress to `progress`.
+pub fn run(
+    device: &Device,
+    spec: &SceneSpec,
+    config: &BenchConfig,
+    progress: &mut Progress,
+) -> Result<BenchReport> {
+    let rays = metrics::camera_rays(&spec.camera, config.width, config.height);
+    let triangles = spec.mesh.triangles.len();
+    let probe = DisplacedMesh::new(spec.mesh.clone(), 1, spec.displacement.clone())?;
+    let diagonal = compare::diagonal(&probe);
+    drop(probe);
+
+    let mut rates: Vec<u32> = config.subdiv_rates.clone();
+    if let Some(r) = config.oracle_rate {
+        rates.retain(|&l| l < r);
+        if r >= 2 && !rates.contains(&(r / 2)) {
+            rates.push(r / 2);
+        }
+        rates.push(r);
+        rates.sort_unstable();
+        rates.dedup();
+    }
+    let mut plan: Vec<(Method, u32)> = Vec::new();
+    plan.extend(config.walk_ns.iter().map(|&n| (Method::Walk, n)));
+    plan.extend(config.pretess_ns.iter().map(|&n| (Method::Pretess, n)));
+    plan.extend(rates.iter().map(|&l| (Method::Subdiv, l)));
+
+    let mut measured: Vec<Measured> = Vec::new();
+    let mut skipped = Vec::new();
+    let total = plan.len();
+    for (i, &(method, n)) in plan.iter().enumerate() {
+        progress(i, total, &format!("{} {}", method.name(), n));
+        let estimate = estimate_bytes(method, triangles, n);
+        if estimate > config.budget {
+            skipped.push(Skipped {
+                method,
+                n,
+                reason: format!(
+                    "needs an estimated {} > budget {}",
+                    human_bytes(estimate as i64),
+                    human_bytes(config.budget as i64)
+                ),
+            });
+            continue;
+        }
+        measured.push(measure(device, spec, method, n, config.budget, &rays)?);
+    }
+    progress(total, total, "errors");
+
+    let subdiv: Vec<&Measured> = measured
+        .iter()
+        .filter(|m| m.method == Method::Subdiv)
+        .collect();
+    let reference = match config.oracle_rate {
+        Some(r) => subdiv.iter().find(|m| m.n == r).copied(),
+        None => subdiv.last().copied(),
+    }
+    .ok_or_else(|| {
+        Error::InvalidArgument("no subdiv rate fits the budget: no reference to measure".into())
+    })?;
+    let (oracle_rate, reference_hits) = (reference.n, &reference.hits);
+    let half = subdiv
+        .iter()
+        .filter(|m| m.n < oracle_rate)
+        .max_by_key(|m| m.n)
+        .copied()
+        .unwrap_or(reference);
+    let threads = rayon::current_num_threads();
+    let rows = measured
+        .iter()
+        .map(|m| {
+            let e: ErrorMetrics = metrics::errors(&m.hits, reference_hits, &rays, diagonal);
+            let h = metrics::errors(&m.hits, &half.hits, &rays, diagonal);
+            Row {
+                method: m.method,
+                n: m.n,
+                build_ms: m.built.build_ms,
+                trace_ms: m.trace_ms,
+                mrays_per_s: rays.len() as f64 / (m.trace_ms * 1e3),
+                memory_bytes: m.built.memory_bytes(),
+                embree_bytes: m.built.embree_bytes,
+                heap_bytes: m.built.heap_bytes,
+                embree_peak_bytes: m.built.embree_peak_bytes,
+                heap_peak_bytes: m.built.heap_peak_bytes,
+                hits: m.hits.iter().filter(|h| h.is_some()).count() as u64,
+                mismatch_frac: e.mismatch_frac,
+                rms_rel_t_err: e.rms_rel_t_err,
+                p99_rel_t_err: e.p99_rel_t_err,
+                max_rel_t_err: e.max_rel_t_err,
+                mean_normal_angle_deg: e.mean_normal_angle_deg,
+                mismatch_frac_half_ref: h.mismatch_frac,
+                rms_rel_t_err_half_ref: h.rms_rel_t_err,
+                cells_per_walk: m.cells_per_walk,
+                walks_per_ray: m.walks_per_ray,
+                reference: m.method == Method::Subdiv && m.n == oracle_rate,
+            }
+        })
+        .collect();
+    Ok(BenchReport {
+        scene: spec.name.clone(),
+        rays: rays.len() as u64,
+        width: config.width,
+        height: config.height,
+        triangles,
+        threads,
+        oracle_rate,
+        oracle_check_rate: half.n,
+        scene_diagonal: diagonal,
+        budget_bytes: config.budget,
+        rows,
+        skipped,
+    })
+}
+
+/// `1.5 GiB`, `12.0 MiB`, `800 B`.
+pub fn human_bytes(b: i64) -> String {
+    let x = b as f64;
+    let a = x.abs();
+    if a >= (1u64 << 30) as f64 {
+        format!("{:.2} GiB", x / (1u64 << 30) as f64)
+    } else if a >= (1u64 << 20) as f64 {
+        format!("{:.1} MiB", x / (1u64 << 20) as f64)
+    } else if a >= 1024.0 {
+        format!("{:.1} KiB", x / 1024.0)
+    } else {
+        format!("{b} B")
+    }
+}
+
+/// The report as a plain-text table (the doubling check in the last column: how much the RMS
+/// figure moves when the reference's rate is halved).
+pub fn table(report: &BenchReport) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "scene {}: {} triangles, {} rays ({}x{}), {} threads; reference subdiv L = {} (check: L = {}); \
+         distances relative to the scene diagonal {:.3}",
+        report.scene,
+        report.triangles,
+        report.rays,
+        report.width,
+        report.height,
+        report.threads,
+        report.oracle_rate,
+        report.oracle_check_rate,
+        report.scene_diagonal
+    );
+    let _ = writeln!(
+        s,
+        "{:<8} {:>5} {:>10} {:>10} {:>8} {:>11} {:>9} {:>10} {:>10} {:>10} {:>7} {:>10}",
+        "method",
+        "N/L",
+        "build ms",
+        "trace ms",
+        "Mrays/s",
+        "memory",
+        "mismatch",
+        "rms rel t",
+        "p99 rel t",
+        "max rel t",
+        "normal°",
+        "rms@L/2"
+    );
+    for r in &report.rows {
+        let err = |x: f64| {
+            if r.reference {
+                "ref".to_string()
+            } else {
+                format!("{x:.3e}")
+            }
+        };
+        let _ = writeln!(
+            s,
+            "{:<8} {:>5} {:>10.1} {:>10.1} {:>8.3} {:>11} {:>9} {:>10} {:>10} {:>10} {:>7.3} {:>10}",
+            r.method.name(),
+            r.n,
+            r.build_ms,
+            r.trace_ms,
+            r.mrays_per_s,
+            human_bytes(r.memory_bytes),
+            if r.reference {
+                "ref".to_string()
+            } else {
+                format!("{:.2e}", r.mismatch_frac)
+            },
+            err(r.rms_rel_t_err),
+            err(r.p99_rel_t_err),
+            err(r.max_rel_t_err),
+            r.mean_normal_angle_deg,
+            format!("{:.3e}", r.rms_rel_t_err_half_ref),
+        );
+    }
+    for k in &report.skipped {
+        let _ = writeln!(s, "skipped {} {}: {}", k.method.name(), k.n, k.reason);
+    }
+    s
+}

@@ -1,0 +1,113 @@
+//! Error metrics of one method's hits against a reference's (the oracle's), ray for ray, and
+//! the parallel tracing that produces the hits.
+
+use std::time::{Duration, Instant};
+
+use glam::Vec3;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::embree::{Hit, Ray, Scene};
+use crate::scenes::Camera;
+
+/// One primary ray per pixel of a `width x height` image, row by row from the top.
+pub fn camera_rays(camera: &Camera, width: u32, height: u32) -> Vec<Ray> {
+    (0..height)
+        .flat_map(|y| {
+            (0..width)
+                .map(move |x| Ray::new(camera.eye, camera.dir(x as f32, y as f32, width, height)))
+        })
+        .collect()
+}
+
+/// Traces `rays` on all cores (rayon) and returns the first hits and the wall time.
+pub fn trace(scene: &Scene, rays: &[Ray]) -> (Vec<Option<Hit>>, Duration) {
+    let start = Instant::now();
+    let hits = rays
+        .par_chunks(256)
+        .flat_map_iter(|chunk| chunk.iter().map(|r| scene.intersect1(r)))
+        .collect();
+    (hits, start.elapsed())
+}
+
+/// How far one method's hits are from a reference's, over the same rays.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct ErrorMetrics {
+    pub rays: u64,
+    /// Rays that both hit.
+    pub both_hit: u64,
+    /// Rays where one hits and the other misses.
+    pub mismatch: u64,
+    /// `mismatch / rays`.
+    pub mismatch_frac: f64,
+    /// Over the rays both hit: RMS of `|t - t_ref| · |dir|` (a distance) relative to the scene
+    /// diagonal.
+    pub rms_rel_t_err: f64,
+    /// The same, largest.
+    pub max_rel_t_err: f64,
+    /// 99th percentile of the same.
+    pub p99_rel_t_err: f64,
+    /// Mean angle in degrees between the two geometric normals, each turned to face the ray
+    /// (so that a method's winding convention does not count), over the rays both hit.
+    pub mean_normal_angle_deg: f64,
+}
+
+/// The metrics of `hits` against `reference` on `rays` (three slices of one length), with
+/// distances relative to `diagonal`.
+pub fn errors(
+    hits: &[Option<Hit>],
+    reference: &[Option<Hit>],
+    rays: &[Ray],
+    diagonal: f64,
+) -> ErrorMetrics {
+    assert_eq!(hits.len(), reference.len());
+    assert_eq!(hits.len(), rays.len());
+    let mut m = ErrorMetrics {
+        rays: rays.len() as u64,
+        ..Default::default()
+    };
+    let mut errs = Vec::new();
+    let (mut angle_sum, mut angles) = (0.0f64, 0u64);
+    for ((h, r), ray) in hits.iter().zip(reference).zip(rays) {
+        match (h, r) {
+            (None, None) => {}
+            (Some(_), None) | (None, Some(_)) => m.mismatch += 1,
+            (Some(h), Some(r)) => {
+                m.both_hit += 1;
+                let d = ray.dir.as_dvec3();
+                let e = (h.t as f64 - r.t as f64).abs() * d.length() / diagonal;
+                errs.push(e);
+                if let Some(a) = facing_angle(h.ng, r.ng, ray.dir) {
+                    angle_sum += a;
+                    angles += 1;
+                }
+            }
+        }
+    }
+    m.mismatch_frac = m.mismatch as f64 / m.rays.max(1) as f64;
+    if !errs.is_empty() {
+        m.rms_rel_t_err = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
+        m.max_rel_t_err = errs.iter().copied().fold(0.0, f64::max);
+        let k = ((errs.len() as f64 * 0.99).ceil() as usize).clamp(1, errs.len()) - 1;
+        m.p99_rel_t_err = *errs
+            .select_nth_unstable_by(k, |a, b| a.total_cmp(b))
+            .1;
+    }
+    if angles > 0 {
+        m.mean_normal_angle_deg = angle_sum / angles as f64;
+    }
+    m
+}
+
+/// The angle in degrees between `a` and `b` after turning each to face against `dir`; `None`
+/// when either is zero or not finite.
+fn facing_angle(a: Vec3, b: Vec3, dir: Vec3) -> Option<f64> {
+    let (a, b, d) = (a.as_dvec3(), b.as_dvec3(), dir.as_dvec3());
+    let (la, lb) = (a.length(), b.length());
+    if !(la > 0.0 && lb > 0.0 && la.is_finite() && lb.is_finite()) {
+        return None;
+    }
+    let fa = if a.dot(d) > 0.0 { -a / la } else { a / la };
+    let fb = if b.dot(d) > 0.0 { -b / lb } else { b / lb };
+    Some(fa.dot(fb).clamp(-1.0, 1.0).acos().to_degrees())
+}

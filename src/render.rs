@@ -1,0 +1,150 @@
+//! `render`: a shaded image of a scene through its camera, traced on all cores, with shadow
+//! rays through Embree's occlusion queries, and a false-colour image of the depth difference
+//! to a reference.
+
+use std::time::{Duration, Instant};
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use crate::embree::{Hit, Ray, Scene};
+use crate::metrics;
+use crate::scenes::Camera;
+
+/// An RGB image, 8 bits per channel, rows top to bottom.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Image {
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<u8>,
+}
+
+impl Image {
+    /// Writes the image as a PNG.
+    pub fn save(&self, path: &std::path::Path) -> crate::Result<()> {
+        image::save_buffer(
+            path,
+            &self.rgb,
+            self.width,
+            self.height,
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| crate::Error::InvalidArgument(format!("writing {}: {e}", path.display())))
+    }
+}
+
+/// A rendered frame: the image, the primary hits and how long each pass took.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    pub image: Image,
+    pub rays: Vec<Ray>,
+    pub hits: Vec<Option<Hit>>,
+    pub primary: Duration,
+    pub shadow: Duration,
+    pub shadow_rays: u64,
+}
+
+/// The direction towards the light (a sun from the upper left, behind the camera's shoulder).
+pub fn light_dir(camera: &Camera) -> Vec3 {
+    let f = (camera.target - camera.eye).normalize();
+    let r = f.cross(camera.up).normalize();
+    (camera.up * 1.6 - r * 0.9 - f * 0.7).normalize()
+}
+
+fn to_u8(x: f32) -> u8 {
+    // A plain gamma 2.2.
+    (x.clamp(0.0, 1.0).powf(1.0 / 2.2) * 255.0).round() as u8
+}
+
+/// Renders `scene` through `camera` at `width x height`: one primary ray per pixel, then one
+/// shadow ray (occluded) per hit; Lambertian shading with a sun and a sky ambient term.
+/// `offset` is how far shadow rays start above the surface (a small fraction of the scene).
+pub fn render(scene: &Scene, camera: &Camera, width: u32, height: u32, offset: f32) -> Frame {
+    let rays = metrics::camera_rays(camera, width, height);
+    let (hits, primary) = metrics::trace(scene, &rays);
+    let light = light_dir(camera);
+    let start = Instant::now();
+    let shaded: Vec<[f32; 3]> = rays
+        .par_iter()
+        .zip(hits.par_iter())
+        .map(|(ray, hit)| {
+            let d = ray.dir.normalize();
+            let Some(h) = hit else {
+                // Sky: a gradient by the ray's elevation.
+                let e = d.dot(camera.up).clamp(-1.0, 1.0) * 0.5 + 0.5;
+                return [0.55 + 0.2 * e, 0.62 + 0.2 * e, 0.72 + 0.25 * e];
+            };
+            let mut n = h.ng.normalize_or_zero();
+            if n.dot(d) > 0.0 {
+                n = -n;
+            }
+            let p = ray.at(h.t);
+            let lit = n.dot(light);
+            let sun = if lit > 0.0 {
+                let shadow = Ray::new(p + n * offset, light);
+                if scene.occluded1(&shadow) { 0.0 } else { lit }
+            } else {
+                0.0
+            };
+            let sky = 0.25 + 0.15 * n.dot(camera.up);
+            let albedo = [0.78, 0.66, 0.52];
+            let e = 0.95 * sun + sky;
+            [albedo[0] * e, albedo[1] * e, albedo[2] * e]
+        })
+        .collect();
+    let shadow = start.elapsed();
+    let shadow_rays = hits.iter().filter(|h| h.is_some()).count() as u64;
+    let rgb = shaded.iter().flat_map(|c| c.map(to_u8)).collect();
+    Frame {
+        image: Image { width, height, rgb },
+        rays,
+        hits,
+        primary,
+        shadow,
+        shadow_rays,
+    }
+}
+
+/// A colour map from 0 (dark blue) through cyan, green and yellow to 1 (red).
+fn ramp(x: f32) -> [u8; 3] {
+    let stops: [[f32; 3]; 5] = [
+        [0.05, 0.05, 0.35],
+        [0.0, 0.6, 0.9],
+        [0.1, 0.75, 0.2],
+        [0.95, 0.85, 0.1],
+        [0.85, 0.1, 0.05],
+    ];
+    let x = x.clamp(0.0, 1.0) * (stops.len() - 1) as f32;
+    let i = (x.floor() as usize).min(stops.len() - 2);
+    let f = x - i as f32;
+    let c = [0, 1, 2].map(|k| stops[i][k] + f * (stops[i + 1][k] - stops[i][k]));
+    c.map(|v| (v * 255.0).round() as u8)
+}
+
+/// False colour of the depth difference `|t - t_ref| · |dir| / diagonal` per pixel on a log
+/// scale from `1e-7` (dark blue) to `1e-2` (red); white where one hits and the other misses,
+/// black where both miss.
+pub fn depth_diff(
+    hits: &[Option<Hit>],
+    reference: &[Option<Hit>],
+    rays: &[Ray],
+    diagonal: f64,
+    width: u32,
+    height: u32,
+) -> Image {
+    let rgb = hits
+        .iter()
+        .zip(reference)
+        .zip(rays)
+        .flat_map(|((h, r), ray)| match (h, r) {
+            (None, None) => [0, 0, 0],
+            (Some(_), None) | (None, Some(_)) => [255, 255, 255],
+            (Some(h), Some(r)) => {
+                let e = (h.t as f64 - r.t as f64).abs() * ray.dir.as_dvec3().length() / diagonal;
+                let x = ((e.max(1e-12).log10() + 7.0) / 5.0) as f32;
+                ramp(x)
+            }
+        })
+        .collect();
+    Image { width, height, rgb }
+}
