@@ -57,18 +57,20 @@ impl std::str::FromStr for Method {
 }
 
 /// Bytes a method is expected to need for `triangles` base triangles at resolution `n` (N or
-/// L), Embree's and ours, before it is built. `pretess`: its vertex and index buffers
-/// ([`crate::pretess::buffer_bytes`]) held three times over while it is built (per-triangle lists, the
-/// merged lists, Embree's copy) plus Embree's BVH; `subdiv`: [`oracle::estimate_bytes`]; `walk`:
-/// the base mesh.
+/// L), Embree's and ours, at the peak of its build, before it is built. `pretess`: 8.5 times
+/// its vertex and index buffers ([`crate::pretess::buffer_bytes`]), which it holds in
+/// per-triangle lists, merged lists and Embree's copy while Embree builds its BVH;
+/// `subdiv`: [`oracle::estimate_bytes`]; `walk`: the base mesh.
 pub fn estimate_bytes(method: Method, triangles: usize, n: u32) -> u64 {
     let t = triangles as u64;
     let n64 = n as u64;
     match method {
         Method::Walk => t * 200,
         Method::Pretess => {
+            // Measured on Embree 4.3.3 (terrain, N = 4..64): Embree's peak is 6 times the
+            // buffers and our build-time heap 2 times.
             let buffers = t * ((n64 + 1) * (n64 + 2) / 2 * 12 + n64 * n64 * 12);
-            buffers * 5
+            buffers * 17 / 2
         }
         Method::Subdiv => oracle::estimate_bytes(triangles, n),
     }
@@ -229,6 +231,10 @@ pub struct Row {
     pub walks_per_ray: Option<f64>,
     /// This row is the reference itself.
     pub reference: bool,
+    /// The doubling check passes: measuring against the reference at half its rate moves both
+    /// the RMS figure and the mismatch fraction by less than the figure itself (so the row's
+    /// error is resolved by the oracle, not the oracle's own). False for the reference row.
+    pub resolved: bool,
 }
 
 /// A configuration left out, and why.
@@ -402,6 +408,8 @@ pub fn run(
                 cells_per_walk: m.cells_per_walk,
                 walks_per_ray: m.walks_per_ray,
                 reference: m.method == Method::Subdiv && m.n == oracle_rate,
+                resolved: (e.rms_rel_t_err - h.rms_rel_t_err).abs() < e.rms_rel_t_err
+                    && (e.mismatch_frac - h.mismatch_frac).abs() <= e.mismatch_frac,
             }
         })
         .collect();
@@ -457,7 +465,7 @@ pub fn table(report: &BenchReport) -> String {
     );
     let _ = writeln!(
         s,
-        "{:<8} {:>5} {:>10} {:>10} {:>8} {:>11} {:>9} {:>10} {:>10} {:>10} {:>7} {:>10}",
+        "{:<8} {:>5} {:>10} {:>10} {:>8} {:>11} {:>9} {:>11} {:>11} {:>11} {:>7} {:>10}",
         "method",
         "N/L",
         "build ms",
@@ -476,12 +484,12 @@ pub fn table(report: &BenchReport) -> String {
             if r.reference {
                 "ref".to_string()
             } else {
-                format!("{x:.3e}")
+                format!("{x:.3e}{}", if r.resolved { " " } else { "*" })
             }
         };
         let _ = writeln!(
             s,
-            "{:<8} {:>5} {:>10.1} {:>10.1} {:>8.3} {:>11} {:>9} {:>10} {:>10} {:>10} {:>7.3} {:>10}",
+            "{:<8} {:>5} {:>10.1} {:>10.1} {:>8.3} {:>11} {:>9} {:>11} {:>11} {:>11} {:>7.3} {:>10}",
             r.method.name(),
             r.n,
             r.build_ms,
@@ -500,6 +508,12 @@ pub fn table(report: &BenchReport) -> String {
             format!("{:.3e}", r.rms_rel_t_err_half_ref),
         );
     }
+    let _ = writeln!(
+        s,
+        "* not resolved by the reference: against subdiv L = {} the RMS figure (or the \
+         mismatch) moves by as much as it is (rms@L/2)",
+        report.oracle_check_rate
+    );
     for k in &report.skipped {
         let _ = writeln!(s, "skipped {} {}: {}", k.method.name(), k.n, k.reason);
     }

@@ -189,8 +189,8 @@ pub fn time_vs_error(report: &BenchReport, path: &Path, width: u32, height: u32)
         let (x0, x1) = (x0 / 2.0, x1 * 2.0);
         let (y0, y1) = (y0 / 2.0, y1 * 2.0);
         let caption = format!(
-            "{}: trace time vs error ({} rays, ref. subdiv L={})",
-            report.scene, report.rays, report.oracle_rate
+            "{}: trace time vs error, {} rays",
+            report.scene, report.rays
         );
         let mut chart = ChartBuilder::on(&root)
             .caption(caption, ("sans-serif", 22))
@@ -201,7 +201,10 @@ pub fn time_vs_error(report: &BenchReport, path: &Path, width: u32, height: u32)
             .map_err(plot_error)?;
         chart
             .configure_mesh()
-            .x_desc("RMS |t - t_ref| / scene diagonal")
+            .x_desc(format!(
+                "RMS |t - t_ref| / scene diagonal (ref: subdiv L={})",
+                report.oracle_rate
+            ))
             .y_desc("trace ms")
             .x_label_formatter(&|x| format!("{x:.0e}"))
             .y_label_formatter(&|y| format!("{y:.3}"))
@@ -245,6 +248,7 @@ pub fn time_vs_error(report: &BenchReport, path: &Path, width: u32, height: u32)
         }
         chart
             .configure_series_labels()
+            .position(SeriesLabelPosition::LowerLeft)
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
             .label_font(("sans-serif", 11))

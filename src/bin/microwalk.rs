@@ -308,7 +308,7 @@ fn bench(args: BenchArgs) -> Result<()> {
         print!("{}", bench::table(&report));
         println!("total {seconds:.1} s");
     }
-    for s in &report.skipped {
+    for s in report.skipped.iter().filter(|_| args.json.as_deref() == Some("-")) {
         eprintln!(
             "microwalk bench: skipped {} at {}: {}",
             s.method.name(),
