@@ -206,6 +206,8 @@ pub struct Row {
     /// N for walk and pretess, L for subdiv.
     pub n: u32,
     pub build_ms: f64,
+    /// The fastest of the traces of all the rays on all cores (traces shorter than 0.2 s are
+    /// repeated, up to 20 times).
     pub trace_ms: f64,
     pub mrays_per_s: f64,
     /// Embree's bytes plus our heap, kept after the build.
@@ -291,7 +293,15 @@ fn measure(
     if let Some(l) = &log {
         l.reset_counters();
     }
-    let (hits, elapsed) = metrics::trace(&built.scene, rays);
+    // Short traces are repeated (same rays, same hits) for up to 0.2 s and the fastest kept.
+    let (hits, mut elapsed) = metrics::trace(&built.scene, rays);
+    let (mut spent, mut repeats) = (elapsed, 1);
+    while spent.as_secs_f64() < 0.2 && repeats < 20 {
+        let (_, again) = metrics::trace(&built.scene, rays);
+        elapsed = elapsed.min(again);
+        spent += again;
+        repeats += 1;
+    }
     let (mut cells_per_walk, mut walks_per_ray) = (None, None);
     if let Some(l) = &log {
         if let Some(e) = l.take_error() {

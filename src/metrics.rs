@@ -89,9 +89,7 @@ pub fn errors(
         m.rms_rel_t_err = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
         m.max_rel_t_err = errs.iter().copied().fold(0.0, f64::max);
         let k = ((errs.len() as f64 * 0.99).ceil() as usize).clamp(1, errs.len()) - 1;
-        m.p99_rel_t_err = *errs
-            .select_nth_unstable_by(k, |a, b| a.total_cmp(b))
-            .1;
+        m.p99_rel_t_err = *errs.select_nth_unstable_by(k, |a, b| a.total_cmp(b)).1;
     }
     if angles > 0 {
         m.mean_normal_angle_deg = angle_sum / angles as f64;

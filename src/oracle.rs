@@ -188,7 +188,7 @@ pub fn subdiv_geometry<D: Displacement>(
     mesh: Arc<DisplacedMesh<D>>,
     rate: f32,
 ) -> Result<Geometry> {
-    if !(rate >= 1.0 && rate <= 4096.0) {
+    if !(1.0..=4096.0).contains(&rate) {
         return Err(Error::InvalidArgument(format!(
             "tessellation rate {rate} is out of Embree's range 1 to 4096"
         )));
@@ -197,7 +197,12 @@ pub fn subdiv_geometry<D: Displacement>(
     let indices: Vec<u32> = mesh.triangles().iter().flatten().copied().collect();
     let mut g = Geometry::new(device, GeometryKind::Subdivision)?;
     g.set_buffer(ffi::RTC_BUFFER_TYPE_FACE, 0, ffi::RTC_FORMAT_UINT, &faces)?;
-    g.set_buffer(ffi::RTC_BUFFER_TYPE_INDEX, 0, ffi::RTC_FORMAT_UINT, &indices)?;
+    g.set_buffer(
+        ffi::RTC_BUFFER_TYPE_INDEX,
+        0,
+        ffi::RTC_FORMAT_UINT,
+        &indices,
+    )?;
     g.set_vertices(mesh.positions())?;
     g.set_subdivision_mode(0, ffi::RTC_SUBDIVISION_MODE_PIN_ALL)?;
     g.set_tessellation_rate(rate)?;

@@ -227,7 +227,10 @@ pub fn time_vs_error(report: &BenchReport, path: &Path, width: u32, height: u32)
                 continue;
             }
             chart
-                .draw_series(LineSeries::new(series.clone(), Color::stroke_width(&colour, 2)))
+                .draw_series(LineSeries::new(
+                    series.clone(),
+                    Color::stroke_width(&colour, 2),
+                ))
                 .map_err(plot_error)?
                 .label(method.name())
                 .legend(move |(x, y)| {

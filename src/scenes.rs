@@ -333,9 +333,9 @@ pub fn vase(around: u32, rings: u32) -> SceneSpec {
         displacement: Builtin::HeightMap(map),
         camera: Camera {
             eye: Vec3::new(0.35, -2.9, 1.45),
-            target: Vec3::new(0.0, 0.0, 0.62),
+            target: Vec3::new(0.0, 0.0, 0.74),
             up: Vec3::Z,
-            fov_deg: 36.0,
+            fov_deg: 40.0,
         },
     }
 }

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use glam::Vec3;
 use microwalk::bench::{self, BenchConfig, Method};
-use microwalk::displacement::{BaseTriangle, BasePoint, Builtin, Displacement, Sine};
+use microwalk::displacement::{BasePoint, BaseTriangle, Builtin, Displacement, Sine};
 use microwalk::embree::{Device, Hit, Ray};
 use microwalk::mesh::DisplacedMesh;
 use microwalk::metrics::{self, ErrorMetrics};
@@ -98,7 +98,10 @@ fn barycentric_recovery_is_exact_to_1e5_on_random_triangles() {
     }
     assert!(worst < 1e-5, "worst barycentric error {worst:e}");
     // Off by no more than the f32 rounding of the point itself (which leaves the plane).
-    assert!(residual < 1e-5, "recovered point off by {residual:e} of the size");
+    assert!(
+        residual < 1e-5,
+        "recovered point off by {residual:e} of the size"
+    );
 }
 
 #[test]
@@ -116,7 +119,11 @@ fn embree_hands_the_displacement_flat_points_inside_their_faces() {
         let log = oracle::oracle_log(scene.geometry(id).unwrap()).unwrap();
         let tris = spec.mesh.triangles.len() as u64;
         // Three 9x9 grids per triangle face at rate 16.
-        assert!(log.points() >= tris * 3 * 81, "{name}: {} points", log.points());
+        assert!(
+            log.points() >= tris * 3 * 81,
+            "{name}: {} points",
+            log.points()
+        );
         assert!(
             log.max_plane_distance() < 1e-5,
             "{name}: points stray {:e} from their face's plane",
@@ -146,7 +153,10 @@ fn the_displaced_oracle_point_is_the_walks_surface_at_grid_vertices() {
             worst = worst.max((o - sv.point).length());
         }
     }
-    assert!(worst < 1e-6, "oracle and walk differ by {worst:e} at grid vertices");
+    assert!(
+        worst < 1e-6,
+        "oracle and walk differ by {worst:e} at grid vertices"
+    );
 }
 
 /// Errors of the walk at each N against the oracle at `rate`, and at `rate / 2`.

@@ -42,10 +42,15 @@ enum Command {
 /// `8GiB`, `512MiB`, `100KiB`, `4096` (bytes).
 fn parse_bytes(s: &str) -> std::result::Result<u64, String> {
     let t = s.trim();
-    let (num, mul) = [("GiB", 1u64 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10), ("B", 1)]
-        .iter()
-        .find_map(|(suffix, m)| t.strip_suffix(suffix).map(|n| (n, *m)))
-        .unwrap_or((t, 1));
+    let (num, mul) = [
+        ("GiB", 1u64 << 30),
+        ("MiB", 1 << 20),
+        ("KiB", 1 << 10),
+        ("B", 1),
+    ]
+    .iter()
+    .find_map(|(suffix, m)| t.strip_suffix(suffix).map(|n| (n, *m)))
+    .unwrap_or((t, 1));
     let v: f64 = num
         .trim()
         .parse()
@@ -58,8 +63,14 @@ fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
     let (w, h) = s
         .split_once(['x', 'X'])
         .ok_or_else(|| format!("{s:?} is not a size like 640x480"))?;
-    let w: u32 = w.trim().parse().map_err(|_| format!("bad width in {s:?}"))?;
-    let h: u32 = h.trim().parse().map_err(|_| format!("bad height in {s:?}"))?;
+    let w: u32 = w
+        .trim()
+        .parse()
+        .map_err(|_| format!("bad width in {s:?}"))?;
+    let h: u32 = h
+        .trim()
+        .parse()
+        .map_err(|_| format!("bad height in {s:?}"))?;
     if w == 0 || h == 0 {
         return Err(format!("{s:?}: width and height must be positive"));
     }
@@ -291,10 +302,8 @@ fn bench(args: BenchArgs) -> Result<()> {
     let device = Device::new()?;
     let bar = indicatif::ProgressBar::new(1);
     bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:30}] {pos}/{len} {msg}",
-        )?
-        .progress_chars("=> "),
+        indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")?
+            .progress_chars("=> "),
     );
     let start = std::time::Instant::now();
     let report = bench::run(&device, &spec, &config, &mut |done, total, what| {
@@ -308,7 +317,11 @@ fn bench(args: BenchArgs) -> Result<()> {
         print!("{}", bench::table(&report));
         println!("total {seconds:.1} s");
     }
-    for s in report.skipped.iter().filter(|_| args.json.as_deref() == Some("-")) {
+    for s in report
+        .skipped
+        .iter()
+        .filter(|_| args.json.as_deref() == Some("-"))
+    {
         eprintln!(
             "microwalk bench: skipped {} at {}: {}",
             s.method.name(),
@@ -334,13 +347,8 @@ fn render(args: RenderArgs) -> Result<()> {
     let (w, h) = args.size;
     let probe = DisplacedMesh::new(spec.mesh.clone(), 1, spec.displacement.clone())?;
     let diagonal = microwalk::compare::diagonal(&probe);
-    let frame = microwalk::render::render(
-        &built.scene,
-        &spec.camera,
-        w,
-        h,
-        (1e-4 * diagonal) as f32,
-    );
+    let frame =
+        microwalk::render::render(&built.scene, &spec.camera, w, h, (1e-4 * diagonal) as f32);
     frame.image.save(&args.out)?;
     let mrays = (frame.rays.len() as u64 + frame.shadow_rays) as f64
         / (frame.primary + frame.shadow).as_secs_f64()
@@ -350,7 +358,11 @@ fn render(args: RenderArgs) -> Result<()> {
          ({mrays:.3} Mrays/s on {} threads) -> {}",
         spec.name,
         method.name(),
-        if method == bench::Method::Subdiv { "L" } else { "N" },
+        if method == bench::Method::Subdiv {
+            "L"
+        } else {
+            "N"
+        },
         args.n,
         built.build_ms,
         bench::human_bytes(built.memory_bytes()),
@@ -377,9 +389,13 @@ fn render(args: RenderArgs) -> Result<()> {
         let oracle = bench::build(&device, &spec, bench::Method::Subdiv, rate, args.budget)?;
         let (reference, _) = microwalk::metrics::trace(&oracle.scene, &frame.rays);
         let e = microwalk::metrics::errors(&frame.hits, &reference, &frame.rays, diagonal);
-        let img = microwalk::render::depth_diff(&frame.hits, &reference, &frame.rays, diagonal, w, h);
+        let img =
+            microwalk::render::depth_diff(&frame.hits, &reference, &frame.rays, diagonal, w, h);
         let stem = args.out.file_stem().unwrap_or_default().to_string_lossy();
-        let ext = args.out.extension().map_or("png".into(), |e| e.to_string_lossy());
+        let ext = args
+            .out
+            .extension()
+            .map_or("png".into(), |e| e.to_string_lossy());
         let path = args.out.with_file_name(format!("{stem}-diff.{ext}"));
         img.save(&path)?;
         println!(
