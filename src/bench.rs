@@ -187,12 +187,12 @@ impl BenchConfig {
         }
     }
 
-    /// A run that finishes in under a minute on 2 cores: 96 x 72 rays, walk N = 4..1024,
+    /// A run that finishes in under a minute on 2 cores: 80 x 60 rays, walk N = 4..1024,
     /// pretess and subdiv within a 1 GiB budget.
     pub fn quick() -> BenchConfig {
         BenchConfig {
-            width: 96,
-            height: 72,
+            width: 80,
+            height: 60,
             budget: 1 << 30,
             ..BenchConfig::full()
         }

@@ -87,10 +87,10 @@ struct BenchArgs {
     /// Draw trace time against error (log-log) into this PNG.
     #[arg(long)]
     plot: Option<PathBuf>,
-    /// A run of under a minute: 96x72 rays and a 1 GiB budget.
+    /// A run of under a minute: 80x60 rays and a 1 GiB budget.
     #[arg(long)]
     quick: bool,
-    /// Rays: one per pixel of a WxH image of the scene camera (default 256x192; quick 96x72).
+    /// Rays: one per pixel of a WxH image of the scene camera (default 256x192; quick 80x60).
     #[arg(long, value_parser = parse_size)]
     size: Option<(u32, u32)>,
     /// Memory one build may take, estimated before building (default 8GiB; quick 1GiB).
