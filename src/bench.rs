@@ -3,10 +3,12 @@
 //! microtriangles as plain Embree triangles) and `subdiv` (Embree's displaced subdivision at
 //! tessellation rate L, [`crate::oracle`]).
 //!
-//! Every row is built, traced on all cores, and its hits kept. The finest `subdiv` rate that
-//! fits the memory budget (or the one asked for) is the reference every row is measured against;
-//! each row is also measured against the reference at half that rate, and the difference shows
-//! how much the figures still depend on the oracle's own resolution (the doubling check).
+//! Every row is built, traced on all cores, its hits kept and its scene dropped. The finest
+//! `subdiv` rate that fits the memory budget (or the one asked for) is the reference every row
+//! is measured against, traced with a guard against the pinholes of Embree's tessellation
+//! ([`metrics::trace_guarded`]); each row is also measured against the reference at half that
+//! rate, and the difference shows how much the figures still depend on the oracle's own
+//! resolution (the doubling check).
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -258,6 +260,10 @@ pub struct BenchReport {
     pub threads: usize,
     pub oracle_rate: u32,
     pub oracle_check_rate: u32,
+    /// Reference rays patched by the pinhole guard ([`metrics::trace_guarded`]), at the
+    /// reference rate and at the check rate.
+    pub oracle_pinholes: usize,
+    pub oracle_check_pinholes: usize,
     pub scene_diagonal: f64,
     pub budget_bytes: u64,
     pub rows: Vec<Row>,
@@ -270,13 +276,26 @@ pub type Progress<'a> = dyn FnMut(usize, usize, &str) + 'a;
 struct Measured {
     method: Method,
     n: u32,
-    built: Built,
+    build_ms: f64,
+    memory_bytes: i64,
+    embree_bytes: i64,
+    heap_bytes: Option<i64>,
+    embree_peak_bytes: i64,
+    heap_peak_bytes: Option<i64>,
     trace_ms: f64,
     hits: Vec<Option<Hit>>,
+    /// Subdiv only: the hits traced as a reference ([`metrics::trace_guarded`]) and how many
+    /// pinholes that patched.
+    guarded: Option<(Vec<Option<Hit>>, usize)>,
     cells_per_walk: Option<f64>,
     walks_per_ray: Option<f64>,
 }
 
+/// How far the guard's companion rays are turned (radians): far wider than Embree's cracks
+/// (about 1e-6 of the distance), far narrower than a pixel of the bench's images.
+pub const GUARD_EPS: f32 = 2e-5;
+
+/// Builds, traces (keeping the hits), and drops the scene.
 fn measure(
     device: &Device,
     spec: &SceneSpec,
@@ -309,14 +328,22 @@ fn measure(
         }
         let (walks, cells, _) = l.counters();
         cells_per_walk = Some(cells as f64 / walks.max(1) as f64);
-        walks_per_ray = Some(walks as f64 / rays.len().max(1) as f64);
+        walks_per_ray = Some(walks as f64 / (rays.len().max(1) * repeats) as f64);
     }
+    let guarded =
+        (method == Method::Subdiv).then(|| metrics::trace_guarded(&built.scene, rays, GUARD_EPS));
     Ok(Measured {
         method,
         n,
-        built,
+        build_ms: built.build_ms,
+        memory_bytes: built.memory_bytes(),
+        embree_bytes: built.embree_bytes,
+        heap_bytes: built.heap_bytes,
+        embree_peak_bytes: built.embree_peak_bytes,
+        heap_peak_bytes: built.heap_peak_bytes,
         trace_ms: elapsed.as_secs_f64() * 1e3,
         hits,
+        guarded,
         cells_per_walk,
         walks_per_ray,
     })
@@ -383,30 +410,32 @@ pub fn run(
     .ok_or_else(|| {
         Error::InvalidArgument("no subdiv rate fits the budget: no reference to measure".into())
     })?;
-    let (oracle_rate, reference_hits) = (reference.n, &reference.hits);
+    let oracle_rate = reference.n;
+    let (reference_hits, oracle_pinholes) = reference.guarded.as_ref().expect("subdiv row");
     let half = subdiv
         .iter()
         .filter(|m| m.n < oracle_rate)
         .max_by_key(|m| m.n)
         .copied()
         .unwrap_or(reference);
+    let (half_hits, check_pinholes) = half.guarded.as_ref().expect("subdiv row");
     let threads = rayon::current_num_threads();
     let rows = measured
         .iter()
         .map(|m| {
             let e: ErrorMetrics = metrics::errors(&m.hits, reference_hits, &rays, diagonal);
-            let h = metrics::errors(&m.hits, &half.hits, &rays, diagonal);
+            let h = metrics::errors(&m.hits, half_hits, &rays, diagonal);
             Row {
                 method: m.method,
                 n: m.n,
-                build_ms: m.built.build_ms,
+                build_ms: m.build_ms,
                 trace_ms: m.trace_ms,
                 mrays_per_s: rays.len() as f64 / (m.trace_ms * 1e3),
-                memory_bytes: m.built.memory_bytes(),
-                embree_bytes: m.built.embree_bytes,
-                heap_bytes: m.built.heap_bytes,
-                embree_peak_bytes: m.built.embree_peak_bytes,
-                heap_peak_bytes: m.built.heap_peak_bytes,
+                memory_bytes: m.memory_bytes,
+                embree_bytes: m.embree_bytes,
+                heap_bytes: m.heap_bytes,
+                embree_peak_bytes: m.embree_peak_bytes,
+                heap_peak_bytes: m.heap_peak_bytes,
                 hits: m.hits.iter().filter(|h| h.is_some()).count() as u64,
                 mismatch_frac: e.mismatch_frac,
                 rms_rel_t_err: e.rms_rel_t_err,
@@ -419,7 +448,8 @@ pub fn run(
                 walks_per_ray: m.walks_per_ray,
                 reference: m.method == Method::Subdiv && m.n == oracle_rate,
                 resolved: (e.rms_rel_t_err - h.rms_rel_t_err).abs() < e.rms_rel_t_err
-                    && (e.mismatch_frac - h.mismatch_frac).abs() <= e.mismatch_frac,
+                    && ((e.mismatch_frac - h.mismatch_frac).abs() < e.mismatch_frac
+                        || e.mismatch_frac + h.mismatch_frac == 0.0),
             }
         })
         .collect();
@@ -432,6 +462,8 @@ pub fn run(
         threads,
         oracle_rate,
         oracle_check_rate: half.n,
+        oracle_pinholes: *oracle_pinholes,
+        oracle_check_pinholes: *check_pinholes,
         scene_diagonal: diagonal,
         budget_bytes: config.budget,
         rows,
@@ -461,8 +493,8 @@ pub fn table(report: &BenchReport) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "scene {}: {} triangles, {} rays ({}x{}), {} threads; reference subdiv L = {} (check: L = {}); \
-         distances relative to the scene diagonal {:.3}",
+        "scene {}: {} triangles, {} rays ({}x{}), {} threads; reference subdiv L = {} (check: L = {}; \
+         pinholes patched {} and {}); distances relative to the scene diagonal {:.3}",
         report.scene,
         report.triangles,
         report.rays,
@@ -471,6 +503,8 @@ pub fn table(report: &BenchReport) -> String {
         report.threads,
         report.oracle_rate,
         report.oracle_check_rate,
+        report.oracle_pinholes,
+        report.oracle_check_pinholes,
         report.scene_diagonal
     );
     let _ = writeln!(

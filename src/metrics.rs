@@ -30,6 +30,64 @@ pub fn trace(scene: &Scene, rays: &[Ray]) -> (Vec<Option<Hit>>, Duration) {
     (hits, start.elapsed())
 }
 
+/// Traces `rays` for use as a reference, guarding against pinholes: each ray is traced with
+/// six companions whose directions are turned by `eps` radians, at 60 degree steps around it.
+/// Where at least four companions hit and agree on `t` to within `1e-3` of their median, and the
+/// ray itself misses or lands more than `1e-2` of `t` away from them, the ray went through a
+/// crack narrower than the companions' spread (a crack line holds at most the two companions
+/// that point along it; a straight silhouette through the ray leaves at most three on one
+/// side). It then gets the median companion's hit, with `t` scaled to its own direction.
+/// Returns the hits and how many were patched so.
+///
+/// Why: Embree's subdivision tessellation has such cracks even without displacement (shared
+/// edges between a face's quad sub-patches, and between faces, are evaluated per patch and
+/// differ by rounding): on the flat terrain base at rate 128, vertical rays exactly on those
+/// edges miss, and camera rays on displaced surfaces meet about one crack per 10⁴ to 10⁵ rays.
+pub fn trace_guarded(scene: &Scene, rays: &[Ray], eps: f32) -> (Vec<Option<Hit>>, usize) {
+    let patched: Vec<(Option<Hit>, bool)> = rays
+        .par_chunks(64)
+        .flat_map_iter(|chunk| {
+            chunk.iter().map(|ray| {
+                let centre = scene.intersect1(ray);
+                let len = ray.dir.length();
+                let u = ray.dir.any_orthonormal_vector();
+                let v = ray.dir.cross(u).normalize();
+                let mut ts: Vec<(f32, Hit)> = (0..6)
+                    .filter_map(|k| {
+                        let a = k as f32 * std::f32::consts::FRAC_PI_3;
+                        let r = Ray {
+                            dir: ray.dir + (u * a.cos() + v * a.sin()) * (eps * len),
+                            ..*ray
+                        };
+                        // The parameter along the turned ray, scaled to the original's direction.
+                        scene
+                            .intersect1(&r)
+                            .map(|h| (h.t * r.dir.length() / len, h))
+                    })
+                    .collect();
+                if ts.len() < 4 {
+                    return (centre, false);
+                }
+                ts.sort_by(|a, b| a.0.total_cmp(&b.0));
+                let (median, hit) = ts[ts.len() / 2];
+                let agree = ts
+                    .iter()
+                    .filter(|t| (t.0 - median).abs() <= 1e-3 * median)
+                    .count();
+                if agree < 4 {
+                    return (centre, false);
+                }
+                match centre {
+                    Some(c) if (c.t - median).abs() <= 1e-2 * median => (centre, false),
+                    _ => (Some(Hit { t: median, ..hit }), true),
+                }
+            })
+        })
+        .collect();
+    let count = patched.iter().filter(|p| p.1).count();
+    (patched.into_iter().map(|p| p.0).collect(), count)
+}
+
 /// How far one method's hits are from a reference's, over the same rays.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct ErrorMetrics {

@@ -227,14 +227,17 @@ pub fn oracle_log(geometry: &Geometry) -> Option<&Arc<OracleLog>> {
     geometry.kept::<Arc<OracleLog>>()
 }
 
-/// A committed scene holding `mesh` as the oracle at rate `rate`. A panic in the displacement
-/// callback comes back as [`Error::CallbackPanic`].
+/// A committed scene (robust mode) holding `mesh` as the oracle at rate `rate`. A panic in the
+/// displacement callback comes back as [`Error::CallbackPanic`].
 pub fn subdiv_scene<D: Displacement>(
     device: &Device,
     mesh: Arc<DisplacedMesh<D>>,
     rate: f32,
 ) -> Result<Scene> {
     let mut scene = Scene::new(device)?;
+    // Robust (watertight) traversal and intersection: without it rays slip through the edges
+    // between Embree's grid triangles (seen on terrain at L = 128: a line of misses).
+    scene.set_flags(ffi::RTC_SCENE_FLAG_ROBUST);
     let id = scene.attach(subdiv_geometry(device, mesh, rate)?)?;
     scene.commit()?;
     if let Some(e) = scene

@@ -403,3 +403,48 @@ fn bad_rates_and_budgets_are_refused() {
     ));
     assert_eq!(device.memory().current(), before, "nothing was built");
 }
+
+#[test]
+fn the_reference_trace_patches_embrees_pinholes() {
+    // A flat mesh (height 0): Embree's tessellation alone. Vertical rays exactly on the lines
+    // where a face's quad sub-patches meet (w1 = w2) and on shared base edges fall through
+    // cracks of rounding width; the guarded trace patches them and changes nothing else.
+    let device = Device::new().unwrap();
+    let mut spec = scenes::terrain(3);
+    spec.displacement = Builtin::Constant(microwalk::displacement::Constant(0.0));
+    let mesh =
+        Arc::new(DisplacedMesh::new(spec.mesh.clone(), 1, spec.displacement.clone()).unwrap());
+    let scene = oracle::subdiv_scene(&device, mesh.clone(), 128.0).unwrap();
+    let mut rays = Vec::new();
+    let k = 400;
+    for prim in 0..mesh.triangle_count() as u32 {
+        let frame = Frame::new(mesh.base_triangle(prim).positions);
+        for i in 1..k {
+            let s = i as f64 / k as f64;
+            // On w1 = w2 (from vertex 0 to the opposite midpoint) and on the edge w0 = 0.
+            for w in [[1.0 - s, s / 2.0, s / 2.0], [0.0, s, 1.0 - s]] {
+                let p = frame.point(w).as_vec3();
+                // Not on the mesh's outer boundary, where the companions fall off the mesh.
+                if p.x.abs() < 0.999 && p.y.abs() < 0.999 {
+                    rays.push(Ray::new(p + Vec3::Z, -Vec3::Z));
+                }
+            }
+        }
+    }
+    let (plain, _) = metrics::trace(&scene, &rays);
+    let (guarded, patched) = metrics::trace_guarded(&scene, &rays, bench::GUARD_EPS);
+    let misses = plain.iter().filter(|h| h.is_none()).count();
+    eprintln!("{} rays: {misses} miss, {patched} patched", rays.len());
+    assert!(
+        misses > 0,
+        "no crack met: the test no longer tests the guard"
+    );
+    assert_eq!(patched, misses);
+    for (g, p) in guarded.iter().zip(&plain) {
+        let g = g.expect("every guarded ray hits the flat mesh");
+        assert!((g.t - 1.0).abs() < 1e-5, "t {}", g.t);
+        if let Some(p) = p {
+            assert_eq!(g.t, p.t, "a hit was changed");
+        }
+    }
+}

@@ -387,7 +387,8 @@ fn render(args: RenderArgs) -> Result<()> {
         };
         drop(built);
         let oracle = bench::build(&device, &spec, bench::Method::Subdiv, rate, args.budget)?;
-        let (reference, _) = microwalk::metrics::trace(&oracle.scene, &frame.rays);
+        let (reference, pinholes) =
+            microwalk::metrics::trace_guarded(&oracle.scene, &frame.rays, bench::GUARD_EPS);
         let e = microwalk::metrics::errors(&frame.hits, &reference, &frame.rays, diagonal);
         let img =
             microwalk::render::depth_diff(&frame.hits, &reference, &frame.rays, diagonal, w, h);
@@ -399,7 +400,8 @@ fn render(args: RenderArgs) -> Result<()> {
         let path = args.out.with_file_name(format!("{stem}-diff.{ext}"));
         img.save(&path)?;
         println!(
-            "against subdiv L = {rate} (built in {:.1} ms): mismatch {:.3e}, rms rel t {:.3e}, \
+            "against subdiv L = {rate} (built in {:.1} ms; {pinholes} pinholes patched): \
+             mismatch {:.3e}, rms rel t {:.3e}, \
              p99 {:.3e}, max {:.3e}, normals {:.3} deg -> {} (log10 of |dt|/diagonal from -7, \
              blue, to -2, red; white: hit/miss mismatch)",
             oracle.build_ms,

@@ -65,7 +65,7 @@ pub fn rust_layout() -> Vec<(String, usize)> {
         size RTCIntersectFunctionNArguments; valid, geometryUserPtr, primID, context, rayhit, N, geomID;
         size RTCOccludedFunctionNArguments; valid, geometryUserPtr, primID, context, ray, N, geomID;
         size RTCFilterFunctionNArguments; valid, geometryUserPtr, context, ray, hit, N;
-        size RTCDisplacementFunctionNArguments; P_x, N;
+        size RTCDisplacementFunctionNArguments; geometryUserPtr, primID, u, v, Ng_x, P_x, P_y, P_z, N;
         size RTCRayQueryContext; instID;
         size RTCIntersectArguments; context;
         size RTCOccludedArguments; context;
