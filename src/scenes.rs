@@ -48,14 +48,14 @@ pub const NAMES: [&str; 4] = ["triangle", "terrain", "sphere", "vase"];
 
 /// A built-in scene by name: `triangle` (one triangle with tilted normals and a sine ripple),
 /// `terrain` (2,048 triangles over gentle hills with fbm noise), `sphere` (a closed icosphere of
-/// 1,280 triangles with fbm noise), `vase` (the showcase: a vase of revolution, 4,096 triangles,
+/// 1,280 triangles with fbm noise), `vase` (the showcase: a vase of revolution, 12,288 triangles,
 /// with fluted ridges and rings from a height map, standing on a floor).
 pub fn builtin(name: &str) -> Result<SceneSpec> {
     match name {
         "triangle" => Ok(triangle()),
         "terrain" => Ok(terrain(32)),
         "sphere" => Ok(sphere(3)),
-        "vase" => Ok(vase(64, 32)),
+        "vase" => Ok(vase(128, 48)),
         _ => Err(Error::InvalidArgument(format!(
             "unknown scene {name:?} (built-in scenes: {})",
             NAMES.join(", ")
