@@ -207,7 +207,15 @@ pub fn time_vs_error(report: &BenchReport, path: &Path, width: u32, height: u32)
             ))
             .y_desc("trace ms")
             .x_label_formatter(&|x| format!("{x:.0e}"))
-            .y_label_formatter(&|y| format!("{y:.3}"))
+            .y_label_formatter(&|&y| {
+                if y >= 10.0 {
+                    format!("{y:.0}")
+                } else if y >= 1.0 {
+                    format!("{y:.1}")
+                } else {
+                    format!("{y:.3}")
+                }
+            })
             .label_style(("sans-serif", 11))
             .axis_desc_style(("sans-serif", 11))
             .draw()
