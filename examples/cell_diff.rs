@@ -34,16 +34,20 @@ fn main() -> microwalk::Result<()> {
     let rays = microwalk::rays::random_rays(&mesh, count, seed);
     let walk = walk_scene(&device, &mesh)?;
     let pre = pretess_scene(&device, &mesh, 16 << 30)?;
-    for (i, r) in rays.iter().enumerate() {
-        let (wh, ph) = (walk.intersect1(r), pre.intersect1(r));
-        if wh.is_some() != ph.is_some() {
-            println!("ray {i} (kind {}): walk {wh:?} pretess {ph:?}", i % 10);
-        }
-        if let (Some(w), Some(p)) = (wh, ph) {
+    use rayon::prelude::*;
+    let lines: Vec<String> = rays
+        .par_iter()
+        .enumerate()
+        .filter_map(|(i, r)| {
+            let (wh, ph) = (walk.intersect1(r), pre.intersect1(r));
+            if wh.is_some() != ph.is_some() {
+                return Some(format!("ray {i} (kind {}): walk {wh:?} pretess {ph:?}", i % 10));
+            }
+            let (w, p) = (wh?, ph?);
             let wc = walk_cell(&mesh, &w);
             let pc = microwalk::pretess::locate(p.prim_id, n);
-            if wc != pc && (w.t - p.t).abs() > 1e-5 {
-                println!(
+            (wc != pc && (w.t - p.t).abs() > 1e-5).then(|| {
+                format!(
                     "ray {i} (kind {}): walk t {} {:?} uv ({}, {}) | pretess t {} {:?} | dt {:.2e}",
                     i % 10,
                     w.t,
@@ -53,9 +57,12 @@ fn main() -> microwalk::Result<()> {
                     p.t,
                     pc,
                     (w.t - p.t).abs()
-                );
-            }
-        }
+                )
+            })
+        })
+        .collect();
+    for l in lines {
+        println!("{l}");
     }
     Ok(())
 }

@@ -461,7 +461,7 @@ impl<D: Displacement> Walker<'_, D> {
 
     /// When the side tests give no start or lose the ray (a ray nearly along the normals, or
     /// through a grid line within rounding), test every cell of the patch between the
-    /// interval's ends, one cell around (only around each end if that box is very large).
+    /// interval's ends, one cell around.
     fn fallback(&mut self, entry: &Crossing, exit: Option<&Crossing>) {
         self.stats.fallbacks += 1;
         let n = self.n as u32;
@@ -477,26 +477,7 @@ impl<D: Displacement> Walker<'_, D> {
         }
         let span = |k: usize| (lo[k].saturating_sub(1), (hi[k] + 1).min(n - 1));
         let ((i0, i1), (j0, j1)) = (span(0), span(1));
-        if (i1 - i0 + 1) * (j1 - j0 + 1) > 4096 {
-            for x in ends.iter().flatten() {
-                let w = self.to_base(x.w);
-                self.test_around(w);
-            }
-            return;
-        }
         self.test_box(i0, i1, j0, j1);
-    }
-
-    /// Tests the cells of the patch within one cell of the one containing `w`.
-    fn test_around(&mut self, w: [f64; 3]) {
-        let n = self.n as u32;
-        let c = self.cell_in_patch(w);
-        self.test_box(
-            c.i.saturating_sub(1),
-            (c.i + 1).min(n - 1),
-            c.j.saturating_sub(1),
-            (c.j + 1).min(n - 1),
-        );
     }
 
     /// Tests every cell of the patch with `i` in `i0..=i1` and `j` in `j0..=j1`.
