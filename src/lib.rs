@@ -26,6 +26,7 @@ pub mod pretess;
 pub mod rays;
 pub mod scenes;
 pub mod shell;
+pub mod stress;
 pub mod walk;
 
 pub use error::{Error, Result};

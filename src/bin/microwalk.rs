@@ -28,6 +28,8 @@ enum Command {
     Info,
     /// Shoot seeded random rays at a scene with the walk and with pretess; report agreement.
     Compare(CompareArgs),
+    /// Numerical stress suite: leaks, mismatches against pretess, bad input (issue 5).
+    Stress(StressArgs),
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -108,6 +110,7 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Info => info(),
         Command::Compare(args) => compare(args),
+        Command::Stress(args) => stress(args),
     }
 }
 
@@ -157,6 +160,42 @@ fn compare(args: CompareArgs) -> Result<()> {
         )?;
     }
     write_json(&args.json, &value)
+}
+
+#[derive(Args)]
+struct StressArgs {
+    /// Rays per case (a few cases use a stated fraction).
+    #[arg(long, default_value_t = 100_000)]
+    rays: usize,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Run only the cases whose names contain this (repeatable).
+    #[arg(long)]
+    case: Vec<String>,
+    /// Write the JSON report here ("-" for standard output, and no table).
+    #[arg(long)]
+    json: Option<String>,
+}
+
+fn stress(args: StressArgs) -> Result<()> {
+    let config = microwalk::stress::Config {
+        rays: args.rays,
+        seed: args.seed,
+        only: args.case,
+    };
+    let report = microwalk::stress::run(&config)?;
+    if args.json.as_deref() != Some("-") {
+        print!("{}", microwalk::stress::table(&report));
+    }
+    write_json(&args.json, &serde_json::to_value(&report)?)?;
+    anyhow::ensure!(
+        report.total_leaks == 0 && report.total_mismatches == 0 && report.total_errors == 0,
+        "{} leaks, {} mismatches, {} errors",
+        report.total_leaks,
+        report.total_mismatches,
+        report.total_errors
+    );
+    Ok(())
 }
 
 fn info() -> Result<()> {
