@@ -1,0 +1,231 @@
+//! The numerical stress suite (issue 5) at a reduced ray count: every case must have zero
+//! leaks, zero mismatches against its reference (`pretess`, or brute force at N = 4096) and zero
+//! errors. Cases that fail because of walk bugs are `#[ignore]`d with the reason, next to
+//! single-ray reproductions of each bug; run them with `cargo test --release --test stress --
+//! --ignored`.
+
+use glam::Vec3;
+use microwalk::embree::{Device, Ray};
+use microwalk::mesh::DisplacedMesh;
+use microwalk::scenes;
+use microwalk::stress::{self, Bench, CaseResult, EMBREE_OFFSET};
+
+const RAYS: usize = 1000;
+
+fn case(name: &str) -> CaseResult {
+    let device = Device::new().unwrap();
+    let r = stress::run_case(&device, name, RAYS, 42).unwrap();
+    let text = format!("{name}: {r:?}");
+    assert!(r.rays > 0, "{text}");
+    assert_eq!(r.leaks, 0, "leaks: {text}");
+    assert_eq!(r.mismatches, 0, "mismatches: {text}");
+    assert_eq!(r.errors, 0, "errors: {text}");
+    r
+}
+
+#[test]
+fn sphere_inside() {
+    case("sphere-inside");
+}
+
+#[test]
+fn origin_in_shell() {
+    case("origin-in-shell");
+}
+
+#[test]
+fn segment_ends_in_shell() {
+    case("segment-ends-in-shell");
+}
+
+#[test]
+fn scales() {
+    case("scale-1e-4");
+    case("scale-1e4");
+}
+
+#[test]
+fn n1() {
+    case("n1");
+}
+
+#[test]
+fn n4096() {
+    let r = case("n4096-triangle");
+    assert_eq!(r.reference, "brute force");
+    case("n4096-octahedron");
+}
+
+#[test]
+fn large_displacement() {
+    case("large-displacement");
+}
+
+#[test]
+fn tilted_normals_equal_pretess_or_are_rejected() {
+    let r = case("tilted-normals");
+    assert!(r.rejected > 0 && r.rays > 0, "{r:?}");
+    case("thin-shell-tilted");
+}
+
+#[test]
+fn bad_and_extreme_rays() {
+    case("bad-rays");
+    case("extreme-rays");
+}
+
+#[test]
+fn bad_meshes() {
+    let r = case("bad-meshes");
+    assert!(r.rays >= 18, "{r:?}");
+}
+
+#[test]
+fn occluded() {
+    case("occluded");
+}
+
+#[test]
+fn far_resolution_is_the_f32_limit() {
+    let (n, spacing) = stress::far_resolution();
+    // The radius-2 level-2 icosphere at (148376, 1234, -223423): coordinates up to 2^18, f32
+    // spacing 2^-6 there, shortest base edge 0.55, so microtriangle edges of one spacing at
+    // N = 35.
+    assert_eq!(spacing, 2f32.powi(-6));
+    assert_eq!(n, 35);
+}
+
+#[test]
+#[ignore = "walk bug: leaks from inside the sphere far from the origin (shell padding ignores f32 rounding of the coordinates)"]
+fn sphere_far() {
+    case("sphere-far");
+    case("sphere-far-2x");
+}
+
+#[test]
+#[ignore = "walk bug: rays aimed exactly at shared-edge points and grid vertices leak"]
+fn vertices_and_edges() {
+    case("base-vertices-edges");
+    case("micro-vertices-edges");
+}
+
+#[test]
+#[ignore = "walk bug: rays exactly along a grid vertex's normal leak"]
+fn along_normal() {
+    case("along-normal");
+}
+
+#[test]
+#[ignore = "walk bug: grazing rays (0.01 degree) miss nearer microtriangles"]
+fn grazing() {
+    case("grazing-terrain");
+    case("grazing-sphere");
+}
+
+fn ray(o: [u32; 3], d: [u32; 3]) -> Ray {
+    Ray::new(
+        Vec3::from_array(o.map(f32::from_bits)),
+        Vec3::from_array(d.map(f32::from_bits)),
+    )
+}
+
+/// The walk's answer for `ray` must be pretess's: same base triangle and cell, same t.
+fn same_as_pretess(mesh: DisplacedMesh<microwalk::displacement::Builtin>, ray: Ray) {
+    let device = Device::new().unwrap();
+    let b = Bench::new(&device, mesh, true).unwrap();
+    let shot = stress::Shot {
+        ray,
+        must_hit: false,
+    };
+    let f = b.failures(&[shot]);
+    assert!(f.is_empty(), "walk {:?} vs pretess {:?}", f[0].1, f[0].2);
+}
+
+#[test]
+#[ignore = "walk bug: far from the origin the walk misses a microtriangle pretess hits"]
+fn repro_far_offset_leak() {
+    // From inside the radius-2 sphere at Embree's offset, N = 8: pretess hits base triangle
+    // 102, cell (4, 1, 2) lower, at t = 2.834619; the walk (also called directly, without
+    // Embree) misses. Shells are padded by ~1e-5 of the patch size, but the displaced points are
+    // f32 values rounded by up to 2^-7 there, so microtriangles stick out of their shells.
+    let mesh = stress::sphere_mesh(2, 2.0, EMBREE_OFFSET, 8).unwrap();
+    same_as_pretess(
+        mesh,
+        ray(
+            [0x4810e617, 0x449a66ce, 0xc85a2feb],
+            [0xbf007ed5, 0xbe97e6cb, 0x3f4ffb54],
+        ),
+    );
+}
+
+#[test]
+#[ignore = "walk bug: a ray through a shared-edge point from inside leaks"]
+fn repro_shared_edge_leak() {
+    // The unit fbm sphere at N = 16; the ray from near the centre aimed exactly at a displaced
+    // grid point of a shared base edge (t = 1): pretess hits base triangle 69, cell (0, 0, 14)
+    // upper at t = 1; the walk misses (the watertight test itself hits base triangle 71's cell
+    // 254).
+    let mesh = stress::sphere_mesh(3, 1.0, Vec3::ZERO, 16).unwrap();
+    same_as_pretess(
+        mesh,
+        ray(
+            [0x39bd0049, 0x3b4e90e1, 0x3c75d7d4],
+            [0xbe7db530, 0x3f683a52, 0x3ebdfbb3],
+        ),
+    );
+}
+
+#[test]
+#[ignore = "walk bug: a ray along a grid vertex's normal leaks"]
+fn repro_along_normal_leak() {
+    // The unit sphere at N = 16; origin base - 0.5 n of a grid vertex, direction its normal n
+    // (= 2 origin: the ray runs along the radial line): pretess hits base triangle 589, cell
+    // (4, 11, 0) lower, at t = 0.523; the walk misses.
+    let mesh = stress::sphere_mesh(3, 1.0, Vec3::ZERO, 16).unwrap();
+    same_as_pretess(
+        mesh,
+        ray(
+            [0x3e3de5de, 0x3e89dc38, 0xbec0f15b],
+            [0x3ebde5de, 0x3f09dc38, 0xbf40f15b],
+        ),
+    );
+}
+
+#[test]
+#[ignore = "walk bug: a grazing ray misses a nearer microtriangle"]
+fn repro_grazing_terrain() {
+    // Terrain at N = 16, a ray within 0.01 degree of a microtriangle: pretess hits base
+    // triangle 1999, cell (0, 3, 11) upper at t = 1.1456; the walk reports base triangle 1996 at
+    // t = 1.1956.
+    let spec = scenes::terrain(32);
+    let mesh = DisplacedMesh::new(spec.mesh, 16, spec.displacement).unwrap();
+    same_as_pretess(
+        mesh,
+        ray(
+            [0xbe34114c, 0x3ffd11ed, 0x3ee14d3d],
+            [0xbea6a799, 0xbf5a5c4d, 0xbed0e9e3],
+        ),
+    );
+}
+
+/// Bad rays through the command line: no hit, nothing printed but the JSON.
+#[test]
+fn cli_bad_rays_print_nothing_but_json() {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_microwalk"))
+        .args([
+            "stress", "--rays", "40", "--case", "bad-rays", "--json", "-",
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    assert!(
+        out.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["cases"][0]["name"], "bad-rays");
+    assert_eq!(v["total_leaks"], 0);
+    assert_eq!(v["total_mismatches"], 0);
+    assert_eq!(v["cases"][0]["errors"], 0);
+}
