@@ -187,3 +187,126 @@ fn a_displacement_that_folds_the_shell_is_rejected() {
     DisplacedMesh::new(data.clone(), 8, Builtin::Constant(Constant(0.01))).unwrap();
     DisplacedMesh::new(data, 8, Builtin::Constant(Constant(1.0))).unwrap();
 }
+
+/// The stress suite's table of bad constructions (`microwalk::stress::bad_inputs`, which adds
+/// slivers, tiny normals, `u32::MAX` indices, infinite and NaN displacements): each is its own
+/// error with the expected text.
+#[test]
+fn the_stress_suite_bad_inputs_give_their_errors() {
+    for b in microwalk::stress::bad_inputs() {
+        let text = DisplacedMesh::new(b.data, b.n, b.displacement)
+            .map(|_| ())
+            .expect_err(b.name)
+            .to_string();
+        assert!(
+            text.contains(b.expected),
+            "{}: got {text:?}, expected {:?}",
+            b.name,
+            b.expected
+        );
+    }
+}
+
+/// Errors beyond the constructor: patches that do not divide N, pretess over its memory
+/// budget, OBJ files that cannot be used, and height-map files that cannot be used.
+#[test]
+fn other_construction_errors_name_the_problem() {
+    let mesh = DisplacedMesh::new(good(), 12, Builtin::Constant(Constant(0.01))).unwrap();
+    let text = mesh.with_patches(5).map(|_| ()).unwrap_err().to_string();
+    assert!(
+        text.contains("5 patches a side do not divide the grid resolution N = 12"),
+        "{text}"
+    );
+    let mesh = DisplacedMesh::new(good(), MAX_N, Builtin::Constant(Constant(0.01))).unwrap();
+    let device = microwalk::embree::Device::new().unwrap();
+    let err = microwalk::pretess::geometry(&device, &mesh, 1 << 30).unwrap_err();
+    assert!(matches!(err, Error::TooLarge { .. }), "{err}");
+    assert!(
+        err.to_string()
+            .contains("pretess at N = 32768 of 2 triangles needs"),
+        "{err}"
+    );
+
+    let dir = std::env::temp_dir().join(format!("microwalk-mesh-errors-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let obj_err = |p: &std::path::Path| microwalk::scenes::load_obj(p).unwrap_err().to_string();
+    let missing = dir.join("missing.obj");
+    let text = obj_err(&missing);
+    assert!(
+        text.starts_with("mesh file") && text.contains("missing.obj"),
+        "{text}"
+    );
+    let points = dir.join("points.obj");
+    std::fs::write(&points, "v 0 0 0\nv 1 0 0\n").unwrap();
+    let text = obj_err(&points);
+    assert!(
+        text.contains("points.obj") && text.contains("no triangles"),
+        "{text}"
+    );
+
+    use microwalk::displacement::HeightMap;
+    let map_err = |p: &std::path::Path, amp: f32| HeightMap::open(p, amp, 0.0).unwrap_err();
+    let cases: Vec<(&str, Box<dyn Fn(&std::path::Path)>, f32, &str)> = vec![
+        (
+            "a directory",
+            Box::new(|p| std::fs::create_dir_all(p).unwrap()),
+            1.0,
+            "cannot",
+        ),
+        (
+            "empty.png",
+            Box::new(|p| std::fs::write(p, b"").unwrap()),
+            1.0,
+            "cannot",
+        ),
+        (
+            "truncated.png",
+            Box::new(|p| {
+                let img = image::GrayImage::from_raw(8, 8, vec![7u8; 64]).unwrap();
+                img.save(p).unwrap();
+                let bytes = std::fs::read(p).unwrap();
+                std::fs::write(p, &bytes[..bytes.len() / 2]).unwrap();
+            }),
+            1.0,
+            "cannot decode image",
+        ),
+        (
+            "rgba16.png",
+            Box::new(|p| {
+                image::ImageBuffer::<image::Rgba<u16>, _>::from_raw(1, 1, vec![1u16, 2, 3, 4])
+                    .unwrap()
+                    .save(p)
+                    .unwrap()
+            }),
+            1.0,
+            "not a grayscale image: colour type Rgba16",
+        ),
+        (
+            "nan-amplitude.png",
+            Box::new(|p| {
+                image::GrayImage::from_raw(1, 1, vec![1u8])
+                    .unwrap()
+                    .save(p)
+                    .unwrap()
+            }),
+            f32::NAN,
+            "must be finite",
+        ),
+    ];
+    for (name, make, amp, expected) in cases {
+        let path = dir.join(name);
+        make(&path);
+        let err = map_err(&path, amp);
+        assert!(
+            matches!(&err, Error::HeightMap { path: p, .. } if *p == path),
+            "{err:?}"
+        );
+        let text = err.to_string();
+        assert!(
+            text.contains(name) && text.contains(expected),
+            "{name}: {text}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
