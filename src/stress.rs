@@ -470,8 +470,10 @@ impl Bench {
     /// Traces every shot with the walk and the reference and tallies.
     pub fn shoot(&self, shots: &[Shot]) -> CaseResult {
         let one = |s: &Shot| {
-            let mut r = CaseResult::default();
-            r.rays = 1;
+            let mut r = CaseResult {
+                rays: 1,
+                ..Default::default()
+            };
             let w = self.walk.intersect1(&s.ray);
             if let Some(h) = &w
                 && !hit_in_range(&s.ray, h)

@@ -247,7 +247,8 @@ fn other_construction_errors_name_the_problem() {
 
     use microwalk::displacement::HeightMap;
     let map_err = |p: &std::path::Path, amp: f32| HeightMap::open(p, amp, 0.0).unwrap_err();
-    let cases: Vec<(&str, Box<dyn Fn(&std::path::Path)>, f32, &str)> = vec![
+    type Make = Box<dyn Fn(&std::path::Path)>;
+    let cases: Vec<(&str, Make, f32, &str)> = vec![
         (
             "a directory",
             Box::new(|p| std::fs::create_dir_all(p).unwrap()),
