@@ -41,7 +41,10 @@ fn main() -> microwalk::Result<()> {
         .filter_map(|(i, r)| {
             let (wh, ph) = (walk.intersect1(r), pre.intersect1(r));
             if wh.is_some() != ph.is_some() {
-                return Some(format!("ray {i} (kind {}): walk {wh:?} pretess {ph:?}", i % 10));
+                return Some(format!(
+                    "ray {i} (kind {}): walk {wh:?} pretess {ph:?}",
+                    i % 10
+                ));
             }
             let (w, p) = (wh?, ph?);
             let wc = walk_cell(&mesh, &w);

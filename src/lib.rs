@@ -32,6 +32,7 @@ pub mod rays;
 pub mod render;
 pub mod scenes;
 pub mod shell;
+pub mod stress;
 pub mod walk;
 
 pub use error::{Error, Result};

@@ -37,6 +37,8 @@ enum Command {
     Bench(BenchArgs),
     /// Render a shaded image of a scene (diffuse plus shadow rays) with one method.
     Render(RenderArgs),
+    /// Numerical stress suite: leaks, mismatches against pretess, bad input (issue 5).
+    Stress(StressArgs),
 }
 
 /// `8GiB`, `512MiB`, `100KiB`, `4096` (bytes).
@@ -230,6 +232,7 @@ fn main() -> Result<()> {
         Command::Compare(args) => compare(args),
         Command::Bench(args) => bench(args),
         Command::Render(args) => render(args),
+        Command::Stress(args) => stress(args),
     }
 }
 
@@ -413,6 +416,42 @@ fn render(args: RenderArgs) -> Result<()> {
             path.display()
         );
     }
+    Ok(())
+}
+
+#[derive(Args)]
+struct StressArgs {
+    /// Rays per case (a few cases use a stated fraction).
+    #[arg(long, default_value_t = 100_000)]
+    rays: usize,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Run only the cases whose names contain this (repeatable).
+    #[arg(long)]
+    case: Vec<String>,
+    /// Write the JSON report here ("-" for standard output, and no table).
+    #[arg(long)]
+    json: Option<String>,
+}
+
+fn stress(args: StressArgs) -> Result<()> {
+    let config = microwalk::stress::Config {
+        rays: args.rays,
+        seed: args.seed,
+        only: args.case,
+    };
+    let report = microwalk::stress::run(&config)?;
+    if args.json.as_deref() != Some("-") {
+        print!("{}", microwalk::stress::table(&report));
+    }
+    write_json(&args.json, &serde_json::to_value(&report)?)?;
+    anyhow::ensure!(
+        report.total_leaks == 0 && report.total_mismatches == 0 && report.total_errors == 0,
+        "{} leaks, {} mismatches, {} errors",
+        report.total_leaks,
+        report.total_mismatches,
+        report.total_errors
+    );
     Ok(())
 }
 
