@@ -46,6 +46,8 @@ pub struct TriangleInfo {
     /// deviation from the twisted wall `p(u) + s n(u)`. Where it is not zero the walk also tests
     /// the cells beside its path and widens the shell's sides by it.
     pub reach: f32,
+    /// How far single-precision rounding can move a displaced point of this triangle.
+    pub rounding: f32,
 }
 
 /// A displaced triangle mesh: what the walk traces and `pretess` tessellates.
@@ -319,7 +321,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             .length()
             .max((p[2] - p[1]).length())
             .max((p[0] - p[2]).length());
-        let [lo, hi] = patch::padded(self.patch_bounds(id), diameter);
+        let [lo, hi] = patch::padded(self.patch_bounds(id), diameter, info.rounding as f64);
         Shell {
             p,
             n,
@@ -376,8 +378,15 @@ impl<D: Displacement> DisplacedMesh<D> {
             .length()
             .max((p2 - p1).length())
             .max((p0 - p2).length());
-        let pad = 1e-5 * diameter + 1e-5 * (lo.abs().max(hi.abs()) as f64);
-        let shell = [(lo as f64 - pad) as f32, (hi as f64 + pad) as f32];
+        // Displaced points are computed in single precision: each can be off by a few units in
+        // the last place of the largest coordinate, far from the origin a sizeable part of a cell.
+        let scale = [p0, p1, p2]
+            .iter()
+            .map(|p| p.abs().max_element())
+            .fold(0.0, f64::max)
+            + (lo.abs().max(hi.abs()) as f64);
+        let rounding = 4.0 * 2f64.powi(-24) * scale;
+        let shell = patch::padded(bounds, diameter, rounding);
         // det J(w, s) = n(w) . ((E1 + s N1) x (E2 + s N2)): linear in w, quadratic in s. It keeps
         // the sign of sigma over the triangle iff it does at each vertex normal, for all s.
         let (e1, e2) = (p1 - p0, p2 - p0);
@@ -419,14 +428,11 @@ impl<D: Displacement> DisplacedMesh<D> {
                 twist = twist.max(dn.dot(across).abs());
             }
         }
-        let deviation = (shell[1] - shell[0]) as f64 * twist / (4.0 * self.n as f64);
-        // Below single-precision resolution of the coordinates a deviation changes nothing.
-        let scale = [p0, p1, p2]
-            .iter()
-            .map(|p| p.abs().max_element())
-            .fold(diameter, f64::max);
+        // With rounding, how far a microtriangle can poke out of its cell's column; below a
+        // thousandth of a cell it is left alone.
+        let deviation = (shell[1] - shell[0]) as f64 * twist / (4.0 * self.n as f64) + rounding;
         let inradius = ng.length() / ((p1 - p0).length() + (p2 - p1).length() + (p0 - p2).length());
-        let reach = if deviation > 2f64.powi(-23) * scale {
+        let reach = if deviation > 1e-3 * diameter / self.n as f64 {
             (2.0 * deviation / inradius) as f32
         } else {
             0.0
@@ -436,6 +442,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             shell,
             sigma: sigma as f32,
             reach,
+            rounding: rounding as f32,
         })
     }
 

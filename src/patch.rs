@@ -74,10 +74,11 @@ impl Patch {
 }
 
 /// The shell's height range for bounds `[lo, hi]` of a (sub-)triangle of the given diameter,
-/// padded by a hair so that the shell strictly contains its microtriangles despite rounding.
-pub fn padded(bounds: [f32; 2], diameter: f64) -> [f32; 2] {
+/// padded by a hair, plus `rounding` (how far single-precision rounding can move a displaced
+/// point), so that the shell strictly contains its microtriangles.
+pub fn padded(bounds: [f32; 2], diameter: f64, rounding: f64) -> [f32; 2] {
     let [lo, hi] = bounds;
-    let pad = 1e-5 * diameter + 1e-5 * (lo.abs().max(hi.abs()) as f64);
+    let pad = 1e-5 * diameter + 1e-5 * (lo.abs().max(hi.abs()) as f64) + rounding;
     [(lo as f64 - pad) as f32, (hi as f64 + pad) as f32]
 }
 

@@ -104,6 +104,23 @@ fn barycentric_in(v: &[[f64; 3]; 3], w: [f64; 3]) -> [f64; 3] {
     [l0 / s, l1 / s, l2 / s]
 }
 
+/// How many cells single-precision rounding of triangle `prim`'s displaced points can span,
+/// when that is more than a tenth of a cell (else 0).
+fn rounding_cells<D: Displacement>(mesh: &DisplacedMesh<D>, prim: u32) -> u32 {
+    let rounding = mesh.info(prim).rounding as f64;
+    let c = [0, 1, 2].map(|l| mesh.corner(prim, l).0.as_dvec3());
+    let shortest = (c[1] - c[0])
+        .length()
+        .min((c[2] - c[1]).length())
+        .min((c[0] - c[2]).length());
+    let cell = shortest / mesh.n() as f64;
+    if rounding > 0.1 * cell {
+        (rounding / cell).ceil() as u32 + 1
+    } else {
+        0
+    }
+}
+
 /// Work counters of walks, for the benchmarks.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct WalkStats {
@@ -136,6 +153,10 @@ struct Walker<'a, D: Displacement> {
     /// How much the shell was widened around the patch's centre (1: not at all); where it was,
     /// the walk also tests the cells beside its path.
     grow: f64,
+    /// Far from the origin single-precision rounding can move displaced points by a good part
+    /// of a cell; then the side tests cannot follow the ray, and every cell of the patch between
+    /// the interval's ends, this many cells around, is tested instead. 0 when rounding is small.
+    rounding_cells: u32,
     tmin: f32,
     tmax: f32,
     /// Stop at the first hit found, not the nearest (occlusion).
@@ -165,6 +186,7 @@ pub fn walk<D: Displacement>(
         n: mesh.n() as i32,
         m: (mesh.n() / mesh.patches_per_side()) as i32,
         grow: 1.0 + mesh.info(patch.prim).reach as f64 * mesh.patches_per_side() as f64,
+        rounding_cells: rounding_cells(mesh, patch.prim),
         tmin,
         tmax,
         any,
@@ -263,6 +285,10 @@ impl<D: Displacement> Walker<'_, D> {
             Some(a) if self.grow == 1.0 => self.side_start(a, entry.w),
             _ => self.cap_start(self.to_base(entry.w)),
         };
+        if self.rounding_cells > 0 {
+            self.fallback(entry, exit);
+            return;
+        }
         let Some([mut p, mut q, mut r]) = start else {
             self.fallback(entry, exit);
             return;
@@ -475,7 +501,8 @@ impl<D: Displacement> Walker<'_, D> {
                 hi[k] = hi[k].max(v);
             }
         }
-        let span = |k: usize| (lo[k].saturating_sub(1), (hi[k] + 1).min(n - 1));
+        let margin = 1 + self.rounding_cells;
+        let span = |k: usize| (lo[k].saturating_sub(margin), (hi[k] + margin).min(n - 1));
         let ((i0, i1), (j0, j1)) = (span(0), span(1));
         self.test_box(i0, i1, j0, j1);
     }

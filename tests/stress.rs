@@ -96,7 +96,6 @@ fn far_resolution_is_the_f32_limit() {
 }
 
 #[test]
-#[ignore = "walk bug: leaks from inside the sphere far from the origin (shell padding ignores f32 rounding of the coordinates)"]
 fn sphere_far() {
     case("sphere-far");
     case("sphere-far-2x");
@@ -142,7 +141,6 @@ fn same_as_pretess(mesh: DisplacedMesh<microwalk::displacement::Builtin>, ray: R
 }
 
 #[test]
-#[ignore = "walk bug: far from the origin the walk misses a microtriangle pretess hits"]
 fn repro_far_offset_leak() {
     // From inside the radius-2 sphere at Embree's offset, N = 8: pretess hits base triangle
     // 102, cell (4, 1, 2) lower, at t = 2.834619; the walk (also called directly, without
