@@ -428,11 +428,13 @@ impl<D: Displacement> DisplacedMesh<D> {
                 twist = twist.max(dn.dot(across).abs());
             }
         }
-        // With rounding, how far a microtriangle can poke out of its cell's column; below a
-        // thousandth of a cell it is left alone.
+        // With rounding, how far a microtriangle can poke out of its cell's column. Below 0.5% of
+        // a cell it is left alone. Measured: on the built-in terrain (0.02% to 1% of a cell)
+        // guarding every triangle doubled the cost and changed no hit in 100,000 rays; on a cube
+        // with shared corner normals (1% at amplitude 0.05, 4% at 0.2) it removed every miss.
         let deviation = (shell[1] - shell[0]) as f64 * twist / (4.0 * self.n as f64) + rounding;
         let inradius = ng.length() / ((p1 - p0).length() + (p2 - p1).length() + (p0 - p2).length());
-        let reach = if deviation > 1e-3 * diameter / self.n as f64 {
+        let reach = if deviation > 0.005 * diameter / self.n as f64 {
             (2.0 * deviation / inradius) as f32
         } else {
             0.0
