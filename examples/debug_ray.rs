@@ -15,21 +15,72 @@ fn main() -> microwalk::Result<()> {
     let seed: u64 = a[4].parse().unwrap();
     let index: usize = a[5].parse().unwrap();
     let prim: u32 = a[6].parse().unwrap();
-    let data = microwalk::scenes::load_obj(std::path::Path::new(path))?;
-    let fbm = Fbm {
-        amplitude: std::env::var("AMP")
+    let mesh = if path == "terrain" {
+        let spec = microwalk::scenes::terrain(32);
+        DisplacedMesh::new(spec.mesh, n, spec.displacement)?
+    } else {
+        let data = microwalk::scenes::load_obj(std::path::Path::new(path))?;
+        let amplitude = std::env::var("AMP")
             .ok()
             .and_then(|a| a.parse().ok())
-            .unwrap_or(0.05),
-        frequency: 3.0,
-        octaves: 5,
-        lacunarity: 2.0,
-        gain: 0.5,
-        seed: 1,
+            .unwrap_or(0.05);
+        let fbm = Fbm {
+            amplitude,
+            frequency: 3.0,
+            octaves: 5,
+            lacunarity: 2.0,
+            gain: 0.5,
+            seed: 1,
+        };
+        DisplacedMesh::new(data, n, Builtin::Fbm(fbm))?
     };
-    let mesh = DisplacedMesh::new(data, n, Builtin::Fbm(fbm))?;
-    let ray = microwalk::rays::random_rays(&mesh, count, seed)[index];
+    // BITS=ox,oy,oz,dx,dy,dz (hex f32 bits) gives the ray directly.
+    let ray = match std::env::var("BITS") {
+        Ok(b) => {
+            let v: Vec<f32> = b
+                .split(',')
+                .map(|x| f32::from_bits(u32::from_str_radix(x, 16).unwrap()))
+                .collect();
+            microwalk::embree::Ray::new(
+                glam::Vec3::new(v[0], v[1], v[2]),
+                glam::Vec3::new(v[3], v[4], v[5]),
+            )
+        }
+        Err(_) => microwalk::rays::random_rays(&mesh, count, seed)[index],
+    };
     println!("ray {ray:?}");
+    if std::env::var("ALL").is_ok() {
+        let wt = WatertightRay::new(ray.origin, ray.dir);
+        let mut best: Option<(f32, u32, Cell)> = None;
+        for prim in 0..mesh.triangle_count() as u32 {
+            for idx in 0..n * n {
+                let c = Cell::from_index(idx, n);
+                let p = c.vertices().map(|g| mesh.surface_vertex(prim, &g).point);
+                if let Some(x) = wt.intersect(p[0], p[1], p[2], 0.0, f32::INFINITY)
+                    && best.is_none_or(|b| x.t < b.0)
+                {
+                    best = Some((x.t, prim, c));
+                }
+                let r = microwalk::microtriangle::refine(ray.origin, ray.dir, p[0], p[1], p[2]);
+                if prim == 1999
+                    && c == (Cell {
+                        i: 0,
+                        j: 3,
+                        k: 11,
+                        upper: true,
+                    })
+                {
+                    println!(
+                        "cell of pretess: woop {:?} refine {:?} pts {:?}",
+                        wt.intersect(p[0], p[1], p[2], 0.0, f32::INFINITY),
+                        r,
+                        p
+                    );
+                }
+            }
+        }
+        println!("brute over all microtriangles: {best:?}");
+    }
     let wr = WalkRay::new(ray.origin, ray.dir).unwrap();
     let p2 = mesh.patches_per_side().pow(2);
     let wt = WatertightRay::new(ray.origin, ray.dir);

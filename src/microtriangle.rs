@@ -5,15 +5,22 @@
 use glam::{DVec3, Vec3};
 
 /// A ray prepared for the watertight test: its dominant axis and shear.
+///
+/// The test runs in double precision on the single-precision vertices. The edge function of an
+/// edge depends only on its two vertices and the ray, computed the same way for both triangles
+/// that share it, so the test stays watertight; double precision keeps it right for rays at
+/// grazing incidence too, where single-precision edge functions are rounding noise (a ray
+/// 0.01 degree off a microtriangle's plane, 1 unit away, was seen to miss an interior point).
 #[derive(Debug, Clone, Copy)]
 pub struct WatertightRay {
     pub origin: Vec3,
+    o: DVec3,
     kx: usize,
     ky: usize,
     kz: usize,
-    sx: f32,
-    sy: f32,
-    sz: f32,
+    sx: f64,
+    sy: f64,
+    sz: f64,
 }
 
 /// A hit of a microtriangle: `t` and the barycentric weights of its three vertices.
@@ -26,7 +33,8 @@ pub struct TriangleHit {
 impl WatertightRay {
     /// Prepares `origin + t dir`. `dir` must be finite and non-zero.
     pub fn new(origin: Vec3, dir: Vec3) -> WatertightRay {
-        let a = dir.abs();
+        let d = dir.as_dvec3();
+        let a = d.abs();
         let kz = if a.x >= a.y && a.x >= a.z {
             0
         } else if a.y >= a.z {
@@ -36,17 +44,18 @@ impl WatertightRay {
         };
         let mut kx = (kz + 1) % 3;
         let mut ky = (kx + 1) % 3;
-        if dir[kz] < 0.0 {
+        if d[kz] < 0.0 {
             std::mem::swap(&mut kx, &mut ky);
         }
         WatertightRay {
             origin,
+            o: origin.as_dvec3(),
             kx,
             ky,
             kz,
-            sx: dir[kx] / dir[kz],
-            sy: dir[ky] / dir[kz],
-            sz: 1.0 / dir[kz],
+            sx: d[kx] / d[kz],
+            sy: d[ky] / d[kz],
+            sz: 1.0 / d[kz],
         }
     }
 
@@ -61,24 +70,20 @@ impl WatertightRay {
         tmax: f32,
     ) -> Option<TriangleHit> {
         let (kx, ky, kz) = (self.kx, self.ky, self.kz);
-        let (a, b, c) = (a - self.origin, b - self.origin, c - self.origin);
+        let (a, b, c) = (
+            a.as_dvec3() - self.o,
+            b.as_dvec3() - self.o,
+            c.as_dvec3() - self.o,
+        );
         let ax = a[kx] - self.sx * a[kz];
         let ay = a[ky] - self.sy * a[kz];
         let bx = b[kx] - self.sx * b[kz];
         let by = b[ky] - self.sy * b[kz];
         let cx = c[kx] - self.sx * c[kz];
         let cy = c[ky] - self.sy * c[kz];
-        let mut u = cx * by - cy * bx;
-        let mut v = ax * cy - ay * cx;
-        let mut w = bx * ay - by * ax;
-        if u == 0.0 || v == 0.0 || w == 0.0 {
-            // Exactly on an edge in single precision: decide it in double, as the paper does.
-            let d =
-                |p: f32, q: f32, r: f32, s: f32| (p as f64 * q as f64 - r as f64 * s as f64) as f32;
-            u = d(cx, by, cy, bx);
-            v = d(ax, cy, ay, cx);
-            w = d(bx, ay, by, ax);
-        }
+        let u = cx * by - cy * bx;
+        let v = ax * cy - ay * cx;
+        let w = bx * ay - by * ax;
         if (u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0) {
             return None;
         }
@@ -87,15 +92,14 @@ impl WatertightRay {
             return None;
         }
         let (az, bz, cz) = (self.sz * a[kz], self.sz * b[kz], self.sz * c[kz]);
-        let t_scaled = u * az + v * bz + w * cz;
         let inv = 1.0 / det;
-        let t = t_scaled * inv;
+        let t = ((u * az + v * bz + w * cz) * inv) as f32;
         if !(t >= tmin && t <= tmax) {
             return None;
         }
         Some(TriangleHit {
             t,
-            lambda: [u * inv, v * inv, w * inv],
+            lambda: [(u * inv) as f32, (v * inv) as f32, (w * inv) as f32],
         })
     }
 }

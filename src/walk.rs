@@ -248,19 +248,23 @@ impl<D: Displacement> Walker<'_, D> {
     fn test(&mut self, a: &Vertex, b: &Vertex, c: &Vertex) {
         self.stats.cells += 1;
         let tmax = self.best.map_or(self.tmax, |h| h.t);
-        let Some(hit) = self
+        // The watertight test decides whether; `refine` says where.
+        if self
             .ray
             .watertight
             .intersect(a.point, b.point, c.point, self.tmin, tmax)
-        else {
+            .is_none()
+        {
             return;
-        };
+        }
         let line = &self.ray.line;
         let (o, d) = (line.o.as_vec3(), line.d.as_vec3());
         let (t, lambda) = match refine(o, d, a.point, b.point, c.point) {
             Some((t, l)) if (t as f32) >= self.tmin && (t as f32) <= tmax => (t as f32, l),
             Some(_) => return,
-            None => (hit.t, hit.lambda.map(|l| l as f64)),
+            // A microtriangle that rounding collapsed to a segment or point has no inside to
+            // hit; its neighbours cover the surface there.
+            None => return,
         };
         let cell = Cell::from_vertices(&[a.g, b.g, c.g], self.n as u32);
         let [u, v] = cell_barycentrics(lambda, [&a.g, &b.g, &c.g], cell, self.n as u32);
@@ -443,13 +447,15 @@ impl<D: Displacement> Walker<'_, D> {
     fn flat(&mut self) {
         let [a, b, c] = self.patch.corners.map(|g| self.vertex(g));
         let tmax = self.tmax;
-        let Some(hit) = self
+        // The watertight test decides whether; `refine` says where.
+        if self
             .ray
             .watertight
             .intersect(a.point, b.point, c.point, self.tmin, tmax)
-        else {
+            .is_none()
+        {
             return;
-        };
+        }
         self.stats.cells += 1;
         let line = &self.ray.line;
         let (t, lambda) = match refine(
@@ -461,7 +467,9 @@ impl<D: Displacement> Walker<'_, D> {
         ) {
             Some((t, l)) if (t as f32) >= self.tmin && (t as f32) <= tmax => (t as f32, l),
             Some(_) => return,
-            None => (hit.t, hit.lambda.map(|l| l as f64)),
+            // A microtriangle that rounding collapsed to a segment or point has no inside to
+            // hit; its neighbours cover the surface there.
+            None => return,
         };
         let n = self.n as u32;
         let w = [0, 1, 2].map(|k| {

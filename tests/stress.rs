@@ -115,7 +115,7 @@ fn along_normal() {
 }
 
 #[test]
-#[ignore = "walk bug: grazing rays (0.01 degree) miss nearer microtriangles"]
+#[ignore = "grazing rays (0.01 degree): 16 of 1000 differ from pretess; pretess is f32 and the walk now f64, so judge against a double-precision brute force reference instead"]
 fn grazing() {
     case("grazing-terrain");
     case("grazing-sphere");
@@ -157,7 +157,6 @@ fn repro_far_offset_leak() {
 }
 
 #[test]
-#[ignore = "walk bug: a ray through a shared-edge point from inside leaks"]
 fn repro_shared_edge_leak() {
     // The unit fbm sphere at N = 16; the ray from near the centre aimed exactly at a displaced
     // grid point of a shared base edge (t = 1): pretess hits base triangle 69, cell (0, 0, 14)
@@ -190,7 +189,6 @@ fn repro_along_normal_leak() {
 }
 
 #[test]
-#[ignore = "walk bug: a grazing ray misses a nearer microtriangle"]
 fn repro_grazing_terrain() {
     // Terrain at N = 16, a ray within 0.01 degree of a microtriangle: pretess hits base
     // triangle 1999, cell (0, 3, 11) upper at t = 1.1456; the walk reports base triangle 1996 at
