@@ -8,7 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
-use glam::{Vec2, Vec3};
+use glam::{DVec3, Vec2, Vec3};
 
 use crate::error::{Error, Result};
 
@@ -252,15 +252,342 @@ pub fn perlin(p: Vec3, seed: u32) -> f32 {
 /// 0.9).
 pub const PERLIN_BOUND: f32 = 1.05;
 
-/// A bound on the gradient length `|∇perlin|`, hence a Lipschitz constant of [`perlin`].
+/// A bound on the gradient length `|∇perlin|`, hence a Lipschitz constant of [`perlin`]:
+/// `|perlin(p, s) − perlin(q, s)| ≤ PERLIN_LIPSCHITZ · |p − q|` for all points and seeds.
 ///
-/// Per axis, `∂n/∂x = Σ_c ∂w_c/∂x (g_c · d_c) + Σ_c w_c g_c,x`. The second sum is at most 1 (a
-/// convex combination of components in [−1, 1]). In the first, `|∂w_c/∂x| = fade'(t_x) W_y W_z`
-/// with `fade' ≤ 15/8`, and `|g · d| ≤ |d_x| + |d_y| + |d_z|`; summed over corners this is
-/// `fade'(t_x) (1 + 2 m(t_y) + 2 m(t_z))` with `m(t) = t (1 − fade t) + (1 − t) fade t`, and
-/// `m(t) − ½ = (t − ½)(1 − 2 fade t) ≤ 0`. So `|∂n/∂x| ≤ 15/8 · 3 + 1 = 6.625`, and
-/// `|∇n| ≤ √3 · 6.625 ≈ 11.475`. (The same `m ≤ ½` gives `|n| ≤ 1.5` directly.)
-pub const PERLIN_LIPSCHITZ: f32 = 11.5;
+/// TODO proof
+pub const PERLIN_LIPSCHITZ: f32 = 3.9;
+
+/// A bound on the second directional derivative, `|eᵀ ∇²perlin e| ≤ PERLIN_HESSIAN` for unit
+/// `e` (the spectral norm of the Hessian), for all points and seeds.
+///
+/// TODO proof
+pub const PERLIN_HESSIAN: f32 = 18.0;
+
+/// A bound on the third directional derivative `|D³ₑ perlin|` for unit `e`, for all points and
+/// seeds, inside lattice cells (where the noise is a polynomial); across cell faces the Hessian
+/// is continuous, so it is Lipschitz with this constant everywhere.
+///
+/// TODO proof
+pub const PERLIN_THIRD: f32 = 156.0;
+
+/// A bound on how far the f32 evaluation of [`perlin`] at an f32 point strays from the exact
+/// noise there. TODO analysis
+pub const PERLIN_ROUNDING: f64 = 4e-5;
+
+/// Value, gradient and Hessian of [`perlin`] at a point, in double precision.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct NoiseJet {
+    pub value: f64,
+    pub gradient: DVec3,
+    /// Symmetric, row-major.
+    pub hessian: [[f64; 3]; 3],
+}
+
+/// The gradient vectors `g` of [`grad`], `grad(h, x, y, z) = g · (x, y, z)`, by `h >> 28`.
+const GRADIENTS: [[f64; 3]; 16] = {
+    let mut table = [[0.0; 3]; 16];
+    let mut h = 0;
+    while h < 16 {
+        // u is x for h < 8, else y; v is y for h < 4, x for 12 and 14, else z.
+        let u = if h < 8 { 0 } else { 1 };
+        let v = if h < 4 {
+            1
+        } else if h == 12 || h == 14 {
+            0
+        } else {
+            2
+        };
+        table[h][u] += if h & 1 == 0 { 1.0 } else { -1.0 };
+        table[h][v] += if h & 2 == 0 { 1.0 } else { -1.0 };
+        h += 1;
+    }
+    table
+};
+
+/// The quintic fade and its first two derivatives, in f64.
+#[inline]
+fn fade3(t: f64) -> [f64; 3] {
+    let s = t - 1.0;
+    [
+        t * t * t * (t * (t * 6.0 - 15.0) + 10.0),
+        30.0 * t * t * s * s,
+        60.0 * t * s * (2.0 * t - 1.0),
+    ]
+}
+
+/// A value with its gradient and Hessian, for [`perlin_jet`].
+#[derive(Clone, Copy)]
+struct Jet {
+    v: f64,
+    gx: f64,
+    gy: f64,
+    gz: f64,
+    xx: f64,
+    yy: f64,
+    zz: f64,
+    xy: f64,
+    xz: f64,
+    yz: f64,
+}
+
+/// The lattice corner's term `g · d`: a linear function (no curvature).
+#[inline(always)]
+fn corner(h: u32, dx: f64, dy: f64, dz: f64) -> Jet {
+    let [gx, gy, gz] = GRADIENTS[(h >> 28) as usize];
+    Jet {
+        v: gx * dx + gy * dy + gz * dz,
+        gx,
+        gy,
+        gz,
+        xx: 0.0,
+        yy: 0.0,
+        zz: 0.0,
+        xy: 0.0,
+        xz: 0.0,
+        yz: 0.0,
+    }
+}
+
+/// `a + u (b − a)` where `u = [u, u', u'']` depends on coordinate `K` only: with `w = b − a`,
+/// `∂ᵢ(u w) = u ∂ᵢw + [i = K] u' w` and
+/// `∂ᵢ∂ⱼ(u w) = u ∂ᵢ∂ⱼw + [i = K] u' ∂ⱼw + [j = K] u' ∂ᵢw + [i = j = K] u'' w`.
+#[inline(always)]
+fn lerp_jet<const K: usize>(a: &Jet, b: &Jet, [u, du, ddu]: [f64; 3]) -> Jet {
+    let w = Jet {
+        v: b.v - a.v,
+        gx: b.gx - a.gx,
+        gy: b.gy - a.gy,
+        gz: b.gz - a.gz,
+        xx: b.xx - a.xx,
+        yy: b.yy - a.yy,
+        zz: b.zz - a.zz,
+        xy: b.xy - a.xy,
+        xz: b.xz - a.xz,
+        yz: b.yz - a.yz,
+    };
+    let mut r = Jet {
+        v: a.v + u * w.v,
+        gx: a.gx + u * w.gx,
+        gy: a.gy + u * w.gy,
+        gz: a.gz + u * w.gz,
+        xx: a.xx + u * w.xx,
+        yy: a.yy + u * w.yy,
+        zz: a.zz + u * w.zz,
+        xy: a.xy + u * w.xy,
+        xz: a.xz + u * w.xz,
+        yz: a.yz + u * w.yz,
+    };
+    match K {
+        0 => {
+            r.gx += du * w.v;
+            r.xx += 2.0 * du * w.gx + ddu * w.v;
+            r.xy += du * w.gy;
+            r.xz += du * w.gz;
+        }
+        1 => {
+            r.gy += du * w.v;
+            r.yy += 2.0 * du * w.gy + ddu * w.v;
+            r.xy += du * w.gx;
+            r.yz += du * w.gz;
+        }
+        _ => {
+            r.gz += du * w.v;
+            r.zz += 2.0 * du * w.gz + ddu * w.v;
+            r.xz += du * w.gx;
+            r.yz += du * w.gy;
+        }
+    }
+    r
+}
+
+/// The exact value, gradient and Hessian of the function [`perlin`] evaluates (its f32 result
+/// differs by rounding only), computed in f64 at `p`, whose coordinates must be below `2³¹` in
+/// magnitude.
+pub fn perlin_jet(p: DVec3, seed: u32) -> NoiseJet {
+    // `floor`, without a library call: exact for these coordinates.
+    let floor = |x: f64| {
+        let t = x as i64 as f64;
+        if t > x { t - 1.0 } else { t }
+    };
+    let (fx, fy, fz) = (floor(p.x), floor(p.y), floor(p.z));
+    let (x, y, z) = (p.x - fx, p.y - fy, p.z - fz);
+    let (ix, iy, iz) = (fx as i64 as i32, fy as i64 as i32, fz as i64 as i32);
+    let (jx, jy, jz) = (ix.wrapping_add(1), iy.wrapping_add(1), iz.wrapping_add(1));
+    let (u, v, w) = (fade3(x), fade3(y), fade3(z));
+    let g = |cx: i32, cy: i32, cz: i32, dx: f64, dy: f64, dz: f64| {
+        corner(hash(cx, cy, cz, seed), dx, dy, dz)
+    };
+    let (x1, y1, z1) = (x - 1.0, y - 1.0, z - 1.0);
+    let n = lerp_jet::<2>(
+        &lerp_jet::<1>(
+            &lerp_jet::<0>(&g(ix, iy, iz, x, y, z), &g(jx, iy, iz, x1, y, z), u),
+            &lerp_jet::<0>(&g(ix, jy, iz, x, y1, z), &g(jx, jy, iz, x1, y1, z), u),
+            v,
+        ),
+        &lerp_jet::<1>(
+            &lerp_jet::<0>(&g(ix, iy, jz, x, y, z1), &g(jx, iy, jz, x1, y, z1), u),
+            &lerp_jet::<0>(&g(ix, jy, jz, x, y1, z1), &g(jx, jy, jz, x1, y1, z1), u),
+            v,
+        ),
+        w,
+    );
+    NoiseJet {
+        value: n.v,
+        gradient: DVec3::new(n.gx, n.gy, n.gz),
+        hessian: [[n.xx, n.xy, n.xz], [n.xy, n.yy, n.yz], [n.xz, n.yz, n.zz]],
+    }
+}
+
+/// One octave's noise over a triangle, in noise units (see [`Fbm`]).
+struct OctaveBounds {
+    /// The tightest of the global, Lipschitz and first-order bounds.
+    range: [f64; 2],
+    /// The remainder of the second-order Taylor model, with its widening for `delta` and the
+    /// rounding of the f32 evaluation.
+    remainder: f64,
+    /// Whether the second-order model promises to be tighter than `range`.
+    second_order: bool,
+}
+
+/// Bounds of `perlin` over the points within `delta` (noise space) of the triangle `q + d[i]`
+/// (`d[i]` in noise space), where `jet` is taken at `q` and `r = max |d[i]|`.
+fn octave_bounds(jet: &NoiseJet, d: &[DVec3; 3], r: f64, delta: f64) -> OctaveBounds {
+    let (l, h2, h3) = (
+        PERLIN_LIPSCHITZ as f64,
+        PERLIN_HESSIAN as f64,
+        PERLIN_THIRD as f64,
+    );
+    let b = PERLIN_BOUND as f64;
+    let reach = r + delta;
+    let g = jet.gradient;
+    let gl = g.length();
+    let v = jet.value;
+    // Lipschitz, sharpened: along a segment from q, |∇n| ≤ min(L, |g| + H s).
+    let e = if gl >= l {
+        l * reach
+    } else {
+        let knee = (l - gl) / h2;
+        if reach <= knee {
+            reach * (gl + 0.5 * h2 * reach)
+        } else {
+            knee * (gl + 0.5 * h2 * knee) + l * (reach - knee)
+        }
+    };
+    // First order: n(q + x) ≤ v + g·x + ½ H |x|² for x = d + η, |η| ≤ delta, whose maximum
+    // over the triangle is at a vertex (it is convex in d); likewise for the minimum.
+    let (mut up, mut down) = (f64::NEG_INFINITY, f64::INFINITY);
+    let (mut lin_lo, mut lin_hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for d in d {
+        let (lin, rem) = (g.dot(*d), 0.5 * h2 * (d.length() + delta).powi(2));
+        up = up.max(lin + rem);
+        down = down.min(lin - rem);
+        lin_lo = lin_lo.min(lin);
+        lin_hi = lin_hi.max(lin);
+    }
+    // Rounding of the f32 evaluation (the global bound has it).
+    let lo = (v - e).max(v + down - gl * delta) - PERLIN_ROUNDING;
+    let hi = (v + e).min(v + up + gl * delta) + PERLIN_ROUNDING;
+    let (lo, hi) = (lo.max(-b), hi.min(b));
+    // Second order: n(q + x) = v + g·x + ½ xᵀ H x ± T |x|³ / 6; the quadratic part over the
+    // points within delta of the triangle strays from its range over the triangle by at most
+    // (|g| + |H| r) delta + ½ |H| delta² (|H| the Frobenius norm).
+    let frob = jet
+        .hessian
+        .iter()
+        .flatten()
+        .map(|x| x * x)
+        .sum::<f64>()
+        .sqrt();
+    let remainder = (gl + frob * r) * delta
+        + 0.5 * frob * delta * delta
+        + h3 * reach * reach * reach / 6.0
+        + PERLIN_ROUNDING;
+    // The quadratic part's range is about the linear part's (its own curvature is paid for in
+    // the first-order remainder too).
+    let second_order = (lin_hi - lin_lo) + 2.0 * remainder < hi - lo;
+    OctaveBounds {
+        range: [lo, hi],
+        remainder,
+        second_order,
+    }
+}
+
+/// `H x` for a symmetric 3 x 3 matrix.
+#[inline]
+fn mat_vec(h: &[[f64; 3]; 3], x: DVec3) -> DVec3 {
+    DVec3::new(
+        h[0][0] * x.x + h[0][1] * x.y + h[0][2] * x.z,
+        h[1][0] * x.x + h[1][1] * x.y + h[1][2] * x.z,
+        h[2][0] * x.x + h[2][1] * x.y + h[2][2] * x.z,
+    )
+}
+
+/// The centre of the smallest ball containing the triangle: the midpoint of the longest edge
+/// if the triangle is right or obtuse there, else the circumcentre (the centroid if degenerate).
+fn enclosing_centre(p: &[DVec3; 3]) -> DVec3 {
+    for i in 0..3 {
+        let (a, b, c) = (p[i], p[(i + 1) % 3], p[(i + 2) % 3]);
+        // The angle at a is right or obtuse: the ball on the opposite edge bc.
+        if (b - a).dot(c - a) <= 0.0 {
+            return (b + c) * 0.5;
+        }
+    }
+    let (a, b, c) = (p[0], p[1] - p[0], p[2] - p[0]);
+    let n = b.cross(c);
+    let n2 = n.length_squared();
+    if !(n2 > 0.0) {
+        return (p[0] + p[1] + p[2]) / 3.0;
+    }
+    a + (n.cross(b) * c.length_squared() + c.cross(n) * b.length_squared()) / (2.0 * n2)
+}
+
+/// The exact range of `q(x) = g · x + ½ xᵀ H x` over the triangle with vertices `d` (symmetric
+/// `H`): the extremes lie at a vertex, at the critical point of an
+/// edge, or at the critical point inside.
+fn quadratic_range(g: DVec3, h: &[[f64; 3]; 3], d: &[DVec3; 3]) -> [f64; 2] {
+    // On x = d0 + s e1 + u e2: q = q0 + a1 s + a2 u + ½ (m11 s² + 2 m12 s u + m22 u²).
+    let (e1, e2) = (d[1] - d[0], d[2] - d[0]);
+    let (hd0, he1, he2) = (mat_vec(h, d[0]), mat_vec(h, e1), mat_vec(h, e2));
+    let base = g + hd0;
+    let q0 = d[0].dot(g + hd0 * 0.5);
+    let (a1, a2) = (base.dot(e1), base.dot(e2));
+    let (m11, m12, m22) = (e1.dot(he1), e1.dot(he2), e2.dot(he2));
+    let q = |s: f64, u: f64| {
+        q0 + a1 * s + a2 * u + 0.5 * (m11 * s * s + 2.0 * m12 * s * u + m22 * u * u)
+    };
+    let (q1, q2) = (q0 + a1 + 0.5 * m11, q0 + a2 + 0.5 * m22);
+    let mut lo = q0.min(q1).min(q2);
+    let mut hi = q0.max(q1).max(q2);
+    let mut take = |v: f64| {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    };
+    // The edges' critical points: along u = 0, along s = 0, and from (1, 0) to (0, 1).
+    let critical = |slope: f64, curv: f64| -slope / curv;
+    let s = critical(a1, m11);
+    if s > 0.0 && s < 1.0 {
+        take(q(s, 0.0));
+    }
+    let u = critical(a2, m22);
+    if u > 0.0 && u < 1.0 {
+        take(q(0.0, u));
+    }
+    let w = critical(a2 + m12 - a1 - m11, m11 - 2.0 * m12 + m22);
+    if w > 0.0 && w < 1.0 {
+        take(q(1.0 - w, w));
+    }
+    // Inside: ∇q = 0.
+    let det = m11 * m22 - m12 * m12;
+    if det != 0.0 {
+        let s = (m12 * a2 - m22 * a1) / det;
+        let u = (m12 * a1 - m11 * a2) / det;
+        if s > 0.0 && u > 0.0 && s + u < 1.0 {
+            take(q(s, u));
+        }
+    }
+    [lo, hi]
+}
 
 /// Fractal Brownian motion: a sum of `octaves` [`perlin`] octaves at the base position,
 /// `h = Σᵢ amplitude · gainⁱ · perlin(frequency · lacunarityⁱ · position + oᵢ, sᵢ)`, where the
@@ -268,11 +595,7 @@ pub const PERLIN_LIPSCHITZ: f32 = 11.5;
 /// offsets keep the octaves' zeros at lattice points from lining up). Deterministic for a seed
 /// and continuous across shared edges.
 ///
-/// Bounds: each octave lies within `|amplitude · gainⁱ| · PERLIN_BOUND` ([`PERLIN_BOUND`]), and
-/// within its value at the triangle's centroid ± `|amplitude · gainⁱ| · |frequency ·
-/// lacunarityⁱ| · PERLIN_LIPSCHITZ · r` (`r` the largest centroid-to-vertex distance, plus a
-/// rounding margin) ([`PERLIN_LIPSCHITZ`]); the tighter of the two is taken per octave and the
-/// octaves' ranges are summed. Low octaves on small triangles therefore get tight bounds.
+/// TODO bounds doc
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Fbm {
     /// Height scale of the first octave.
@@ -303,6 +626,124 @@ impl Fbm {
     }
 }
 
+/// Noise-space coordinates beyond which the bounds fall back to the global bound (the lattice
+/// index must fit an `i32`, and f32 inputs are then whole numbers anyway).
+const NOISE_COORD_LIMIT: f64 = (1u32 << 24) as f64;
+
+/// Octaves whose reach over the triangle exceeds this (in lattice cells) are modelled on its
+/// four half-size sub-triangles instead, where the cubic remainder is 8 times smaller.
+const SPLIT_REACH: f64 = 0.1;
+
+/// At most this many octaves are modelled on the sub-triangles (each costs 4 noise jets).
+const MAX_SPLIT_OCTAVES: usize = 2;
+
+/// A triangle as the Taylor models see it: vertices relative to the centre of its smallest
+/// enclosing ball, and that ball's radius.
+#[derive(Clone, Copy)]
+struct Region {
+    centre: DVec3,
+    d: [DVec3; 3],
+    r: f64,
+}
+
+impl Region {
+    fn new(p: [DVec3; 3]) -> Region {
+        let centre = enclosing_centre(&p);
+        let d = p.map(|p| p - centre);
+        let r = d.iter().map(|d| d.length()).fold(0.0, f64::max);
+        Region { centre, d, r }
+    }
+
+    /// The four half-size sub-triangles of the midpoint subdivision of the triangle `p` with
+    /// this region. Each is the triangle scaled by ½, about a vertex for the three at the
+    /// corners, by `x ↦ (3 g − x) / 2` (`g` the centroid) for the middle one, so their balls
+    /// are the triangle's, scaled the same way.
+    fn split(&self, p: &[DVec3; 3]) -> [Region; 4] {
+        let half = self.d.map(|d| d * 0.5);
+        let corner = |k: usize| Region {
+            centre: (p[k] + self.centre) * 0.5,
+            d: half,
+            r: 0.5 * self.r,
+        };
+        let g3 = p[0] + p[1] + p[2];
+        [
+            corner(0),
+            corner(1),
+            corner(2),
+            Region {
+                centre: (g3 - self.centre) * 0.5,
+                d: half.map(|d| -d),
+                r: 0.5 * self.r,
+            },
+        ]
+    }
+}
+
+/// A sum of octaves' second-order Taylor models, `value + grad·y + ½ yᵀ hess y ± rem` at
+/// `y = x − centre` (position space).
+#[derive(Clone, Copy, Default)]
+struct Model {
+    value: f64,
+    grad: DVec3,
+    hess: [[f64; 3]; 3],
+    rem: f64,
+}
+
+impl Model {
+    /// Adds octave `a · n(f x + o)` whose jet is taken at the model's centre.
+    fn add(&mut self, a: f64, f: f64, jet: &NoiseJet, remainder: f64) {
+        self.value += a * jet.value;
+        self.grad += jet.gradient * (a * f);
+        for (row, jet_row) in self.hess.iter_mut().zip(&jet.hessian) {
+            for (h, j) in row.iter_mut().zip(jet_row) {
+                *h += a * f * f * j;
+            }
+        }
+        self.rem += a.abs() * remainder;
+    }
+
+    /// The same model about a centre `shift` further along.
+    fn shifted(&self, shift: DVec3) -> Model {
+        let hs = mat_vec(&self.hess, shift);
+        Model {
+            value: self.value + shift.dot(self.grad + hs * 0.5),
+            grad: self.grad + hs,
+            ..*self
+        }
+    }
+
+    fn plus(&self, o: &Model) -> Model {
+        let mut hess = self.hess;
+        for (row, o_row) in hess.iter_mut().zip(&o.hess) {
+            for (h, x) in row.iter_mut().zip(o_row) {
+                *h += x;
+            }
+        }
+        Model {
+            value: self.value + o.value,
+            grad: self.grad + o.grad,
+            hess,
+            rem: self.rem + o.rem,
+        }
+    }
+
+    /// Bounds over a triangle with vertices `d` relative to the model's centre.
+    fn range(&self, d: &[DVec3; 3]) -> [f64; 2] {
+        let [lo, hi] = quadratic_range(self.grad, &self.hess, d);
+        [self.value + lo - self.rem, self.value + hi + self.rem]
+    }
+}
+
+/// `[a·lo, a·hi]` ordered.
+#[inline]
+fn scale_range(a: f64, [lo, hi]: [f64; 2]) -> [f64; 2] {
+    if a >= 0.0 {
+        [a * lo, a * hi]
+    } else {
+        [a * hi, a * lo]
+    }
+}
+
 impl Displacement for Fbm {
     #[inline]
     fn height(&self, at: &BasePoint) -> f32 {
@@ -317,37 +758,108 @@ impl Displacement for Fbm {
     }
 
     fn bounds(&self, t: &BaseTriangle) -> [f32; 2] {
-        let [p0, p1, p2] = t.positions;
-        let centroid = (p0 + p1 + p2) / 3.0;
-        let r = t
-            .positions
-            .iter()
-            .map(|p| p.distance(centroid))
-            .fold(0.0, f32::max);
+        let p = t.positions.map(|p| p.as_dvec3());
+        let whole = Region::new(p);
+        let mut subs: Option<[Region; 4]> = None;
         // Largest coordinate magnitude: scales the rounding of positions and scaled positions.
         let m = t
             .positions
             .iter()
             .map(|p| p.abs().max_element())
-            .fold(0.0, f32::max);
+            .fold(0.0, f32::max) as f64;
+        let b = PERLIN_BOUND as f64;
+        // Whether an octave reaching this far (noise space) is worth a jet: its Lipschitz or
+        // cubic remainder bound stays clearly below the global one.
+        let worth = |reach: f64| {
+            PERLIN_LIPSCHITZ as f64 * reach < b
+                || PERLIN_THIRD as f64 * reach * reach * reach / 6.0 < 0.75 * b
+        };
+        // Two bounds, intersected at the end. `sum`: each octave's interval, summed.
+        // `combined`: one Taylor model of the octaves where it pays over the whole triangle
+        // (`coarse`), plus one per sub-triangle of the split octaves (`fine`), plus the
+        // remaining octaves' intervals (`rest`).
+        let mut sum = [0.0f64; 2];
+        let mut rest = [0.0f64; 2];
+        let mut coarse = Model::default();
+        let mut fine = [Model::default(); 4];
+        let (mut split, mut total) = (0, 0.0);
         let (mut a, mut f) = (self.amplitude, self.frequency);
-        let (mut lo, mut hi, mut total) = (0.0f64, 0.0f64, 0.0f64);
         for i in 0..self.octaves {
-            let (seed, off) = self.octave(i);
-            let (abs_a, abs_f) = (a.abs() as f64, f.abs() as f64);
-            let global = abs_a * PERLIN_BOUND as f64;
-            let c = (a * perlin(centroid * f + off, seed)) as f64;
-            // Distance in noise space between the f32 inputs of a sample and of the centroid:
-            // the triangle's extent plus the rounding of positions, blends and `p f + o`.
-            let reach = abs_f * (r as f64 + 16.0 * (EPS * m) as f64)
-                + 16.0 * EPS as f64 * (abs_f * m as f64 + 2.0);
-            let e = abs_a * (PERLIN_LIPSCHITZ as f64 * reach + 1e-5);
-            lo += (c - e).max(-global);
-            hi += (c + e).min(global);
-            total += global;
+            let (aa, ff) = (a as f64, f as f64);
             a *= self.gain;
             f *= self.lacunarity;
+            let global = aa.abs() * b;
+            total += global;
+            // How far, in noise space, the f32 input of a sample may lie from the exact image
+            // of the triangle: the rounding of positions, blends and `p f + o`.
+            let delta = 32.0 * EPS as f64 * (ff.abs() * m + 1.0);
+            let reach = ff.abs() * whole.r + delta;
+            let (seed, off) = self.octave(i);
+            let off = off.as_dvec3();
+            // The lattice index of every sample must fit (see NOISE_COORD_LIMIT).
+            let coords_ok =
+                (whole.centre * ff + off).abs().max_element() + reach < NOISE_COORD_LIMIT;
+            let add = |acc: &mut [f64; 2], [lo, hi]: [f64; 2]| {
+                acc[0] += lo;
+                acc[1] += hi;
+            };
+            // Split: modelled on the sub-triangles, if they are close enough to need no more.
+            let half = 0.5 * ff.abs() * whole.r + delta;
+            if reach > SPLIT_REACH && split < MAX_SPLIT_OCTAVES && coords_ok && worth(half) {
+                let subs = subs.get_or_insert_with(|| whole.split(&p));
+                let mut range = [f64::INFINITY, f64::NEG_INFINITY];
+                let mut parts = [(NoiseJet::default(), 0.0); 4];
+                let mut modelled = true;
+                for (s, part) in subs.iter().zip(&mut parts) {
+                    let jet = perlin_jet(s.centre * ff + off, seed);
+                    let o = octave_bounds(&jet, &s.d.map(|d| d * ff), ff.abs() * s.r, delta);
+                    let [lo, hi] = scale_range(aa, o.range);
+                    range = [range[0].min(lo), range[1].max(hi)];
+                    modelled &= o.second_order;
+                    *part = (jet, o.remainder);
+                }
+                add(&mut sum, range);
+                if modelled {
+                    split += 1;
+                    for (f, (jet, remainder)) in fine.iter_mut().zip(&parts) {
+                        f.add(aa, ff, jet, *remainder);
+                    }
+                } else {
+                    add(&mut rest, range);
+                }
+                continue;
+            }
+            if !(coords_ok && worth(reach)) {
+                add(&mut sum, [-global, global]);
+                add(&mut rest, [-global, global]);
+                continue;
+            }
+            let jet = perlin_jet(whole.centre * ff + off, seed);
+            let o = octave_bounds(&jet, &whole.d.map(|d| d * ff), ff.abs() * whole.r, delta);
+            let range = scale_range(aa, o.range);
+            add(&mut sum, range);
+            if o.second_order {
+                coarse.add(aa, ff, &jet, o.remainder);
+            } else {
+                add(&mut rest, range);
+            }
         }
+        let combined = match &subs {
+            Some(subs) if split > 0 => {
+                let mut r = [f64::INFINITY, f64::NEG_INFINITY];
+                for (s, fm) in subs.iter().zip(&fine) {
+                    // Both models about the whole triangle's centre, over the sub-triangle.
+                    let shift = s.centre - whole.centre;
+                    let model = coarse.plus(&fm.shifted(-shift));
+                    let [lo, hi] = model.range(&s.d.map(|d| d + shift));
+                    r = [r[0].min(lo), r[1].max(hi)];
+                }
+                r
+            }
+            _ => coarse.range(&whole.d),
+        };
+        let lo = sum[0].max(rest[0] + combined[0]);
+        let hi = sum[1].min(rest[1] + combined[1]);
         // The f32 products and the running sum round by at most an ulp or two of each term.
         let slack = (self.octaves as f64 + 2.0) * EPS as f64 * total;
         [round_down(lo - slack), round_up(hi + slack)]

@@ -3,11 +3,11 @@
 
 use std::path::PathBuf;
 
-use glam::{Vec2, Vec3};
+use glam::{DVec3, Vec2, Vec3};
 use microwalk::Error;
 use microwalk::displacement::{
     BasePoint, BaseTriangle, Builtin, Constant, Displacement, Fbm, HeightMap, PERLIN_BOUND,
-    PERLIN_LIPSCHITZ, Sine, perlin,
+    PERLIN_HESSIAN, PERLIN_LIPSCHITZ, PERLIN_THIRD, Sine, perlin, perlin_jet,
 };
 
 /// A small deterministic generator (SplitMix64), so the tests need no extra crate.
@@ -286,6 +286,351 @@ fn perlin_bound_is_proved_by_branch_and_bound() {
     );
 }
 
+/// Polynomials in one variable, coefficients from the constant term up, for the derivative
+/// bounds' branch-and-bound.
+mod poly {
+    pub type Poly = Vec<f64>;
+
+    pub fn add(a: &[f64], b: &[f64]) -> Poly {
+        (0..a.len().max(b.len()))
+            .map(|i| a.get(i).unwrap_or(&0.0) + b.get(i).unwrap_or(&0.0))
+            .collect()
+    }
+
+    pub fn mul(a: &[f64], b: &[f64]) -> Poly {
+        let mut r = vec![0.0; a.len() + b.len() - 1];
+        for (i, x) in a.iter().enumerate() {
+            for (j, y) in b.iter().enumerate() {
+                r[i + j] += x * y;
+            }
+        }
+        r
+    }
+
+    pub fn scale(a: &[f64], k: f64) -> Poly {
+        a.iter().map(|x| x * k).collect()
+    }
+
+    pub fn derivative(a: &[f64]) -> Poly {
+        if a.len() <= 1 {
+            return vec![0.0];
+        }
+        (1..a.len()).map(|i| a[i] * i as f64).collect()
+    }
+
+    pub fn eval(a: &[f64], t: f64) -> f64 {
+        a.iter().rev().fold(0.0, |acc, c| acc * t + c)
+    }
+}
+
+/// Depth of [`RangeTable`]: `2^12` grid cells on [0, 1].
+const TABLE_DEPTH: usize = 12;
+
+/// Conservative ranges of a polynomial over the dyadic sub-intervals of [0, 1]: at the finest
+/// level, the values at a cell's ends widened by `K Δ² / 8` (a C² function on a cell of width
+/// `Δ` strays at most that far from its chord; `K = Σ |coefficients of f''| ≥ sup |f''|`),
+/// then the union of the two halves up the levels.
+struct RangeTable(Vec<[f64; 2]>);
+
+impl RangeTable {
+    fn new(p: &[f64]) -> RangeTable {
+        let n = 1usize << TABLE_DEPTH;
+        let curvature: f64 = poly::derivative(&poly::derivative(p))
+            .iter()
+            .map(|c| c.abs())
+            .sum();
+        let step = 1.0 / n as f64;
+        let margin = curvature * step * step / 8.0;
+        let values: Vec<f64> = (0..=n).map(|i| poly::eval(p, i as f64 * step)).collect();
+        let mut nodes = vec![[0.0; 2]; 2 * n];
+        for i in 0..n {
+            let (a, b) = (values[i], values[i + 1]);
+            nodes[n + i] = [a.min(b) - margin, a.max(b) + margin];
+        }
+        for i in (1..n).rev() {
+            let (l, r) = (nodes[2 * i], nodes[2 * i + 1]);
+            nodes[i] = [l[0].min(r[0]), l[1].max(r[1])];
+        }
+        RangeTable(nodes)
+    }
+
+    /// The range over dyadic interval `index` of level `level` (width `2^-level`); finer
+    /// intervals get their finest containing cell's.
+    fn range(&self, (level, index): (usize, usize)) -> [f64; 2] {
+        if level <= TABLE_DEPTH {
+            self.0[(1 << level) + index]
+        } else {
+            self.0[(1 << TABLE_DEPTH) + (index >> (level - TABLE_DEPTH))]
+        }
+    }
+}
+
+fn interval_mul(a: [f64; 2], b: [f64; 2]) -> [f64; 2] {
+    let p = [a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1]];
+    [
+        p[0].min(p[1]).min(p[2]).min(p[3]),
+        p[0].max(p[1]).max(p[2]).max(p[3]),
+    ]
+}
+
+/// Proves `|Dᵏₑ perlin| ≤ target` for unit `e`, every point and seed (`k` = 1, 2, 3), by a
+/// branch-and-bound over the lattice cell and the directions; returns the boxes examined.
+///
+/// In a cell `n = Σ_c W_c(t) g_c · (t − c)` over the 8 corners, `W_c = φ(t_x) φ(t_y) φ(t_z)`
+/// with `φ = fade` or `1 − fade` per axis, so by Leibniz `Dᵏₑ n = Σ_c g_c · u_c` with
+/// `u_c = Σ_{|α| = k} (k! / α!) eᵅ v_{c,α}`, `v_{c,α} = ∂ᵅ (W_c (t − c))` componentwise:
+/// component `a` is `ψ(t_a) Π_{b ≠ a} φ^{(α_b)}(t_b)` with `ψ = (d/dt)^{α_a} [φ(t)(t − c_a)]`,
+/// a product of one-variable polynomials of different variables. The hash may give each corner
+/// any of the 12 edge gradients, so the worst case over seeds is `F(t, e) = Σ_c s₂(u_c)`
+/// (`s₂`: the sum of the two largest absolute components). F is invariant under the cube's
+/// symmetries acting on `t` and `e` together, and under `t ↦ 1 − t` (all axes, with
+/// `e ↦ −e`, under which `u_c` only changes sign), so it suffices to cover
+/// `t ∈ [0, ½] × [0, 1]²` and `e ∝ (1, y, z)` with `0 ≤ z ≤ y ≤ 1`.
+///
+/// On a box, each `v_{c,α}` component's range is the product of its factors' ranges (exact
+/// for independent variables, from [`RangeTable`]), `eᵅ` ranges from the monotonicity of
+/// `e(y, z)`; interval sums give each `u_c` component a range, hence a bound on `F`. Boxes
+/// not proved are halved along their widest side (direction sides count `weight` times).
+/// f64 rounding (relative 1e-16) is far below the margins the constants keep.
+fn prove_derivative_bound(k: usize, target: f64, weight: f64) -> u64 {
+    let fade = [0.0, 0.0, 0.0, 10.0, -15.0, 6.0];
+    let phi = [poly::add(&[1.0], &poly::scale(&fade, -1.0)), fade.to_vec()];
+    // Tables of φ^{(j)} and ψ_j for both corner sides, j = 0..=3.
+    let mut phi_tables: Vec<Vec<RangeTable>> = Vec::new();
+    let mut psi_tables: Vec<Vec<RangeTable>> = Vec::new();
+    for (side, phi) in phi.iter().enumerate() {
+        let mut derivs = vec![phi.clone()];
+        for j in 1..4 {
+            derivs.push(poly::derivative(&derivs[j - 1]));
+        }
+        let line = [-(side as f64), 1.0];
+        phi_tables.push(derivs.iter().map(|p| RangeTable::new(p)).collect());
+        psi_tables.push(
+            (0..4)
+                .map(|j| {
+                    let mut psi = poly::mul(&derivs[j], &line);
+                    if j > 0 {
+                        psi = poly::add(&psi, &poly::scale(&derivs[j - 1], j as f64));
+                    }
+                    RangeTable::new(&psi)
+                })
+                .collect(),
+        );
+    }
+    let factorial = |n: usize| (1..=n).product::<usize>() as f64;
+    let mut alphas = Vec::new();
+    for a0 in 0..=k {
+        for a1 in 0..=k - a0 {
+            let a = [a0, a1, k - a0 - a1];
+            alphas.push((
+                a,
+                factorial(k) / (factorial(a0) * factorial(a1) * factorial(a[2])),
+            ));
+        }
+    }
+    let interval = |(level, index): (usize, usize)| {
+        let w = 1.0 / (1u64 << level) as f64;
+        [index as f64 * w, (index + 1) as f64 * w]
+    };
+    // A box: dyadic intervals for t_x, t_y, t_z, y, z.
+    let bound = |b: &[(usize, usize); 5]| -> f64 {
+        let (y, z) = (interval(b[3]), interval(b[4]));
+        let len = |y: f64, z: f64| (1.0 + y * y + z * z).sqrt();
+        let e = [
+            [1.0 / len(y[1], z[1]), 1.0 / len(y[0], z[0])],
+            [y[0] / len(y[0], z[1]), y[1] / len(y[1], z[0])],
+            [z[0] / len(y[1], z[0]), z[1] / len(y[0], z[1])],
+        ];
+        let ranges = |tables: &Vec<Vec<RangeTable>>| -> [[[[f64; 2]; 4]; 2]; 3] {
+            std::array::from_fn(|a| {
+                std::array::from_fn(|side| std::array::from_fn(|j| tables[side][j].range(b[a])))
+            })
+        };
+        let (phis, psis) = (ranges(&phi_tables), ranges(&psi_tables));
+        let monomials: Vec<[f64; 2]> = alphas
+            .iter()
+            .map(|(a, coef)| {
+                let mut m = [*coef, *coef];
+                for axis in 0..3 {
+                    for _ in 0..a[axis] {
+                        m = [m[0] * e[axis][0], m[1] * e[axis][1]];
+                    }
+                }
+                m
+            })
+            .collect();
+        let mut total = 0.0;
+        for c in 0..8 {
+            let s = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
+            let mut u = [[0.0f64; 2]; 3];
+            for ((a, _), m) in alphas.iter().zip(&monomials) {
+                let p = [0, 1, 2].map(|axis| phis[axis][s[axis]][a[axis]]);
+                let v = [
+                    interval_mul(psis[0][s[0]][a[0]], interval_mul(p[1], p[2])),
+                    interval_mul(psis[1][s[1]][a[1]], interval_mul(p[0], p[2])),
+                    interval_mul(psis[2][s[2]][a[2]], interval_mul(p[0], p[1])),
+                ];
+                for (u, v) in u.iter_mut().zip(v) {
+                    // v times the non-negative [m0, m1].
+                    u[0] += if v[0] >= 0.0 {
+                        v[0] * m[0]
+                    } else {
+                        v[0] * m[1]
+                    };
+                    u[1] += if v[1] >= 0.0 {
+                        v[1] * m[1]
+                    } else {
+                        v[1] * m[0]
+                    };
+                }
+            }
+            let mut mag = u.map(|u| u[0].abs().max(u[1].abs()));
+            mag.sort_by(f64::total_cmp);
+            total += mag[1] + mag[2];
+        }
+        total
+    };
+    let mut stack = vec![[(1, 0), (0, 0), (0, 0), (0, 0), (0, 0)]];
+    let mut boxes = 0u64;
+    while let Some(b) = stack.pop() {
+        if interval(b[4])[0] > interval(b[3])[1] {
+            continue; // z > y throughout
+        }
+        boxes += 1;
+        let f = bound(&b);
+        if f <= target {
+            continue;
+        }
+        let width = |d: usize| {
+            let [lo, hi] = interval(b[d]);
+            (hi - lo) * if d >= 3 { weight } else { 1.0 }
+        };
+        // The widest side, the first of equals (`max_by` keeps the last).
+        let d = (0..5)
+            .rev()
+            .max_by(|&i, &j| width(i).total_cmp(&width(j)))
+            .unwrap();
+        let (level, index) = b[d];
+        assert!(
+            level < 24,
+            "could not prove |D^{k} perlin| <= {target} on {:?} (bound {f})",
+            b.map(interval)
+        );
+        for half in 0..2 {
+            let mut c = b;
+            c[d] = (level + 1, 2 * index + half);
+            stack.push(c);
+        }
+    }
+    boxes
+}
+
+/// `F(t, e)` of [`prove_derivative_bound`] at a point, in f64: the largest `|Dᵏₑ perlin|` at
+/// cell coordinates `t` over all choices of the corner gradients.
+fn worst_derivative(k: usize, t: [f64; 3], e: [f64; 3]) -> f64 {
+    let fade = |j: usize, t: f64| match j {
+        0 => t * t * t * (t * (t * 6.0 - 15.0) + 10.0),
+        1 => 30.0 * t * t * (t - 1.0) * (t - 1.0),
+        2 => 60.0 * t * (2.0 * t * t - 3.0 * t + 1.0),
+        _ => 60.0 * (6.0 * t * t - 6.0 * t + 1.0),
+    };
+    let phi = |side: usize, j: usize, t: f64| match (side, j) {
+        (1, _) => fade(j, t),
+        (_, 0) => 1.0 - fade(0, t),
+        _ => -fade(j, t),
+    };
+    // Dᵐₑ W_c for m = k - 1, k by the multinomial expansion.
+    let dw = |s: [usize; 3], m: usize| {
+        let mut sum = 0.0;
+        for a0 in 0..=m {
+            for a1 in 0..=m - a0 {
+                let a = [a0, a1, m - a0 - a1];
+                let f = |n: usize| (1..=n).product::<usize>() as f64;
+                let coef = f(m) / (f(a[0]) * f(a[1]) * f(a[2]));
+                sum += coef
+                    * (0..3)
+                        .map(|i| phi(s[i], a[i], t[i]) * e[i].powi(a[i] as i32))
+                        .product::<f64>();
+            }
+        }
+        sum
+    };
+    let mut total = 0.0;
+    for c in 0..8 {
+        let s = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
+        let (wk, wk1) = (dw(s, k), dw(s, k - 1));
+        let mut u = [0, 1, 2].map(|i| (wk * (t[i] - s[i] as f64) + k as f64 * wk1 * e[i]).abs());
+        u.sort_by(f64::total_cmp);
+        total += u[1] + u[2];
+    }
+    total
+}
+
+#[test]
+fn perlin_derivative_bounds_are_proved_by_branch_and_bound() {
+    // The constants as proved (f32 → f64 is exact).
+    for (k, bound, weight) in [
+        (1, PERLIN_LIPSCHITZ as f64, 1.0),
+        (2, PERLIN_HESSIAN as f64, 0.5),
+        (3, PERLIN_THIRD as f64, 1.0),
+    ] {
+        let boxes = prove_derivative_bound(k, bound, weight);
+        println!("|D^{k} perlin| <= {bound}: {boxes} boxes");
+    }
+    // And they are honest: the worst cases get within 4%, 25% and 4% of them (at the cell
+    // centre along an axis; inside along a near-diagonal; on a face along the face normal).
+    let e = |v: [f64; 3]| {
+        let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        v.map(|x| x / l)
+    };
+    let l = worst_derivative(1, [0.5; 3], [1.0, 0.0, 0.0]);
+    let h = worst_derivative(2, [0.6008, 0.5, 0.6008], e([-0.5816, 0.5687, 0.5816]));
+    let t = worst_derivative(3, [0.5, 0.0, 0.5449], [0.0, 1.0, 0.0]);
+    assert!(
+        (l - 3.75).abs() < 1e-9 && l > 0.96 * PERLIN_LIPSCHITZ as f64,
+        "{l}"
+    );
+    assert!(h > 14.46 && h > 0.8 * PERLIN_HESSIAN as f64, "{h}");
+    assert!(t > 150.6 && t > 0.96 * PERLIN_THIRD as f64, "{t}");
+}
+
+#[test]
+fn noise_derivatives_stay_within_their_bounds() {
+    // The real noise, seeds and points at random: gradient length, Hessian spectral norm
+    // (largest |eᵀ H e| over sampled directions) and third directional derivatives from
+    // differences of the Hessian inside a cell.
+    let mut rng = Rng(13);
+    let (mut grad, mut hess, mut third) = (0.0f64, 0.0f64, 0.0f64);
+    for i in 0..20_000 {
+        let p = rng.vec3(-30.0, 30.0).as_dvec3();
+        let seed = i as u32 % 17;
+        let jet = perlin_jet(p, seed);
+        grad = grad.max(jet.gradient.length());
+        let dir = rng.vec3(-1.0, 1.0).as_dvec3().normalize_or(DVec3::X);
+        let quad = |h: &[[f64; 3]; 3], e: DVec3| {
+            let he = DVec3::new(
+                h[0][0] * e.x + h[0][1] * e.y + h[0][2] * e.z,
+                h[1][0] * e.x + h[1][1] * e.y + h[1][2] * e.z,
+                h[2][0] * e.x + h[2][1] * e.y + h[2][2] * e.z,
+            );
+            e.dot(he)
+        };
+        hess = hess.max(quad(&jet.hessian, dir).abs());
+        let step = 1e-4;
+        let (a, b) = (p + dir * step, p - dir * step);
+        if a.floor() == b.floor() {
+            let d3 = (quad(&perlin_jet(a, seed).hessian, dir)
+                - quad(&perlin_jet(b, seed).hessian, dir))
+                / (2.0 * step);
+            third = third.max(d3.abs());
+        }
+    }
+    assert!(grad <= PERLIN_LIPSCHITZ as f64 && grad > 1.5, "{grad}");
+    assert!(hess <= PERLIN_HESSIAN as f64 && hess > 4.0, "{hess}");
+    assert!(third <= PERLIN_THIRD as f64 && third > 20.0, "{third}");
+    println!("sampled maxima: gradient {grad}, hessian {hess}, third {third}");
+}
+
 #[test]
 fn perlin_stays_within_its_bounds_and_is_not_degenerate() {
     let mut rng = Rng(3);
@@ -307,6 +652,38 @@ fn perlin_stays_within_its_bounds_and_is_not_degenerate() {
     assert_eq!(perlin(Vec3::new(3.0, -2.0, 7.0), 5), 0.0);
     let p = Vec3::new(0.3, 0.6, 0.2);
     assert_ne!(perlin(p, 1), perlin(p, 2));
+}
+
+#[test]
+fn perlin_jet_is_the_noise_with_its_derivatives() {
+    let mut rng = Rng(12);
+    let (mut max_err, mut max_grad, mut max_hess) = (0.0f64, 0.0f64, 0.0f64);
+    for i in 0..100_000 {
+        let p = rng.vec3(-50.0, 50.0);
+        let seed = i as u32 % 31;
+        let q = p.as_dvec3();
+        let jet = perlin_jet(q, seed);
+        // The f32 evaluation differs by rounding only.
+        max_err = max_err.max((jet.value - perlin(p, seed) as f64).abs());
+        // Central differences of the value and of the gradient.
+        let h = 1e-5;
+        for k in 0..3 {
+            let e = DVec3::AXES[k] * h;
+            let (a, b) = (perlin_jet(q + e, seed), perlin_jet(q - e, seed));
+            let dv = (a.value - b.value) / (2.0 * h);
+            max_grad = max_grad.max((dv - jet.gradient[k]).abs());
+            for j in 0..3 {
+                let dg = (a.gradient[j] - b.gradient[j]) / (2.0 * h);
+                max_hess = max_hess.max((dg - jet.hessian[k][j]).abs());
+            }
+        }
+    }
+    assert!(
+        max_err < 2e-6,
+        "f32 perlin strays {max_err} from the exact value"
+    );
+    assert!(max_grad < 1e-6 && max_hess < 1e-3, "{max_grad} {max_hess}");
+    println!("f32 rounding {max_err:e}, gradient {max_grad:e}, hessian {max_hess:e}");
 }
 
 fn fbm(seed: u32) -> Fbm {
@@ -643,5 +1020,129 @@ fn builtin_dispatches_to_its_displacement() {
             map.height(&p),
             map.bounds(&t),
         );
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Looseness of the bounds on the built-in scenes
+// ---------------------------------------------------------------------------------------------
+
+/// The corner grid vertices of patch `index` (`0..p²`) of a grid of resolution `n`: cell
+/// `index` of the grid at resolution `p`, scaled by `n / p` (as `microwalk::patch::Patch`).
+fn patch_corners(index: u32, p: u32, n: u32) -> (microwalk::grid::Cell, [[i32; 3]; 3]) {
+    let cell = microwalk::grid::Cell::from_index(index, p);
+    let m = (n / p) as i32;
+    (cell, cell.vertices().map(|v| v.map(|x| x * m)))
+}
+
+/// Whether grid vertex `g` lies in the patch with these corners (as `Patch::contains`).
+fn patch_contains(upper: bool, c: &[[i32; 3]; 3], g: &[i32; 3]) -> bool {
+    (0..3).all(|k| {
+        if upper {
+            g[k] <= c[0][k].max(c[1][k]).max(c[2][k])
+        } else {
+            g[k] >= c[0][k].min(c[1][k]).min(c[2][k])
+        }
+    })
+}
+
+/// The time this thread has spent on a CPU, in nanoseconds (Linux).
+fn thread_cpu_ns() -> u64 {
+    let stat = std::fs::read_to_string("/proc/thread-self/schedstat").unwrap();
+    stat.split_whitespace().next().unwrap().parse().unwrap()
+}
+
+/// Over the `p²` patches of every triangle of scene `name` at `N = 64`: the mean of the bound's
+/// height range over the patch's diameter, the same for the range of the heights sampled at the
+/// patch's grid vertices, and the mean times of one `bounds` and one `height` call in
+/// nanoseconds.
+fn looseness(name: &str, p: u32) -> (f64, f64, f64, f64) {
+    use microwalk::mesh::DisplacedMesh;
+    let n = 64;
+    let spec = microwalk::scenes::builtin(name).unwrap();
+    let mesh = DisplacedMesh::new(spec.mesh, n, spec.displacement).unwrap();
+    let d = mesh.displacement();
+    let grid: Vec<[i32; 3]> = (0..=n as i32)
+        .flat_map(|a| (0..=n as i32 - a).map(move |b| [a, b, n as i32 - a - b]))
+        .collect();
+    let (mut bound_sum, mut true_sum, mut count) = (0.0f64, 0.0f64, 0usize);
+    let mut subs = Vec::new();
+    let mut sampled = Vec::new();
+    for prim in 0..mesh.triangle_count() as u32 {
+        let heights: Vec<f32> = grid
+            .iter()
+            .map(|g| mesh.surface_vertex(prim, g).height)
+            .collect();
+        for index in 0..p * p {
+            let (cell, corners) = patch_corners(index, p, n);
+            let v = corners.map(|g| mesh.surface_vertex(prim, &g));
+            subs.push(BaseTriangle {
+                prim,
+                positions: v.map(|v| v.base),
+                uvs: v.map(|v| v.uv),
+            });
+            let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+            for (g, &h) in grid.iter().zip(&heights) {
+                if patch_contains(cell.upper, &corners, g) {
+                    lo = lo.min(h);
+                    hi = hi.max(h);
+                }
+            }
+            sampled.push((lo, hi));
+        }
+    }
+    // On-CPU time of this thread (the machine may be shared), over at least half a second.
+    let (start, wall) = (thread_cpu_ns(), std::time::Instant::now());
+    let mut calls = 0;
+    let mut bounds = Vec::new();
+    while calls == 0 || wall.elapsed().as_secs_f64() < 0.5 {
+        bounds = subs.iter().map(|t| d.bounds(t)).collect::<Vec<[f32; 2]>>();
+        calls += subs.len();
+    }
+    let per_call = (thread_cpu_ns() - start) as f64 / calls as f64;
+    // For scale: one height evaluation at each patch's first corner.
+    let points: Vec<BasePoint> = subs.iter().map(|t| point(t, [1.0, 0.0, 0.0])).collect();
+    let (start, wall) = (thread_cpu_ns(), std::time::Instant::now());
+    let (mut calls, mut sum) = (0, 0.0);
+    while calls == 0 || wall.elapsed().as_secs_f64() < 0.2 {
+        sum += points.iter().map(|p| d.height(p)).sum::<f32>();
+        calls += points.len();
+    }
+    let per_height = (thread_cpu_ns() - start) as f64 / calls as f64;
+    assert!(sum.is_finite());
+    for ((t, [blo, bhi]), (lo, hi)) in subs.iter().zip(bounds).zip(sampled) {
+        let tri = mesh.info(t.prim).bounds;
+        let (blo, bhi) = (blo.clamp(tri[0], tri[1]), bhi.clamp(tri[0], tri[1]));
+        assert!(
+            blo <= lo && hi <= bhi,
+            "[{lo}, {hi}] outside [{blo}, {bhi}]"
+        );
+        let [a, b, c] = t.positions;
+        let diameter = a.distance(b).max(b.distance(c)).max(c.distance(a)) as f64;
+        bound_sum += (bhi - blo) as f64 / diameter;
+        true_sum += (hi - lo) as f64 / diameter;
+        count += 1;
+    }
+    (
+        bound_sum / count as f64,
+        true_sum / count as f64,
+        per_call,
+        per_height,
+    )
+}
+
+/// Reports how loose the bounds are on the built-in scenes (run with `--ignored --nocapture`).
+#[test]
+#[ignore]
+fn report_looseness_on_builtin_scenes() {
+    for name in ["terrain", "sphere"] {
+        for p in [1, 2, 4, 8] {
+            let (bound, truth, ns, height_ns) = looseness(name, p);
+            println!(
+                "{name:8} P = {p}: bound range / diameter {bound:7.4}, sampled {truth:7.4}, \
+                 ratio {:5.2}; {ns:4.0} ns per bounds call, {height_ns:3.0} per height",
+                bound / truth
+            );
+        }
     }
 }
