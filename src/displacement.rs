@@ -27,14 +27,15 @@ pub struct BasePoint {
     pub uv: Vec2,
 }
 
-/// A base triangle as the displacement sees it when asked for bounds.
+/// A triangle as the displacement sees it when asked for bounds: a base triangle, or a
+/// sub-triangle of one (a patch, or a level of a hierarchy over its grid).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BaseTriangle {
-    /// The base triangle (Embree's `primID`).
+    /// The base triangle (Embree's `primID`), also when this is a sub-triangle of it.
     pub prim: u32,
-    /// The undisplaced vertex positions, in the triangle's own vertex order.
+    /// The undisplaced corner positions, in the base triangle's orientation.
     pub positions: [Vec3; 3],
-    /// The vertex texture coordinates (zero when the mesh has none).
+    /// The corners' texture coordinates (zero when the mesh has none).
     pub uvs: [Vec2; 3],
 }
 
@@ -44,8 +45,18 @@ pub trait Displacement: Send + Sync + 'static {
     /// The height at a point of a base triangle, in the same units as the mesh.
     fn height(&self, at: &BasePoint) -> f32;
 
-    /// Conservative bounds `[min, max]` of `height` over the whole triangle. Heights outside
-    /// them are clamped to them, so the surface always lies inside its shell.
+    /// Conservative bounds `[min, max]` of `height` over a triangle.
+    ///
+    /// It is asked for whole base triangles and for **any sub-triangle of one** (patches, the
+    /// levels of a hierarchy): `triangle.prim` is then the base triangle's, and `positions` and
+    /// `uvs` are the sub-triangle's corners, interpolated from the base triangle's vertices.
+    /// The bounds must hold for `height` at every point inside that triangle, as the mesh asks
+    /// for it: its `BasePoint` is interpolated from the base triangle's vertices in f32, so it
+    /// may stray from the exact sub-triangle by a few ulps of the coordinates (the
+    /// implementations here allow 16 ulps of the largest corner coordinate). Smaller triangles
+    /// should get tighter bounds: they decide how tight the shells are, hence how fast the walk
+    /// is. Heights outside a base triangle's bounds are clamped to them, so the surface always
+    /// lies inside its shell.
     fn bounds(&self, triangle: &BaseTriangle) -> [f32; 2];
 }
 
@@ -209,8 +220,9 @@ fn lerp(a: f32, b: f32, t: f32) -> f32 {
 /// fade) with lattice gradients chosen by hashing the lattice point with `seed`.
 ///
 /// It is zero at lattice points, continuous with continuous first and second derivatives, and
-/// `|perlin(p, seed)| ≤` [`PERLIN_BOUND`] and `|∇perlin| ≤` [`PERLIN_LIPSCHITZ`] for every `p`
-/// and `seed`.
+/// `|perlin(p, seed)| ≤` [`PERLIN_BOUND`], `|∇perlin| ≤` [`PERLIN_LIPSCHITZ`], the Hessian's
+/// norm `≤` [`PERLIN_HESSIAN`] and third directional derivatives `≤` [`PERLIN_THIRD`] for every
+/// `p` and `seed` ([`perlin_jet`] gives the derivatives).
 #[inline]
 pub fn perlin(p: Vec3, seed: u32) -> f32 {
     let f = p.floor();
@@ -247,32 +259,68 @@ pub fn perlin(p: Vec3, seed: u32) -> f32 {
 /// ≈ 1.036 range of improved noise). A branch-and-bound over the cell with the Lipschitz constant
 /// `|∂F/∂t_i| ≤ 6.625` (the argument of [`PERLIN_LIPSCHITZ`] applies to `F` as well) proves
 /// `F ≤ 1.045` (test `perlin_bound_is_proved_by_branch_and_bound`); the remaining 0.005 absorbs
-/// the f32 rounding of the evaluation (about 1e-6). A simpler analytic bound is 1.5, see
-/// [`PERLIN_LIPSCHITZ`]. Actual seeds rarely approach the worst case (random samples peak near
-/// 0.9).
+/// the f32 rounding of the evaluation (at most [`PERLIN_ROUNDING`]). A simpler analytic bound is
+/// 1.5, see [`PERLIN_LIPSCHITZ`]. Actual seeds rarely approach the worst case (random samples
+/// peak near 0.9).
 pub const PERLIN_BOUND: f32 = 1.05;
 
 /// A bound on the gradient length `|∇perlin|`, hence a Lipschitz constant of [`perlin`]:
 /// `|perlin(p, s) − perlin(q, s)| ≤ PERLIN_LIPSCHITZ · |p − q|` for all points and seeds.
 ///
-/// TODO proof
+/// **Proof** (numerical, test `perlin_derivative_bounds_are_proved_by_branch_and_bound`). In a
+/// lattice cell, with `t ∈ [0, 1]³` the position in the cell, `n = Σ_c W_c(t) g_c · (t − c)`
+/// over the 8 corners `c`, where `W_c = φ(t_x) φ(t_y) φ(t_z)` with `φ = fade` or `1 − fade`
+/// per axis. For a unit direction `e`, `Dₑn = Σ_c g_c · u_c` with
+/// `u_c = (DₑW_c)(t − c) + W_c e`. The hash can give each corner any of the 12 edge gradients,
+/// so `|Dₑn| ≤ F(t, e) = Σ_c s₂(u_c)` (`s₂`: the sum of the two largest absolute components,
+/// the largest `g · u` over edge gradients). A branch-and-bound over `t` and `e` (reduced by the
+/// cube's symmetries) bounds `F` on boxes by interval arithmetic on products of one-variable
+/// factors, and proves `F ≤ 3.9` everywhere. The maximum of `F` is 3.75, at the cell's centre
+/// along an axis; sampled gradients of actual seeds peak near 2.9.
+///
+/// A simple analytic bound, used by [`PERLIN_BOUND`]'s proof: per axis,
+/// `∂n/∂x = Σ_c ∂W_c/∂x (g_c · d_c) + Σ_c W_c g_c,x`. The second sum is at most 1 (a
+/// convex combination of components in [−1, 1]). In the first, `|∂W_c/∂x| = fade'(t_x) W_y W_z`
+/// with `fade' ≤ 15/8`, and `|g · d| ≤ |d_x| + |d_y| + |d_z|`; summed over corners this is
+/// `fade'(t_x) (1 + 2 m(t_y) + 2 m(t_z))` with `m(t) = t (1 − fade t) + (1 − t) fade t`, and
+/// `m(t) − ½ = (t − ½)(1 − 2 fade t) ≤ 0`. So `|∂n/∂x| ≤ 15/8 · 3 + 1 = 6.625` (for the worst
+/// case of [`PERLIN_BOUND`] too), and `|∇n| ≤ √3 · 6.625 ≈ 11.5`. (The same `m ≤ ½` gives
+/// `|n| ≤ 1.5` directly.)
 pub const PERLIN_LIPSCHITZ: f32 = 3.9;
 
 /// A bound on the second directional derivative, `|eᵀ ∇²perlin e| ≤ PERLIN_HESSIAN` for unit
-/// `e` (the spectral norm of the Hessian), for all points and seeds.
+/// `e` (the spectral norm of the Hessian), for all points and seeds; so the gradient is
+/// Lipschitz with this constant.
 ///
-/// TODO proof
+/// **Proof** as for [`PERLIN_LIPSCHITZ`], with `u_c = (D²ₑW_c)(t − c) + 2 (DₑW_c) e` (Leibniz;
+/// `g · (t − c)` is linear): the branch-and-bound proves `F ≤ 18`. The worst case over
+/// gradient choices is about 14.47 (inside the cell, along a near-diagonal); sampled Hessians
+/// of actual seeds peak near 11.
 pub const PERLIN_HESSIAN: f32 = 18.0;
 
 /// A bound on the third directional derivative `|D³ₑ perlin|` for unit `e`, for all points and
-/// seeds, inside lattice cells (where the noise is a polynomial); across cell faces the Hessian
-/// is continuous, so it is Lipschitz with this constant everywhere.
+/// seeds, inside lattice cells (where the noise is a polynomial). Across cell faces the Hessian
+/// is continuous, so it is Lipschitz with this constant everywhere:
+/// `|eᵀ (∇²n(p) − ∇²n(q)) e| ≤ PERLIN_THIRD · |p − q|` for unit `e`.
 ///
-/// TODO proof
+/// **Proof** as for [`PERLIN_LIPSCHITZ`], with `u_c = (D³ₑW_c)(t − c) + 3 (D²ₑW_c) e`: the
+/// branch-and-bound proves `F ≤ 156`. The worst case over gradient choices is about 150.67,
+/// on a cell face along its normal (where the fade's third derivative is 60); sampled values of
+/// actual seeds peak near 80.
 pub const PERLIN_THIRD: f32 = 156.0;
 
-/// A bound on how far the f32 evaluation of [`perlin`] at an f32 point strays from the exact
-/// noise there. TODO analysis
+/// A bound on how far the f32 evaluation of [`perlin`] at an f32 point `p` strays from the
+/// exact noise at `p` (the function [`perlin_jet`] evaluates in f64).
+///
+/// With `u = 2^-24` the unit roundoff, each operation rounding by a factor `1 + θ`, `|θ| ≤ u`
+/// (to first order in `u`): `p − ⌊p⌋` is exact; `x − 1` errs by at most `u/2`, so an
+/// edge-gradient term `±a ± b` (`|a|, |b| ≤ 1`) by at most `2u`. In
+/// `fade(t) = t·t·t·(t (6t − 15) + 10)` the inner factors err by at most `6u, 21u, 30u, 40u`
+/// (inside out) and `t³` by `2u t³`, so `fade` by at most `2u + 40u t³ + u ≤ 43u`. A
+/// `lerp(a, b, t) = a + t (b − a)` of values within `E` of exact ones of magnitude `M ≤ 2`
+/// (the terms `g · d` lie in [−2, 2], and so do lerps of them), with `t` within `43u`, errs by
+/// at most `E + 2M · 43u + 5Mu = E + 182u`. Three levels of lerps: `2u + 3 · 182u = 548u <
+/// 3.3e-5`; 4e-5 leaves room for the second-order terms. (Sampled errors stay near 1e-6.)
 pub const PERLIN_ROUNDING: f64 = 4e-5;
 
 /// Value, gradient and Hessian of [`perlin`] at a point, in double precision.
@@ -595,7 +643,29 @@ fn quadratic_range(g: DVec3, h: &[[f64; 3]; 3], d: &[DVec3; 3]) -> [f64; 2] {
 /// offsets keep the octaves' zeros at lattice points from lining up). Deterministic for a seed
 /// and continuous across shared edges.
 ///
-/// TODO bounds doc
+/// **Bounds** over a triangle (or sub-triangle, see [`Displacement::bounds`]) combine, per
+/// octave `i` with amplitude `aᵢ` and frequency `fᵢ`, in noise space (lattice cells), around
+/// `c` the centre of the triangle's smallest enclosing ball (radius `r`), with `R = fᵢ r + δ`
+/// where `δ` covers the f32 rounding of a sample's input `p fᵢ + oᵢ`:
+/// - global: `|n| ≤` [`PERLIN_BOUND`];
+/// - Lipschitz, sharpened by the gradient `g` at `c`: along a segment from `c`,
+///   `|∇n| ≤ min(L, |g| + H s)` ([`PERLIN_LIPSCHITZ`], [`PERLIN_HESSIAN`]);
+/// - first order: `n(c + x) ≤ n(c) + g·x + ½ H |x|²`, whose maximum over the triangle is at a
+///   vertex (it is convex), and likewise for the minimum;
+/// - second order: `n(c + x) = n(c) + g·x + ½ xᵀ∇²n(c) x ± T |x|³ / 6` ([`PERLIN_THIRD`]: the
+///   Hessian is `T`-Lipschitz), with the quadratic part's exact range over the triangle
+///   (vertices, edges' and interior critical points).
+///
+/// The value, gradient and Hessian at `c` are exact ([`perlin_jet`], f64); every bound adds
+/// [`PERLIN_ROUNDING`] for the f32 evaluation, and the sum a final slack for the f32 products
+/// and running sum. Two sums are intersected: the octaves' tightest intervals added up; and one
+/// second-order model of all the octaves where it is the tightest, summed as one quadratic
+/// before taking its range (so that the octaves' extremes need not coincide), plus the other
+/// octaves' intervals. Octaves reaching more than a tenth of a cell over the triangle (at most
+/// two of them) are modelled on its four half-size sub-triangles instead, where the cubic
+/// remainder is 8 times smaller, the other octaves' model shifted onto each. Octaves that reach
+/// too far for any of this to beat the global bound cost nothing. A call costs up to about ten
+/// noise jets (each like 2 to 3 f32 noise evaluations).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Fbm {
     /// Height scale of the first octave.
@@ -630,11 +700,12 @@ impl Fbm {
 /// index must fit an `i32`, and f32 inputs are then whole numbers anyway).
 const NOISE_COORD_LIMIT: f64 = (1u32 << 24) as f64;
 
-/// Octaves whose reach over the triangle exceeds this (in lattice cells) are modelled on its
+/// Octaves whose reach over the triangle exceeds this (in lattice cells) may be modelled on its
 /// four half-size sub-triangles instead, where the cubic remainder is 8 times smaller.
 const SPLIT_REACH: f64 = 0.1;
 
-/// At most this many octaves are modelled on the sub-triangles (each costs 4 noise jets).
+/// At most this many octaves are modelled on the sub-triangles (each costs 4 noise jets): those
+/// whose unsplit bound would be widest.
 const MAX_SPLIT_OCTAVES: usize = 2;
 
 /// A triangle as the Taylor models see it: vertices relative to the centre of its smallest
@@ -774,6 +845,34 @@ impl Displacement for Fbm {
             PERLIN_LIPSCHITZ as f64 * reach < b
                 || PERLIN_THIRD as f64 * reach * reach * reach / 6.0 < 0.75 * b
         };
+        // Octave i's amplitude and frequency (the f32 running products `height` uses), how far
+        // its samples' f32 inputs may stray from the exact image of the triangle in noise space
+        // (the rounding of positions, blends and `p f + o`), and its reach over the triangle
+        // and over a half-size sub-triangle.
+        let octaves = || {
+            let (mut a, mut f) = (self.amplitude, self.frequency);
+            (0..self.octaves).map(move |i| {
+                let (aa, ff) = (a as f64, f as f64);
+                a *= self.gain;
+                f *= self.lacunarity;
+                let delta = 32.0 * EPS as f64 * (ff.abs() * m + 1.0);
+                let reach = ff.abs() * whole.r + delta;
+                let half = 0.5 * ff.abs() * whole.r + delta;
+                (i, aa, ff, delta, reach, half)
+            })
+        };
+        // The octaves to split: reaching far, but their halves within reach, and the widest
+        // cubic remainders (capped at the global bound) among those.
+        let mut chosen = [(0.0f64, u32::MAX); MAX_SPLIT_OCTAVES];
+        for (i, aa, _, _, reach, half) in octaves() {
+            if reach > SPLIT_REACH && worth(half) {
+                let score = aa.abs() * (PERLIN_THIRD as f64 * reach.powi(3) / 6.0).min(b);
+                if let Some(k) = chosen.iter().position(|c| score > c.0) {
+                    chosen[k..].rotate_right(1);
+                    chosen[k] = (score, i);
+                }
+            }
+        }
         // Two bounds, intersected at the end. `sum`: each octave's interval, summed.
         // `combined`: one Taylor model of the octaves where it pays over the whole triangle
         // (`coarse`), plus one per sub-triangle of the split octaves (`fine`), plus the
@@ -783,29 +882,21 @@ impl Displacement for Fbm {
         let mut coarse = Model::default();
         let mut fine = [Model::default(); 4];
         let (mut split, mut total) = (0, 0.0);
-        let (mut a, mut f) = (self.amplitude, self.frequency);
-        for i in 0..self.octaves {
-            let (aa, ff) = (a as f64, f as f64);
-            a *= self.gain;
-            f *= self.lacunarity;
+        let add = |acc: &mut [f64; 2], [lo, hi]: [f64; 2]| {
+            acc[0] += lo;
+            acc[1] += hi;
+        };
+        for (i, aa, ff, delta, reach, half) in octaves() {
             let global = aa.abs() * b;
             total += global;
-            // How far, in noise space, the f32 input of a sample may lie from the exact image
-            // of the triangle: the rounding of positions, blends and `p f + o`.
-            let delta = 32.0 * EPS as f64 * (ff.abs() * m + 1.0);
-            let reach = ff.abs() * whole.r + delta;
             let (seed, off) = self.octave(i);
             let off = off.as_dvec3();
             // The lattice index of every sample must fit (see NOISE_COORD_LIMIT).
             let coords_ok =
                 (whole.centre * ff + off).abs().max_element() + reach < NOISE_COORD_LIMIT;
-            let add = |acc: &mut [f64; 2], [lo, hi]: [f64; 2]| {
-                acc[0] += lo;
-                acc[1] += hi;
-            };
-            // Split: modelled on the sub-triangles, if they are close enough to need no more.
-            let half = 0.5 * ff.abs() * whole.r + delta;
-            if reach > SPLIT_REACH && split < MAX_SPLIT_OCTAVES && coords_ok && worth(half) {
+            if coords_ok && chosen.iter().any(|c| c.1 == i) {
+                // Split: modelled on the sub-triangles.
+                debug_assert!(worth(half));
                 let subs = subs.get_or_insert_with(|| whole.split(&p));
                 let mut range = [f64::INFINITY, f64::NEG_INFINITY];
                 let mut parts = [(NoiseJet::default(), 0.0); 4];
@@ -827,21 +918,20 @@ impl Displacement for Fbm {
                 } else {
                     add(&mut rest, range);
                 }
-                continue;
-            }
-            if !(coords_ok && worth(reach)) {
+            } else if coords_ok && worth(reach) {
+                // Modelled over the whole triangle.
+                let jet = perlin_jet(whole.centre * ff + off, seed);
+                let o = octave_bounds(&jet, &whole.d.map(|d| d * ff), ff.abs() * whole.r, delta);
+                let range = scale_range(aa, o.range);
+                add(&mut sum, range);
+                if o.second_order {
+                    coarse.add(aa, ff, &jet, o.remainder);
+                } else {
+                    add(&mut rest, range);
+                }
+            } else {
                 add(&mut sum, [-global, global]);
                 add(&mut rest, [-global, global]);
-                continue;
-            }
-            let jet = perlin_jet(whole.centre * ff + off, seed);
-            let o = octave_bounds(&jet, &whole.d.map(|d| d * ff), ff.abs() * whole.r, delta);
-            let range = scale_range(aa, o.range);
-            add(&mut sum, range);
-            if o.second_order {
-                coarse.add(aa, ff, &jet, o.remainder);
-            } else {
-                add(&mut rest, range);
             }
         }
         let combined = match &subs {
@@ -884,8 +974,11 @@ const IN_MEMORY: &str = "<in-memory texels>";
 /// is held, so `uv` outside [0, 1]² never wraps.
 ///
 /// Bounds are the min/max of the texels touched by the bilinear footprint of the triangle's uv
-/// bounding box (a scan of that texel rectangle), scaled like the heights; they are exact in the
-/// sense that the sampled heights use the same monotone f32 operations.
+/// bounding box, scaled like the heights; they are exact in the sense that the sampled heights
+/// use the same monotone f32 operations. The min/max over that texel rectangle comes from a
+/// min-max pyramid built with the map (about a third as many entries as texels, each a min and a
+/// max: two thirds of the texels' memory), in a few dozen lookups typically and at most about
+/// the rectangle's perimeter, never a scan of its area (see [`HeightMap::texel_range`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct HeightMap {
     width: u32,
@@ -896,6 +989,8 @@ pub struct HeightMap {
     offset: f32,
     /// `amplitude / 65535`: applied to a 16-bit texel value.
     scale: f32,
+    /// The min-max pyramid over `texels`, levels 1, 2, … (level 0 is `texels`).
+    pyramid: Vec<PyramidLevel>,
 }
 
 impl HeightMap {
@@ -1010,6 +1105,7 @@ impl HeightMap {
             let (top, bottom) = texels.split_at_mut((height as usize - 1 - j) * w);
             top[j * w..(j + 1) * w].swap_with_slice(&mut bottom[..w]);
         }
+        let pyramid = build_pyramid(width as usize, height as usize, &texels);
         Ok(HeightMap {
             width,
             height,
@@ -1017,6 +1113,7 @@ impl HeightMap {
             amplitude,
             offset,
             scale: amplitude / 65535.0,
+            pyramid,
         })
     }
 
@@ -1102,17 +1199,153 @@ impl Displacement for HeightMap {
 impl HeightMap {
     /// Scaled min/max over the texel rectangle `[i0, i1] × [j0, j1]`.
     fn range(&self, i0: usize, i1: usize, j0: usize, j1: usize) -> [f32; 2] {
-        let w = self.width as usize;
-        let (mut min, mut max) = (u16::MAX, 0u16);
-        for j in j0..=j1 {
-            for &v in &self.texels[j * w + i0..=j * w + i1] {
-                min = min.min(v);
-                max = max.max(v);
-            }
-        }
+        let [min, max] = self.texel_range(i0, i1, j0, j1);
         let (a, b) = (self.scaled(min as f32), self.scaled(max as f32));
         [a.min(b), a.max(b)]
     }
+
+    /// The smallest and largest 16-bit texel value over columns `i0..=i1` and rows `j0..=j1`
+    /// (rows counted from the bottom), exactly, from the min-max pyramid.
+    ///
+    /// The query starts at the coarsest level where the rectangle meets at most 2 x 2 blocks
+    /// and descends level by level: a block inside the rectangle contributes its min and max, a
+    /// block straddling its border is opened (its children at the next level examined) only if
+    /// its own min-max range reaches beyond what has been found so far. So a query costs a
+    /// handful of lookups when the extremes lie well inside, and at worst the blocks along the
+    /// rectangle's border, O(width + height) lookups, never a scan of its area.
+    ///
+    /// Panics if the rectangle is empty or leaves the image.
+    pub fn texel_range(&self, i0: usize, i1: usize, j0: usize, j1: usize) -> [u16; 2] {
+        self.texel_range_counted(i0, i1, j0, j1).0
+    }
+
+    /// [`texel_range`](Self::texel_range) and the number of pyramid entries it looked at.
+    fn texel_range_counted(&self, i0: usize, i1: usize, j0: usize, j1: usize) -> ([u16; 2], usize) {
+        let (w, h) = (self.width as usize, self.height as usize);
+        assert!(
+            i0 <= i1 && i1 < w && j0 <= j1 && j1 < h,
+            "texel rectangle [{i0}, {i1}] x [{j0}, {j1}] outside {w} x {h}"
+        );
+        // The coarsest level at which the rectangle spans at most two blocks a side.
+        let mut k = 0;
+        while k < self.pyramid.len() && ((i1 >> k) - (i0 >> k) > 1 || (j1 >> k) - (j0 >> k) > 1) {
+            k += 1;
+        }
+        let entry = |k: usize, x: usize, y: usize| -> [u16; 2] {
+            if k == 0 {
+                let v = self.texels[y * w + x];
+                [v, v]
+            } else {
+                let level = &self.pyramid[k - 1];
+                level.minmax[y * level.width + x]
+            }
+        };
+        let mut range = [u16::MAX, 0u16];
+        let mut lookups = 0;
+        // Blocks at level k meeting the rectangle but not inside it.
+        let mut frontier: Vec<(usize, usize)> = Vec::new();
+        let mut next: Vec<(usize, usize)> = Vec::new();
+        let inside = |k: usize, x: usize, y: usize| {
+            x << k >= i0
+                && ((x + 1) << k).min(w) - 1 <= i1
+                && y << k >= j0
+                && ((y + 1) << k).min(h) - 1 <= j1
+        };
+        let take = |[lo, hi]: &mut [u16; 2], [a, b]: [u16; 2]| {
+            *lo = (*lo).min(a);
+            *hi = (*hi).max(b);
+        };
+        for y in j0 >> k..=j1 >> k {
+            for x in i0 >> k..=i1 >> k {
+                if inside(k, x, y) {
+                    take(&mut range, entry(k, x, y));
+                    lookups += 1;
+                } else {
+                    frontier.push((x, y));
+                }
+            }
+        }
+        while !frontier.is_empty() {
+            // k > 0 here: every texel meeting the rectangle is inside it.
+            next.clear();
+            let (cw, ch) = match k {
+                1 => (w, h),
+                _ => (self.pyramid[k - 2].width, self.pyramid[k - 2].height),
+            };
+            for &(x, y) in &frontier {
+                let [a, b] = entry(k, x, y);
+                lookups += 1;
+                if a >= range[0] && b <= range[1] {
+                    continue; // nothing in it can widen the range
+                }
+                let (ci0, ci1) = (
+                    (2 * x).max(i0 >> (k - 1)),
+                    (2 * x + 1).min(cw - 1).min(i1 >> (k - 1)),
+                );
+                let (cj0, cj1) = (
+                    (2 * y).max(j0 >> (k - 1)),
+                    (2 * y + 1).min(ch - 1).min(j1 >> (k - 1)),
+                );
+                for cy in cj0..=cj1 {
+                    for cx in ci0..=ci1 {
+                        if inside(k - 1, cx, cy) {
+                            take(&mut range, entry(k - 1, cx, cy));
+                            lookups += 1;
+                        } else {
+                            next.push((cx, cy));
+                        }
+                    }
+                }
+            }
+            std::mem::swap(&mut frontier, &mut next);
+            k -= 1;
+        }
+        (range, lookups)
+    }
+}
+
+/// One level `k ≥ 1` of a height map's min-max pyramid: the min and max texel of each
+/// `2^k x 2^k` block (clipped at the image's right and top edges).
+#[derive(Debug, Clone, PartialEq)]
+struct PyramidLevel {
+    width: usize,
+    height: usize,
+    minmax: Vec<[u16; 2]>,
+}
+
+/// The levels `1, 2, …` of the min-max pyramid over `texels` (`width x height`, row-major), up
+/// to a single block: about a third as many entries as texels, each two `u16`.
+fn build_pyramid(width: usize, height: usize, texels: &[u16]) -> Vec<PyramidLevel> {
+    let mut levels: Vec<PyramidLevel> = Vec::new();
+    let (mut w, mut h) = (width, height);
+    while w > 1 || h > 1 {
+        let (nw, nh) = (w.div_ceil(2), h.div_ceil(2));
+        let prev = levels.last();
+        let at = |x: usize, y: usize| match prev {
+            None => [texels[y * w + x]; 2],
+            Some(l) => l.minmax[y * w + x],
+        };
+        let mut minmax = Vec::with_capacity(nw * nh);
+        for y in 0..nh {
+            for x in 0..nw {
+                let mut m = [u16::MAX, 0];
+                for cy in 2 * y..(2 * y + 2).min(h) {
+                    for cx in 2 * x..(2 * x + 2).min(w) {
+                        let [a, b] = at(cx, cy);
+                        m = [m[0].min(a), m[1].max(b)];
+                    }
+                }
+                minmax.push(m);
+            }
+        }
+        levels.push(PyramidLevel {
+            width: nw,
+            height: nh,
+            minmax,
+        });
+        (w, h) = (nw, nh);
+    }
+    levels
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1150,6 +1383,59 @@ impl Displacement for Builtin {
             Builtin::Sine(d) => d.bounds(triangle),
             Builtin::Fbm(d) => d.bounds(triangle),
             Builtin::HeightMap(d) => d.bounds(triangle),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Pyramid lookups per query on a 1024 x 1024 map, random rectangles: few on noise (the
+    /// extremes found inside prune the border) and on a ramp (extremes at the corners), about
+    /// the border's length at worst on a ridge (every row's maximum on the border).
+    #[test]
+    fn height_map_queries_look_at_few_pyramid_entries() {
+        let n = 1024usize;
+        let mut state = 0x9e37_79b9_u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let noise: Vec<u16> = (0..n * n).map(|_| next() as u16).collect();
+        let ramp: Vec<u16> = (0..n * n)
+            .map(|k| ((k % n) * 40 + (k / n) * 20) as u16)
+            .collect();
+        // A ramp along x with noise across: every row's maximum is on the right border.
+        let ridge: Vec<u16> = (0..n * n)
+            .map(|k| ((k % n) * 60 + (next() % 50) as usize) as u16)
+            .collect();
+        for (name, texels) in [("noise", noise), ("ramp", ramp), ("ridge", ridge)] {
+            let m = HeightMap::from_luma16(n as u32, n as u32, texels, 1.0, 0.0).unwrap();
+            let (mut total, mut worst, mut worst_side) = (0, 0, 0);
+            let queries = 2000;
+            for _ in 0..queries {
+                let side = 1 + (next() % 512) as usize;
+                let (i0, j0) = (
+                    (next() as usize) % (n - side + 1),
+                    (next() as usize) % (n - side + 1),
+                );
+                let (_, lookups) = m.texel_range_counted(i0, i0 + side - 1, j0, j0 + side - 1);
+                total += lookups;
+                if lookups > worst {
+                    (worst, worst_side) = (lookups, side);
+                }
+                assert!(
+                    lookups <= 16 * side + 64,
+                    "{name}: {lookups} lookups for side {side}"
+                );
+            }
+            println!(
+                "{name}: {:.1} lookups per query on average, at most {worst} (side {worst_side})",
+                total as f64 / queries as f64
+            );
         }
     }
 }

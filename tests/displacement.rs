@@ -815,6 +815,116 @@ fn fbm_bounds_are_conservative_and_tighter_on_small_triangles() {
     assert!(lo <= h && h <= hi);
 }
 
+/// Sub-triangle `cell` of the grid of resolution `n` over base triangle `t`, its corners
+/// interpolated in f32 from the base vertices (as the mesh does), and the corners' barycentric
+/// coordinates in the base triangle.
+fn sub_triangle(t: &BaseTriangle, n: u32, cell: u32) -> (BaseTriangle, [[f32; 3]; 3]) {
+    let c = microwalk::grid::Cell::from_index(cell, n);
+    let corners = c.vertices().map(|g| g.map(|x| x as f32 / n as f32));
+    let sub = BaseTriangle {
+        prim: t.prim,
+        positions: corners.map(|b| point(t, b).position),
+        uvs: corners.map(|b| point(t, b).uv),
+    };
+    (sub, corners)
+}
+
+#[test]
+fn fbm_bounds_hold_and_are_tight_on_sub_triangles() {
+    let terrain = Fbm {
+        amplitude: 0.08,
+        frequency: 2.0,
+        octaves: 5,
+        lacunarity: 2.0,
+        gain: 0.5,
+        seed: 7,
+    };
+    let odd = Fbm {
+        amplitude: -0.3,
+        frequency: 7.0,
+        octaves: 7,
+        lacunarity: 1.9,
+        gain: -0.6,
+        seed: 21,
+    };
+    let mut rng = Rng(15);
+    for d in [terrain, odd, fbm(5)] {
+        let (mut bound_width, mut sampled_width) = (0.0f64, 0.0f64);
+        for prim in 0..60 {
+            let t = triangle(&mut rng, prim, 3.0, 0.08, 0.1);
+            for n in [1, 2, 4, 8, 16, 64, 256] {
+                let cell = (rng.next_u64() % (n * n) as u64) as u32;
+                let (sub, corners) = sub_triangle(&t, n, cell);
+                let [lo, hi] = d.bounds(&sub);
+                let (mut s_lo, mut s_hi) = (f32::INFINITY, f32::NEG_INFINITY);
+                for k in 0..60 {
+                    // Corners, edge points and inside points, as blends of the base vertices.
+                    let w = match k {
+                        0..3 => {
+                            let mut w = [0.0; 3];
+                            w[k] = 1.0;
+                            w
+                        }
+                        _ => rng.bary(),
+                    };
+                    let b = [0, 1, 2].map(|j| (0..3).map(|i| w[i] * corners[i][j]).sum::<f32>());
+                    let h = d.height(&point(&t, b));
+                    assert!(
+                        lo <= h && h <= hi,
+                        "{h} outside [{lo}, {hi}] on cell {cell} of {n} of {t:?}"
+                    );
+                    s_lo = s_lo.min(h);
+                    s_hi = s_hi.max(h);
+                }
+                if n >= 16 {
+                    bound_width += (hi - lo) as f64;
+                    sampled_width += (s_hi - s_lo) as f64;
+                }
+            }
+        }
+        // On small sub-triangles (relative to the noise's finest wavelength) the bounds are
+        // close to the sampled range.
+        let ratio = bound_width / sampled_width;
+        println!("{d:?}: bounds {ratio:.3} times the sampled range");
+        if d == terrain {
+            assert!(ratio < 1.6, "{d:?}: bounds {ratio} times the sampled range");
+        }
+    }
+}
+
+#[test]
+fn fbm_bounds_survive_degenerate_and_far_triangles() {
+    let d = fbm(6);
+    let p = Vec3::new(0.3, -0.7, 0.2);
+    let q = Vec3::new(0.31, -0.69, 0.2);
+    for (positions, far) in [
+        ([p, p, p], false),
+        ([p, q, q], false),
+        ([p, (p + q) * 0.5, q], false),
+        ([p * 1e6, p * 1e6 + Vec3::X, p * 1e6 + Vec3::Y], true),
+        ([p * 1e9, q * 1e9, p * 1e9 + Vec3::Z], true),
+    ] {
+        let t = BaseTriangle {
+            prim: 0,
+            positions,
+            uvs: [Vec2::ZERO; 3],
+        };
+        let [lo, hi] = d.bounds(&t);
+        assert!(lo.is_finite() && hi.is_finite() && lo <= hi, "[{lo}, {hi}]");
+        let mut rng = Rng(16);
+        for _ in 0..200 {
+            let h = d.height(&point(&t, rng.bary()));
+            assert!(
+                lo <= h && h <= hi,
+                "{h} outside [{lo}, {hi}] on {positions:?}"
+            );
+        }
+        if !far {
+            assert!(hi - lo < 0.2, "[{lo}, {hi}] on a tiny triangle");
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // HeightMap
 // ---------------------------------------------------------------------------------------------
@@ -900,6 +1010,55 @@ fn height_map_bounds_are_conservative_on_a_random_texture() {
     let bytes: Vec<u8> = (0..w * h).map(|_| rng.next_u64() as u8).collect();
     let m = HeightMap::from_luma8(w, h, &bytes, 1.0, 0.0).unwrap();
     assert_conservative("8-bit height map", &m, 0.3);
+}
+
+#[test]
+fn height_map_pyramid_ranges_equal_a_scan() {
+    let mut rng = Rng(14);
+    for (w, h) in [
+        (1, 1),
+        (1, 9),
+        (13, 1),
+        (2, 2),
+        (37, 23),
+        (64, 64),
+        (100, 3),
+        (129, 65),
+    ] {
+        // Random texels, and a smooth ramp (its extremes lie on the rectangles' borders).
+        let random: Vec<u16> = (0..w * h).map(|_| rng.next_u64() as u16).collect();
+        let ramp: Vec<u16> = (0..w * h)
+            .map(|k| ((k % w) * 300 + (k / w) * 7) as u16)
+            .collect();
+        for texels in [random, ramp] {
+            let m = HeightMap::from_luma16(w, h, texels.clone(), 1.0, 0.0).unwrap();
+            // Rows are counted from the bottom; the texels are given top row first.
+            let at = |i: usize, j: usize| texels[(h as usize - 1 - j) * w as usize + i];
+            for _ in 0..300 {
+                let mut pick = |n: u32| {
+                    let (a, b) = (rng.next_u64() % n as u64, rng.next_u64() % n as u64);
+                    (a.min(b) as usize, a.max(b) as usize)
+                };
+                let ((i0, i1), (j0, j1)) = (pick(w), pick(h));
+                let mut scan = [u16::MAX, 0];
+                for j in j0..=j1 {
+                    for i in i0..=i1 {
+                        scan = [scan[0].min(at(i, j)), scan[1].max(at(i, j))];
+                    }
+                }
+                assert_eq!(
+                    m.texel_range(i0, i1, j0, j1),
+                    scan,
+                    "{w}x{h} [{i0},{i1}]x[{j0},{j1}]"
+                );
+            }
+            let whole = m.texel_range(0, w as usize - 1, 0, h as usize - 1);
+            assert_eq!(
+                whole,
+                [*texels.iter().min().unwrap(), *texels.iter().max().unwrap()]
+            );
+        }
+    }
 }
 
 #[test]
@@ -1135,7 +1294,7 @@ fn looseness(name: &str, p: u32) -> (f64, f64, f64, f64) {
 #[test]
 #[ignore]
 fn report_looseness_on_builtin_scenes() {
-    for name in ["terrain", "sphere"] {
+    for name in ["terrain", "sphere", "triangle"] {
         for p in [1, 2, 4, 8] {
             let (bound, truth, ns, height_ns) = looseness(name, p);
             println!(
