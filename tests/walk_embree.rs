@@ -201,10 +201,10 @@ fn under_an_instance_the_hit_is_transformed_and_carries_the_inst_id() {
         assert_eq!(w.inst_id, inst_id);
         assert_eq!(o.inst_id, INVALID_ID);
         assert_eq!((w.geom_id, w.prim_id), (o.geom_id, o.prim_id));
-        assert!(
-            (w.t - o.t).abs() <= 2e-5 * (1.0 + o.t),
-            "world {w:?} object {o:?}"
-        );
+        // The instanced walk equals instanced pretess (the same transformed ray, the same
+        // microtriangles). Against the untransformed walk, Embree's instance transform rounds
+        // the ray: at grazing incidence that moves t by a few 1e-5, so there only the point is
+        // compared, below.
         assert!(
             (w.t - p.t).abs() <= 2e-5 * (1.0 + p.t),
             "walk {w:?} pretess {p:?}"
