@@ -54,13 +54,7 @@ impl CallbackLog {
     }
 
     fn record_panic(&self, payload: Box<dyn std::any::Any + Send>) {
-        let text = payload
-            .downcast_ref::<&str>()
-            .map(|s| s.to_string())
-            .or_else(|| payload.downcast_ref::<String>().cloned())
-            .unwrap_or_else(|| "non-string panic payload".into());
-        let mut slot = self.panic.lock().unwrap_or_else(|p| p.into_inner());
-        slot.get_or_insert(text);
+        record_first_panic(&self.panic, payload);
     }
 
     fn count(&self, stats: &WalkStats, rays: u64) {
@@ -68,6 +62,20 @@ impl CallbackLog {
         self.cells.fetch_add(stats.cells, Ordering::Relaxed);
         self.heights.fetch_add(stats.heights, Ordering::Relaxed);
     }
+}
+
+/// Keeps the text of the first panic caught by a callback in `slot` (later ones are dropped).
+pub(crate) fn record_first_panic(
+    slot: &Mutex<Option<String>>,
+    payload: Box<dyn std::any::Any + Send>,
+) {
+    let text = payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "non-string panic payload".into());
+    let mut slot = slot.lock().unwrap_or_else(|p| p.into_inner());
+    slot.get_or_insert(text);
 }
 
 /// The state Embree's callbacks point at, owned by the `Geometry`.

@@ -157,13 +157,7 @@ impl OracleLog {
     }
 
     fn record_panic(&self, payload: Box<dyn std::any::Any + Send>) {
-        let text = payload
-            .downcast_ref::<&str>()
-            .map(|s| s.to_string())
-            .or_else(|| payload.downcast_ref::<String>().cloned())
-            .unwrap_or_else(|| "non-string panic payload".into());
-        let mut slot = self.panic.lock().unwrap_or_else(|p| p.into_inner());
-        slot.get_or_insert(text);
+        crate::geometry::record_first_panic(&self.panic, payload);
     }
 
     /// Non-negative `f64`s order like their bit patterns, so an atomic max on the bits works.

@@ -26,7 +26,8 @@ fn random_base_point<D: Displacement>(
     (p, n, mesh.info(prim).bounds)
 }
 
-fn random_unit(rng: &mut Pcg64Mcg) -> Vec3 {
+/// A uniformly random unit vector.
+pub fn random_unit(rng: &mut Pcg64Mcg) -> Vec3 {
     loop {
         let v = Vec3::new(
             rng.random_range(-1.0..1.0),

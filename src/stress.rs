@@ -20,6 +20,8 @@ use std::sync::Arc;
 use glam::{DVec3, Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
+
+use crate::rays::random_unit;
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -654,20 +656,6 @@ pub fn far_resolution() -> (u32, f32) {
         })
         .fold(f32::INFINITY, f32::min);
     (((shortest / spacing) as u32).max(1), spacing)
-}
-
-fn random_unit(rng: &mut Pcg64Mcg) -> Vec3 {
-    loop {
-        let v = Vec3::new(
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-        );
-        let l = v.length_squared();
-        if l > 1e-4 && l <= 1.0 {
-            return v / l.sqrt();
-        }
-    }
 }
 
 /// Rays from uniform points of the ball `(centre, radius)` in random directions: all must hit.
