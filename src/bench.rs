@@ -25,11 +25,14 @@ use crate::metrics::{self, ErrorMetrics};
 use crate::oracle;
 use crate::scenes::SceneSpec;
 
-/// The three methods.
+/// The three methods, and the walk without patches (the paper's walk over whole triangles,
+/// to measure what the patch hierarchy gains).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
     Walk,
+    #[serde(rename = "walk-flat")]
+    WalkFlat,
     Pretess,
     Subdiv,
 }
@@ -38,6 +41,7 @@ impl Method {
     pub fn name(self) -> &'static str {
         match self {
             Method::Walk => "walk",
+            Method::WalkFlat => "walk-flat",
             Method::Pretess => "pretess",
             Method::Subdiv => "subdiv",
         }
@@ -49,10 +53,11 @@ impl std::str::FromStr for Method {
     fn from_str(s: &str) -> Result<Method> {
         match s {
             "walk" => Ok(Method::Walk),
+            "walk-flat" => Ok(Method::WalkFlat),
             "pretess" => Ok(Method::Pretess),
             "subdiv" => Ok(Method::Subdiv),
             _ => Err(Error::InvalidArgument(format!(
-                "unknown method {s:?} (walk, pretess or subdiv)"
+                "unknown method {s:?} (walk, walk-flat, pretess or subdiv)"
             ))),
         }
     }
@@ -67,7 +72,7 @@ pub fn estimate_bytes(method: Method, triangles: usize, n: u32) -> u64 {
     let t = triangles as u64;
     let n64 = n as u64;
     match method {
-        Method::Walk => t * 200,
+        Method::Walk | Method::WalkFlat => t * 200,
         Method::Pretess => {
             // Measured on Embree 4.3.3 (terrain, N = 4..64): Embree's peak is 6 times the
             // buffers and our build-time heap 2 times.
@@ -130,6 +135,7 @@ pub fn build(
     let mesh = DisplacedMesh::new(spec.mesh.clone(), mesh_n, spec.displacement.clone())?;
     let scene = match method {
         Method::Walk => compare::walk_scene(device, &Arc::new(mesh))?,
+        Method::WalkFlat => compare::walk_scene(device, &Arc::new(mesh.with_patches(1)?))?,
         Method::Pretess => {
             // The microtriangles are in Embree's buffers now: pretess keeps nothing of ours.
             let scene = compare::pretess_scene(device, &mesh, budget)?;
@@ -231,8 +237,12 @@ pub struct Row {
     pub rms_rel_t_err_half_ref: f64,
     /// Walk only: microtriangles tested per ray walked into a shell.
     pub cells_per_walk: Option<f64>,
-    /// Walk only: walks (one per base triangle whose shell a ray's box test reached) per ray.
+    /// Walk only: walks (one per patch whose shell box a ray reached) per ray.
     pub walks_per_ray: Option<f64>,
+    /// Walk only: microtriangles tested per ray traced (`cells_per_walk * walks_per_ray`).
+    pub cells_per_ray: Option<f64>,
+    /// Walk only: displacement evaluations per ray traced.
+    pub height_evals_per_ray: Option<f64>,
     /// This row is the reference itself.
     pub reference: bool,
     /// The doubling check passes: measuring against the reference at half its rate moves both
@@ -289,6 +299,8 @@ struct Measured {
     guarded: Option<(Vec<Option<Hit>>, usize)>,
     cells_per_walk: Option<f64>,
     walks_per_ray: Option<f64>,
+    cells_per_ray: Option<f64>,
+    height_evals_per_ray: Option<f64>,
 }
 
 /// How far the guard's companion rays are turned (radians): far wider than Embree's cracks
@@ -305,7 +317,7 @@ fn measure(
     rays: &[Ray],
 ) -> Result<Measured> {
     let built = build(device, spec, method, n, budget)?;
-    let log = (method == Method::Walk)
+    let log = matches!(method, Method::Walk | Method::WalkFlat)
         .then(|| built.scene.geometry(0).and_then(geometry::callback_log))
         .flatten()
         .cloned();
@@ -322,13 +334,17 @@ fn measure(
         repeats += 1;
     }
     let (mut cells_per_walk, mut walks_per_ray) = (None, None);
+    let (mut cells_per_ray, mut height_evals_per_ray) = (None, None);
     if let Some(l) = &log {
         if let Some(e) = l.take_error() {
             return Err(e);
         }
-        let (walks, cells, _) = l.counters();
+        let (walks, cells, heights) = l.counters();
+        let traced = (rays.len().max(1) * repeats) as f64;
         cells_per_walk = Some(cells as f64 / walks.max(1) as f64);
-        walks_per_ray = Some(walks as f64 / (rays.len().max(1) * repeats) as f64);
+        walks_per_ray = Some(walks as f64 / traced);
+        cells_per_ray = Some(cells as f64 / traced);
+        height_evals_per_ray = Some(heights as f64 / traced);
     }
     let guarded =
         (method == Method::Subdiv).then(|| metrics::trace_guarded(&built.scene, rays, GUARD_EPS));
@@ -346,6 +362,8 @@ fn measure(
         guarded,
         cells_per_walk,
         walks_per_ray,
+        cells_per_ray,
+        height_evals_per_ray,
     })
 }
 
@@ -374,6 +392,7 @@ pub fn run(
     }
     let mut plan: Vec<(Method, u32)> = Vec::new();
     plan.extend(config.walk_ns.iter().map(|&n| (Method::Walk, n)));
+    plan.extend(config.walk_ns.iter().map(|&n| (Method::WalkFlat, n)));
     plan.extend(config.pretess_ns.iter().map(|&n| (Method::Pretess, n)));
     plan.extend(rates.iter().map(|&l| (Method::Subdiv, l)));
 
@@ -446,6 +465,8 @@ pub fn run(
                 rms_rel_t_err_half_ref: h.rms_rel_t_err,
                 cells_per_walk: m.cells_per_walk,
                 walks_per_ray: m.walks_per_ray,
+                cells_per_ray: m.cells_per_ray,
+                height_evals_per_ray: m.height_evals_per_ray,
                 reference: m.method == Method::Subdiv && m.n == oracle_rate,
                 resolved: (e.rms_rel_t_err - h.rms_rel_t_err).abs() < e.rms_rel_t_err
                     && ((e.mismatch_frac - h.mismatch_frac).abs() < e.mismatch_frac

@@ -222,6 +222,7 @@ pub fn time_vs_error(report: &BenchReport, path: &Path, width: u32, height: u32)
             .map_err(plot_error)?;
         let colours = [
             (Method::Walk, RGBColor(200, 30, 30)),
+            (Method::WalkFlat, RGBColor(230, 150, 30)),
             (Method::Pretess, RGBColor(30, 90, 200)),
             (Method::Subdiv, RGBColor(20, 150, 60)),
         ];

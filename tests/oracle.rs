@@ -281,7 +281,16 @@ fn bench_reports_every_row_with_the_issues_json_keys() {
         skipped,
         vec![(Method::Pretess, 4096), (Method::Subdiv, 4096)]
     );
-    assert_eq!(report.rows.len(), 7);
+    // walk and walk-flat at N = 4, 8; pretess at 4, 8; subdiv at 4, 8, 16.
+    assert_eq!(report.rows.len(), 9);
+    assert_eq!(
+        report
+            .rows
+            .iter()
+            .filter(|r| r.method == Method::WalkFlat)
+            .count(),
+        2
+    );
     assert_eq!(steps.last().map(|s| s.0), Some(steps[0].1));
     let value = serde_json::to_value(&report).unwrap();
     for key in ["scene", "rays", "rows"] {
@@ -301,13 +310,28 @@ fn bench_reports_every_row_with_the_issues_json_keys() {
             assert!(row.get(key).is_some(), "row lacks {key}: {row}");
         }
         assert!(row["memory_bytes"].as_i64().unwrap() > 0, "{row}");
+        // The walk's work counters: every traced ray tests at least one microtriangle on
+        // average in this scene, and each test needs at least one height.
+        if row["method"] == "walk" || row["method"] == "walk-flat" {
+            let cells = row["cells_per_ray"].as_f64().unwrap();
+            let heights = row["height_evals_per_ray"].as_f64().unwrap();
+            assert!(cells > 0.0 && heights >= cells, "{row}");
+        } else {
+            assert!(row["cells_per_ray"].is_null(), "{row}");
+        }
     }
     let reference: Vec<_> = report.rows.iter().filter(|r| r.reference).collect();
     assert_eq!(reference.len(), 1);
     assert_eq!(reference[0].rms_rel_t_err, 0.0);
     // The table names every method and the skipped configurations.
     let table = bench::table(&report);
-    for word in ["walk", "pretess", "subdiv", "skipped pretess 4096"] {
+    for word in [
+        "walk",
+        "walk-flat",
+        "pretess",
+        "subdiv",
+        "skipped pretess 4096",
+    ] {
         assert!(table.contains(word), "table lacks {word}:\n{table}");
     }
     let plot = std::env::temp_dir().join(format!("microwalk-plot-{}.png", std::process::id()));
