@@ -48,6 +48,10 @@ pub struct TriangleInfo {
     pub reach: f32,
     /// How far single-precision rounding can move a displaced point of this triangle.
     pub rounding: f32,
+    /// How many cells that rounding can span, when it is more than a tenth of a cell (else 0):
+    /// then the walk tests the cells between an interval's ends instead of following the side
+    /// tests, this many cells around.
+    pub rounding_cells: u32,
 }
 
 /// A displaced triangle mesh: what the walk traces and `pretess` tessellates.
@@ -439,12 +443,24 @@ impl<D: Displacement> DisplacedMesh<D> {
         } else {
             0.0
         };
+        let rounding = rounding as f32;
+        let shortest = (p1 - p0)
+            .length()
+            .min((p2 - p1).length())
+            .min((p0 - p2).length());
+        let cell = shortest / self.n as f64;
+        let rounding_cells = if rounding as f64 > 0.1 * cell {
+            (rounding as f64 / cell).ceil() as u32 + 1
+        } else {
+            0
+        };
         Ok(TriangleInfo {
             bounds,
             shell,
             sigma: sigma as f32,
             reach,
-            rounding: rounding as f32,
+            rounding,
+            rounding_cells,
         })
     }
 

@@ -30,6 +30,9 @@ pub struct Patch {
     pub cell: Cell,
     /// Its corner grid vertices (at resolution `N`), counter-clockwise.
     pub corners: [GridVertex; 3],
+    /// The corners' component-wise minimum for a lower patch, maximum for an upper one: the
+    /// bound [`Patch::contains`] tests against.
+    limit: GridVertex,
 }
 
 impl Patch {
@@ -39,10 +42,20 @@ impl Patch {
         let per = per_side * per_side;
         let cell = Cell::from_index(id % per, per_side);
         let m = (n / per_side) as i32;
+        let corners = cell.vertices().map(|v| v.map(|x| x * m));
+        let pick = |k: usize| {
+            let (a, b, c) = (corners[0][k], corners[1][k], corners[2][k]);
+            if cell.upper {
+                a.max(b).max(c)
+            } else {
+                a.min(b).min(c)
+            }
+        };
         Patch {
             prim: id / per,
             cell,
-            corners: cell.vertices().map(|v| v.map(|x| x * m)),
+            corners,
+            limit: [pick(0), pick(1), pick(2)],
         }
     }
 
@@ -50,18 +63,11 @@ impl Patch {
     /// least its corners' minimum, an upper one where every coordinate is at most their maximum.
     #[inline]
     pub fn contains(&self, g: &GridVertex) -> bool {
-        let c = &self.corners;
-        (0..3).all(|k| {
-            let (lo, hi) = (
-                c[0][k].min(c[1][k]).min(c[2][k]),
-                c[0][k].max(c[1][k]).max(c[2][k]),
-            );
-            if self.cell.upper {
-                g[k] <= hi
-            } else {
-                g[k] >= lo
-            }
-        })
+        if self.cell.upper {
+            (0..3).all(|k| g[k] <= self.limit[k])
+        } else {
+            (0..3).all(|k| g[k] >= self.limit[k])
+        }
     }
 
     /// The grid position (in base-triangle barycentrics) of patch-local barycentrics `l`.

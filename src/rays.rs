@@ -15,6 +15,16 @@ fn random_base_point<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     rng: &mut Pcg64Mcg,
 ) -> (Vec3, Vec3, [f32; 2]) {
+    let (prim, p, n) = random_base_sample(mesh, rng);
+    (p, n.normalize(), mesh.info(prim).bounds)
+}
+
+/// A uniformly random point of a random base triangle: the triangle, its base point and its
+/// blended (unnormalised) normal.
+pub fn random_base_sample<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    rng: &mut Pcg64Mcg,
+) -> (u32, Vec3, Vec3) {
     let prim = rng.random_range(0..mesh.triangle_count()) as u32;
     let (mut a, mut b): (f32, f32) = (rng.random(), rng.random());
     if a + b > 1.0 {
@@ -22,8 +32,8 @@ fn random_base_point<D: Displacement>(
     }
     let c = [0, 1, 2].map(|l| mesh.corner(prim, l));
     let p = c[0].0 * (1.0 - a - b) + c[1].0 * a + c[2].0 * b;
-    let n = (c[0].1 * (1.0 - a - b) + c[1].1 * a + c[2].1 * b).normalize();
-    (p, n, mesh.info(prim).bounds)
+    let n = c[0].1 * (1.0 - a - b) + c[1].1 * a + c[2].1 * b;
+    (prim, p, n)
 }
 
 /// A uniformly random unit vector.

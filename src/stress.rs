@@ -832,14 +832,7 @@ pub fn normal_rays(
 /// A random point of the shell of a random base triangle: `P(w) + s n(w)`, `s` in the shell's
 /// height range.
 fn shell_point(mesh: &DisplacedMesh<Builtin>, rng: &mut Pcg64Mcg) -> Vec3 {
-    let prim = rng.random_range(0..mesh.triangle_count()) as u32;
-    let (mut a, mut b): (f32, f32) = (rng.random(), rng.random());
-    if a + b > 1.0 {
-        (a, b) = (1.0 - a, 1.0 - b);
-    }
-    let c = [0, 1, 2].map(|l| mesh.corner(prim, l));
-    let p = c[0].0 * (1.0 - a - b) + c[1].0 * a + c[2].0 * b;
-    let nrm = c[0].1 * (1.0 - a - b) + c[1].1 * a + c[2].1 * b;
+    let (prim, p, nrm) = crate::rays::random_base_sample(mesh, rng);
     let [lo, hi] = mesh.info(prim).shell;
     p + nrm * rng.random_range(lo..=hi)
 }

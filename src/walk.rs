@@ -104,23 +104,6 @@ fn barycentric_in(v: &[[f64; 3]; 3], w: [f64; 3]) -> [f64; 3] {
     [l0 / s, l1 / s, l2 / s]
 }
 
-/// How many cells single-precision rounding of triangle `prim`'s displaced points can span,
-/// when that is more than a tenth of a cell (else 0).
-fn rounding_cells<D: Displacement>(mesh: &DisplacedMesh<D>, prim: u32) -> u32 {
-    let rounding = mesh.info(prim).rounding as f64;
-    let c = [0, 1, 2].map(|l| mesh.corner(prim, l).0.as_dvec3());
-    let shortest = (c[1] - c[0])
-        .length()
-        .min((c[2] - c[1]).length())
-        .min((c[0] - c[2]).length());
-    let cell = shortest / mesh.n() as f64;
-    if rounding > 0.1 * cell {
-        (rounding / cell).ceil() as u32 + 1
-    } else {
-        0
-    }
-}
-
 /// Work counters of walks, for the benchmarks.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct WalkStats {
@@ -186,7 +169,7 @@ pub fn walk<D: Displacement>(
         n: mesh.n() as i32,
         m: (mesh.n() / mesh.patches_per_side()) as i32,
         grow: 1.0 + mesh.info(patch.prim).reach as f64 * mesh.patches_per_side() as f64,
-        rounding_cells: rounding_cells(mesh, patch.prim),
+        rounding_cells: mesh.info(patch.prim).rounding_cells,
         tmin,
         tmax,
         any,
