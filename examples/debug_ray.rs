@@ -106,7 +106,7 @@ fn main() -> microwalk::Result<()> {
             let cr = shell.crossings(&wr.line);
             println!(
                 "patch {id} {:?}: walk {:?} brute {:?} stats {:?}\n   crossings {:?}",
-                patch.cell,
+                patch.corners,
                 h.map(|h| (h.t, h.cell)),
                 brute,
                 st,

@@ -34,20 +34,40 @@ fn main() -> microwalk::Result<()> {
     let walk = walk_scene(&device, &mesh)?;
     println!("walk build {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
     let t = Instant::now();
-    let pre = pretess_scene(&device, &mesh, 16 << 30)?;
-    println!("pretess build {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
+    // Pretess is skipped where it would not fit in 4 GiB (N in the hundreds).
+    let pre = pretess_scene(&device, &mesh, 4 << 30);
+    match &pre {
+        Ok(_) => println!("pretess build {:.1} ms", t.elapsed().as_secs_f64() * 1e3),
+        Err(e) => println!("pretess skipped: {e}"),
+    }
     let t = Instant::now();
     let hits = rays.iter().filter(|r| walk.intersect1(r).is_some()).count();
     let dt = t.elapsed().as_secs_f64();
     let log = callback_log(walk.geometry(0).unwrap()).unwrap();
-    let (calls, cells, heights) = log.counters();
+    let c = log.counters();
+    let per_ray = |x: u64| x as f64 / count as f64;
     println!(
-        "walk: {hits} hits, {:.2} us/ray, {:.2} callbacks/ray, {:.2} cells/ray, {:.2} heights/ray",
+        "walk: {hits} hits, {:.2} us/ray, {:.2} callbacks/ray, {:.2} cells/ray, {:.2} heights/ray, \
+         {:.2} bounds/ray",
         dt * 1e6 / count as f64,
-        calls as f64 / count as f64,
-        cells as f64 / count as f64,
-        heights as f64 / count as f64
+        per_ray(c.walks),
+        per_ray(c.cells),
+        per_ray(c.heights),
+        per_ray(c.bounds)
     );
+    // Again, with the bounds the first pass cached (as the later rays of a render see them).
+    log.reset_counters();
+    let t = Instant::now();
+    let again = rays.iter().filter(|r| walk.intersect1(r).is_some()).count();
+    let c = log.counters();
+    println!(
+        "walk again: {again} hits, {:.2} us/ray, {:.2} cells/ray, {:.2} heights/ray, {:.2} bounds/ray",
+        t.elapsed().as_secs_f64() * 1e6 / count as f64,
+        per_ray(c.cells),
+        per_ray(c.heights),
+        per_ray(c.bounds)
+    );
+    let Ok(pre) = pre else { return Ok(()) };
     let t = Instant::now();
     let hits = rays.iter().filter(|r| pre.intersect1(r).is_some()).count();
     println!(

@@ -243,6 +243,8 @@ pub struct Row {
     pub cells_per_ray: Option<f64>,
     /// Walk only: displacement evaluations per ray traced.
     pub height_evals_per_ray: Option<f64>,
+    /// Walk only: sub-triangle bounds computed per ray traced (the hierarchy inside patches).
+    pub bounds_per_ray: Option<f64>,
     /// This row is the reference itself.
     pub reference: bool,
     /// The doubling check passes: measuring against the reference at half its rate moves both
@@ -301,6 +303,7 @@ struct Measured {
     walks_per_ray: Option<f64>,
     cells_per_ray: Option<f64>,
     height_evals_per_ray: Option<f64>,
+    bounds_per_ray: Option<f64>,
 }
 
 /// How far the guard's companion rays are turned (radians): far wider than Embree's cracks
@@ -334,17 +337,18 @@ fn measure(
         repeats += 1;
     }
     let (mut cells_per_walk, mut walks_per_ray) = (None, None);
-    let (mut cells_per_ray, mut height_evals_per_ray) = (None, None);
+    let (mut cells_per_ray, mut height_evals_per_ray, mut bounds_per_ray) = (None, None, None);
     if let Some(l) = &log {
         if let Some(e) = l.take_error() {
             return Err(e);
         }
-        let (walks, cells, heights) = l.counters();
+        let c = l.counters();
         let traced = (rays.len().max(1) * repeats) as f64;
-        cells_per_walk = Some(cells as f64 / walks.max(1) as f64);
-        walks_per_ray = Some(walks as f64 / traced);
-        cells_per_ray = Some(cells as f64 / traced);
-        height_evals_per_ray = Some(heights as f64 / traced);
+        cells_per_walk = Some(c.cells as f64 / c.walks.max(1) as f64);
+        walks_per_ray = Some(c.walks as f64 / traced);
+        cells_per_ray = Some(c.cells as f64 / traced);
+        height_evals_per_ray = Some(c.heights as f64 / traced);
+        bounds_per_ray = Some(c.bounds as f64 / traced);
     }
     let guarded =
         (method == Method::Subdiv).then(|| metrics::trace_guarded(&built.scene, rays, GUARD_EPS));
@@ -364,6 +368,7 @@ fn measure(
         walks_per_ray,
         cells_per_ray,
         height_evals_per_ray,
+        bounds_per_ray,
     })
 }
 
@@ -467,6 +472,7 @@ pub fn run(
                 walks_per_ray: m.walks_per_ray,
                 cells_per_ray: m.cells_per_ray,
                 height_evals_per_ray: m.height_evals_per_ray,
+                bounds_per_ray: m.bounds_per_ray,
                 reference: m.method == Method::Subdiv && m.n == oracle_rate,
                 resolved: (e.rms_rel_t_err - h.rms_rel_t_err).abs() < e.rms_rel_t_err
                     && ((e.mismatch_frac - h.mismatch_frac).abs() < e.mismatch_frac

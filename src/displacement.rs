@@ -205,6 +205,23 @@ fn grad(h: u32, x: f32, y: f32, z: f32) -> f32 {
     (if h & 1 == 0 { u } else { -u }) + (if h & 2 == 0 { v } else { -v })
 }
 
+/// `x.floor()`, inline: without SSE4.1 the standard one is a call into libm, three per octave.
+/// Equal to it for every `f32` (below 2^23 in magnitude through the integer conversion; above,
+/// every float is already an integer; NaN gives NaN).
+#[inline]
+fn floor(x: f32) -> f32 {
+    if !(x.abs() < 8_388_608.0) {
+        return x;
+    }
+    let t = x as i32 as f32;
+    if t > x {
+        t - 1.0
+    } else {
+        // `x * 0.0` keeps the sign of -0.0.
+        if t == 0.0 { x * 0.0 } else { t }
+    }
+}
+
 /// The quintic fade `6t⁵ − 15t⁴ + 10t³` (`fade(1 − t) = 1 − fade(t)`).
 #[inline]
 fn fade(t: f32) -> f32 {
@@ -225,7 +242,7 @@ fn lerp(a: f32, b: f32, t: f32) -> f32 {
 /// `p` and `seed` ([`perlin_jet`] gives the derivatives).
 #[inline]
 pub fn perlin(p: Vec3, seed: u32) -> f32 {
-    let f = p.floor();
+    let f = Vec3::new(floor(p.x), floor(p.y), floor(p.z));
     let (x, y, z) = (p.x - f.x, p.y - f.y, p.z - f.z);
     let (ix, iy, iz) = (f.x as i32, f.y as i32, f.z as i32);
     let (jx, jy, jz) = (ix.wrapping_add(1), iy.wrapping_add(1), iz.wrapping_add(1));
@@ -1389,6 +1406,43 @@ impl Displacement for Builtin {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn inline_floor_is_the_standard_floor() {
+        let mut x = 0x2545_f491_u32;
+        let special = [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            8_388_607.5,
+            -8_388_607.5,
+            8_388_608.0,
+            1e30,
+            -1e30,
+            f32::MAX,
+            f32::MIN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            1e-40,
+            -1e-40,
+        ];
+        let random = (0..200_000).map(|_| {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            f32::from_bits(x)
+        });
+        for v in special.into_iter().chain(random) {
+            if v.is_nan() {
+                assert!(super::floor(v).is_nan());
+            } else {
+                assert_eq!(super::floor(v).to_bits(), v.floor().to_bits(), "{v:e}");
+            }
+        }
+    }
+
     use super::*;
 
     /// Pyramid lookups per query on a 1024 x 1024 map, random rectangles: few on noise (the

@@ -29,6 +29,20 @@ pub struct CallbackLog {
     rays: AtomicU64,
     cells: AtomicU64,
     heights: AtomicU64,
+    bounds: AtomicU64,
+}
+
+/// Work the walks of one geometry did since the counters were last reset.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counters {
+    /// Walks: one per patch whose box a ray reached.
+    pub walks: u64,
+    /// Microtriangles tested.
+    pub cells: u64,
+    /// Displacement evaluations.
+    pub heights: u64,
+    /// Sub-triangle bounds computed (the hierarchy below the patches).
+    pub bounds: u64,
 }
 
 impl CallbackLog {
@@ -38,19 +52,21 @@ impl CallbackLog {
         slot.take().map(Error::CallbackPanic)
     }
 
-    /// `(rays walked, microtriangles tested, height evaluations)` since the last reset.
-    pub fn counters(&self) -> (u64, u64, u64) {
-        (
-            self.rays.load(Ordering::Relaxed),
-            self.cells.load(Ordering::Relaxed),
-            self.heights.load(Ordering::Relaxed),
-        )
+    /// The walks' work since the last reset.
+    pub fn counters(&self) -> Counters {
+        Counters {
+            walks: self.rays.load(Ordering::Relaxed),
+            cells: self.cells.load(Ordering::Relaxed),
+            heights: self.heights.load(Ordering::Relaxed),
+            bounds: self.bounds.load(Ordering::Relaxed),
+        }
     }
 
     pub fn reset_counters(&self) {
         self.rays.store(0, Ordering::Relaxed);
         self.cells.store(0, Ordering::Relaxed);
         self.heights.store(0, Ordering::Relaxed);
+        self.bounds.store(0, Ordering::Relaxed);
     }
 
     fn record_panic(&self, payload: Box<dyn std::any::Any + Send>) {
@@ -61,6 +77,7 @@ impl CallbackLog {
         self.rays.fetch_add(rays, Ordering::Relaxed);
         self.cells.fetch_add(stats.cells, Ordering::Relaxed);
         self.heights.fetch_add(stats.heights, Ordering::Relaxed);
+        self.bounds.fetch_add(stats.bounds, Ordering::Relaxed);
     }
 }
 

@@ -6,6 +6,8 @@
 //! Embree's `u = w1, v = w2`; the displaced surface is `S(w) = P(w) + h(w) n(w)` with the
 //! unnormalised blend `n(w) = Σ wᵢ nᵢ` of the unit vertex normals.
 
+use std::sync::atomic::{AtomicU64, Ordering};
+
 use glam::{Vec2, Vec3};
 use rayon::prelude::*;
 
@@ -68,7 +70,15 @@ pub struct DisplacedMesh<D: Displacement> {
     /// The displacement's bounds over each patch (clamped into its triangle's), by patch id:
     /// `P²` pairs of floats per base triangle, the only per-triangle cache.
     patch_bounds: Vec<[f32; 2]>,
+    /// Bounds over the sub-triangles of the first [`patch::CACHED_LEVELS`] levels below each
+    /// patch ([`Patch::children`]), filled in when a walk first needs them:
+    /// [`patch::CACHED_PER_PATCH`] entries of 8 bytes per patch, only for patches that split
+    /// ([`DisplacedMesh::splits`]); empty otherwise. Deeper levels are computed on the fly.
+    sub_bounds: Vec<AtomicU64>,
 }
+
+/// An empty [`DisplacedMesh::sub_bounds`] entry: two NaNs, never a pair of bounds.
+const NO_BOUNDS: u64 = u64::MAX;
 
 /// Where on the mesh a hit lies: see [`DisplacedMesh::locate`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -92,6 +102,68 @@ pub struct SurfaceVertex {
     pub height: f32,
     /// Displaced position `P(w) + h n(w)`.
     pub point: Vec3,
+}
+
+/// A base triangle's corners (position, unit normal, uv) and, per edge, which end it is
+/// interpolated from: everything [`DisplacedMesh::surface_vertex`] reads of the mesh.
+#[derive(Debug, Clone, Copy)]
+pub struct BaseCorners {
+    pub prim: u32,
+    n: u32,
+    c: [(Vec3, Vec3, Vec2); 3],
+    /// For the edge opposite corner `z`: interpolate from its second end `z + 2`, not `z + 1`.
+    from_second: [bool; 3],
+}
+
+impl BaseCorners {
+    /// Base point, blended normal and uv at grid vertex `g`: corners are copied, edge points
+    /// are interpolated from the edge's lower end in [`vertex_key`] order (so both triangles
+    /// sharing the edge compute the same bits), interior points from all three corners.
+    #[inline]
+    pub fn interpolate(&self, g: &GridVertex) -> (Vec3, Vec3, Vec2) {
+        let nf = self.n as f32;
+        let c = &self.c;
+        let zeros = g.iter().filter(|&&x| x == 0).count();
+        match zeros {
+            2 => {
+                let l = if g[0] != 0 {
+                    0
+                } else if g[1] != 0 {
+                    1
+                } else {
+                    2
+                };
+                c[l]
+            }
+            1 => {
+                let z = if g[0] == 0 {
+                    0
+                } else if g[1] == 0 {
+                    1
+                } else {
+                    2
+                };
+                let (mut a, mut b) = ((z + 1) % 3, (z + 2) % 3);
+                if self.from_second[z] {
+                    std::mem::swap(&mut a, &mut b);
+                }
+                let (wa, wb) = (g[a] as f32 / nf, g[b] as f32 / nf);
+                (
+                    c[a].0 * wa + c[b].0 * wb,
+                    c[a].1 * wa + c[b].1 * wb,
+                    c[a].2 * wa + c[b].2 * wb,
+                )
+            }
+            _ => {
+                let w = g.map(|x| x as f32 / nf);
+                (
+                    c[0].0 * w[0] + c[1].0 * w[1] + c[2].0 * w[2],
+                    c[0].1 * w[0] + c[1].1 * w[1] + c[2].1 * w[2],
+                    c[0].2 * w[0] + c[1].2 * w[1] + c[2].2 * w[2],
+                )
+            }
+        }
+    }
 }
 
 fn check_finite3(what: &'static str, v: &[Vec3]) -> Result<()> {
@@ -221,6 +293,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             displacement,
             per_side: 1,
             patch_bounds: Vec::new(),
+            sub_bounds: Vec::new(),
         };
         mesh.info = (0..mesh.triangles.len())
             .map(|t| mesh.triangle_info(t))
@@ -255,7 +328,73 @@ impl<D: Displacement> DisplacedMesh<D> {
             .map(|id| self.compute_patch_bounds(id))
             .collect();
         self.patch_bounds = bounds;
+        let top_splits = (self.n / per_side) as i32 > patch::LEAF_CELLS;
+        let entries = if top_splits {
+            count as usize * patch::CACHED_PER_PATCH
+        } else {
+            0
+        };
+        self.sub_bounds = (0..entries).map(|_| AtomicU64::new(NO_BOUNDS)).collect();
         Ok(())
+    }
+
+    /// Whether a walk descends into `region`'s children (see [`Patch::children`]) rather than
+    /// walking it whole: it is more than [`patch::LEAF_CELLS`] cells a side (and even), and its
+    /// triangle's walls are planar and its rounding small, so that the plain walk applies in
+    /// each child.
+    #[inline]
+    pub fn splits(&self, region: &Patch) -> bool {
+        let info = &self.info[region.prim as usize];
+        region.m > patch::LEAF_CELLS
+            && region.m % 2 == 0
+            && info.reach == 0.0
+            && info.rounding_cells == 0
+    }
+
+    /// The displacement's bounds over `region`, a sub-triangle of a patch, clamped into
+    /// `parent`, the bounds of the region it was split from (both contain its heights). With a
+    /// `slot` (an index into the per-patch cache, see [`patch::cache_slot`]) the bounds are
+    /// computed once and kept; the second return value says whether they were computed now.
+    pub fn region_bounds(
+        &self,
+        region: &Patch,
+        parent: [f32; 2],
+        slot: Option<usize>,
+    ) -> ([f32; 2], bool) {
+        let cached = slot.and_then(|i| self.sub_bounds.get(i));
+        if let Some(entry) = cached {
+            let bits = entry.load(Ordering::Relaxed);
+            if bits != NO_BOUNDS {
+                return (
+                    [
+                        f32::from_bits((bits >> 32) as u32),
+                        f32::from_bits(bits as u32),
+                    ],
+                    false,
+                );
+            }
+        }
+        let c = self.base_corners(region.prim);
+        let corners = region.corners.map(|g| c.interpolate(&g));
+        let sub = BaseTriangle {
+            prim: region.prim,
+            positions: corners.map(|c| c.0),
+            uvs: corners.map(|c| c.2),
+        };
+        let [plo, phi] = parent;
+        let [a, b] = self.displacement.bounds(&sub);
+        let bounds = if a <= b {
+            [a.clamp(plo, phi), b.clamp(plo, phi)]
+        } else {
+            parent
+        };
+        if let Some(entry) = cached {
+            // Every writer stores the same value (the bounds are deterministic), so a race only
+            // computes it twice.
+            let bits = (bounds[0].to_bits() as u64) << 32 | bounds[1].to_bits() as u64;
+            entry.store(bits, Ordering::Relaxed);
+        }
+        (bounds, true)
     }
 
     fn compute_patch_bounds(&self, id: u32) -> [f32; 2] {
@@ -318,14 +457,34 @@ impl<D: Displacement> DisplacedMesh<D> {
             };
             (w.map(|w| at(&w, |c| c.0)), w.map(|w| at(&w, |c| c.1)))
         } else {
-            let lines = patch.corners.map(|g| self.grid_line(patch.prim, &g));
-            (lines.map(|l| l.0.as_dvec3()), lines.map(|l| l.1.as_dvec3()))
+            return self.region_shell(&patch, self.patch_bounds(id));
         };
         let diameter = (p[1] - p[0])
             .length()
             .max((p[2] - p[1]).length())
             .max((p[0] - p[2]).length());
         let [lo, hi] = patch::padded(self.patch_bounds(id), diameter, info.rounding as f64);
+        Shell {
+            p,
+            n,
+            lo: lo as f64,
+            hi: hi as f64,
+            sigma: info.sigma as f64,
+        }
+    }
+
+    /// The shell of `region` (a patch or a sub-triangle of one, of a triangle whose walls are
+    /// planar) for height bounds `bounds` over it.
+    pub fn region_shell(&self, region: &Patch, bounds: [f32; 2]) -> Shell {
+        let info = &self.info[region.prim as usize];
+        let c = self.base_corners(region.prim);
+        let lines = region.corners.map(|g| c.interpolate(&g));
+        let (p, n) = (lines.map(|l| l.0.as_dvec3()), lines.map(|l| l.1.as_dvec3()));
+        let diameter = (p[1] - p[0])
+            .length()
+            .max((p[2] - p[1]).length())
+            .max((p[0] - p[2]).length());
+        let [lo, hi] = patch::padded(bounds, diameter, info.rounding as f64);
         Shell {
             p,
             n,
@@ -515,6 +674,24 @@ impl<D: Displacement> DisplacedMesh<D> {
         }
     }
 
+    /// The corners of base triangle `prim`, ready to interpolate grid vertices from (see
+    /// [`BaseCorners`]). A walk takes them once and reuses them for every vertex.
+    #[inline]
+    pub fn base_corners(&self, prim: u32) -> BaseCorners {
+        let c = [0, 1, 2].map(|l| self.corner(prim, l));
+        // Edge z (opposite corner z) is interpolated from its lower end in `vertex_key` order.
+        let from_second = [0, 1, 2].map(|z| {
+            let (a, b) = ((z + 1) % 3, (z + 2) % 3);
+            vertex_key(c[a].0, c[a].1, c[a].2) > vertex_key(c[b].0, c[b].1, c[b].2)
+        });
+        BaseCorners {
+            prim,
+            n: self.n,
+            c,
+            from_second,
+        }
+    }
+
     /// Grid vertex `g` of triangle `prim`, displaced.
     ///
     /// Computed so that a grid point on a shared edge or vertex is bit-identical from every
@@ -523,15 +700,22 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// for at that same base point.
     #[inline]
     pub fn surface_vertex(&self, prim: u32, g: &GridVertex) -> SurfaceVertex {
-        let (base, normal, uv) = self.interpolate(prim, g);
+        self.displaced(&self.base_corners(prim), g)
+    }
+
+    /// Grid vertex `g` of the triangle whose corners are `c`, displaced; bit-identical to
+    /// [`surface_vertex`](Self::surface_vertex).
+    #[inline]
+    pub fn displaced(&self, c: &BaseCorners, g: &GridVertex) -> SurfaceVertex {
+        let (base, normal, uv) = c.interpolate(g);
         let nf = self.n as f32;
         let at = BasePoint {
-            prim,
+            prim: c.prim,
             bary: g.map(|x| x as f32 / nf),
             position: base,
             uv,
         };
-        let [lo, hi] = self.info[prim as usize].bounds;
+        let [lo, hi] = self.info[c.prim as usize].bounds;
         let h = self.displacement.height(&at);
         // NaN heights become the lower bound; all others are clamped into the bounds.
         let height = if h >= lo { h.min(hi) } else { lo };
@@ -548,43 +732,14 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// [`surface_vertex`](Self::surface_vertex)'s.
     #[inline]
     pub fn grid_line(&self, prim: u32, g: &GridVertex) -> (Vec3, Vec3) {
-        let (base, normal, _) = self.interpolate(prim, g);
+        let (base, normal, _) = self.base_corners(prim).interpolate(g);
         (base, normal)
     }
 
     /// Base point, blended normal and uv at grid vertex `g`, canonically interpolated.
     #[inline]
     fn interpolate(&self, prim: u32, g: &GridVertex) -> (Vec3, Vec3, Vec2) {
-        let nf = self.n as f32;
-        let c = [0, 1, 2].map(|l| self.corner(prim, l));
-        let nonzero = g.iter().filter(|&&x| x != 0).count();
-        match nonzero {
-            1 => {
-                let l = g.iter().position(|&x| x != 0).unwrap();
-                c[l]
-            }
-            2 => {
-                let z = g.iter().position(|&x| x == 0).unwrap();
-                let (mut a, mut b) = ((z + 1) % 3, (z + 2) % 3);
-                if vertex_key(c[a].0, c[a].1, c[a].2) > vertex_key(c[b].0, c[b].1, c[b].2) {
-                    std::mem::swap(&mut a, &mut b);
-                }
-                let (wa, wb) = (g[a] as f32 / nf, g[b] as f32 / nf);
-                (
-                    c[a].0 * wa + c[b].0 * wb,
-                    c[a].1 * wa + c[b].1 * wb,
-                    c[a].2 * wa + c[b].2 * wb,
-                )
-            }
-            _ => {
-                let w = g.map(|x| x as f32 / nf);
-                (
-                    c[0].0 * w[0] + c[1].0 * w[1] + c[2].0 * w[2],
-                    c[0].1 * w[0] + c[1].1 * w[1] + c[2].1 * w[2],
-                    c[0].2 * w[0] + c[1].2 * w[1] + c[2].2 * w[2],
-                )
-            }
-        }
+        self.base_corners(prim).interpolate(g)
     }
 
     /// The axis-aligned box of base triangle `prim`'s whole shell.

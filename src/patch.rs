@@ -12,6 +12,25 @@ use crate::grid::{Cell, GridVertex};
 /// Embree's BVH a few megabytes for thousands of triangles.
 pub const MAX_PER_SIDE: u32 = 8;
 
+/// Patches (or sub-triangles of them) of at most this many cells a side are walked cell by
+/// cell; larger ones are split into their four children ([`Patch::children`]), each with its
+/// own shell, and only the children the ray's interval enters are walked, nearest first.
+pub const LEAF_CELLS: i32 = 16;
+
+/// How many levels of children below each patch keep their bounds once computed.
+pub const CACHED_LEVELS: u32 = 2;
+
+/// Cache entries per patch: `4 + 16` children over the [`CACHED_LEVELS`] levels.
+pub const CACHED_PER_PATCH: usize = (4usize.pow(CACHED_LEVELS + 1) - 4) / 3;
+
+/// Where in a patch's [`CACHED_PER_PATCH`] cache entries the bounds of child `c` (0..4) of a
+/// region go: the region is at `depth` below the patch (0 for the patch itself) and has
+/// number `index` among the `4^depth` regions of its level. `None` below the cached levels.
+pub fn cache_slot(depth: u32, index: usize, c: usize) -> Option<usize> {
+    let level = depth + 1;
+    (level <= CACHED_LEVELS).then(|| (4usize.pow(level) - 4) / 3 + 4 * index + c)
+}
+
 /// The default patches per side for resolution `N`: the largest divisor of `N` not above
 /// [`MAX_PER_SIDE`] that leaves patches at least two cells a side (1 for small or prime `N`).
 pub fn default_per_side(n: u32) -> u32 {
@@ -21,13 +40,16 @@ pub fn default_per_side(n: u32) -> u32 {
         .unwrap_or(1)
 }
 
-/// A patch of a base triangle.
+/// A patch of a base triangle, or a sub-triangle of one (see [`Patch::children`]): a
+/// triangle of the grid whose corners are grid vertices.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Patch {
     /// The base triangle.
     pub prim: u32,
-    /// The patch as a cell of the grid at resolution `P`.
-    pub cell: Cell,
+    /// Cells a side.
+    pub m: i32,
+    /// Whether it points the other way from its base triangle (as upper cells do).
+    pub upper: bool,
     /// Its corner grid vertices (at resolution `N`), counter-clockwise.
     pub corners: [GridVertex; 3],
     /// The corners' component-wise minimum for a lower patch, maximum for an upper one: the
@@ -43,27 +65,50 @@ impl Patch {
         let cell = Cell::from_index(id % per, per_side);
         let m = (n / per_side) as i32;
         let corners = cell.vertices().map(|v| v.map(|x| x * m));
+        Patch::new(id / per, m, cell.upper, corners)
+    }
+
+    fn new(prim: u32, m: i32, upper: bool, corners: [GridVertex; 3]) -> Patch {
         let pick = |k: usize| {
             let (a, b, c) = (corners[0][k], corners[1][k], corners[2][k]);
-            if cell.upper {
+            if upper {
                 a.max(b).max(c)
             } else {
                 a.min(b).min(c)
             }
         };
         Patch {
-            prim: id / per,
-            cell,
+            prim,
+            m,
+            upper,
             corners,
             limit: [pick(0), pick(1), pick(2)],
         }
+    }
+
+    /// The four half-size sub-triangles of a patch with an even number of cells a side, cut at
+    /// its edges' midpoints: the three at its corners (0, 1, 2), then the middle one, which
+    /// points the other way. They tile the patch's cells exactly once.
+    pub fn children(&self) -> [Patch; 4] {
+        debug_assert!(self.m % 2 == 0, "children of an odd patch");
+        let [a, b, c] = self.corners;
+        let mid = |p: GridVertex, q: GridVertex| [0, 1, 2].map(|k| (p[k] + q[k]) / 2);
+        let (ab, bc, ca) = (mid(a, b), mid(b, c), mid(c, a));
+        let h = self.m / 2;
+        let up = self.upper;
+        [
+            Patch::new(self.prim, h, up, [a, ab, ca]),
+            Patch::new(self.prim, h, up, [ab, b, bc]),
+            Patch::new(self.prim, h, up, [ca, bc, c]),
+            Patch::new(self.prim, h, !up, [bc, ca, ab]),
+        ]
     }
 
     /// Whether grid vertex `g` lies in the patch: a lower patch is where every coordinate is at
     /// least its corners' minimum, an upper one where every coordinate is at most their maximum.
     #[inline]
     pub fn contains(&self, g: &GridVertex) -> bool {
-        if self.cell.upper {
+        if self.upper {
             (0..3).all(|k| g[k] <= self.limit[k])
         } else {
             (0..3).all(|k| g[k] >= self.limit[k])
@@ -135,6 +180,33 @@ mod tests {
                 owner.iter().all(|o| o.is_some()),
                 "N={n} P={p}: a cell in no patch"
             );
+        }
+    }
+
+    #[test]
+    fn children_tile_their_patch_exactly_once() {
+        let n = 48u32;
+        for id in 0..9 {
+            let top = Patch::from_id(id, 3, n);
+            // Two levels: 16 cells a side, then 8, then 4.
+            let mut level = vec![top];
+            for _ in 0..2 {
+                level = level.iter().flat_map(|p| p.children()).collect();
+            }
+            for idx in 0..n * n {
+                let cell = Cell::from_index(idx, n);
+                let inside = |p: &Patch| cell.vertices().iter().all(|g| p.contains(g));
+                let owners = level.iter().filter(|p| inside(p)).count();
+                assert_eq!(owners, inside(&top) as usize, "cell {cell:?} of patch {id}");
+            }
+            for p in &level {
+                assert_eq!(p.m, 4);
+                // Counter-clockwise like the base triangle: the same orientation in the
+                // (w1, w2) plane.
+                let [a, b, c] = p.corners;
+                let cross = (b[1] - a[1]) * (c[2] - a[2]) - (b[2] - a[2]) * (c[1] - a[1]);
+                assert!(cross > 0, "{p:?}");
+            }
         }
     }
 

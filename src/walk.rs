@@ -16,10 +16,10 @@ use glam::Vec3;
 
 use crate::displacement::Displacement;
 use crate::grid::{Cell, GridVertex, across};
-use crate::mesh::DisplacedMesh;
+use crate::mesh::{BaseCorners, DisplacedMesh};
 use crate::microtriangle::{WatertightRay, normal, refine};
-use crate::patch::Patch;
-use crate::shell::{Crossing, Line, intervals};
+use crate::patch::{CACHED_PER_PATCH, Patch, cache_slot};
+use crate::shell::{Crossing, Crossings, Line, intervals};
 
 /// A ray as the walk takes it.
 #[derive(Debug, Clone, Copy)]
@@ -113,6 +113,8 @@ pub struct WalkStats {
     pub heights: u64,
     /// Walks that fell back to testing a neighbourhood of cells.
     pub fallbacks: u64,
+    /// Sub-triangle bounds computed during walks (the hierarchy below the patches).
+    pub bounds: u64,
 }
 
 /// A grid vertex during a walk: where it is, which side of the ray its line lies on, and its
@@ -127,6 +129,8 @@ struct Vertex {
 struct Walker<'a, D: Displacement> {
     mesh: &'a DisplacedMesh<D>,
     prim: u32,
+    /// The base triangle's corners, read once for all the walk's vertices.
+    corners: BaseCorners,
     patch: Patch,
     ray: &'a WalkRay,
     sigma: f64,
@@ -163,6 +167,7 @@ pub fn walk<D: Displacement>(
     let mut w = Walker {
         mesh,
         prim: patch.prim,
+        corners: mesh.base_corners(patch.prim),
         patch,
         ray,
         sigma: mesh.info(patch.prim).sigma as f64,
@@ -176,33 +181,107 @@ pub fn walk<D: Displacement>(
         best: None,
         stats,
     };
-    let [lo, hi] = mesh.patch_bounds(patch_id);
-    if lo == hi {
+    let bounds = mesh.patch_bounds(patch_id);
+    if bounds[0] == bounds[1] {
         w.flat();
         return w.best;
     }
-    let shell = mesh.patch_shell(patch_id);
-    let crossings = shell.crossings(&ray.line);
-    for (entry, exit) in intervals(&crossings) {
-        let t_hi = w.best.map_or(tmax, |b| b.t) as f64;
-        if entry.t > t_hi {
-            break;
+    let crossings = mesh.patch_shell(patch_id).crossings(&ray.line);
+    if mesh.splits(&patch) {
+        if w.entry(&crossings).is_some() {
+            w.descend(patch, bounds, patch_id as usize * CACHED_PER_PATCH, 0, 0);
         }
-        if exit.is_some_and(|x| x.t < tmin as f64) {
-            continue;
-        }
-        w.interval(&entry, exit.as_ref());
-        if w.best.is_some() {
-            break;
-        }
+    } else {
+        w.intervals(&crossings);
     }
     w.best
 }
 
 impl<D: Displacement> Walker<'_, D> {
+    /// Where the ray first enters the shell with these crossings within `[tmin, t]`, `t` the
+    /// nearest hit so far or `tmax`: the entry's `t` (the ray's start if it starts inside).
+    fn entry(&self, crossings: &Crossings) -> Option<f64> {
+        let (t_lo, t_hi) = (
+            self.tmin as f64,
+            self.best.map_or(self.tmax, |b| b.t) as f64,
+        );
+        intervals(crossings)
+            .find(|(_, exit)| exit.is_none_or(|x| x.t >= t_lo))
+            .map(|(entry, _)| entry.t.max(t_lo))
+            .filter(|&t| t <= t_hi)
+    }
+
+    /// Walks every interval of the ray inside the current patch's shell (with these
+    /// crossings) that can hold a hit nearer than the best so far.
+    fn intervals(&mut self, crossings: &Crossings) {
+        for (entry, exit) in intervals(crossings) {
+            let t_hi = self.best.map_or(self.tmax, |b| b.t) as f64;
+            if entry.t > t_hi || (self.any && self.best.is_some()) {
+                break;
+            }
+            if exit.is_some_and(|x| x.t < self.tmin as f64) {
+                continue;
+            }
+            self.interval(&entry, exit.as_ref());
+        }
+    }
+
+    /// The hierarchy inside a patch: tests the ray against the shells of `region`'s four
+    /// children (bounds from the patch's cache at `cache` for the first levels, else computed
+    /// now) and visits those it enters, nearest first, until the best hit is nearer than the
+    /// next child's entry. Children small enough are walked; a flat child is one triangle.
+    /// `region` is at `depth` below its patch, number `index` of its level.
+    fn descend(&mut self, region: Patch, bounds: [f32; 2], cache: usize, depth: u32, index: usize) {
+        let mut order: [(f64, usize, [f32; 2], Option<Crossings>); 4] =
+            [(f64::INFINITY, 0, bounds, None); 4];
+        let children = region.children();
+        for (c, child) in children.iter().enumerate() {
+            let slot = cache_slot(depth, index, c).map(|s| cache + s);
+            let (b, computed) = self.mesh.region_bounds(child, bounds, slot);
+            self.stats.bounds += computed as u64;
+            order[c].1 = c;
+            order[c].2 = b;
+            if b[0] == b[1] {
+                // Flat: its one triangle is tested first, at no cost of ordering.
+                order[c].0 = f64::NEG_INFINITY;
+                continue;
+            }
+            let crossings = self.mesh.region_shell(child, b).crossings(&self.ray.line);
+            if let Some(t) = self.entry(&crossings) {
+                order[c].0 = t;
+                order[c].3 = Some(crossings);
+            }
+        }
+        order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        for (t, c, b, crossings) in order {
+            let t_hi = self.best.map_or(self.tmax, |h| h.t) as f64;
+            if t > t_hi || (self.any && self.best.is_some()) {
+                return;
+            }
+            let child = children[c];
+            if b[0] == b[1] {
+                self.enter(child);
+                self.flat();
+            } else if let Some(crossings) = crossings {
+                if self.mesh.splits(&child) {
+                    self.descend(child, b, cache, depth + 1, 4 * index + c);
+                } else {
+                    self.enter(child);
+                    self.intervals(&crossings);
+                }
+            }
+        }
+    }
+
+    /// Makes `region` the patch the walk steps through.
+    fn enter(&mut self, region: Patch) {
+        self.patch = region;
+        self.m = region.m;
+    }
+
     /// The grid vertex `g`, displaced, with the side of the ray its line lies on.
     fn vertex(&mut self, g: GridVertex) -> Vertex {
-        let sv = self.mesh.surface_vertex(self.prim, &g);
+        let sv = self.mesh.displaced(&self.corners, &g);
         self.stats.heights += 1;
         Vertex {
             g,
@@ -223,7 +302,7 @@ impl<D: Displacement> Walker<'_, D> {
 
     /// The side of grid vertex `g` alone, without its height.
     fn positive(&self, g: &GridVertex) -> bool {
-        let (base, normal) = self.mesh.grid_line(self.prim, g);
+        let (base, normal, _) = self.corners.interpolate(g);
         self.side(base, normal)
     }
 
@@ -429,7 +508,7 @@ impl<D: Displacement> Walker<'_, D> {
     /// corners, tiled exactly by its microtriangles: one triangle test instead of a walk.
     fn flat(&mut self) {
         let [a, b, c] = self.patch.corners.map(|g| self.vertex(g));
-        let tmax = self.tmax;
+        let tmax = self.best.map_or(self.tmax, |h| h.t);
         // The watertight test decides whether; `refine` says where.
         if self
             .ray
@@ -465,7 +544,7 @@ impl<D: Displacement> Walker<'_, D> {
         let verts = g.map(|v| v.map(|x| x as f64 / n as f64));
         let local = barycentric_in(&verts, w);
         let [u, v] = cell_barycentrics(local, [&g[0], &g[1], &g[2]], cell, n);
-        let points = g.map(|v| self.mesh.surface_vertex(self.prim, &v).point);
+        let points = g.map(|v| self.mesh.displaced(&self.corners, &v).point);
         self.best = Some(MicroHit {
             prim: self.prim,
             t,

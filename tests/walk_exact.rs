@@ -13,7 +13,10 @@ const RAYS: usize = 100_000;
 const NS: [u32; 6] = [1, 2, 3, 7, 16, 64];
 
 fn check(scene: &str, n: u32, seed: u64) -> Agreement {
-    let spec = scenes::builtin(scene).unwrap();
+    check_spec(scene, scenes::builtin(scene).unwrap(), n, seed)
+}
+
+fn check_spec(scene: &str, spec: scenes::SceneSpec, n: u32, seed: u64) -> Agreement {
     let device = Device::new().unwrap();
     let mesh = Arc::new(DisplacedMesh::new(spec.mesh, n, spec.displacement).unwrap());
     let a = compare(&device, mesh, RAYS, seed).unwrap();
@@ -71,5 +74,26 @@ fn terrain_agrees_with_pretess() {
 fn sphere_agrees_with_pretess() {
     for (k, n) in NS.into_iter().enumerate() {
         check("sphere", n, 300 + k as u64);
+    }
+}
+
+/// Patches of more than `patch::LEAF_CELLS` cells a side are walked through the hierarchy of
+/// their sub-triangles: the same microtriangles, on smaller meshes so that pretess fits.
+#[test]
+fn hierarchy_agrees_with_pretess() {
+    let cases = [
+        ("terrain(4)", scenes::terrain(4), 256),
+        ("terrain(2)", scenes::terrain(2), 1024),
+        ("sphere(1)", scenes::sphere(1), 256),
+        ("sphere(0)", scenes::sphere(0), 512),
+    ];
+    for (k, (name, spec, n)) in cases.into_iter().enumerate() {
+        let probe = DisplacedMesh::new(spec.mesh.clone(), n, spec.displacement.clone()).unwrap();
+        let patch = probe.patch(0);
+        assert!(
+            probe.splits(&patch),
+            "{name} N={n} does not exercise the hierarchy"
+        );
+        check_spec(name, spec, n, 400 + k as u64);
     }
 }
