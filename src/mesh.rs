@@ -6,7 +6,7 @@
 //! Embree's `u = w1, v = w2`; the displaced surface is `S(w) = P(w) + h(w) n(w)` with the
 //! unnormalised blend `n(w) = Σ wᵢ nᵢ` of the unit vertex normals.
 
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU32, Ordering};
 
 use glam::{Vec2, Vec3};
 use rayon::prelude::*;
@@ -72,13 +72,43 @@ pub struct DisplacedMesh<D: Displacement> {
     patch_bounds: Vec<[f32; 2]>,
     /// Bounds over the sub-triangles of the first [`patch::CACHED_LEVELS`] levels below each
     /// patch ([`Patch::children`]), filled in when a walk first needs them:
-    /// [`patch::CACHED_PER_PATCH`] entries of 8 bytes per patch, only for patches that split
-    /// ([`DisplacedMesh::splits`]); empty otherwise. Deeper levels are computed on the fly.
-    sub_bounds: Vec<AtomicU64>,
+    /// [`patch::CACHED_PER_PATCH`] entries of 4 bytes per patch (see [`quantize`]), only for
+    /// patches that split ([`DisplacedMesh::splits`]); empty otherwise. Deeper levels are
+    /// computed on the fly.
+    sub_bounds: Vec<AtomicU32>,
 }
 
-/// An empty [`DisplacedMesh::sub_bounds`] entry: two NaNs, never a pair of bounds.
-const NO_BOUNDS: u64 = u64::MAX;
+/// An empty [`DisplacedMesh::sub_bounds`] entry ([`quantize`] never gives it).
+const NO_BOUNDS: u32 = u32::MAX;
+
+/// Steps of a quantized bound over its patch's range.
+const STEPS: f64 = 65534.0;
+
+/// Bounds `b` inside their patch's bounds `range`, as 16-bit steps of the range rounded
+/// outwards (lower in the high half), so that [`dequantize`] gives bounds containing `b`.
+fn quantize(b: [f32; 2], range: [f32; 2]) -> u32 {
+    let (lo, span) = (range[0] as f64, range[1] as f64 - range[0] as f64);
+    let step = |x: f32, up: bool| {
+        let s = (x as f64 - lo) / span * STEPS;
+        (if up { s.ceil() } else { s.floor() }).clamp(0.0, STEPS) as u32
+    };
+    step(b[0], false) << 16 | step(b[1], true)
+}
+
+/// The bounds [`quantize`] stored, rounded outwards to `f32` and clamped into `range`.
+fn dequantize(q: u32, range: [f32; 2]) -> [f32; 2] {
+    let (lo, span) = (range[0] as f64, range[1] as f64 - range[0] as f64);
+    let at = |k: u32| lo + span * (k as f64 / STEPS);
+    let (a, b) = (at(q >> 16), at(q & 0xffff));
+    let (mut fa, mut fb) = (a as f32, b as f32);
+    if fa as f64 > a {
+        fa = fa.next_down();
+    }
+    if (fb as f64) < b {
+        fb = fb.next_up();
+    }
+    [fa.clamp(range[0], range[1]), fb.clamp(range[0], range[1])]
+}
 
 /// Where on the mesh a hit lies: see [`DisplacedMesh::locate`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -334,7 +364,7 @@ impl<D: Displacement> DisplacedMesh<D> {
         } else {
             0
         };
-        self.sub_bounds = (0..entries).map(|_| AtomicU64::new(NO_BOUNDS)).collect();
+        self.sub_bounds = (0..entries).map(|_| AtomicU32::new(NO_BOUNDS)).collect();
         Ok(())
     }
 
@@ -351,27 +381,24 @@ impl<D: Displacement> DisplacedMesh<D> {
             && info.rounding_cells == 0
     }
 
-    /// The displacement's bounds over `region`, a sub-triangle of a patch, clamped into
+    /// The displacement's bounds over `region`, a sub-triangle of patch `top`, clamped into
     /// `parent`, the bounds of the region it was split from (both contain its heights). With a
     /// `slot` (an index into the per-patch cache, see [`patch::cache_slot`]) the bounds are
-    /// computed once and kept; the second return value says whether they were computed now.
+    /// computed once and kept, rounded outwards to 16-bit steps of the patch's range; the
+    /// second return value says whether they were computed now.
     pub fn region_bounds(
         &self,
         region: &Patch,
+        top: u32,
         parent: [f32; 2],
         slot: Option<usize>,
     ) -> ([f32; 2], bool) {
+        let range = self.patch_bounds(top);
         let cached = slot.and_then(|i| self.sub_bounds.get(i));
         if let Some(entry) = cached {
-            let bits = entry.load(Ordering::Relaxed);
-            if bits != NO_BOUNDS {
-                return (
-                    [
-                        f32::from_bits((bits >> 32) as u32),
-                        f32::from_bits(bits as u32),
-                    ],
-                    false,
-                );
+            let q = entry.load(Ordering::Relaxed);
+            if q != NO_BOUNDS {
+                return (dequantize(q, range), false);
             }
         }
         let c = self.base_corners(region.prim);
@@ -388,13 +415,16 @@ impl<D: Displacement> DisplacedMesh<D> {
         } else {
             parent
         };
-        if let Some(entry) = cached {
-            // Every writer stores the same value (the bounds are deterministic), so a race only
-            // computes it twice.
-            let bits = (bounds[0].to_bits() as u64) << 32 | bounds[1].to_bits() as u64;
-            entry.store(bits, Ordering::Relaxed);
+        match cached {
+            Some(entry) => {
+                // Every writer stores the same value (the bounds are deterministic), so a race
+                // only computes it twice.
+                let q = quantize(bounds, range);
+                entry.store(q, Ordering::Relaxed);
+                (dequantize(q, range), true)
+            }
+            None => (bounds, true),
         }
-        (bounds, true)
     }
 
     fn compute_patch_bounds(&self, id: u32) -> [f32; 2] {
@@ -770,5 +800,38 @@ impl<D: Displacement> DisplacedMesh<D> {
     pub fn uv_at(&self, prim: u32, u: f32, v: f32) -> Vec2 {
         let c = [0, 1, 2].map(|l| self.corner(prim, l).2);
         c[0] * (1.0 - u - v) + c[1] * u + c[2] * v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn quantized_bounds_contain_the_bounds() {
+        let mut x = 0x9e37_79b9_u32;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            x as f32 / u32::MAX as f32
+        };
+        for _ in 0..100_000 {
+            let (lo, span) = ((next() - 0.5) * 10.0, next() * next() * 3.0);
+            let range = [lo, lo + span];
+            let (a, b) = (lo + span * next(), lo + span * next());
+            let bounds = [a.min(b).max(range[0]), a.max(b).min(range[1])];
+            let q = super::quantize(bounds, range);
+            assert_ne!(q, super::NO_BOUNDS);
+            let [qa, qb] = super::dequantize(q, range);
+            assert!(
+                qa <= bounds[0] && qb >= bounds[1],
+                "{bounds:?} in {range:?}: {qa} {qb}"
+            );
+            assert!(qa >= range[0] && qb <= range[1]);
+            // At most a step wider, and an f32 rounding.
+            let step = span as f64 / super::STEPS;
+            let ulp = 2.0 * f32::EPSILON as f64 * (lo.abs() + span) as f64;
+            assert!((bounds[0] - qa) as f64 <= step + ulp);
+            assert!((qb - bounds[1]) as f64 <= step + ulp);
+        }
     }
 }

@@ -189,7 +189,7 @@ pub fn walk<D: Displacement>(
     let crossings = mesh.patch_shell(patch_id).crossings(&ray.line);
     if mesh.splits(&patch) {
         if w.entry(&crossings).is_some() {
-            w.descend(patch, bounds, patch_id as usize * CACHED_PER_PATCH, 0, 0);
+            w.descend(patch, bounds, patch_id, 0, 0);
         }
     } else {
         w.intervals(&crossings);
@@ -231,13 +231,14 @@ impl<D: Displacement> Walker<'_, D> {
     /// now) and visits those it enters, nearest first, until the best hit is nearer than the
     /// next child's entry. Children small enough are walked; a flat child is one triangle.
     /// `region` is at `depth` below its patch, number `index` of its level.
-    fn descend(&mut self, region: Patch, bounds: [f32; 2], cache: usize, depth: u32, index: usize) {
+    fn descend(&mut self, region: Patch, bounds: [f32; 2], top: u32, depth: u32, index: usize) {
+        let cache = top as usize * CACHED_PER_PATCH;
         let mut order: [(f64, usize, [f32; 2], Option<Crossings>); 4] =
             [(f64::INFINITY, 0, bounds, None); 4];
         let children = region.children();
         for (c, child) in children.iter().enumerate() {
             let slot = cache_slot(depth, index, c).map(|s| cache + s);
-            let (b, computed) = self.mesh.region_bounds(child, bounds, slot);
+            let (b, computed) = self.mesh.region_bounds(child, top, bounds, slot);
             self.stats.bounds += computed as u64;
             order[c].1 = c;
             order[c].2 = b;
@@ -264,7 +265,7 @@ impl<D: Displacement> Walker<'_, D> {
                 self.flat();
             } else if let Some(crossings) = crossings {
                 if self.mesh.splits(&child) {
-                    self.descend(child, b, cache, depth + 1, 4 * index + c);
+                    self.descend(child, b, top, depth + 1, 4 * index + c);
                 } else {
                     self.enter(child);
                     self.intervals(&crossings);
