@@ -135,7 +135,9 @@ pub fn build(
     let mesh = DisplacedMesh::new(spec.mesh.clone(), mesh_n, spec.displacement.clone())?;
     let scene = match method {
         Method::Walk => compare::walk_scene(device, &Arc::new(mesh))?,
-        Method::WalkFlat => compare::walk_scene(device, &Arc::new(mesh.with_patches(1)?))?,
+        Method::WalkFlat => {
+            compare::walk_scene(device, &Arc::new(mesh.with_patches(1)?.without_hierarchy()))?
+        }
         Method::Pretess => {
             // The microtriangles are in Embree's buffers now: pretess keeps nothing of ours.
             let scene = compare::pretess_scene(device, &mesh, budget)?;

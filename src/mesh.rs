@@ -76,6 +76,8 @@ pub struct DisplacedMesh<D: Displacement> {
     /// patches that split ([`DisplacedMesh::splits`]); empty otherwise. Deeper levels are
     /// computed on the fly.
     sub_bounds: Vec<AtomicU32>,
+    /// Whether walks descend into sub-triangles of large patches (see [`Self::splits`]).
+    hierarchy: bool,
 }
 
 /// An empty [`DisplacedMesh::sub_bounds`] entry ([`quantize`] never gives it).
@@ -324,6 +326,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             per_side: 1,
             patch_bounds: Vec::new(),
             sub_bounds: Vec::new(),
+            hierarchy: true,
         };
         mesh.info = (0..mesh.triangles.len())
             .map(|t| mesh.triangle_info(t))
@@ -358,7 +361,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             .map(|id| self.compute_patch_bounds(id))
             .collect();
         self.patch_bounds = bounds;
-        let top_splits = (self.n / per_side) as i32 > patch::LEAF_CELLS;
+        let top_splits = self.hierarchy && (self.n / per_side) as i32 > patch::LEAF_CELLS;
         let entries = if top_splits {
             count as usize * patch::CACHED_PER_PATCH
         } else {
@@ -368,6 +371,14 @@ impl<D: Displacement> DisplacedMesh<D> {
         Ok(())
     }
 
+    /// The paper's walk: every patch walked whole, with no hierarchy inside (for measuring
+    /// what the hierarchy gains). The microtriangles do not change.
+    pub fn without_hierarchy(mut self) -> Self {
+        self.hierarchy = false;
+        self.sub_bounds = Vec::new();
+        self
+    }
+
     /// Whether a walk descends into `region`'s children (see [`Patch::children`]) rather than
     /// walking it whole: it is more than [`patch::LEAF_CELLS`] cells a side (and even), and its
     /// triangle's walls are planar and its rounding small, so that the plain walk applies in
@@ -375,7 +386,8 @@ impl<D: Displacement> DisplacedMesh<D> {
     #[inline]
     pub fn splits(&self, region: &Patch) -> bool {
         let info = &self.info[region.prim as usize];
-        region.m > patch::LEAF_CELLS
+        self.hierarchy
+            && region.m > patch::LEAF_CELLS
             && region.m % 2 == 0
             && info.reach == 0.0
             && info.rounding_cells == 0

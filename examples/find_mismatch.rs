@@ -1,0 +1,47 @@
+//! Lists the random rays (`rays::random_rays`) on which the walk and pretess disagree, with
+//! both hits. `cargo run --release --example find_mismatch -- vase 16 20000 1`
+use std::sync::Arc;
+
+use microwalk::compare::{pretess_scene, walk_scene};
+use microwalk::embree::Device;
+use microwalk::mesh::DisplacedMesh;
+
+fn main() -> microwalk::Result<()> {
+    let a: Vec<String> = std::env::args().collect();
+    let spec = microwalk::scenes::builtin(&a[1])?;
+    let n: u32 = a[2].parse().unwrap();
+    let count: usize = a[3].parse().unwrap();
+    let seed: u64 = a[4].parse().unwrap();
+    let mesh = Arc::new(DisplacedMesh::new(spec.mesh, n, spec.displacement)?);
+    let device = Device::new()?;
+    let walk = walk_scene(&device, &mesh)?;
+    let pre = pretess_scene(&device, &mesh, 8 << 30)?;
+    let rays = microwalk::rays::random_rays(&mesh, count, seed);
+    let mut shown = 0;
+    for (i, r) in rays.iter().enumerate() {
+        let (w, p) = (walk.intersect1(r), pre.intersect1(r));
+        let differ = match (&w, &p) {
+            (Some(a), Some(b)) => (a.t - b.t).abs() > 1e-4,
+            (None, None) => false,
+            _ => true,
+        };
+        if differ && shown < 12 {
+            shown += 1;
+            let pp = p.map(|h| {
+                let tri = h.prim_id / (n * n);
+                (
+                    h.t,
+                    tri,
+                    mesh.info(tri).reach,
+                    mesh.info(tri).rounding_cells,
+                )
+            });
+            println!(
+                "ray {i}: walk {:?} pretess (t, prim, reach, rounding_cells) {:?}",
+                w.map(|h| (h.t, h.prim_id)),
+                pp
+            );
+        }
+    }
+    Ok(())
+}
