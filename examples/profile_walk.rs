@@ -1,5 +1,6 @@
 //! Times the walk and pretess separately on a built-in scene and prints the walk's counters.
 //! `cargo run --release --example profile_walk -- terrain 16 100000 [patches-per-side]`
+//! (`NOPRE=1`: without pretess)
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -16,10 +17,12 @@ fn main() -> microwalk::Result<()> {
     let count: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(100_000);
     let spec = microwalk::scenes::builtin(name)?;
     let device = Device::new()?;
+    let t = Instant::now();
     let mut mesh = DisplacedMesh::new(spec.mesh, n, spec.displacement)?;
     if let Some(p) = args.get(4).and_then(|s| s.parse().ok()) {
         mesh = mesh.with_patches(p)?;
     }
+    println!("mesh build {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
     let twisted = (0..mesh.triangle_count() as u32)
         .filter(|&p| mesh.info(p).reach > 0.0)
         .count();
@@ -35,7 +38,10 @@ fn main() -> microwalk::Result<()> {
     println!("walk build {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
     let t = Instant::now();
     // Pretess is skipped where it would not fit in 4 GiB (N in the hundreds).
-    let pre = pretess_scene(&device, &mesh, 4 << 30);
+    let pre = match std::env::var("NOPRE") {
+        Ok(_) => Err(microwalk::Error::InvalidArgument("NOPRE is set".into())),
+        Err(_) => pretess_scene(&device, &mesh, 4 << 30),
+    };
     match &pre {
         Ok(_) => println!("pretess build {:.1} ms", t.elapsed().as_secs_f64() * 1e3),
         Err(e) => println!("pretess skipped: {e}"),

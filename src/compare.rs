@@ -45,6 +45,8 @@ pub fn walk_cell<D: Displacement>(mesh: &DisplacedMesh<D>, hit: &Hit) -> (u32, c
 /// A committed scene holding `mesh` traced by the walk.
 pub fn walk_scene<D: Displacement>(device: &Device, mesh: &Arc<DisplacedMesh<D>>) -> Result<Scene> {
     let mut scene = Scene::new(device)?;
+    // Compact nodes: the BVH over the patch boxes is most of the walk's memory.
+    scene.set_flags(crate::ffi::RTC_SCENE_FLAG_COMPACT);
     scene.attach(geometry::user_geometry(device, mesh.clone())?)?;
     scene.commit()?;
     Ok(scene)

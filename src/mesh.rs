@@ -70,12 +70,14 @@ pub struct DisplacedMesh<D: Displacement> {
     /// The displacement's bounds over each patch (clamped into its triangle's), by patch id:
     /// `P²` pairs of floats per base triangle, the only per-triangle cache.
     patch_bounds: Vec<[f32; 2]>,
-    /// Bounds over the sub-triangles of the first [`patch::CACHED_LEVELS`] levels below each
-    /// patch ([`Patch::children`]), filled in when a walk first needs them:
-    /// [`patch::CACHED_PER_PATCH`] entries of 4 bytes per patch (see [`quantize`]), only for
-    /// patches that split ([`DisplacedMesh::splits`]); empty otherwise. Deeper levels are
-    /// computed on the fly.
+    /// Bounds over the sub-triangles of the first `cached_levels` levels below each patch
+    /// ([`Patch::children`]), filled in when a walk first needs them: 4 entries of 4 bytes per
+    /// patch for one level, 20 for two (see [`quantize`]), only when patches split
+    /// ([`DisplacedMesh::splits`]). Deeper levels are computed on the fly.
     sub_bounds: Vec<AtomicU32>,
+    /// The levels of sub-triangles whose bounds are cached: as many as patches split, at most
+    /// [`patch::CACHED_LEVELS`].
+    cached_levels: u32,
     /// Whether walks descend into sub-triangles of large patches (see [`Self::splits`]).
     hierarchy: bool,
 }
@@ -326,6 +328,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             per_side: 1,
             patch_bounds: Vec::new(),
             sub_bounds: Vec::new(),
+            cached_levels: 0,
             hierarchy: true,
         };
         mesh.info = (0..mesh.triangles.len())
@@ -361,12 +364,12 @@ impl<D: Displacement> DisplacedMesh<D> {
             .map(|id| self.compute_patch_bounds(id))
             .collect();
         self.patch_bounds = bounds;
-        let top_splits = self.hierarchy && (self.n / per_side) as i32 > patch::LEAF_CELLS;
-        let entries = if top_splits {
-            count as usize * patch::CACHED_PER_PATCH
+        self.cached_levels = if self.hierarchy {
+            patch::split_levels((self.n / per_side) as i32).min(patch::CACHED_LEVELS)
         } else {
             0
         };
+        let entries = count as usize * patch::cached_per_patch(self.cached_levels);
         self.sub_bounds = (0..entries).map(|_| AtomicU32::new(NO_BOUNDS)).collect();
         Ok(())
     }
@@ -376,6 +379,7 @@ impl<D: Displacement> DisplacedMesh<D> {
     pub fn without_hierarchy(mut self) -> Self {
         self.hierarchy = false;
         self.sub_bounds = Vec::new();
+        self.cached_levels = 0;
         self
     }
 
@@ -393,9 +397,24 @@ impl<D: Displacement> DisplacedMesh<D> {
             && info.rounding_cells == 0
     }
 
+    /// The cache entry of child `c` of the region at `depth` below patch `top`, number `index`
+    /// of its level (see [`patch::cache_slot`]); `None` below the cached levels.
+    #[inline]
+    pub fn cache_slot(&self, top: u32, depth: u32, index: usize, c: usize) -> Option<usize> {
+        let per_patch = patch::cached_per_patch(self.cached_levels);
+        patch::cache_slot(self.cached_levels, depth, index, c).map(|s| top as usize * per_patch + s)
+    }
+
+    /// The bounds kept in cache entry `slot` of patch `top`, if they were computed.
+    #[inline]
+    pub fn cached_bounds(&self, top: u32, slot: Option<usize>) -> Option<[f32; 2]> {
+        let q = self.sub_bounds.get(slot?)?.load(Ordering::Relaxed);
+        (q != NO_BOUNDS).then(|| dequantize(q, self.patch_bounds(top)))
+    }
+
     /// The displacement's bounds over `region`, a sub-triangle of patch `top`, clamped into
     /// `parent`, the bounds of the region it was split from (both contain its heights). With a
-    /// `slot` (an index into the per-patch cache, see [`patch::cache_slot`]) the bounds are
+    /// `slot` (from [`Self::cache_slot`]) the bounds are
     /// computed once and kept, rounded outwards to 16-bit steps of the patch's range; the
     /// second return value says whether they were computed now.
     pub fn region_bounds(
@@ -405,14 +424,13 @@ impl<D: Displacement> DisplacedMesh<D> {
         parent: [f32; 2],
         slot: Option<usize>,
     ) -> ([f32; 2], bool) {
-        let range = self.patch_bounds(top);
-        let cached = slot.and_then(|i| self.sub_bounds.get(i));
-        if let Some(entry) = cached {
-            let q = entry.load(Ordering::Relaxed);
-            if q != NO_BOUNDS {
-                return (dequantize(q, range), false);
-            }
+        if let Some(b) = self.cached_bounds(top, slot) {
+            return (b, false);
         }
+        let (range, cached) = (
+            self.patch_bounds(top),
+            slot.and_then(|i| self.sub_bounds.get(i)),
+        );
         let c = self.base_corners(region.prim);
         let corners = region.corners.map(|g| c.interpolate(&g));
         let sub = BaseTriangle {

@@ -20,15 +20,27 @@ pub const LEAF_CELLS: i32 = 16;
 /// How many levels of children below each patch keep their bounds once computed.
 pub const CACHED_LEVELS: u32 = 2;
 
-/// Cache entries per patch: `4 + 16` children over the [`CACHED_LEVELS`] levels.
-pub const CACHED_PER_PATCH: usize = (4usize.pow(CACHED_LEVELS + 1) - 4) / 3;
+/// Cache entries per patch for `levels` cached levels: `4 + 16 + ...`.
+pub fn cached_per_patch(levels: u32) -> usize {
+    (4usize.pow(levels + 1) - 4) / 3
+}
 
-/// Where in a patch's [`CACHED_PER_PATCH`] cache entries the bounds of child `c` (0..4) of a
-/// region go: the region is at `depth` below the patch (0 for the patch itself) and has
+/// How many times a patch of `m` cells a side splits before its children are walked.
+pub fn split_levels(mut m: i32) -> u32 {
+    let mut levels = 0;
+    while m > LEAF_CELLS && m % 2 == 0 {
+        m /= 2;
+        levels += 1;
+    }
+    levels
+}
+
+/// Where in a patch's cache entries (of `levels` cached levels) the bounds of child `c` (0..4)
+/// of a region go: the region is at `depth` below the patch (0 for the patch itself) and has
 /// number `index` among the `4^depth` regions of its level. `None` below the cached levels.
-pub fn cache_slot(depth: u32, index: usize, c: usize) -> Option<usize> {
+pub fn cache_slot(levels: u32, depth: u32, index: usize, c: usize) -> Option<usize> {
     let level = depth + 1;
-    (level <= CACHED_LEVELS).then(|| (4usize.pow(level) - 4) / 3 + 4 * index + c)
+    (level <= levels).then(|| cached_per_patch(level - 1) + 4 * index + c)
 }
 
 /// The default patches per side for resolution `N`: the largest divisor of `N` not above

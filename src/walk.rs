@@ -18,7 +18,7 @@ use crate::displacement::Displacement;
 use crate::grid::{Cell, GridVertex, across};
 use crate::mesh::{BaseCorners, DisplacedMesh};
 use crate::microtriangle::{WatertightRay, normal, refine};
-use crate::patch::{CACHED_PER_PATCH, Patch, cache_slot};
+use crate::patch::Patch;
 use crate::shell::{Crossing, Crossings, Line, intervals};
 
 /// A ray as the walk takes it.
@@ -227,20 +227,33 @@ impl<D: Displacement> Walker<'_, D> {
     }
 
     /// The hierarchy inside a patch: tests the ray against the shells of `region`'s four
-    /// children (bounds from the patch's cache at `cache` for the first levels, else computed
-    /// now) and visits those it enters, nearest first, until the best hit is nearer than the
+    /// children (bounds from patch `top`'s cache for the first levels, else computed now, for
+    /// children whose shell with `region`'s bounds the ray enters) and visits those it enters, nearest first, until the best hit is nearer than the
     /// next child's entry. Children small enough are walked; a flat child is one triangle.
     /// `region` is at `depth` below its patch, number `index` of its level.
     fn descend(&mut self, region: Patch, bounds: [f32; 2], top: u32, depth: u32, index: usize) {
-        let cache = top as usize * CACHED_PER_PATCH;
         let mut order: [(f64, usize, [f32; 2], Option<Crossings>); 4] =
             [(f64::INFINITY, 0, bounds, None); 4];
         let children = region.children();
         for (c, child) in children.iter().enumerate() {
-            let slot = cache_slot(depth, index, c).map(|s| cache + s);
-            let (b, computed) = self.mesh.region_bounds(child, top, bounds, slot);
-            self.stats.bounds += computed as u64;
             order[c].1 = c;
+            let slot = self.mesh.cache_slot(top, depth, index, c);
+            let b = match self.mesh.cached_bounds(top, slot) {
+                Some(b) => b,
+                None => {
+                    // Bounds cost more than a shell test: first see whether the ray enters the
+                    // child's shell with its parent's bounds, which contains its own.
+                    let loose = self
+                        .mesh
+                        .region_shell(child, bounds)
+                        .crossings(&self.ray.line);
+                    if self.entry(&loose).is_none() {
+                        continue;
+                    }
+                    self.stats.bounds += 1;
+                    self.mesh.region_bounds(child, top, bounds, slot).0
+                }
+            };
             order[c].2 = b;
             if b[0] == b[1] {
                 // Flat: its one triangle is tested first, at no cost of ordering.
