@@ -412,13 +412,15 @@ impl<D: Displacement> DisplacedMesh<D> {
         (q != NO_BOUNDS).then(|| dequantize(q, self.patch_bounds(top)))
     }
 
-    /// The displacement's bounds over `region`, a sub-triangle of patch `top`, clamped into
+    /// The displacement's bounds over `region`, a sub-triangle of patch `top` of the triangle
+    /// with corners `c`, clamped into
     /// `parent`, the bounds of the region it was split from (both contain its heights). With a
     /// `slot` (from [`Self::cache_slot`]) the bounds are
     /// computed once and kept, rounded outwards to 16-bit steps of the patch's range; the
     /// second return value says whether they were computed now.
     pub fn region_bounds(
         &self,
+        c: &BaseCorners,
         region: &Patch,
         top: u32,
         parent: [f32; 2],
@@ -431,7 +433,6 @@ impl<D: Displacement> DisplacedMesh<D> {
             self.patch_bounds(top),
             slot.and_then(|i| self.sub_bounds.get(i)),
         );
-        let c = self.base_corners(region.prim);
         let corners = region.corners.map(|g| c.interpolate(&g));
         let sub = BaseTriangle {
             prim: region.prim,
@@ -517,7 +518,8 @@ impl<D: Displacement> DisplacedMesh<D> {
             };
             (w.map(|w| at(&w, |c| c.0)), w.map(|w| at(&w, |c| c.1)))
         } else {
-            return self.region_shell(&patch, self.patch_bounds(id));
+            let corners = self.base_corners(patch.prim);
+            return self.region_shell(&corners, &patch, self.patch_bounds(id));
         };
         let diameter = (p[1] - p[0])
             .length()
@@ -534,10 +536,9 @@ impl<D: Displacement> DisplacedMesh<D> {
     }
 
     /// The shell of `region` (a patch or a sub-triangle of one, of a triangle whose walls are
-    /// planar) for height bounds `bounds` over it.
-    pub fn region_shell(&self, region: &Patch, bounds: [f32; 2]) -> Shell {
+    /// planar and whose corners are `c`) for height bounds `bounds` over it.
+    pub fn region_shell(&self, c: &BaseCorners, region: &Patch, bounds: [f32; 2]) -> Shell {
         let info = &self.info[region.prim as usize];
-        let c = self.base_corners(region.prim);
         let lines = region.corners.map(|g| c.interpolate(&g));
         let (p, n) = (lines.map(|l| l.0.as_dvec3()), lines.map(|l| l.1.as_dvec3()));
         let diameter = (p[1] - p[0])

@@ -245,13 +245,15 @@ impl<D: Displacement> Walker<'_, D> {
                     // child's shell with its parent's bounds, which contains its own.
                     let loose = self
                         .mesh
-                        .region_shell(child, bounds)
+                        .region_shell(&self.corners, child, bounds)
                         .crossings(&self.ray.line);
                     if self.entry(&loose).is_none() {
                         continue;
                     }
                     self.stats.bounds += 1;
-                    self.mesh.region_bounds(child, top, bounds, slot).0
+                    self.mesh
+                        .region_bounds(&self.corners, child, top, bounds, slot)
+                        .0
                 }
             };
             order[c].2 = b;
@@ -260,7 +262,10 @@ impl<D: Displacement> Walker<'_, D> {
                 order[c].0 = f64::NEG_INFINITY;
                 continue;
             }
-            let crossings = self.mesh.region_shell(child, b).crossings(&self.ray.line);
+            let crossings = self
+                .mesh
+                .region_shell(&self.corners, child, b)
+                .crossings(&self.ray.line);
             if let Some(t) = self.entry(&crossings) {
                 order[c].0 = t;
                 order[c].3 = Some(crossings);
