@@ -332,17 +332,21 @@ impl<D: Displacement> DisplacedMesh<D> {
             lo: lo as f64,
             hi: hi as f64,
             sigma: info.sigma as f64,
+            slack: 2.0 * info.rounding as f64,
         }
     }
 
     /// The axis-aligned box of patch `id`'s shell (which contains its microtriangles).
     pub fn patch_box(&self, id: u32) -> (Vec3, Vec3) {
         let s = self.patch_shell(id);
-        patch::outward_box(
+        let (lo, hi) = patch::outward_box(
             [s.lo, s.hi]
                 .into_iter()
                 .flat_map(|h| (0..3).map(move |i| s.p[i] + h * s.n[i])),
-        )
+        );
+        // As far out as the crossings still count (rounding can put microtriangles there).
+        let reach = glam::DVec3::splat(crate::shell::SLACK_REACH * s.slack);
+        patch::outward_box([lo.as_dvec3() - reach, hi.as_dvec3() + reach])
     }
 
     /// Bounds, shell range and orientation of triangle `t`, checking that the shell does not

@@ -39,7 +39,17 @@ pub struct Shell {
     pub hi: f64,
     /// `+1` if the normals face along `Ng = (P1 - P0) x (P2 - P0)`, else `-1`.
     pub sigma: f64,
+    /// How far (a distance) a microtriangle may stick out of the sides: its vertices are
+    /// single-precision points, off the grid lines the sides are made of by rounding. A crossing
+    /// of a side or cap within [`SLACK_REACH`] times this of the face's edges still counts, so
+    /// that a ray through a seam between shells is seen by each shell it may hit inside of.
+    pub slack: f64,
 }
+
+/// How many times [`Shell::slack`] outside a face's edges a crossing still counts: a ray
+/// passing a corner line at distance `x` meets the extension of one of its two sides within
+/// `x / sin(β/2)` of the corner, `β` the angle between them; 16 allows angles down to 7°.
+pub const SLACK_REACH: f64 = 16.0;
 
 /// Up to eight crossings: two caps, and each side patch at most twice.
 #[derive(Debug, Clone, Copy)]
@@ -80,7 +90,7 @@ impl Shell {
         };
         for (s, outward) in [(self.lo, -1.0), (self.hi, 1.0)] {
             let c = [0, 1, 2].map(|i| self.p[i] + s * self.n[i]);
-            if let Some(x) = cap_crossing(ray, &c, outward * self.sigma) {
+            if let Some(x) = cap_crossing(ray, &c, outward * self.sigma, SLACK_REACH * self.slack) {
                 out.push(x);
             }
         }
@@ -118,8 +128,12 @@ impl Shell {
                 }
             }
         }
+        let reach = SLACK_REACH * self.slack;
         for u in roots {
-            if !(-EDGE_TOL..=1.0 + EDGE_TOL).contains(&u) {
+            // Beyond the edge's ends (by distance along it), rounding can still put a
+            // microtriangle there.
+            let beyond = (-u).max(u - 1.0);
+            if !(beyond <= EDGE_TOL || beyond * beyond * e.length_squared() <= reach * reach) {
                 continue;
             }
             let u = u.clamp(0.0, 1.0);
@@ -135,7 +149,11 @@ impl Shell {
             let s = r.cross(ray.d).dot(dn) / dn2;
             let slack = EDGE_TOL * (self.hi - self.lo).abs().max(1e-30);
             if !(s >= self.lo - slack && s <= self.hi + slack) {
-                continue;
+                // Beyond the caps' edges: by distance along the normal.
+                let beyond = (self.lo - s).max(s - self.hi);
+                if !(beyond * beyond * n.length_squared() <= reach * reach) {
+                    continue;
+                }
             }
             let outward = self.sigma * (e + s * m).cross(n);
             let mut w = [0.0; 3];
@@ -152,8 +170,9 @@ impl Shell {
     }
 }
 
-/// The crossing with a cap triangle `c`, whose outward normal is `orient * (c1-c0) x (c2-c0)`.
-fn cap_crossing(ray: &Line, c: &[DVec3; 3], orient: f64) -> Option<Crossing> {
+/// The crossing with a cap triangle `c`, whose outward normal is `orient * (c1-c0) x (c2-c0)`;
+/// also within distance `reach` outside its edges.
+fn cap_crossing(ray: &Line, c: &[DVec3; 3], orient: f64, reach: f64) -> Option<Crossing> {
     let (e1, e2) = (c[1] - c[0], c[2] - c[0]);
     let pv = ray.d.cross(e2);
     let det = e1.dot(pv);
@@ -167,7 +186,17 @@ fn cap_crossing(ray: &Line, c: &[DVec3; 3], orient: f64) -> Option<Crossing> {
     let w2 = ray.d.dot(qv) * inv;
     let w0 = 1.0 - w1 - w2;
     if !(w0 >= -EDGE_TOL && w1 >= -EDGE_TOL && w2 >= -EDGE_TOL) {
-        return None;
+        // Weight `w_i` is minus the distance past the edge opposite vertex `i` over that
+        // vertex's altitude `|e1 x e2| / |edge|`.
+        let area = e1.cross(e2).length();
+        let edges = [c[2] - c[1], e2, e1];
+        let near = [w0, w1, w2]
+            .iter()
+            .zip(edges)
+            .all(|(&w, e)| w >= -EDGE_TOL || -w * area <= reach * e.length());
+        if !near {
+            return None;
+        }
     }
     let t = e2.dot(qv) * inv;
     let clamp = |x: f64| x.max(0.0);

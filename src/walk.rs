@@ -104,6 +104,10 @@ fn barycentric_in(v: &[[f64; 3]; 3], w: [f64; 3]) -> [f64; 3] {
     [l0 / s, l1 / s, l2 / s]
 }
 
+/// Tied vertices (see `Walker::tie`) remembered per interval; a ray with more is in a
+/// degenerate position for long (along the normals), and its whole interval is tested.
+const MAX_TIES: usize = 8;
+
 /// Work counters of walks, for the benchmarks.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct WalkStats {
@@ -144,6 +148,14 @@ struct Walker<'a, D: Displacement> {
     tmax: f32,
     /// Stop at the first hit found, not the nearest (occlusion).
     any: bool,
+    /// A side test within this of zero is a tie: rounding moves displaced points off their
+    /// grid lines, so the ray may hit any microtriangle around such a vertex, not only those on
+    /// the side its sign picks.
+    tie: f64,
+    /// The grid vertices found tied, whose cells are all tested after the interval's walk
+    /// (more than fit: the interval's box of cells is).
+    ties: [GridVertex; MAX_TIES],
+    tie_count: usize,
     best: Option<MicroHit>,
     stats: &'a mut WalkStats,
 }
@@ -173,6 +185,12 @@ pub fn walk<D: Displacement>(
         tmin,
         tmax,
         any,
+        // |side| is |d| |n| times the distance of the ray from the vertex's line (at most, for
+        // skew lines); |n| <= 1 for blends of unit normals, displaced points are within
+        // `rounding` of their lines, and twice that covers the lines of interior grid points.
+        tie: 2.0 * mesh.info(patch.prim).rounding as f64 * ray.line.d.length(),
+        ties: [[0; 3]; MAX_TIES],
+        tie_count: 0,
         best: None,
         stats,
     };
@@ -192,6 +210,7 @@ pub fn walk<D: Displacement>(
             continue;
         }
         w.interval(&entry, exit.as_ref());
+        w.test_ties(&entry, exit.as_ref());
         if w.best.is_some() {
             break;
         }
@@ -204,27 +223,89 @@ impl<D: Displacement> Walker<'_, D> {
     fn vertex(&mut self, g: GridVertex) -> Vertex {
         let sv = self.mesh.surface_vertex(self.prim, &g);
         self.stats.heights += 1;
+        let side = self.side(sv.base, sv.normal);
+        if side.abs() <= self.tie {
+            self.tied(g);
+        }
         Vertex {
             g,
-            positive: self.side(sv.base, sv.normal),
+            positive: side >= 0.0,
             point: sv.point,
         }
     }
 
-    /// Whether the line through `base` along `normal` lies on the positive side of the ray:
-    /// the Plücker side test `σ d · (n x (o - p))`, in double precision, zero counting as
-    /// positive.
+    /// The Plücker side test `σ d · (n x (o - p))` of the line through `base` along `normal`,
+    /// in double precision: the line lies on the positive side of the ray where it is at least
+    /// zero.
     #[inline]
-    fn side(&self, base: Vec3, normal: Vec3) -> bool {
+    fn side(&self, base: Vec3, normal: Vec3) -> f64 {
         let (p, n) = (base.as_dvec3(), normal.as_dvec3());
         let line = &self.ray.line;
-        self.sigma * line.d.dot(n.cross(line.o - p)) >= 0.0
+        self.sigma * line.d.dot(n.cross(line.o - p))
+    }
+
+    /// Records grid vertex `g` as tied (see [`Walker::tie`]).
+    #[cold]
+    fn tied(&mut self, g: GridVertex) {
+        if self.ties[..self.tie_count.min(MAX_TIES)].contains(&g) {
+            return;
+        }
+        if self.tie_count < MAX_TIES {
+            self.ties[self.tie_count] = g;
+        }
+        self.tie_count += 1;
+    }
+
+    /// Tests every cell of the patch around each tied vertex of the interval just walked (or,
+    /// if there were more than [`MAX_TIES`], the interval's box of cells), then forgets them.
+    fn test_ties(&mut self, entry: &Crossing, exit: Option<&Crossing>) {
+        if self.tie_count == 0 {
+            return;
+        }
+        let count = self.tie_count;
+        if count > MAX_TIES {
+            self.fallback(entry, exit);
+        } else {
+            for t in 0..count {
+                let [p, q, r] = self.ties[t];
+                // The six cells around (p, q, r): three lower, three upper.
+                let around = [
+                    ([p - 1, q, r], false),
+                    ([p, q - 1, r], false),
+                    ([p, q, r - 1], false),
+                    ([p, q - 1, r - 1], true),
+                    ([p - 1, q, r - 1], true),
+                    ([p - 1, q - 1, r], true),
+                ];
+                for ([i, j, k], upper) in around {
+                    if i < 0 || j < 0 || k < 0 {
+                        continue;
+                    }
+                    let cell = Cell {
+                        i: i as u32,
+                        j: j as u32,
+                        k: k as u32,
+                        upper,
+                    };
+                    let g = cell.vertices();
+                    if !g.iter().all(|g| self.patch.contains(g)) {
+                        continue;
+                    }
+                    let [a, b, c] = g.map(|g| self.vertex(g));
+                    self.test(&a, &b, &c);
+                    if self.any && self.best.is_some() {
+                        break;
+                    }
+                }
+            }
+        }
+        self.tie_count = 0;
     }
 
     /// The side of grid vertex `g` alone, without its height.
     fn positive(&self, g: &GridVertex) -> bool {
         let (base, normal) = self.mesh.grid_line(self.prim, g);
-        self.side(base, normal)
+        self.side(base, normal) >= 0.0
     }
 
     /// Tests the microtriangle of the cell `(a, b, c)` (counter-clockwise).
