@@ -6,7 +6,7 @@
 //! Embree's `u = w1, v = w2`; the displaced surface is `S(w) = P(w) + h(w) n(w)` with the
 //! unnormalised blend `n(w) = Σ wᵢ nᵢ` of the unit vertex normals.
 
-use glam::{Vec2, Vec3};
+use glam::{DVec3, Vec2, Vec3};
 use rayon::prelude::*;
 
 use crate::displacement::{BasePoint, BaseTriangle, Displacement};
@@ -52,6 +52,14 @@ pub struct TriangleInfo {
     /// then the walk tests the cells between an interval's ends instead of following the side
     /// tests, this many cells around.
     pub rounding_cells: u32,
+    /// How far outside its shell a patch's microtriangles can reach, as a distance along a
+    /// shell face from its edges: displaced points are off their grid lines by rounding, and
+    /// the lines of grid points on a patch edge off the side through its corner lines, together
+    /// at most 3 x `rounding`; a ray passing a corner line that close meets the extension of one
+    /// of the two sides there within that over `sin(α/2)`, `α` the triangle's smallest angle
+    /// (patches are similar to their triangle). Zero where `reach` is not: the widened shell
+    /// reaches past the patch by at least `2 x rounding` (`reach` includes `rounding`).
+    pub slack: f32,
 }
 
 /// A displaced triangle mesh: what the walk traces and `pretess` tessellates.
@@ -332,7 +340,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             lo: lo as f64,
             hi: hi as f64,
             sigma: info.sigma as f64,
-            slack: 2.0 * info.rounding as f64,
+            slack: info.slack as f64,
         }
     }
 
@@ -345,7 +353,7 @@ impl<D: Displacement> DisplacedMesh<D> {
                 .flat_map(|h| (0..3).map(move |i| s.p[i] + h * s.n[i])),
         );
         // As far out as the crossings still count (rounding can put microtriangles there).
-        let reach = glam::DVec3::splat(crate::shell::SLACK_REACH * s.slack);
+        let reach = glam::DVec3::splat(s.slack);
         patch::outward_box([lo.as_dvec3() - reach, hi.as_dvec3() + reach])
     }
 
@@ -447,6 +455,15 @@ impl<D: Displacement> DisplacedMesh<D> {
         } else {
             0.0
         };
+        let angle = |a: DVec3, b: DVec3| a.angle_between(b);
+        let smallest = angle(p1 - p0, p2 - p0)
+            .min(angle(p2 - p1, p0 - p1))
+            .min(angle(p0 - p2, p1 - p2));
+        let slack = if reach > 0.0 {
+            0.0
+        } else {
+            (3.0 * rounding / (0.5 * smallest).sin()) as f32
+        };
         let rounding = rounding as f32;
         let shortest = (p1 - p0)
             .length()
@@ -465,6 +482,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             reach,
             rounding,
             rounding_cells,
+            slack,
         })
     }
 

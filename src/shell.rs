@@ -39,17 +39,12 @@ pub struct Shell {
     pub hi: f64,
     /// `+1` if the normals face along `Ng = (P1 - P0) x (P2 - P0)`, else `-1`.
     pub sigma: f64,
-    /// How far (a distance) a microtriangle may stick out of the sides: its vertices are
-    /// single-precision points, off the grid lines the sides are made of by rounding. A crossing
-    /// of a side or cap within [`SLACK_REACH`] times this of the face's edges still counts, so
-    /// that a ray through a seam between shells is seen by each shell it may hit inside of.
+    /// How far (a distance) outside a face's edges a crossing still counts: microtriangle
+    /// vertices are single-precision points, off the grid lines the sides are made of by
+    /// rounding, so a ray passing that close outside the shell may still hit one of its
+    /// microtriangles (see [`crate::mesh::TriangleInfo::slack`]).
     pub slack: f64,
 }
-
-/// How many times [`Shell::slack`] outside a face's edges a crossing still counts: a ray
-/// passing a corner line at distance `x` meets the extension of one of its two sides within
-/// `x / sin(β/2)` of the corner, `β` the angle between them; 16 allows angles down to 7°.
-pub const SLACK_REACH: f64 = 16.0;
 
 /// Up to eight crossings: two caps, and each side patch at most twice.
 #[derive(Debug, Clone, Copy)]
@@ -90,7 +85,7 @@ impl Shell {
         };
         for (s, outward) in [(self.lo, -1.0), (self.hi, 1.0)] {
             let c = [0, 1, 2].map(|i| self.p[i] + s * self.n[i]);
-            if let Some(x) = cap_crossing(ray, &c, outward * self.sigma, SLACK_REACH * self.slack) {
+            if let Some(x) = cap_crossing(ray, &c, outward * self.sigma, self.slack) {
                 out.push(x);
             }
         }
@@ -128,7 +123,7 @@ impl Shell {
                 }
             }
         }
-        let reach = SLACK_REACH * self.slack;
+        let reach = self.slack;
         for u in roots {
             // Beyond the edge's ends (by distance along it), rounding can still put a
             // microtriangle there.

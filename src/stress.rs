@@ -4,16 +4,21 @@
 //!
 //! - **leaks**: rays that must hit (from inside a closed displaced surface, or aimed at it from
 //!   outside along a normal) and miss;
-//! - **mismatches**: rays where the walk's answer differs from the reference (`pretess`, or a
-//!   brute-force search of the microtriangles where `pretess` would be too large): one hits and
-//!   the other misses, or they hit different microtriangles at distinct `t` (a different
-//!   microtriangle at the same `t`, within rounding, is a hit on a shared edge or vertex);
+//! - **mismatches**: rays where the walk's answer differs from the exact reference, a
+//!   brute-force search of the microtriangles with the walk's own test (watertight in double
+//!   precision on the single-precision vertices, [`brute_force`]): one hits and the other
+//!   misses, or they hit different microtriangles at distinct `t` (a different microtriangle at
+//!   the same `t`, within rounding, is a hit on a shared edge or vertex). Where `pretess` runs,
+//!   the brute force is asked only where the walk and `pretess` disagree, except in the cases
+//!   where single precision decides many rays (grazing, along the normals: reference
+//!   `brute force`), where it is asked for every ray;
 //! - **errors**: panics caught in callbacks, hits outside `[tnear, tfar]`, hits of rays that must
 //!   not hit (bad rays), and constructions that did not fail as they should;
 //! - **rejected**: meshes the constructor refused with [`Error::ShellFolds`] (case
 //!   `tilted-normals`), counted apart from failures.
 //!
-//! `pretess_leaks` and `pretess_errors` count the same for `pretess` on the same rays.
+//! `pretess_leaks`, `pretess_mismatches` and `pretess_errors` count the same for `pretess`
+//! (Embree's triangles, single precision) on the same rays.
 
 use std::sync::Arc;
 
@@ -65,6 +70,9 @@ pub struct CaseResult {
     pub reference: String,
     /// The same counts for `pretess` on the same rays, where it applies.
     pub pretess_leaks: Option<u64>,
+    /// Rays where `pretess` differs from the brute force (asked where the walk and `pretess`
+    /// disagree, or on every ray where the reference is `brute force`).
+    pub pretess_mismatches: Option<u64>,
     pub pretess_errors: Option<u64>,
     /// Largest `|t_walk - t_ref|` (as a distance, relative to the scene diagonal) over the rays
     /// both hit on the same microtriangle.
@@ -86,6 +94,7 @@ pub struct Report {
     pub total_errors: u64,
     pub total_rejected: u64,
     pub total_pretess_leaks: u64,
+    pub total_pretess_mismatches: u64,
     pub total_pretess_errors: u64,
     pub seconds: f64,
 }
@@ -219,6 +228,7 @@ pub fn run(config: &Config) -> Result<Report> {
         report.total_errors += r.errors;
         report.total_rejected += r.rejected;
         report.total_pretess_leaks += r.pretess_leaks.unwrap_or(0);
+        report.total_pretess_mismatches += r.pretess_mismatches.unwrap_or(0);
         report.total_pretess_errors += r.pretess_errors.unwrap_or(0);
         report.cases.push(r);
     }
@@ -254,15 +264,15 @@ pub fn run_case(device: &Device, name: &str, rays: usize, seed: u64) -> Result<C
             } else {
                 scenes::sphere(3)
             };
-            let b = Bench::new(device, build(spec.mesh, 16, spec.displacement)?, true)?;
+            let b = Bench::new(device, build(spec.mesh, 16, spec.displacement)?, true)?.exact();
             let list = grazing_rays(&b.mesh, &mut rng, rays, 0.01);
             b.shoot(&list)
         }
         "along-normal" => {
-            let b = Bench::new(device, sphere_mesh(3, 1.0, Vec3::ZERO, 16)?, true)?;
+            let b = Bench::new(device, sphere_mesh(3, 1.0, Vec3::ZERO, 16)?, true)?.exact();
             let mut r = b.shoot(&normal_rays(&b.mesh, &mut rng, rays / 2, true));
             let spec = scenes::builtin("triangle")?;
-            let t = Bench::new(device, build(spec.mesh, 16, spec.displacement)?, true)?;
+            let t = Bench::new(device, build(spec.mesh, 16, spec.displacement)?, true)?.exact();
             r.merge(&t.shoot(&normal_rays(&t.mesh, &mut rng, rays - rays / 2, false)));
             r
         }
@@ -392,6 +402,7 @@ impl CaseResult {
             (a, b) => Some(a.unwrap_or(0) + b.unwrap_or(0)),
         };
         self.pretess_leaks = add(self.pretess_leaks, o.pretess_leaks);
+        self.pretess_mismatches = add(self.pretess_mismatches, o.pretess_mismatches);
         self.pretess_errors = add(self.pretess_errors, o.pretess_errors);
         self.max_rel_t_err = self.max_rel_t_err.max(o.max_rel_t_err);
         self.failed.extend(o.failed.iter().cloned());
@@ -419,6 +430,22 @@ pub struct Bench {
     walk: Scene,
     pretess: Option<Scene>,
     diagonal: f64,
+    /// Judge every ray by the brute force, not only those where the walk and `pretess`
+    /// disagree.
+    exact: bool,
+    /// Each base triangle's box for the brute force (see [`node_box`]).
+    boxes: Vec<(DVec3, DVec3)>,
+}
+
+/// How one ray was judged.
+#[derive(Debug, Clone, Copy, Default)]
+struct Verdict {
+    /// Whether the walk's answer is the reference's (`None`: no reference).
+    walk: Option<bool>,
+    /// Whether `pretess`'s is (`None`: no `pretess`).
+    pretess: Option<bool>,
+    /// Relative `t` error of the walk where it hit the reference's microtriangle.
+    err: f64,
 }
 
 /// The budget for `pretess` buffers in this suite.
@@ -435,32 +462,98 @@ impl Bench {
         } else {
             None
         };
+        let n = mesh.n() as i32;
+        let whole = [[n, 0, 0], [0, n, 0], [0, 0, n]];
+        let boxes = if with_pretess || mesh.triangle_count() == 1 {
+            (0..mesh.triangle_count() as u32)
+                .into_par_iter()
+                .map(|prim| node_box(&mesh, prim, &whole))
+                .collect()
+        } else {
+            Vec::new()
+        };
         Ok(Bench {
             diagonal: diagonal(&mesh),
             mesh,
             walk,
             pretess,
+            exact: false,
+            boxes,
         })
     }
 
-    fn brute_force_applies(&self) -> bool {
-        self.pretess.is_none() && self.mesh.triangle_count() == 1 && self.mesh.n().is_power_of_two()
+    /// Judges every ray by the brute force (`pretess`, if built, is judged by it too).
+    pub fn exact(mut self) -> Bench {
+        self.exact = true;
+        self
     }
 
-    /// The reference answer for `ray`.
-    fn reference(&self, ray: &Ray) -> Option<Option<RefHit>> {
-        if let Some(p) = &self.pretess {
-            return Some(p.intersect1(ray).map(|h| {
-                let (prim, cell) = pretess::locate(h.prim_id, self.mesh.n());
-                RefHit { t: h.t, prim, cell }
-            }));
+    /// Where the brute force can be afforded: with `pretess` (a mesh that small), or for a
+    /// single base triangle.
+    fn brute_force_applies(&self) -> bool {
+        !self.boxes.is_empty()
+    }
+
+    /// The nearest microtriangle of the whole mesh `ray` hits, by [`brute_force`] over the base
+    /// triangles whose boxes it meets.
+    pub fn brute_force(&self, ray: &Ray) -> Option<RefHit> {
+        let (o, d) = (ray.origin.as_dvec3(), ray.dir.as_dvec3());
+        let mut best: Option<RefHit> = None;
+        for (prim, (lo, hi)) in self.boxes.iter().enumerate() {
+            let tfar = best.map_or(ray.tfar, |b| b.t);
+            if !ray_box(o, d, *lo, *hi, ray.tnear as f64, tfar as f64) {
+                continue;
+            }
+            let r = Ray { tfar, ..*ray };
+            if let Some(h) = brute_force(&self.mesh, prim as u32, &r)
+                && best.is_none_or(|b| h.t < b.t)
+            {
+                best = Some(h);
+            }
         }
-        self.brute_force_applies()
-            .then(|| brute_force(&self.mesh, 0, ray))
+        best
+    }
+
+    fn pretess_hit(&self, ray: &Ray) -> Option<Option<RefHit>> {
+        let p = self.pretess.as_ref()?;
+        Some(p.intersect1(ray).map(|h| {
+            let (prim, cell) = pretess::locate(h.prim_id, self.mesh.n());
+            RefHit { t: h.t, prim, cell }
+        }))
+    }
+
+    /// Judges the walk's answer `w` and `pretess`'s `p` for `ray`.
+    fn judge(&self, ray: &Ray, w: Option<&Hit>, p: Option<Option<RefHit>>) -> Verdict {
+        let w = w.map(|h| {
+            let (prim, cell) = walk_cell(&self.mesh, h);
+            RefHit { t: h.t, prim, cell }
+        });
+        if let Some(p) = p
+            && !self.exact
+        {
+            let (same, err) = self.agree(ray, w.as_ref(), p.as_ref());
+            if same {
+                return Verdict {
+                    walk: Some(true),
+                    pretess: Some(true),
+                    err,
+                };
+            }
+        }
+        if !self.brute_force_applies() {
+            return Verdict::default();
+        }
+        let exact = self.brute_force(ray);
+        let (walk, err) = self.agree(ray, w.as_ref(), exact.as_ref());
+        Verdict {
+            walk: Some(walk),
+            pretess: p.map(|p| self.agree(ray, p.as_ref(), exact.as_ref()).0),
+            err,
+        }
     }
 
     fn reference_name(&self) -> &'static str {
-        if self.pretess.is_some() {
+        if self.pretess.is_some() && !self.exact {
             "pretess"
         } else if self.brute_force_applies() {
             "brute force"
@@ -485,15 +578,15 @@ impl Bench {
             if s.must_hit && w.is_none() {
                 r.leaks += 1;
             }
-            if let Some(reference) = self.reference(&s.ray) {
-                if self.pretess.is_some() {
-                    r.pretess_leaks = Some((s.must_hit && reference.is_none()) as u64);
-                    r.pretess_errors = Some(0);
-                }
-                let (same, err) = self.agree(&s.ray, w.as_ref(), reference.as_ref());
-                r.mismatches += !same as u64;
-                r.max_rel_t_err = err;
+            let p = self.pretess_hit(&s.ray);
+            if let Some(p) = &p {
+                r.pretess_leaks = Some((s.must_hit && p.is_none()) as u64);
+                r.pretess_errors = Some(0);
             }
+            let v = self.judge(&s.ray, w.as_ref(), p);
+            r.mismatches += (v.walk == Some(false)) as u64;
+            r.pretess_mismatches = v.pretess.map(|ok| !ok as u64);
+            r.max_rel_t_err = v.err;
             r
         };
         let mut total = shots
@@ -508,23 +601,27 @@ impl Bench {
         total.reference = self.reference_name().into();
         if self.pretess.is_some() && total.pretess_leaks.is_none() {
             total.pretess_leaks = Some(0);
+            total.pretess_mismatches = Some(0);
             total.pretess_errors = Some(0);
         }
         total
     }
 
-    /// The shots that leak or mismatch, with the walk's and the reference's answers (for
-    /// reproducing failures).
+    /// The shots that leak or mismatch, with the walk's and the reference's answers (the brute
+    /// force's where it applies, else `pretess`'s), for reproducing failures.
     pub fn failures(&self, shots: &[Shot]) -> Vec<(Shot, Option<Hit>, Option<Option<RefHit>>)> {
         shots
             .par_iter()
             .filter_map(|s| {
                 let w = self.walk.intersect1(&s.ray);
-                let r = self.reference(&s.ray);
-                let agree = r
-                    .as_ref()
-                    .is_none_or(|r| self.agree(&s.ray, w.as_ref(), r.as_ref()).0);
-                (!agree || (s.must_hit && w.is_none())).then_some((*s, w, r))
+                let p = self.pretess_hit(&s.ray);
+                let v = self.judge(&s.ray, w.as_ref(), p);
+                let r = if self.brute_force_applies() {
+                    Some(self.brute_force(&s.ray))
+                } else {
+                    p
+                };
+                (v.walk == Some(false) || (s.must_hit && w.is_none())).then_some((*s, w, r))
             })
             .collect()
     }
@@ -542,9 +639,18 @@ impl Bench {
             if let Some(p) = &self.pretess {
                 r.pretess_leaks = Some((s.must_hit && !p.occluded1(&s.ray)) as u64);
                 r.pretess_errors = Some(0);
-                // Occlusion must agree with whether the nearest-hit query hits.
-                r.mismatches +=
-                    (self.walk.occluded1(&s.ray) != p.intersect1(&s.ray).is_some()) as u64;
+                // Occlusion must agree with whether the nearest-hit query hits: pretess's, or
+                // where they differ, the brute force's.
+                let occluded = self.walk.occluded1(&s.ray);
+                let hit = p.intersect1(&s.ray).is_some();
+                let (walk_ok, pretess_ok) = if occluded == hit {
+                    (true, true)
+                } else {
+                    let exact = self.brute_force(&s.ray).is_some();
+                    (occluded == exact, hit == exact)
+                };
+                r.mismatches += !walk_ok as u64;
+                r.pretess_mismatches = Some(!pretess_ok as u64);
             }
             r
         };
@@ -570,16 +676,16 @@ impl Bench {
             .is_some() as u64
     }
 
-    /// Whether the walk's hit `w` agrees with the reference `r`, and the relative `t` error
-    /// where both hit the same microtriangle.
-    fn agree(&self, ray: &Ray, w: Option<&Hit>, r: Option<&RefHit>) -> (bool, f64) {
+    /// Whether hit `w` agrees with the reference `r`, and the relative `t` error where both hit
+    /// the same microtriangle.
+    fn agree(&self, ray: &Ray, w: Option<&RefHit>, r: Option<&RefHit>) -> (bool, f64) {
         match (w, r) {
             (None, None) => (true, 0.0),
             (Some(_), None) | (None, Some(_)) => (false, 0.0),
             (Some(w), Some(r)) => {
                 let len = ray.dir.as_dvec3().length();
                 let err = (w.t as f64 - r.t as f64).abs() * len / self.diagonal;
-                if walk_cell(&self.mesh, w) == (r.prim, r.cell) {
+                if (w.prim, w.cell) == (r.prim, r.cell) {
                     return (true, err);
                 }
                 // A different microtriangle: a tie on a shared edge or vertex if the t agree
@@ -927,6 +1033,7 @@ fn tilted_normals(device: &Device, rng: &mut Pcg64Mcg, rays: usize) -> Result<Ca
     let mut total = CaseResult {
         reference: "pretess".into(),
         pretess_leaks: Some(0),
+        pretess_mismatches: Some(0),
         pretess_errors: Some(0),
         ..Default::default()
     };
@@ -1240,20 +1347,16 @@ fn bad_meshes() -> CaseResult {
 }
 
 /// The nearest microtriangle of base triangle `prim` hit by `ray`, by brute force over a
-/// hierarchy of the grid (`N` a power of two): sub-triangles of the grid are culled by the box
-/// of their corner lines over the shell's height range (the convex hull of those six points
-/// contains their microtriangles), and each remaining cell is tested exactly as the walk tests
-/// it (watertight test, `t` refined in double precision).
+/// hierarchy of the grid: sub-triangles of the grid are culled by [`node_box`], halved while
+/// their side is even, and the cells of the rest are tested exactly as the walk tests them
+/// (watertight test in double precision on the single-precision vertices, `t` refined in
+/// double precision).
 pub fn brute_force<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     prim: u32,
     ray: &Ray,
 ) -> Option<RefHit> {
     let n = mesh.n() as i32;
-    assert!(
-        mesh.n().is_power_of_two(),
-        "brute force needs N a power of two"
-    );
     if !(ray.origin.is_finite() && ray.dir.is_finite()) || ray.dir == Vec3::ZERO {
         return None;
     }
@@ -1261,38 +1364,63 @@ pub fn brute_force<D: Displacement>(
         return None;
     }
     let wt = WatertightRay::new(ray.origin, ray.dir);
-    let [lo, hi] = mesh.info(prim).shell;
     let (o, d) = (ray.origin.as_dvec3(), ray.dir.as_dvec3());
     let mut best: Option<RefHit> = None;
     let mut stack: Vec<([GridVertex; 3], i32)> = vec![([[n, 0, 0], [0, n, 0], [0, 0, n]], n)];
     while let Some((c, m)) = stack.pop() {
         let tmax = best.map_or(ray.tfar, |b| b.t);
-        if m == 1 {
-            let cell = Cell::from_vertices(&c, n as u32);
-            let p = cell.vertices().map(|g| mesh.surface_vertex(prim, &g).point);
-            let Some(hit) = wt.intersect(p[0], p[1], p[2], ray.tnear, tmax) else {
-                continue;
-            };
-            let t = match refine(ray.origin, ray.dir, p[0], p[1], p[2]) {
-                Some((t, _)) if (t as f32) >= ray.tnear && (t as f32) <= tmax => t as f32,
-                Some(_) => continue,
-                None => hit.t,
-            };
-            best = Some(RefHit { t, prim, cell });
+        let (bl, bh) = node_box(mesh, prim, &c);
+        if !ray_box(o, d, bl, bh, ray.tnear as f64, tmax as f64) {
             continue;
         }
-        let mut bl = DVec3::INFINITY;
-        let mut bh = DVec3::NEG_INFINITY;
-        for g in &c {
-            let (base, normal) = mesh.grid_line(prim, g);
-            for s in [lo, hi] {
-                let q = base.as_dvec3() + s as f64 * normal.as_dvec3();
-                bl = bl.min(q);
-                bh = bh.max(q);
+        if m % 2 == 1 {
+            // Test every cell of the sub-triangle: a lower one is where each coordinate is at
+            // least its corners' minimum, an upper one where each is at most their maximum.
+            let min = [0, 1, 2].map(|k| c[0][k].min(c[1][k]).min(c[2][k]));
+            let max = [0, 1, 2].map(|k| c[0][k].max(c[1][k]).max(c[2][k]));
+            let lower = min[0] + min[1] + min[2] == n - m;
+            let inside = |g: &GridVertex| {
+                (0..3).all(|k| {
+                    if lower {
+                        g[k] >= min[k]
+                    } else {
+                        g[k] <= max[k]
+                    }
+                })
+            };
+            for i in min[0].max(0)..max[0] {
+                for j in min[1].max(0)..max[1] {
+                    for upper in [false, true] {
+                        let k = n - 1 - i - j - upper as i32;
+                        if k < 0 {
+                            continue;
+                        }
+                        let cell = Cell {
+                            i: i as u32,
+                            j: j as u32,
+                            k: k as u32,
+                            upper,
+                        };
+                        let g = cell.vertices();
+                        if !g.iter().all(inside) {
+                            continue;
+                        }
+                        let tmax = best.map_or(ray.tfar, |b| b.t);
+                        let p = g.map(|g| mesh.surface_vertex(prim, &g).point);
+                        let Some(hit) = wt.intersect(p[0], p[1], p[2], ray.tnear, tmax) else {
+                            continue;
+                        };
+                        let t = match refine(ray.origin, ray.dir, p[0], p[1], p[2]) {
+                            Some((t, _)) if (t as f32) >= ray.tnear && (t as f32) <= tmax => {
+                                t as f32
+                            }
+                            Some(_) => continue,
+                            None => hit.t,
+                        };
+                        best = Some(RefHit { t, prim, cell });
+                    }
+                }
             }
-        }
-        let pad = 1e-5 * (bh - bl).max_element() + 1e-6 * bl.abs().max(bh.abs()).max_element();
-        if !ray_box(o, d, bl - pad, bh + pad, ray.tnear as f64, tmax as f64) {
             continue;
         }
         let mid = |a: &GridVertex, b: &GridVertex| [0, 1, 2].map(|k| (a[k] + b[k]) / 2);
@@ -1304,6 +1432,29 @@ pub fn brute_force<D: Displacement>(
         stack.push(([bc, ca, ab], h));
     }
     best
+}
+
+/// A box containing the microtriangles of the sub-triangle of base triangle `prim` with grid
+/// corners `c`: of its corner lines over the shell's height range (the convex hull of those six
+/// points contains the columns), padded for rounding of the grid points.
+pub fn node_box<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    prim: u32,
+    c: &[GridVertex; 3],
+) -> (DVec3, DVec3) {
+    let [lo, hi] = mesh.info(prim).shell;
+    let mut bl = DVec3::INFINITY;
+    let mut bh = DVec3::NEG_INFINITY;
+    for g in c {
+        let (base, normal) = mesh.grid_line(prim, g);
+        for s in [lo, hi] {
+            let q = base.as_dvec3() + s as f64 * normal.as_dvec3();
+            bl = bl.min(q);
+            bh = bh.max(q);
+        }
+    }
+    let pad = 1e-5 * (bh - bl).max_element() + 1e-6 * bl.abs().max(bh.abs()).max_element();
+    (bl - pad, bh + pad)
 }
 
 /// Whether the ray meets the box within `[t0, t1]` (slabs in double precision, padded).
@@ -1331,7 +1482,7 @@ fn ray_box(o: DVec3, d: DVec3, lo: DVec3, hi: DVec3, t0: f64, t1: f64) -> bool {
 pub fn table(report: &Report) -> String {
     let opt = |x: Option<u64>| x.map_or("-".to_string(), |v| v.to_string());
     let mut s = format!(
-        "{:<22} {:>5} {:>9} {:>6} {:>10} {:>6} {:>8} {:>12} {:>8} {:>9} {}\n",
+        "{:<22} {:>5} {:>9} {:>6} {:>10} {:>6} {:>8} {:>12} {:>8} {:>8} {:>9} {}\n",
         "case",
         "N",
         "rays",
@@ -1341,12 +1492,13 @@ pub fn table(report: &Report) -> String {
         "rejected",
         "reference",
         "pt leaks",
+        "pt mism",
         "pt errors",
         "max rel t err"
     );
     for c in &report.cases {
         s += &format!(
-            "{:<22} {:>5} {:>9} {:>6} {:>10} {:>6} {:>8} {:>12} {:>8} {:>9} {:.1e}\n",
+            "{:<22} {:>5} {:>9} {:>6} {:>10} {:>6} {:>8} {:>12} {:>8} {:>8} {:>9} {:.1e}\n",
             c.name,
             c.n,
             c.rays,
@@ -1356,19 +1508,21 @@ pub fn table(report: &Report) -> String {
             c.rejected,
             c.reference,
             opt(c.pretess_leaks),
+            opt(c.pretess_mismatches),
             opt(c.pretess_errors),
             c.max_rel_t_err
         );
     }
     s += &format!(
         "total: {} rays, {} leaks, {} mismatches, {} errors, {} rejected; pretess {} leaks, {} \
-         errors; {:.1} s\n",
+         mismatches, {} errors; {:.1} s\n",
         report.total_rays,
         report.total_leaks,
         report.total_mismatches,
         report.total_errors,
         report.total_rejected,
         report.total_pretess_leaks,
+        report.total_pretess_mismatches,
         report.total_pretess_errors,
         report.seconds
     );

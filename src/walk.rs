@@ -188,7 +188,12 @@ pub fn walk<D: Displacement>(
         // |side| is |d| |n| times the distance of the ray from the vertex's line (at most, for
         // skew lines); |n| <= 1 for blends of unit normals, displaced points are within
         // `rounding` of their lines, and twice that covers the lines of interior grid points.
-        tie: 2.0 * mesh.info(patch.prim).rounding as f64 * ray.line.d.length(),
+        // Where rounding spans cells, every interval is tested cell by cell anyway.
+        tie: if mesh.info(patch.prim).rounding_cells > 0 {
+            -1.0
+        } else {
+            2.0 * mesh.info(patch.prim).rounding as f64 * ray.line.d.length()
+        },
         ties: [[0; 3]; MAX_TIES],
         tie_count: 0,
         best: None,

@@ -1,11 +1,13 @@
 //! The numerical stress suite (issue 5) at a reduced ray count: every case must have zero
-//! leaks, zero mismatches against its reference (`pretess`, or brute force at N = 4096) and zero
-//! errors. Cases that fail because of walk bugs are `#[ignore]`d with the reason, next to
-//! single-ray reproductions of each bug; run them with `cargo test --release --test stress --
-//! --ignored`.
+//! leaks, zero mismatches against its reference and zero errors. The reference is the
+//! double-precision brute force (the walk's own microtriangle test over every microtriangle):
+//! on every ray in the grazing and along-the-normal cases, elsewhere where the walk and
+//! `pretess` (Embree's single-precision triangles) disagree; `pretess`'s own disagreements with
+//! it are counted, not failures. Single-ray reproductions of fixed walk bugs follow the cases.
 
 use glam::Vec3;
 use microwalk::embree::{Device, Ray};
+use microwalk::grid::Cell;
 use microwalk::mesh::DisplacedMesh;
 use microwalk::scenes;
 use microwalk::stress::{self, Bench, CaseResult, EMBREE_OFFSET};
@@ -102,23 +104,31 @@ fn sphere_far() {
 }
 
 #[test]
-#[ignore = "walk bug: rays aimed exactly at shared-edge points and grid vertices leak"]
 fn vertices_and_edges() {
-    case("base-vertices-edges");
-    case("micro-vertices-edges");
+    for name in ["base-vertices-edges", "micro-vertices-edges"] {
+        let r = case(name);
+        // pretess leaks some of these rays (it is counted, not asserted).
+        assert!(
+            r.pretess_leaks.is_some() && r.pretess_mismatches.is_some(),
+            "{r:?}"
+        );
+    }
 }
 
 #[test]
-#[ignore = "walk bug: rays exactly along a grid vertex's normal leak"]
 fn along_normal() {
-    case("along-normal");
+    let r = case("along-normal");
+    assert_eq!(r.reference, "brute force");
+    assert!(r.pretess_mismatches.is_some(), "{r:?}");
 }
 
 #[test]
-#[ignore = "grazing rays (0.01 degree): 16 of 1000 differ from pretess; pretess is f32 and the walk now f64, so judge against a double-precision brute force reference instead"]
 fn grazing() {
-    case("grazing-terrain");
-    case("grazing-sphere");
+    for name in ["grazing-terrain", "grazing-sphere"] {
+        let r = case(name);
+        assert_eq!(r.reference, "brute force");
+        assert!(r.pretess_mismatches.is_some(), "{r:?}");
+    }
 }
 
 fn ray(o: [u32; 3], d: [u32; 3]) -> Ray {
@@ -128,16 +138,27 @@ fn ray(o: [u32; 3], d: [u32; 3]) -> Ray {
     )
 }
 
-/// The walk's answer for `ray` must be pretess's: same base triangle and cell, same t.
-fn same_as_pretess(mesh: DisplacedMesh<microwalk::displacement::Builtin>, ray: Ray) {
+/// The walk's answer for `ray` must be the brute force's: same base triangle and cell, same t
+/// (a shared edge or vertex may go to either side at the same t); with `must_hit`, it must hit.
+/// Returns the brute force's hit.
+fn walk_is_exact(
+    mesh: DisplacedMesh<microwalk::displacement::Builtin>,
+    ray: Ray,
+    must_hit: bool,
+) -> Option<stress::RefHit> {
     let device = Device::new().unwrap();
-    let b = Bench::new(&device, mesh, true).unwrap();
-    let shot = stress::Shot {
-        ray,
-        must_hit: false,
-    };
+    let b = Bench::new(&device, mesh, true).unwrap().exact();
+    let shot = stress::Shot { ray, must_hit };
     let f = b.failures(&[shot]);
-    assert!(f.is_empty(), "walk {:?} vs pretess {:?}", f[0].1, f[0].2);
+    assert!(
+        f.is_empty(),
+        "walk {:?} vs brute force {:?}",
+        f[0].1,
+        f[0].2
+    );
+    let exact = b.brute_force(&ray);
+    assert!(exact.is_some() || !must_hit);
+    exact
 }
 
 #[test]
@@ -147,12 +168,13 @@ fn repro_far_offset_leak() {
     // Embree) misses. Shells are padded by ~1e-5 of the patch size, but the displaced points are
     // f32 values rounded by up to 2^-7 there, so microtriangles stick out of their shells.
     let mesh = stress::sphere_mesh(2, 2.0, EMBREE_OFFSET, 8).unwrap();
-    same_as_pretess(
+    walk_is_exact(
         mesh,
         ray(
             [0x4810e617, 0x449a66ce, 0xc85a2feb],
             [0xbf007ed5, 0xbe97e6cb, 0x3f4ffb54],
         ),
+        true,
     );
 }
 
@@ -163,45 +185,109 @@ fn repro_shared_edge_leak() {
     // upper at t = 1; the walk misses (the watertight test itself hits base triangle 71's cell
     // 254).
     let mesh = stress::sphere_mesh(3, 1.0, Vec3::ZERO, 16).unwrap();
-    same_as_pretess(
+    walk_is_exact(
         mesh,
         ray(
             [0x39bd0049, 0x3b4e90e1, 0x3c75d7d4],
             [0xbe7db530, 0x3f683a52, 0x3ebdfbb3],
         ),
+        true,
     );
 }
 
 #[test]
-#[ignore = "walk bug: a ray along a grid vertex's normal leaks"]
+fn repro_exit_at_a_tied_vertex() {
+    // The unit fbm sphere at N = 16; from inside, aimed exactly at the displaced grid point
+    // (0, 1, 15) of base triangle 871, on its edge shared with 870, the ray nearly in the wall
+    // over that edge. In 871 it leaves the shell through that wall at t = 0.9999991, in the
+    // cell (0, 1, 14) it entered, and the walk stopped there; but rounding puts the displaced
+    // point off its grid line, and the ray hits the neighbouring cell (0, 0, 14) upper at t = 1
+    // (870's walk, entering there, hits nothing). The vertex's side test is within rounding of
+    // zero: every cell around it is tested.
+    let mesh = stress::sphere_mesh(3, 1.0, Vec3::ZERO, 16).unwrap();
+    let hit = walk_is_exact(
+        mesh,
+        ray(
+            [0xbd590c74, 0x3bfa3300, 0xbde14a1c],
+            [0x3f641c1d, 0xbec6a3db, 0xbe8bba5c],
+        ),
+        true,
+    )
+    .unwrap();
+    assert_eq!(hit.prim, 871, "{hit:?}");
+}
+
+#[test]
+fn repro_shell_missed_at_a_corner() {
+    // The unit fbm sphere at N = 16; from inside, aimed exactly at a displaced base vertex: the
+    // ray hits base triangle 236's corner cell (0, 15, 0) lower at t = 1, but passes outside
+    // that patch's shell (exact through its corner lines) by rounding, so it was never walked.
+    // Crossings within rounding of a face's edges now count.
+    let mesh = stress::sphere_mesh(3, 1.0, Vec3::ZERO, 16).unwrap();
+    let hit = walk_is_exact(
+        mesh,
+        ray(
+            [0xbd16cfa4, 0xbbddef0d, 0x3c3d8f37],
+            [0xbf438dc2, 0x3eb899a1, 0xbf09ff7f],
+        ),
+        true,
+    )
+    .unwrap();
+    assert_eq!(hit.prim, 236, "{hit:?}");
+}
+
+#[test]
 fn repro_along_normal_leak() {
     // The unit sphere at N = 16; origin base - 0.5 n of a grid vertex, direction its normal n
     // (= 2 origin: the ray runs along the radial line): pretess hits base triangle 589, cell
-    // (4, 11, 0) lower, at t = 0.523; the walk misses.
+    // (4, 11, 0) lower, at t = 0.523; the walk missed. The ray lies in every wall through the
+    // vertex, so no side test can say which cell around it the ray is in: its side test is a
+    // tie, and every cell around it is tested.
     let mesh = stress::sphere_mesh(3, 1.0, Vec3::ZERO, 16).unwrap();
-    same_as_pretess(
+    walk_is_exact(
         mesh,
         ray(
             [0x3e3de5de, 0x3e89dc38, 0xbec0f15b],
             [0x3ebde5de, 0x3f09dc38, 0xbf40f15b],
         ),
+        true,
     );
 }
 
 #[test]
 fn repro_grazing_terrain() {
     // Terrain at N = 16, a ray within 0.01 degree of a microtriangle: pretess hits base
-    // triangle 1999, cell (0, 3, 11) upper at t = 1.1456; the walk reports base triangle 1996 at
-    // t = 1.1956.
+    // triangle 1999, cell (0, 3, 11) upper at t = 1.1456. The walk once reported base triangle
+    // 1996 at t = 1.1956 (its microtriangle test was single precision then); it now hits cell
+    // (0, 3, 12) lower of 1999 at t = 1.1458, as the brute force does: in double precision the
+    // ray passes beside pretess's microtriangle, which single precision cannot tell at this
+    // incidence.
     let spec = scenes::terrain(32);
     let mesh = DisplacedMesh::new(spec.mesh, 16, spec.displacement).unwrap();
-    same_as_pretess(
-        mesh,
-        ray(
-            [0xbe34114c, 0x3ffd11ed, 0x3ee14d3d],
-            [0xbea6a799, 0xbf5a5c4d, 0xbed0e9e3],
-        ),
+    let ray = ray(
+        [0xbe34114c, 0x3ffd11ed, 0x3ee14d3d],
+        [0xbea6a799, 0xbf5a5c4d, 0xbed0e9e3],
     );
+    let pretess = {
+        let device = Device::new().unwrap();
+        let spec = scenes::terrain(32);
+        let m = DisplacedMesh::new(spec.mesh, 16, spec.displacement).unwrap();
+        microwalk::compare::pretess_scene(&device, &m, 1 << 30)
+            .unwrap()
+            .intersect1(&ray)
+            .unwrap()
+    };
+    let hit = walk_is_exact(mesh, ray, false).unwrap();
+    let exact = Cell {
+        i: 0,
+        j: 3,
+        k: 12,
+        upper: false,
+    };
+    assert_eq!((hit.prim, hit.cell), (1999, exact), "{hit:?}");
+    let (prim, cell) = microwalk::pretess::locate(pretess.prim_id, 16);
+    assert_eq!(prim, 1999);
+    assert_ne!(cell, exact, "{pretess:?}");
 }
 
 /// Bad rays through the command line: no hit, nothing printed but the JSON.
