@@ -49,6 +49,50 @@ fn main() -> microwalk::Result<()> {
             let s = stress::grazing_rays(&m, &mut rng, rays, 0.01);
             (m, s)
         }
+        "tilted-normals" => {
+            // As stress::tilted_normals draws them; the first configuration with a failure.
+            use microwalk::displacement::{Builtin, Sine};
+            use rand::Rng;
+            let configs = 24usize;
+            let mut found = None;
+            for k in 0..configs {
+                let max_tilt = 80f32.to_radians();
+                let normals = [0; 4].map(|_| {
+                    let tilt = rng.random_range(0.0..max_tilt);
+                    let az = rng.random_range(0.0..std::f32::consts::TAU);
+                    Vec3::new(tilt.sin() * az.cos(), tilt.sin() * az.sin(), tilt.cos())
+                });
+                let amplitude = 0.003 * (2.0f32 / 0.003).powf(rng.random());
+                let d = Builtin::Sine(Sine {
+                    amplitude,
+                    frequency: rng.random_range(0.3..3.0),
+                    axis: microwalk::rays::random_unit(&mut rng),
+                });
+                let n = [4, 8, 16][k % 3];
+                if let Ok(mesh) =
+                    microwalk::mesh::DisplacedMesh::new(stress::quad(&normals), n, d.clone())
+                {
+                    let count = rays / configs + (k < rays % configs) as usize;
+                    let seed: u64 = rng.random();
+                    let shots: Vec<stress::Shot> = microwalk::rays::random_rays(&mesh, count, seed)
+                        .into_iter()
+                        .map(|ray| stress::Shot {
+                            ray,
+                            must_hit: false,
+                        })
+                        .collect();
+                    let b = Bench::new(&device, mesh, true)?;
+                    if found.is_none() && !b.failures(&shots).is_empty() {
+                        println!("config {k}: normals {normals:?} amplitude {amplitude} N {n}");
+                        found = Some((
+                            microwalk::mesh::DisplacedMesh::new(stress::quad(&normals), n, d)?,
+                            shots,
+                        ));
+                    }
+                }
+            }
+            found.expect("no failure")
+        }
         _ => panic!("case?"),
     };
     let b = Bench::new(&device, mesh, true)?;
@@ -109,6 +153,27 @@ fn main() -> microwalk::Result<()> {
                     }
                 }
                 let cr = mesh.patch_shell(id).crossings(&wr.line);
+                if brute.is_some() {
+                    let info = mesh.info(prim);
+                    println!(
+                        "   rounding {:e} slack {:e} reach {:e}",
+                        info.rounding, info.slack, info.reach
+                    );
+                    for g in patch.corners {
+                        let (b, nn) = mesh.grid_line(prim, &g);
+                        let sv = mesh.surface_vertex(prim, &g);
+                        let (b, nn) = (b.as_dvec3(), nn.as_dvec3());
+                        let o = wr.line.o;
+                        let d = wr.line.d;
+                        let c = d.cross(nn);
+                        let dist = (o - b).dot(c).abs() / c.length();
+                        let q = sv.point.as_dvec3() - b;
+                        let off = (q - nn * q.dot(nn) / nn.length_squared()).length();
+                        println!(
+                            "   corner {g:?}: ray-line distance {dist:e}, point off its line {off:e}"
+                        );
+                    }
+                }
                 if h.is_some() || brute.is_some() || cr.len > 0 {
                     println!(
                         "  patch {id} {:?} corners {:?}: walk {:?} brute {:?} stats {:?}",

@@ -48,7 +48,8 @@ pub struct TriangleInfo {
     pub reach: f32,
     /// How far single-precision rounding can move a displaced point of this triangle.
     pub rounding: f32,
-    /// How many cells that rounding can span, when it is more than a tenth of a cell (else 0):
+    /// How many cells that rounding can span, when it is more than a tenth of a cell, or
+    /// microtriangles can reach outside their columns (`reach`), when more than one (else 0):
     /// then the walk tests the cells between an interval's ends instead of following the side
     /// tests, this many cells around.
     pub rounding_cells: u32,
@@ -470,11 +471,20 @@ impl<D: Displacement> DisplacedMesh<D> {
             .min((p2 - p1).length())
             .min((p0 - p2).length());
         let cell = shortest / self.n as f64;
+        // Likewise where microtriangles reach more than a cell outside their columns (strongly
+        // tilted normals under a large displacement): the cells beside the path and one cell of
+        // look-ahead do not cover them.
+        let reach_cells = reach as f64 * self.n as f64;
         let rounding_cells = if rounding as f64 > 0.1 * cell {
             (rounding as f64 / cell).ceil() as u32 + 1
         } else {
             0
-        };
+        }
+        .max(if reach_cells > 1.0 {
+            reach_cells.ceil() as u32 + 1
+        } else {
+            0
+        });
         Ok(TriangleInfo {
             bounds,
             shell,

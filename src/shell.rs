@@ -21,6 +21,11 @@ pub struct Crossing {
     /// The side patch crossed: `Some(a)` for the patch over base edge `a -> a+1 (mod 3)`;
     /// `None` for a cap.
     pub side: Option<usize>,
+    /// Outside the face, within [`Shell::slack`] of its edges: the ray passes the shell that
+    /// close without (as far as double precision tells) entering it, and may still hit a
+    /// microtriangle sticking out by rounding. Such crossings make intervals of their own (see
+    /// [`intervals`]).
+    pub near: bool,
 }
 
 /// The ray as the shell and the walk see it, in double precision.
@@ -78,6 +83,7 @@ impl Shell {
             w: [0.0; 3],
             entering: false,
             side: None,
+            near: false,
         };
         let mut out = Crossings {
             list: [blank; 8],
@@ -128,7 +134,8 @@ impl Shell {
             // Beyond the edge's ends (by distance along it), rounding can still put a
             // microtriangle there.
             let beyond = (-u).max(u - 1.0);
-            if !(beyond <= EDGE_TOL || beyond * beyond * e.length_squared() <= reach * reach) {
+            let mut near = beyond > EDGE_TOL;
+            if near && !(beyond * beyond * e.length_squared() <= reach * reach) {
                 continue;
             }
             let u = u.clamp(0.0, 1.0);
@@ -149,6 +156,7 @@ impl Shell {
                 if !(beyond * beyond * n.length_squared() <= reach * reach) {
                     continue;
                 }
+                near = true;
             }
             let outward = self.sigma * (e + s * m).cross(n);
             let mut w = [0.0; 3];
@@ -160,6 +168,7 @@ impl Shell {
                 w,
                 entering: ray.d.dot(outward) < 0.0,
                 side: Some(a),
+                near,
             });
         }
     }
@@ -180,7 +189,8 @@ fn cap_crossing(ray: &Line, c: &[DVec3; 3], orient: f64, reach: f64) -> Option<C
     let qv = tv.cross(e1);
     let w2 = ray.d.dot(qv) * inv;
     let w0 = 1.0 - w1 - w2;
-    if !(w0 >= -EDGE_TOL && w1 >= -EDGE_TOL && w2 >= -EDGE_TOL) {
+    let near = !(w0 >= -EDGE_TOL && w1 >= -EDGE_TOL && w2 >= -EDGE_TOL);
+    if near {
         // Weight `w_i` is minus the distance past the edge opposite vertex `i` over that
         // vertex's altitude `|e1 x e2| / |edge|`.
         let area = e1.cross(e2).length();
@@ -203,17 +213,29 @@ fn cap_crossing(ray: &Line, c: &[DVec3; 3], orient: f64, reach: f64) -> Option<C
         w: [w0 / sum, w1 / sum, w2 / sum],
         entering: ray.d.dot(outward) < 0.0,
         side: None,
+        near,
     })
 }
 
 /// The intervals `[entry, exit]` where the ray line is inside the shell, in order of `t`: each
 /// entering crossing opens one and the next leaving crossing closes it; `None` as exit means
-/// the walk runs until it leaves the triangle.
+/// the walk runs until it leaves the triangle. Outside the shell, a run of consecutive
+/// [`Crossing::near`] crossings (a near pass) is an interval from its first to its last, with
+/// `entry.near` set; inside one, near crossings are passed over.
 pub fn intervals(crossings: &Crossings) -> impl Iterator<Item = (Crossing, Option<Crossing>)> + '_ {
     let list = crossings.as_slice();
     let mut i = 0;
     std::iter::from_fn(move || {
-        while i < list.len() && !list[i].entering {
+        while i < list.len() && !list[i].entering || list.get(i).is_some_and(|x| x.near) {
+            if list[i].near {
+                let first = list[i];
+                while i + 1 < list.len() && list[i + 1].near {
+                    i += 1;
+                }
+                let last = list[i];
+                i += 1;
+                return Some((first, Some(last)));
+            }
             i += 1;
         }
         if i >= list.len() {
@@ -221,8 +243,9 @@ pub fn intervals(crossings: &Crossings) -> impl Iterator<Item = (Crossing, Optio
         }
         let entry = list[i];
         i += 1;
-        // Coincident extra entries (a ray through a seam of two faces) stay in this interval.
-        while i < list.len() && list[i].entering {
+        // Coincident extra entries (a ray through a seam of two faces) and near passes stay in
+        // this interval.
+        while i < list.len() && (list[i].entering || list[i].near) {
             i += 1;
         }
         let exit = (i < list.len()).then(|| list[i]);

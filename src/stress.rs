@@ -975,7 +975,7 @@ pub fn segment_rays(mesh: &DisplacedMesh<Builtin>, rng: &mut Pcg64Mcg, count: us
 }
 
 /// The unit square `[0,1]² × {0}` as two triangles, with the given vertex normals.
-fn quad(normals: &[Vec3; 4]) -> MeshData {
+pub fn quad(normals: &[Vec3; 4]) -> MeshData {
     MeshData {
         positions: vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(1.0, 1.0, 0.0)],
         normals: normals.to_vec(),

@@ -214,7 +214,12 @@ pub fn walk<D: Displacement>(
         if exit.is_some_and(|x| x.t < tmin as f64) {
             continue;
         }
-        w.interval(&entry, exit.as_ref());
+        if entry.near {
+            // A near pass: the side tests cannot follow a ray outside the shell.
+            w.fallback(&entry, exit.as_ref());
+        } else {
+            w.interval(&entry, exit.as_ref());
+        }
         w.test_ties(&entry, exit.as_ref());
         if w.best.is_some() {
             break;
