@@ -1,7 +1,7 @@
 //! Lists the failing rays of a stress case (as `tests/stress.rs` seeds it) and, for each, what
 //! every patch of the reference's base triangle does with it: shell crossings, the walk's hit
 //! and a brute-force search of the patch's cells.
-//! `cargo run --release --example stress_fail -- base-vertices-edges 1000 42 [max]`
+//! `[N=16] [LEVEL=3] cargo run --release --example stress_fail -- base-vertices-edges 1000 42 [max]`
 
 use glam::Vec3;
 use microwalk::embree::Device;
@@ -19,23 +19,31 @@ fn main() -> microwalk::Result<()> {
     let seed: u64 = a[3].parse().unwrap();
     let max: usize = a.get(4).map_or(5, |x| x.parse().unwrap());
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
+    // N=... and LEVEL=... change the sphere's resolution and icosphere level.
+    let env = |k: &str, d: u32| {
+        std::env::var(k)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(d)
+    };
+    let (sn, level) = (env("N", 16), env("LEVEL", 3));
     let device = Device::new()?;
     let (mesh, shots) = match name {
         "base-vertices-edges" | "micro-vertices-edges" => {
-            let m = stress::sphere_mesh(3, 1.0, Vec3::ZERO, 16)?;
+            let m = stress::sphere_mesh(level, 1.0, Vec3::ZERO, sn)?;
             let s = stress::aimed_rays(&m, &mut rng, rays, name == "base-vertices-edges");
             (m, s)
         }
         "along-normal" => {
-            let m = stress::sphere_mesh(3, 1.0, Vec3::ZERO, 16)?;
+            let m = stress::sphere_mesh(level, 1.0, Vec3::ZERO, sn)?;
             let s = stress::normal_rays(&m, &mut rng, rays / 2, true);
             (m, s)
         }
         "along-normal-triangle" => {
-            let m = stress::sphere_mesh(3, 1.0, Vec3::ZERO, 16)?;
+            let m = stress::sphere_mesh(level, 1.0, Vec3::ZERO, sn)?;
             let _ = stress::normal_rays(&m, &mut rng, rays / 2, true);
             let spec = microwalk::scenes::builtin("triangle")?;
-            let m = microwalk::mesh::DisplacedMesh::new(spec.mesh, 16, spec.displacement)?;
+            let m = microwalk::mesh::DisplacedMesh::new(spec.mesh, sn, spec.displacement)?;
             let s = stress::normal_rays(&m, &mut rng, rays - rays / 2, false);
             (m, s)
         }
@@ -45,7 +53,7 @@ fn main() -> microwalk::Result<()> {
             } else {
                 microwalk::scenes::sphere(3)
             };
-            let m = microwalk::mesh::DisplacedMesh::new(spec.mesh, 16, spec.displacement)?;
+            let m = microwalk::mesh::DisplacedMesh::new(spec.mesh, sn, spec.displacement)?;
             let s = stress::grazing_rays(&m, &mut rng, rays, 0.01);
             (m, s)
         }
