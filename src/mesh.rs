@@ -8,7 +8,7 @@
 
 use std::sync::atomic::{AtomicU32, Ordering};
 
-use glam::{Vec2, Vec3};
+use glam::{DVec3, Vec2, Vec3};
 use rayon::prelude::*;
 
 use crate::displacement::{BasePoint, BaseTriangle, Displacement};
@@ -50,10 +50,19 @@ pub struct TriangleInfo {
     pub reach: f32,
     /// How far single-precision rounding can move a displaced point of this triangle.
     pub rounding: f32,
-    /// How many cells that rounding can span, when it is more than a tenth of a cell (else 0):
+    /// How many cells that rounding can span, when it is more than a tenth of a cell, or
+    /// microtriangles can reach outside their columns (`reach`), when more than one (else 0):
     /// then the walk tests the cells between an interval's ends instead of following the side
     /// tests, this many cells around.
     pub rounding_cells: u32,
+    /// How far outside its shell a patch's microtriangles can reach, as a distance along a
+    /// shell face from its edges: displaced points are off their grid lines by rounding, and
+    /// the lines of grid points on a patch edge off the side through its corner lines, together
+    /// at most 3 x `rounding`; a ray passing a corner line that close meets the extension of one
+    /// of the two sides there within that over `sin(α/2)`, `α` the triangle's smallest angle
+    /// (patches are similar to their triangle). Zero where `reach` is not: the widened shell
+    /// reaches past the patch by at least `2 x rounding` (`reach` includes `rounding`).
+    pub slack: f32,
 }
 
 /// A displaced triangle mesh: what the walk traces and `pretess` tessellates.
@@ -532,6 +541,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             lo: lo as f64,
             hi: hi as f64,
             sigma: info.sigma as f64,
+            slack: info.slack as f64,
         }
     }
 
@@ -552,17 +562,21 @@ impl<D: Displacement> DisplacedMesh<D> {
             lo: lo as f64,
             hi: hi as f64,
             sigma: info.sigma as f64,
+            slack: info.slack as f64,
         }
     }
 
     /// The axis-aligned box of patch `id`'s shell (which contains its microtriangles).
     pub fn patch_box(&self, id: u32) -> (Vec3, Vec3) {
         let s = self.patch_shell(id);
-        patch::outward_box(
+        let (lo, hi) = patch::outward_box(
             [s.lo, s.hi]
                 .into_iter()
                 .flat_map(|h| (0..3).map(move |i| s.p[i] + h * s.n[i])),
-        )
+        );
+        // As far out as the crossings still count (rounding can put microtriangles there).
+        let reach = glam::DVec3::splat(s.slack);
+        patch::outward_box([lo.as_dvec3() - reach, hi.as_dvec3() + reach])
     }
 
     /// Bounds, shell range and orientation of triangle `t`, checking that the shell does not
@@ -663,17 +677,35 @@ impl<D: Displacement> DisplacedMesh<D> {
         } else {
             0.0
         };
+        let angle = |a: DVec3, b: DVec3| a.angle_between(b);
+        let smallest = angle(p1 - p0, p2 - p0)
+            .min(angle(p2 - p1, p0 - p1))
+            .min(angle(p0 - p2, p1 - p2));
+        let slack = if reach > 0.0 {
+            0.0
+        } else {
+            (3.0 * rounding / (0.5 * smallest).sin()) as f32
+        };
         let rounding = rounding as f32;
         let shortest = (p1 - p0)
             .length()
             .min((p2 - p1).length())
             .min((p0 - p2).length());
         let cell = shortest / self.n as f64;
+        // Likewise where microtriangles reach more than a cell outside their columns (strongly
+        // tilted normals under a large displacement): the cells beside the path and one cell of
+        // look-ahead do not cover them.
+        let reach_cells = reach as f64 * self.n as f64;
         let rounding_cells = if rounding as f64 > 0.1 * cell {
             (rounding as f64 / cell).ceil() as u32 + 1
         } else {
             0
-        };
+        }
+        .max(if reach_cells > 1.0 {
+            reach_cells.ceil() as u32 + 1
+        } else {
+            0
+        });
         Ok(TriangleInfo {
             bounds,
             shell,
@@ -681,6 +713,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             reach,
             rounding,
             rounding_cells,
+            slack,
         })
     }
 

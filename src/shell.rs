@@ -21,6 +21,11 @@ pub struct Crossing {
     /// The side patch crossed: `Some(a)` for the patch over base edge `a -> a+1 (mod 3)`;
     /// `None` for a cap.
     pub side: Option<usize>,
+    /// Outside the face, within [`Shell::slack`] of its edges: the ray passes the shell that
+    /// close without (as far as double precision tells) entering it, and may still hit a
+    /// microtriangle sticking out by rounding. Such crossings make intervals of their own (see
+    /// [`intervals`]).
+    pub near: bool,
 }
 
 /// The ray as the shell and the walk see it, in double precision.
@@ -39,6 +44,11 @@ pub struct Shell {
     pub hi: f64,
     /// `+1` if the normals face along `Ng = (P1 - P0) x (P2 - P0)`, else `-1`.
     pub sigma: f64,
+    /// How far (a distance) outside a face's edges a crossing still counts: microtriangle
+    /// vertices are single-precision points, off the grid lines the sides are made of by
+    /// rounding, so a ray passing that close outside the shell may still hit one of its
+    /// microtriangles (see [`crate::mesh::TriangleInfo::slack`]).
+    pub slack: f64,
 }
 
 /// Up to eight crossings: two caps, and each side patch at most twice.
@@ -73,6 +83,7 @@ impl Shell {
             w: [0.0; 3],
             entering: false,
             side: None,
+            near: false,
         };
         let mut out = Crossings {
             list: [blank; 8],
@@ -80,7 +91,7 @@ impl Shell {
         };
         for (s, outward) in [(self.lo, -1.0), (self.hi, 1.0)] {
             let c = [0, 1, 2].map(|i| self.p[i] + s * self.n[i]);
-            if let Some(x) = cap_crossing(ray, &c, outward * self.sigma) {
+            if let Some(x) = cap_crossing(ray, &c, outward * self.sigma, self.slack) {
                 out.push(x);
             }
         }
@@ -118,8 +129,13 @@ impl Shell {
                 }
             }
         }
+        let reach = self.slack;
         for u in roots {
-            if !(-EDGE_TOL..=1.0 + EDGE_TOL).contains(&u) {
+            // Beyond the edge's ends (by distance along it), rounding can still put a
+            // microtriangle there.
+            let beyond = (-u).max(u - 1.0);
+            let mut near = beyond > EDGE_TOL;
+            if near && !(beyond * beyond * e.length_squared() <= reach * reach) {
                 continue;
             }
             let u = u.clamp(0.0, 1.0);
@@ -135,7 +151,12 @@ impl Shell {
             let s = r.cross(ray.d).dot(dn) / dn2;
             let slack = EDGE_TOL * (self.hi - self.lo).abs().max(1e-30);
             if !(s >= self.lo - slack && s <= self.hi + slack) {
-                continue;
+                // Beyond the caps' edges: by distance along the normal.
+                let beyond = (self.lo - s).max(s - self.hi);
+                if !(beyond * beyond * n.length_squared() <= reach * reach) {
+                    continue;
+                }
+                near = true;
             }
             let outward = self.sigma * (e + s * m).cross(n);
             let mut w = [0.0; 3];
@@ -147,13 +168,15 @@ impl Shell {
                 w,
                 entering: ray.d.dot(outward) < 0.0,
                 side: Some(a),
+                near,
             });
         }
     }
 }
 
-/// The crossing with a cap triangle `c`, whose outward normal is `orient * (c1-c0) x (c2-c0)`.
-fn cap_crossing(ray: &Line, c: &[DVec3; 3], orient: f64) -> Option<Crossing> {
+/// The crossing with a cap triangle `c`, whose outward normal is `orient * (c1-c0) x (c2-c0)`;
+/// also within distance `reach` outside its edges.
+fn cap_crossing(ray: &Line, c: &[DVec3; 3], orient: f64, reach: f64) -> Option<Crossing> {
     let (e1, e2) = (c[1] - c[0], c[2] - c[0]);
     let pv = ray.d.cross(e2);
     let det = e1.dot(pv);
@@ -166,8 +189,19 @@ fn cap_crossing(ray: &Line, c: &[DVec3; 3], orient: f64) -> Option<Crossing> {
     let qv = tv.cross(e1);
     let w2 = ray.d.dot(qv) * inv;
     let w0 = 1.0 - w1 - w2;
-    if !(w0 >= -EDGE_TOL && w1 >= -EDGE_TOL && w2 >= -EDGE_TOL) {
-        return None;
+    let near = !(w0 >= -EDGE_TOL && w1 >= -EDGE_TOL && w2 >= -EDGE_TOL);
+    if near {
+        // Weight `w_i` is minus the distance past the edge opposite vertex `i` over that
+        // vertex's altitude `|e1 x e2| / |edge|`.
+        let area = e1.cross(e2).length();
+        let edges = [c[2] - c[1], e2, e1];
+        let near = [w0, w1, w2]
+            .iter()
+            .zip(edges)
+            .all(|(&w, e)| w >= -EDGE_TOL || -w * area <= reach * e.length());
+        if !near {
+            return None;
+        }
     }
     let t = e2.dot(qv) * inv;
     let clamp = |x: f64| x.max(0.0);
@@ -179,17 +213,29 @@ fn cap_crossing(ray: &Line, c: &[DVec3; 3], orient: f64) -> Option<Crossing> {
         w: [w0 / sum, w1 / sum, w2 / sum],
         entering: ray.d.dot(outward) < 0.0,
         side: None,
+        near,
     })
 }
 
 /// The intervals `[entry, exit]` where the ray line is inside the shell, in order of `t`: each
 /// entering crossing opens one and the next leaving crossing closes it; `None` as exit means
-/// the walk runs until it leaves the triangle.
+/// the walk runs until it leaves the triangle. Outside the shell, a run of consecutive
+/// [`Crossing::near`] crossings (a near pass) is an interval from its first to its last, with
+/// `entry.near` set; inside one, near crossings are passed over.
 pub fn intervals(crossings: &Crossings) -> impl Iterator<Item = (Crossing, Option<Crossing>)> + '_ {
     let list = crossings.as_slice();
     let mut i = 0;
     std::iter::from_fn(move || {
-        while i < list.len() && !list[i].entering {
+        while i < list.len() && !list[i].entering || list.get(i).is_some_and(|x| x.near) {
+            if list[i].near {
+                let first = list[i];
+                while i + 1 < list.len() && list[i + 1].near {
+                    i += 1;
+                }
+                let last = list[i];
+                i += 1;
+                return Some((first, Some(last)));
+            }
             i += 1;
         }
         if i >= list.len() {
@@ -197,8 +243,9 @@ pub fn intervals(crossings: &Crossings) -> impl Iterator<Item = (Crossing, Optio
         }
         let entry = list[i];
         i += 1;
-        // Coincident extra entries (a ray through a seam of two faces) stay in this interval.
-        while i < list.len() && list[i].entering {
+        // Coincident extra entries (a ray through a seam of two faces) and near passes stay in
+        // this interval.
+        while i < list.len() && (list[i].entering || list[i].near) {
             i += 1;
         }
         let exit = (i < list.len()).then(|| list[i]);
