@@ -9,14 +9,16 @@ use microwalk::walk::{WalkRay, WalkStats, walk};
 
 fn main() -> microwalk::Result<()> {
     let a: Vec<String> = std::env::args().collect();
-    let path = a[1].strip_prefix("obj:").unwrap();
+    let path = a[1]
+        .strip_prefix("obj:")
+        .or(a[1].strip_prefix("scene:"))
+        .unwrap();
     let n: u32 = a[2].parse().unwrap();
     let count: usize = a[3].parse().unwrap();
     let seed: u64 = a[4].parse().unwrap();
     let index: usize = a[5].parse().unwrap();
     let prim: u32 = a[6].parse().unwrap();
-    let mesh = if path == "terrain" {
-        let spec = microwalk::scenes::terrain(32);
+    let mesh = if let Ok(spec) = microwalk::scenes::builtin(path) {
         DisplacedMesh::new(spec.mesh, n, spec.displacement)?
     } else {
         let data = microwalk::scenes::load_obj(std::path::Path::new(path))?;

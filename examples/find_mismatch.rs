@@ -17,7 +17,9 @@ fn main() -> microwalk::Result<()> {
     let walk = walk_scene(&device, &mesh)?;
     let pre = pretess_scene(&device, &mesh, 8 << 30)?;
     let rays = microwalk::rays::random_rays(&mesh, count, seed);
-    let mut shown = 0;
+    // Rays starting on the surface (a t within 1e-5 of 0) are ties either way and not counted.
+    let on_surface = |t: f32| t.abs() < 1e-5;
+    let (mut shown, mut real, mut ties) = (0, 0, 0);
     for (i, r) in rays.iter().enumerate() {
         let (w, p) = (walk.intersect1(r), pre.intersect1(r));
         let differ = match (&w, &p) {
@@ -25,6 +27,12 @@ fn main() -> microwalk::Result<()> {
             (None, None) => false,
             _ => true,
         };
+        let tie = w.iter().chain(p.iter()).any(|h| on_surface(h.t));
+        if differ && tie {
+            ties += 1;
+            continue;
+        }
+        real += differ as u32;
         if differ && shown < 12 {
             shown += 1;
             let pp = p.map(|h| {
@@ -43,5 +51,6 @@ fn main() -> microwalk::Result<()> {
             );
         }
     }
+    println!("{real} rays differ; {ties} more differ only by a hit at the ray's origin");
     Ok(())
 }

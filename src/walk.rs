@@ -626,6 +626,7 @@ impl<D: Displacement> Walker<'_, D> {
             .intersect(a.point, b.point, c.point, self.tmin, tmax)
             .is_none()
         {
+            self.beside_flat(&a, &b, &c);
             return;
         }
         self.stats.cells += 1;
@@ -655,6 +656,18 @@ impl<D: Displacement> Walker<'_, D> {
         let local = barycentric_in(&verts, w);
         let [u, v] = cell_barycentrics(local, [&g[0], &g[1], &g[2]], cell, n);
         let points = g.map(|v| self.mesh.displaced(&self.corners, &v).point);
+        // The hit's t on its own microtriangle, whose vertices are rounded apart from the
+        // patch's corners (at grazing incidence the two planes' t differ visibly).
+        let t = match refine(
+            line.o.as_vec3(),
+            line.d.as_vec3(),
+            points[0],
+            points[1],
+            points[2],
+        ) {
+            Some((own, _)) if (own as f32) >= self.tmin && (own as f32) <= tmax => own as f32,
+            _ => t,
+        };
         self.best = Some(MicroHit {
             prim: self.prim,
             t,
@@ -663,6 +676,37 @@ impl<D: Displacement> Walker<'_, D> {
             cell,
             points,
         });
+    }
+
+    /// A ray that misses a flat patch's triangle may still hit the microtriangles along its
+    /// edges: their vertices there are rounded on their own, off the straight edge between the
+    /// rounded corners. Where the ray meets the patch's plane within a cell of the triangle,
+    /// the cells around that point are tested one by one.
+    fn beside_flat(&mut self, a: &Vertex, b: &Vertex, c: &Vertex) {
+        let line = &self.ray.line;
+        let (pa, pb, pc) = (a.point.as_dvec3(), b.point.as_dvec3(), c.point.as_dvec3());
+        let (e1, e2) = (pb - pa, pc - pa);
+        let p = line.d.cross(e2);
+        let det = e1.dot(p);
+        if det == 0.0 || !det.is_finite() {
+            return;
+        }
+        let s = line.o - pa;
+        let l1 = s.dot(p) / det;
+        let l2 = line.d.dot(s.cross(e1)) / det;
+        let l = [1.0 - l1 - l2, l1, l2];
+        let margin = 1.0 / self.m as f64;
+        if l.iter().any(|&x| x < -margin) {
+            return;
+        }
+        let cell = self.cell_in_patch(self.patch.to_base(l.map(|x| x.max(0.0)), self.n as u32));
+        let last = self.n as u32 - 1;
+        self.test_box(
+            cell.i.saturating_sub(1),
+            (cell.i + 1).min(last),
+            cell.j.saturating_sub(1),
+            (cell.j + 1).min(last),
+        );
     }
 
     /// When the side tests give no start or lose the ray (a ray nearly along the normals, or

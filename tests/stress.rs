@@ -311,3 +311,69 @@ fn cli_bad_rays_print_nothing_but_json() {
     assert_eq!(v["total_mismatches"], 0);
     assert_eq!(v["cases"][0]["errors"], 0);
 }
+
+/// The vase's height map is constant over its foot, neck and flutes' flanks, so flat patches
+/// (one triangle test each) meet walked ones. A flat patch's edge is the straight line between
+/// its rounded corners, its neighbours' microtriangles end at their own rounded vertices: the
+/// walk tests the cells along a flat patch's edge when the ray passes within a cell of it.
+/// Judged against the double-precision brute force over all microtriangles.
+#[test]
+fn flat_patches_meet_walked_ones_without_cracks() {
+    let device = Device::new().unwrap();
+    use rand::{Rng, SeedableRng};
+    for (n, seed) in [(8, 21), (16, 22)] {
+        let spec = scenes::builtin("vase").unwrap();
+        let mesh = DisplacedMesh::new(spec.mesh, n, spec.displacement).unwrap();
+        let flat = (0..mesh.patch_count())
+            .filter(|&id| {
+                let [lo, hi] = mesh.patch_bounds(id);
+                lo == hi
+            })
+            .count();
+        assert!(flat > 1000, "N = {n}: only {flat} flat patches");
+        // Random rays, and rays aimed at points on flat patches' edges (the straight lines
+        // between their displaced corners), from above at random tilts.
+        let mut rays = microwalk::rays::random_rays(&mesh, 2000, seed);
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+        let flat_ids: Vec<u32> = (0..mesh.patch_count())
+            .filter(|&id| mesh.patch_bounds(id)[0] == mesh.patch_bounds(id)[1])
+            .collect();
+        for _ in 0..3000 {
+            let id = flat_ids[rng.random_range(0..flat_ids.len())];
+            let patch = mesh.patch(id);
+            let e = rng.random_range(0..3);
+            let [a, b] =
+                [e, (e + 1) % 3].map(|k| mesh.surface_vertex(patch.prim, &patch.corners[k]));
+            let s: f32 = rng.random();
+            let target = a.point + (b.point - a.point) * s;
+            let tilt = microwalk::rays::random_unit(&mut rng) * 0.5;
+            let dir = -(a.normal.normalize() + tilt).normalize();
+            rays.push(Ray::new(target - dir * 0.3, dir));
+        }
+        let b = Bench::new(&device, mesh, true).unwrap().exact();
+        let shots: Vec<_> = rays
+            .into_iter()
+            .map(|ray| stress::Shot {
+                ray,
+                must_hit: false,
+            })
+            .collect();
+        // Where the height range is one value, rays from inside the shell start on the
+        // surface: whether they hit it at t = 0 is a tie, decided by rounding either way.
+        let at_origin = |t: f32| t < 1e-6;
+        let f: Vec<_> = b
+            .failures(&shots)
+            .into_iter()
+            .filter(|(_, walk, exact)| {
+                !(walk.is_some_and(|h| at_origin(h.t))
+                    || exact.flatten().is_some_and(|h| at_origin(h.t)))
+            })
+            .collect();
+        assert!(
+            f.is_empty(),
+            "N = {n}: {} failures, first {:?}",
+            f.len(),
+            f[0]
+        );
+    }
+}
