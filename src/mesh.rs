@@ -91,6 +91,13 @@ pub struct DisplacedMesh<D: Displacement> {
     hierarchy: bool,
 }
 
+/// Microtriangles poking out of their cells' columns by less than this fraction of a cell
+/// (twisted walls, see [`TriangleInfo::reach`]) are left to the plain walk, which can then miss
+/// a ray running that close along a wall: 8 in 916,668 rays of the stress suite's normals
+/// tilted up to 80°. A tenth of it (0.05%) guards 1,586 of the terrain's 2,048 triangles and
+/// doubles their cost.
+const TWIST_THRESHOLD: f64 = 0.005;
+
 /// An empty [`DisplacedMesh::sub_bounds`] entry ([`quantize`] never gives it).
 const NO_BOUNDS: u32 = u32::MAX;
 
@@ -672,7 +679,7 @@ impl<D: Displacement> DisplacedMesh<D> {
         // with shared corner normals (1% at amplitude 0.05, 4% at 0.2) it removed every miss.
         let deviation = (shell[1] - shell[0]) as f64 * twist / (4.0 * self.n as f64) + rounding;
         let inradius = ng.length() / ((p1 - p0).length() + (p2 - p1).length() + (p0 - p2).length());
-        let reach = if deviation > 0.005 * diameter / self.n as f64 {
+        let reach = if deviation > TWIST_THRESHOLD * diameter / self.n as f64 {
             (2.0 * deviation / inradius) as f32
         } else {
             0.0
@@ -692,16 +699,17 @@ impl<D: Displacement> DisplacedMesh<D> {
             .min((p2 - p1).length())
             .min((p0 - p2).length());
         let cell = shortest / self.n as f64;
-        // Likewise where microtriangles reach more than a cell outside their columns (strongly
-        // tilted normals under a large displacement): the cells beside the path and one cell of
-        // look-ahead do not cover them.
+        // Likewise where microtriangles reach more than half a cell outside their columns
+        // (strongly tilted normals under a large displacement): the cells beside the path and
+        // one cell of look-ahead do not cover them (a ray was lost at 0.93 of a cell; the
+        // built-in scenes reach at most 0.23).
         let reach_cells = reach as f64 * self.n as f64;
         let rounding_cells = if rounding as f64 > 0.1 * cell {
             (rounding as f64 / cell).ceil() as u32 + 1
         } else {
             0
         }
-        .max(if reach_cells > 1.0 {
+        .max(if reach_cells > 0.5 {
             reach_cells.ceil() as u32 + 1
         } else {
             0
