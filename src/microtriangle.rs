@@ -118,22 +118,29 @@ pub fn normal(a: Vec3, b: Vec3, c: Vec3) -> Vec3 {
 /// incidence). The weights are clamped into the triangle, as the watertight test has already
 /// placed the hit there. `None` for a degenerate triangle.
 pub fn refine(origin: Vec3, dir: Vec3, a: Vec3, b: Vec3, c: Vec3) -> Option<(f64, [f64; 3])> {
-    let (o, d) = (origin.as_dvec3(), dir.as_dvec3());
-    let (a, b, c) = (a.as_dvec3(), b.as_dvec3(), c.as_dvec3());
+    let (t, [_, l1, l2]) = plane_hit(origin.as_dvec3(), dir.as_dvec3(), [a, b, c])?;
+    let (l1, l2) = (l1.clamp(0.0, 1.0), l2.clamp(0.0, 1.0));
+    let l0 = (1.0 - l1 - l2).max(0.0);
+    let sum = l0 + l1 + l2;
+    Some((t, [l0 / sum, l1 / sum, l2 / sum]))
+}
+
+/// Where the line `o + t d` meets the plane of the triangle `p`, in double precision: `t` and
+/// the point's barycentric weights, not clamped (outside the triangle some are negative).
+/// `None` for a line parallel to the plane or a degenerate triangle.
+pub fn plane_hit(o: DVec3, d: DVec3, p: [Vec3; 3]) -> Option<(f64, [f64; 3])> {
+    let [a, b, c] = p.map(|v| v.as_dvec3());
     let (e1, e2) = (b - a, c - a);
-    let p = d.cross(e2);
-    let det = e1.dot(p);
+    let q = d.cross(e2);
+    let det = e1.dot(q);
     if det == 0.0 || !det.is_finite() {
         return None;
     }
     let inv = 1.0 / det;
     let s = o - a;
-    let l1 = s.dot(p) * inv;
-    let q = s.cross(e1);
-    let l2 = d.dot(q) * inv;
-    let t = e2.dot(q) * inv;
-    let (l1, l2) = (l1.clamp(0.0, 1.0), l2.clamp(0.0, 1.0));
-    let l0 = (1.0 - l1 - l2).max(0.0);
-    let sum = l0 + l1 + l2;
-    Some((t, [l0 / sum, l1 / sum, l2 / sum]))
+    let l1 = s.dot(q) * inv;
+    let r = s.cross(e1);
+    let l2 = d.dot(r) * inv;
+    let t = e2.dot(r) * inv;
+    Some((t, [1.0 - l1 - l2, l1, l2]))
 }

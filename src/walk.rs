@@ -17,7 +17,7 @@ use glam::Vec3;
 use crate::displacement::Displacement;
 use crate::grid::{Cell, GridVertex, across};
 use crate::mesh::{BaseCorners, DisplacedMesh};
-use crate::microtriangle::{WatertightRay, normal, refine};
+use crate::microtriangle::{WatertightRay, normal, plane_hit, refine};
 use crate::patch::Patch;
 use crate::shell::{Crossing, Crossings, Line, intervals};
 
@@ -429,14 +429,8 @@ impl<D: Displacement> Walker<'_, D> {
         {
             return;
         }
-        let line = &self.ray.line;
-        let (o, d) = (line.o.as_vec3(), line.d.as_vec3());
-        let (t, lambda) = match refine(o, d, a.point, b.point, c.point) {
-            Some((t, l)) if (t as f32) >= self.tmin && (t as f32) <= tmax => (t as f32, l),
-            Some(_) => return,
-            // A microtriangle that rounding collapsed to a segment or point has no inside to
-            // hit; its neighbours cover the surface there.
-            None => return,
+        let Some((t, lambda)) = self.refined([a.point, b.point, c.point], tmax) else {
+            return;
         };
         let cell = Cell::from_vertices(&[a.g, b.g, c.g], self.n as u32);
         let [u, v] = cell_barycentrics(lambda, [&a.g, &b.g, &c.g], cell, self.n as u32);
@@ -448,6 +442,17 @@ impl<D: Displacement> Walker<'_, D> {
             cell,
             points: [a.point, b.point, c.point],
         });
+    }
+
+    /// `t` (in `[tmin, tmax]`) and barycentric weights of the ray's hit of the triangle `p`,
+    /// which the watertight test found, recomputed in double precision (see [`refine`]).
+    /// `None` outside the range, or for a microtriangle that rounding collapsed to a segment or
+    /// point: it has no inside to hit, and its neighbours cover the surface there.
+    fn refined(&self, p: [Vec3; 3], tmax: f32) -> Option<(f32, [f64; 3])> {
+        let line = &self.ray.line;
+        let (t, l) = refine(line.o.as_vec3(), line.d.as_vec3(), p[0], p[1], p[2])?;
+        let t = t as f32;
+        (t >= self.tmin && t <= tmax).then_some((t, l))
     }
 
     /// Walks one interval of the ray inside the shell, from its entry to its exit cell.
@@ -630,19 +635,8 @@ impl<D: Displacement> Walker<'_, D> {
             return;
         }
         self.stats.cells += 1;
-        let line = &self.ray.line;
-        let (t, lambda) = match refine(
-            line.o.as_vec3(),
-            line.d.as_vec3(),
-            a.point,
-            b.point,
-            c.point,
-        ) {
-            Some((t, l)) if (t as f32) >= self.tmin && (t as f32) <= tmax => (t as f32, l),
-            Some(_) => return,
-            // A microtriangle that rounding collapsed to a segment or point has no inside to
-            // hit; its neighbours cover the surface there.
-            None => return,
+        let Some((t, lambda)) = self.refined([a.point, b.point, c.point], tmax) else {
+            return;
         };
         let n = self.n as u32;
         let w = [0, 1, 2].map(|k| {
@@ -658,16 +652,7 @@ impl<D: Displacement> Walker<'_, D> {
         let points = g.map(|v| self.mesh.displaced(&self.corners, &v).point);
         // The hit's t on its own microtriangle, whose vertices are rounded apart from the
         // patch's corners (at grazing incidence the two planes' t differ visibly).
-        let t = match refine(
-            line.o.as_vec3(),
-            line.d.as_vec3(),
-            points[0],
-            points[1],
-            points[2],
-        ) {
-            Some((own, _)) if (own as f32) >= self.tmin && (own as f32) <= tmax => own as f32,
-            _ => t,
-        };
+        let t = self.refined(points, tmax).map_or(t, |(own, _)| own);
         self.best = Some(MicroHit {
             prim: self.prim,
             t,
@@ -684,17 +669,9 @@ impl<D: Displacement> Walker<'_, D> {
     /// the cells around that point are tested one by one.
     fn beside_flat(&mut self, a: &Vertex, b: &Vertex, c: &Vertex) {
         let line = &self.ray.line;
-        let (pa, pb, pc) = (a.point.as_dvec3(), b.point.as_dvec3(), c.point.as_dvec3());
-        let (e1, e2) = (pb - pa, pc - pa);
-        let p = line.d.cross(e2);
-        let det = e1.dot(p);
-        if det == 0.0 || !det.is_finite() {
+        let Some((_, l)) = plane_hit(line.o, line.d, [a.point, b.point, c.point]) else {
             return;
-        }
-        let s = line.o - pa;
-        let l1 = s.dot(p) / det;
-        let l2 = line.d.dot(s.cross(e1)) / det;
-        let l = [1.0 - l1 - l2, l1, l2];
+        };
         let margin = 1.0 / self.m as f64;
         if l.iter().any(|&x| x < -margin) {
             return;
