@@ -2,9 +2,7 @@
 //! brute force over the patch's cells. `cargo run --release --example debug_ray -- obj:/tmp/cube.obj 32 100000 1 24741 9`
 
 use microwalk::displacement::{Builtin, Fbm};
-use microwalk::grid::Cell;
 use microwalk::mesh::DisplacedMesh;
-use microwalk::microtriangle::WatertightRay;
 use microwalk::walk::{WalkRay, WalkStats, walk};
 
 fn main() -> microwalk::Result<()> {
@@ -52,57 +50,18 @@ fn main() -> microwalk::Result<()> {
     };
     println!("ray {ray:?}");
     if std::env::var("ALL").is_ok() {
-        let wt = WatertightRay::new(ray.origin, ray.dir);
-        let mut best: Option<(f32, u32, Cell)> = None;
-        for prim in 0..mesh.triangle_count() as u32 {
-            for idx in 0..n * n {
-                let c = Cell::from_index(idx, n);
-                let p = c.vertices().map(|g| mesh.surface_vertex(prim, &g).point);
-                if let Some(x) = wt.intersect(p[0], p[1], p[2], 0.0, f32::INFINITY)
-                    && best.is_none_or(|b| x.t < b.0)
-                {
-                    best = Some((x.t, prim, c));
-                }
-                let r = microwalk::microtriangle::refine(ray.origin, ray.dir, p[0], p[1], p[2]);
-                if prim == 1999
-                    && c == (Cell {
-                        i: 0,
-                        j: 3,
-                        k: 11,
-                        upper: true,
-                    })
-                {
-                    println!(
-                        "cell of pretess: woop {:?} refine {:?} pts {:?}",
-                        wt.intersect(p[0], p[1], p[2], 0.0, f32::INFINITY),
-                        r,
-                        p
-                    );
-                }
-            }
-        }
+        let best = (0..mesh.triangle_count() as u32)
+            .filter_map(|prim| microwalk::stress::brute_force(&mesh, prim, &ray))
+            .min_by(|a, b| a.t.total_cmp(&b.t));
         println!("brute over all microtriangles: {best:?}");
     }
     let wr = WalkRay::new(ray.origin, ray.dir).unwrap();
     let p2 = mesh.patches_per_side().pow(2);
-    let wt = WatertightRay::new(ray.origin, ray.dir);
     for id in prim * p2..(prim + 1) * p2 {
         let mut st = WalkStats::default();
         let h = walk(&mesh, id, &wr, ray.tnear, ray.tfar, false, &mut st);
         let patch = mesh.patch(id);
-        let mut brute: Option<(f32, Cell)> = None;
-        for idx in 0..n * n {
-            let c = Cell::from_index(idx, n);
-            if !c.vertices().iter().all(|g| patch.contains(g)) {
-                continue;
-            }
-            let p = c.vertices().map(|g| mesh.surface_vertex(prim, &g).point);
-            if let Some(x) = wt.intersect(p[0], p[1], p[2], ray.tnear, ray.tfar)
-                && brute.is_none_or(|b| x.t < b.0)
-            {
-                brute = Some((x.t, c));
-            }
-        }
+        let brute = microwalk::stress::patch_brute_force(&mesh, id, &ray);
         if h.is_some() || brute.is_some() {
             let shell = mesh.patch_shell(id);
             let cr = shell.crossings(&wr.line);

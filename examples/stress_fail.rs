@@ -5,8 +5,6 @@
 
 use glam::Vec3;
 use microwalk::embree::Device;
-use microwalk::grid::Cell;
-use microwalk::microtriangle::WatertightRay;
 use microwalk::stress::{self, Bench};
 use microwalk::walk::{WalkRay, WalkStats, walk};
 use rand::SeedableRng;
@@ -59,43 +57,28 @@ fn main() -> microwalk::Result<()> {
         }
         "tilted-normals" => {
             // As stress::tilted_normals draws them; the first configuration with a failure.
-            use microwalk::displacement::{Builtin, Sine};
             use rand::Rng;
-            let configs = 24usize;
             let mut found = None;
-            for k in 0..configs {
-                let max_tilt = 80f32.to_radians();
-                let normals = [0; 4].map(|_| {
-                    let tilt = rng.random_range(0.0..max_tilt);
-                    let az = rng.random_range(0.0..std::f32::consts::TAU);
-                    Vec3::new(tilt.sin() * az.cos(), tilt.sin() * az.sin(), tilt.cos())
-                });
-                let amplitude = 0.003 * (2.0f32 / 0.003).powf(rng.random());
-                let d = Builtin::Sine(Sine {
-                    amplitude,
-                    frequency: rng.random_range(0.3..3.0),
-                    axis: microwalk::rays::random_unit(&mut rng),
-                });
-                let n = [4, 8, 16][k % 3];
-                if let Ok(mesh) =
-                    microwalk::mesh::DisplacedMesh::new(stress::quad(&normals), n, d.clone())
-                {
-                    let count = rays / configs + (k < rays % configs) as usize;
+            for k in 0..stress::TILTED_CONFIGS {
+                let c = stress::tilted_config(&mut rng, k, rays);
+                let build = || {
+                    let quad = stress::quad(&c.normals);
+                    microwalk::mesh::DisplacedMesh::new(quad, c.n, c.displacement.clone())
+                };
+                if let Ok(mesh) = build() {
                     let seed: u64 = rng.random();
-                    let shots: Vec<stress::Shot> = microwalk::rays::random_rays(&mesh, count, seed)
-                        .into_iter()
-                        .map(|ray| stress::Shot {
-                            ray,
-                            must_hit: false,
-                        })
-                        .collect();
+                    let shots: Vec<stress::Shot> =
+                        microwalk::rays::random_rays(&mesh, c.rays, seed)
+                            .into_iter()
+                            .map(|ray| stress::Shot {
+                                ray,
+                                must_hit: false,
+                            })
+                            .collect();
                     let b = Bench::new(&device, mesh, true)?;
                     if found.is_none() && !b.failures(&shots).is_empty() {
-                        println!("config {k}: normals {normals:?} amplitude {amplitude} N {n}");
-                        found = Some((
-                            microwalk::mesh::DisplacedMesh::new(stress::quad(&normals), n, d)?,
-                            shots,
-                        ));
+                        println!("config {k}: normals {:?} N {}", c.normals, c.n);
+                        found = Some((build()?, shots));
                     }
                 }
             }
@@ -107,7 +90,6 @@ fn main() -> microwalk::Result<()> {
     let fails = b.failures(&shots);
     println!("{} failures of {}", fails.len(), shots.len());
     let mesh = &b.mesh;
-    let n = mesh.n();
     for (shot, w, r) in fails.iter().take(max) {
         let ray = shot.ray;
         let bits = |v: Vec3| {
@@ -133,7 +115,6 @@ fn main() -> microwalk::Result<()> {
         println!(" brute f64 {bf:?}");
         let Some(Some(refh)) = r else { continue };
         let wr = WalkRay::new(ray.origin, ray.dir).unwrap();
-        let wt = WatertightRay::new(ray.origin, ray.dir);
         let p2 = mesh.patches_per_side().pow(2);
         let mut prims = vec![refh.prim];
         if let Some(b) = bf
@@ -147,19 +128,7 @@ fn main() -> microwalk::Result<()> {
                 let mut st = WalkStats::default();
                 let h = walk(mesh, id, &wr, ray.tnear, ray.tfar, false, &mut st);
                 let patch = mesh.patch(id);
-                let mut brute: Option<(f32, Cell)> = None;
-                for idx in 0..n * n {
-                    let c = Cell::from_index(idx, n);
-                    if !c.vertices().iter().all(|g| patch.contains(g)) {
-                        continue;
-                    }
-                    let p = c.vertices().map(|g| mesh.surface_vertex(prim, &g).point);
-                    if let Some(x) = wt.intersect(p[0], p[1], p[2], ray.tnear, ray.tfar)
-                        && brute.is_none_or(|b| x.t < b.0)
-                    {
-                        brute = Some((x.t, c));
-                    }
-                }
+                let brute = stress::patch_brute_force(mesh, id, &ray);
                 let cr = mesh.patch_shell(id).crossings(&wr.line);
                 if brute.is_some() {
                     let info = mesh.info(prim);

@@ -1028,8 +1028,42 @@ pub fn octahedron(n: u32) -> Result<DisplacedMesh<Builtin>> {
 
 /// Random quads with vertex normals tilted up to 80 degrees and sine displacements up to twice
 /// the quad's size: each is rejected with `ShellFolds` or compared with `pretess`.
+/// Configurations of the tilted-normals case.
+pub const TILTED_CONFIGS: usize = 24;
+
+/// One configuration of the tilted-normals case: a quad's four vertex normals, a sine
+/// displacement, a resolution, and its share of the case's rays.
+pub struct TiltedConfig {
+    pub normals: [Vec3; 4],
+    pub displacement: Builtin,
+    pub n: u32,
+    pub rays: usize,
+}
+
+/// Configuration `k` of [`TILTED_CONFIGS`], drawn from `rng`, for a case of `rays` rays:
+/// normals tilted up to 80 degrees in random directions, amplitudes log-uniform in [0.003, 2].
+pub fn tilted_config(rng: &mut Pcg64Mcg, k: usize, rays: usize) -> TiltedConfig {
+    let max_tilt = 80f32.to_radians();
+    let normals = [0; 4].map(|_| {
+        let tilt = rng.random_range(0.0..max_tilt);
+        let az = rng.random_range(0.0..std::f32::consts::TAU);
+        Vec3::new(tilt.sin() * az.cos(), tilt.sin() * az.sin(), tilt.cos())
+    });
+    let amplitude = 0.003 * (2.0f32 / 0.003).powf(rng.random());
+    let displacement = Builtin::Sine(Sine {
+        amplitude,
+        frequency: rng.random_range(0.3..3.0),
+        axis: random_unit(rng),
+    });
+    TiltedConfig {
+        normals,
+        displacement,
+        n: [4, 8, 16][k % 3],
+        rays: rays / TILTED_CONFIGS + (k < rays % TILTED_CONFIGS) as usize,
+    }
+}
+
 fn tilted_normals(device: &Device, rng: &mut Pcg64Mcg, rays: usize) -> Result<CaseResult> {
-    let configs = 24usize;
     let mut total = CaseResult {
         reference: "pretess".into(),
         pretess_leaks: Some(0),
@@ -1037,28 +1071,14 @@ fn tilted_normals(device: &Device, rng: &mut Pcg64Mcg, rays: usize) -> Result<Ca
         pretess_errors: Some(0),
         ..Default::default()
     };
-    for k in 0..configs {
-        let max_tilt = 80f32.to_radians();
-        let normals = [0; 4].map(|_| {
-            let tilt = rng.random_range(0.0..max_tilt);
-            let az = rng.random_range(0.0..std::f32::consts::TAU);
-            Vec3::new(tilt.sin() * az.cos(), tilt.sin() * az.sin(), tilt.cos())
-        });
-        // Amplitudes log-uniform in [0.003, 2].
-        let amplitude = 0.003 * (2.0f32 / 0.003).powf(rng.random());
-        let d = Builtin::Sine(Sine {
-            amplitude,
-            frequency: rng.random_range(0.3..3.0),
-            axis: random_unit(rng),
-        });
-        let n = [4, 8, 16][k % 3];
-        match DisplacedMesh::new(quad(&normals), n, d) {
+    for k in 0..TILTED_CONFIGS {
+        let c = tilted_config(rng, k, rays);
+        match DisplacedMesh::new(quad(&c.normals), c.n, c.displacement) {
             Err(Error::ShellFolds { .. }) => total.rejected += 1,
             Err(_) => total.errors += 1,
             Ok(mesh) => {
                 let b = Bench::new(device, mesh, true)?;
-                let count = rays / configs + (k < rays % configs) as usize;
-                total.merge(&b.shoot(&random(&b.mesh, count, rng.random())));
+                total.merge(&b.shoot(&random(&b.mesh, c.rays, rng.random())));
             }
         }
     }
@@ -1344,6 +1364,34 @@ fn bad_meshes() -> CaseResult {
         }
     }
     r
+}
+
+/// The nearest microtriangle of patch `id` hit by `ray` within `[tnear, tfar]`, by the
+/// watertight test on every cell of the patch: its `t` and cell (for debugging a walk patch by
+/// patch; [`brute_force`] is the reference).
+pub fn patch_brute_force<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    id: u32,
+    ray: &Ray,
+) -> Option<(f32, Cell)> {
+    let (patch, n) = (mesh.patch(id), mesh.n());
+    let wt = WatertightRay::new(ray.origin, ray.dir);
+    let mut best: Option<(f32, Cell)> = None;
+    for idx in 0..n * n {
+        let c = Cell::from_index(idx, n);
+        if !c.vertices().iter().all(|g| patch.contains(g)) {
+            continue;
+        }
+        let p = c
+            .vertices()
+            .map(|g| mesh.surface_vertex(patch.prim, &g).point);
+        if let Some(x) = wt.intersect(p[0], p[1], p[2], ray.tnear, ray.tfar)
+            && best.is_none_or(|b| x.t < b.0)
+        {
+            best = Some((x.t, c));
+        }
+    }
+    best
 }
 
 /// The nearest microtriangle of base triangle `prim` hit by `ray`, by brute force over a
