@@ -429,11 +429,10 @@ impl<D: Displacement> DisplacedMesh<D> {
     }
 
     /// The displacement's bounds over `region`, a sub-triangle of patch `top` of the triangle
-    /// with corners `c`, clamped into
-    /// `parent`, the bounds of the region it was split from (both contain its heights). With a
-    /// `slot` (from [`Self::cache_slot`]) the bounds are
-    /// computed once and kept, rounded outwards to 16-bit steps of the patch's range; the
-    /// second return value says whether they were computed now.
+    /// with corners `c`, clamped into `parent`, the bounds of the region it was split from (both
+    /// contain its heights). With a `slot` (from [`Self::cache_slot`], whose entry
+    /// [`Self::cached_bounds`] found empty) they are kept, rounded outwards to 16-bit steps of
+    /// the patch's range, and returned as kept.
     pub fn region_bounds(
         &self,
         c: &BaseCorners,
@@ -441,56 +440,47 @@ impl<D: Displacement> DisplacedMesh<D> {
         top: u32,
         parent: [f32; 2],
         slot: Option<usize>,
-    ) -> ([f32; 2], bool) {
-        if let Some(b) = self.cached_bounds(top, slot) {
-            return (b, false);
+    ) -> [f32; 2] {
+        let bounds = self.bounds_within(c, region, parent);
+        match slot.and_then(|i| self.sub_bounds.get(i)) {
+            Some(entry) => {
+                // Every writer stores the same value (the bounds are deterministic), so a race
+                // only computes it twice.
+                let range = self.patch_bounds(top);
+                let q = quantize(bounds, range);
+                entry.store(q, Ordering::Relaxed);
+                dequantize(q, range)
+            }
+            None => bounds,
         }
-        let (range, cached) = (
-            self.patch_bounds(top),
-            slot.and_then(|i| self.sub_bounds.get(i)),
-        );
+    }
+
+    /// The displacement's bounds over `region` (of the triangle with corners `c`) clamped into
+    /// `within`, bounds known to contain its heights; `within` itself if the displacement's
+    /// are not a range.
+    fn bounds_within(&self, c: &BaseCorners, region: &Patch, within: [f32; 2]) -> [f32; 2] {
         let corners = region.corners.map(|g| c.interpolate(&g));
         let sub = BaseTriangle {
             prim: region.prim,
             positions: corners.map(|c| c.0),
             uvs: corners.map(|c| c.2),
         };
-        let [plo, phi] = parent;
+        let [lo, hi] = within;
         let [a, b] = self.displacement.bounds(&sub);
-        let bounds = if a <= b {
-            [a.clamp(plo, phi), b.clamp(plo, phi)]
+        if a <= b {
+            [a.clamp(lo, hi), b.clamp(lo, hi)]
         } else {
-            parent
-        };
-        match cached {
-            Some(entry) => {
-                // Every writer stores the same value (the bounds are deterministic), so a race
-                // only computes it twice.
-                let q = quantize(bounds, range);
-                entry.store(q, Ordering::Relaxed);
-                (dequantize(q, range), true)
-            }
-            None => (bounds, true),
+            within
         }
     }
 
     fn compute_patch_bounds(&self, id: u32) -> [f32; 2] {
         let patch = self.patch(id);
-        let [lo, hi] = self.info[patch.prim as usize].bounds;
+        let triangle = self.info[patch.prim as usize].bounds;
         if self.per_side == 1 {
-            return [lo, hi];
+            return triangle;
         }
-        let corners = patch.corners.map(|g| self.interpolate(patch.prim, &g));
-        let sub = BaseTriangle {
-            prim: patch.prim,
-            positions: corners.map(|c| c.0),
-            uvs: corners.map(|c| c.2),
-        };
-        let [a, b] = self.displacement.bounds(&sub);
-        if !(a <= b) {
-            return [lo, hi];
-        }
-        [a.clamp(lo, hi), b.clamp(lo, hi)]
+        self.bounds_within(&self.base_corners(patch.prim), &patch, triangle)
     }
 
     /// Patches per side `P`.
@@ -836,12 +826,6 @@ impl<D: Displacement> DisplacedMesh<D> {
     pub fn grid_line(&self, prim: u32, g: &GridVertex) -> (Vec3, Vec3) {
         let (base, normal, _) = self.base_corners(prim).interpolate(g);
         (base, normal)
-    }
-
-    /// Base point, blended normal and uv at grid vertex `g`, canonically interpolated.
-    #[inline]
-    fn interpolate(&self, prim: u32, g: &GridVertex) -> (Vec3, Vec3, Vec2) {
-        self.base_corners(prim).interpolate(g)
     }
 
     /// The axis-aligned box of base triangle `prim`'s whole shell.

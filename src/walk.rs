@@ -282,7 +282,6 @@ impl<D: Displacement> Walker<'_, D> {
                     self.stats.bounds += 1;
                     self.mesh
                         .region_bounds(&self.corners, child, top, bounds, slot)
-                        .0
                 }
             };
             order[c].2 = b;
