@@ -10,9 +10,7 @@
 // `!(x > y)` is how this crate rejects NaN along with small values; keep it readable as is.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-pub mod bench;
 pub mod capi;
-pub mod compare;
 pub mod displacement;
 pub mod embed;
 pub mod embree;
@@ -20,19 +18,13 @@ pub mod error;
 pub mod ffi;
 pub mod geometry;
 pub mod grid;
-pub mod heap;
+#[cfg(feature = "lab")]
+pub mod lab;
 pub mod mesh;
-pub mod metrics;
 pub mod microtriangle;
-pub mod oracle;
 pub mod patch;
-pub mod plot;
 pub mod pretess;
-pub mod rays;
-pub mod render;
-pub mod scenes;
 pub mod shell;
-pub mod stress;
 pub mod walk;
 
 pub use error::{Error, Result};

@@ -11,10 +11,10 @@ use std::process::Command;
 use std::sync::Arc;
 
 use glam::{Affine3A, Vec2, Vec3, Vec3A};
-use microwalk::compare::walk_cell;
 use microwalk::displacement::{Builtin, Fbm};
 use microwalk::embree::{Device, Geometry, GeometryKind, Hit, INVALID_ID, Ray, Scene};
 use microwalk::geometry::user_geometry;
+use microwalk::lab::compare::walk_cell;
 use microwalk::mesh::{DisplacedMesh, MeshData};
 
 const MANIFEST: &str = env!("CARGO_MANIFEST_DIR");

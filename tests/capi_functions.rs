@@ -13,12 +13,13 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use microwalk::capi::*;
-use microwalk::compare::walk_scene;
 use microwalk::displacement::{BasePoint, Displacement, Fbm, Sine};
 use microwalk::embree::{Device, Hit, Ray, Scene};
 use microwalk::grid::Cell;
+use microwalk::lab::compare::walk_scene;
+use microwalk::lab::{rays, scenes};
 use microwalk::mesh::{DisplacedMesh, MeshData};
-use microwalk::{embed, ffi, rays, scenes};
+use microwalk::{embed, ffi};
 
 /// Tests that count registered geometries or mesh references run one at a time.
 static SERIAL: Mutex<()> = Mutex::new(());

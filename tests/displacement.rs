@@ -1218,7 +1218,7 @@ fn thread_cpu_ns() -> u64 {
 fn looseness(name: &str, p: u32) -> (f64, f64, f64, f64) {
     use microwalk::mesh::DisplacedMesh;
     let n = 64;
-    let spec = microwalk::scenes::builtin(name).unwrap();
+    let spec = microwalk::lab::scenes::builtin(name).unwrap();
     let mesh = DisplacedMesh::new(spec.mesh, n, spec.displacement).unwrap();
     let d = mesh.displacement();
     let grid: Vec<[i32; 3]> = (0..=n as i32)

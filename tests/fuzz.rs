@@ -9,10 +9,10 @@
 use std::sync::{Arc, OnceLock};
 
 use glam::{Vec2, Vec3};
-use microwalk::compare::walk_scene;
 use microwalk::displacement::{Builtin, Constant, Sine};
 use microwalk::embree::{Device, Ray, Scene};
 use microwalk::geometry::callback_log;
+use microwalk::lab::compare::walk_scene;
 use microwalk::mesh::{DisplacedMesh, MeshData};
 use proptest::prelude::*;
 
@@ -101,7 +101,7 @@ proptest! {
     fn rays_never_panic(o in vec3(), dir in vec3(), tnear in float(), tfar in float()) {
         static SCENE: OnceLock<Scene> = OnceLock::new();
         let scene = SCENE.get_or_init(|| {
-            let spec = microwalk::scenes::sphere(1);
+            let spec = microwalk::lab::scenes::sphere(1);
             let mesh = Arc::new(DisplacedMesh::new(spec.mesh, 8, spec.displacement).unwrap());
             walk_scene(device(), &mesh).unwrap()
         });

@@ -188,12 +188,12 @@ fn a_displacement_that_folds_the_shell_is_rejected() {
     DisplacedMesh::new(data, 8, Builtin::Constant(Constant(1.0))).unwrap();
 }
 
-/// The stress suite's table of bad constructions (`microwalk::stress::bad_inputs`, which adds
+/// The stress suite's table of bad constructions (`microwalk::lab::stress::bad_inputs`, which adds
 /// slivers, tiny normals, `u32::MAX` indices, infinite and NaN displacements): each is its own
 /// error with the expected text.
 #[test]
 fn the_stress_suite_bad_inputs_give_their_errors() {
-    for b in microwalk::stress::bad_inputs() {
+    for b in microwalk::lab::stress::bad_inputs() {
         let text = DisplacedMesh::new(b.data, b.n, b.displacement)
             .map(|_| ())
             .expect_err(b.name)
@@ -230,7 +230,8 @@ fn other_construction_errors_name_the_problem() {
     let dir = std::env::temp_dir().join(format!("microwalk-mesh-errors-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let obj_err = |p: &std::path::Path| microwalk::scenes::load_obj(p).unwrap_err().to_string();
+    let obj_err =
+        |p: &std::path::Path| microwalk::lab::scenes::load_obj(p).unwrap_err().to_string();
     let missing = dir.join("missing.obj");
     let text = obj_err(&missing);
     assert!(

@@ -5,14 +5,15 @@
 use std::sync::Arc;
 
 use glam::Vec3;
-use microwalk::bench::{self, BenchConfig, Method};
+use microwalk::Error;
 use microwalk::displacement::{BasePoint, BaseTriangle, Builtin, Displacement, Sine};
 use microwalk::embree::{Device, Hit, Ray};
+use microwalk::lab::bench::{self, BenchConfig, Method};
+use microwalk::lab::metrics::{self, ErrorMetrics};
+use microwalk::lab::oracle::{self, Frame};
+use microwalk::lab::scenes::{self, SceneSpec};
+use microwalk::lab::{compare, render};
 use microwalk::mesh::DisplacedMesh;
-use microwalk::metrics::{self, ErrorMetrics};
-use microwalk::oracle::{self, Frame};
-use microwalk::scenes::{self, SceneSpec};
-use microwalk::{Error, compare, render};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
@@ -335,7 +336,7 @@ fn bench_reports_every_row_with_the_issues_json_keys() {
         assert!(table.contains(word), "table lacks {word}:\n{table}");
     }
     let plot = std::env::temp_dir().join(format!("microwalk-plot-{}.png", std::process::id()));
-    microwalk::plot::time_vs_error(&report, &plot, 400, 300).unwrap();
+    microwalk::lab::plot::time_vs_error(&report, &plot, 400, 300).unwrap();
     let img = image::open(&plot).unwrap();
     assert_eq!((img.width(), img.height()), (400, 300));
     let _ = std::fs::remove_file(&plot);

@@ -8,9 +8,9 @@
 use glam::Vec3;
 use microwalk::embree::{Device, Ray};
 use microwalk::grid::Cell;
+use microwalk::lab::scenes;
+use microwalk::lab::stress::{self, Bench, CaseResult, EMBREE_OFFSET};
 use microwalk::mesh::DisplacedMesh;
-use microwalk::scenes;
-use microwalk::stress::{self, Bench, CaseResult, EMBREE_OFFSET};
 
 const RAYS: usize = 1000;
 
@@ -272,7 +272,7 @@ fn repro_grazing_terrain() {
         let device = Device::new().unwrap();
         let spec = scenes::terrain(32);
         let m = DisplacedMesh::new(spec.mesh, 16, spec.displacement).unwrap();
-        microwalk::compare::pretess_scene(&device, &m, 1 << 30)
+        microwalk::lab::compare::pretess_scene(&device, &m, 1 << 30)
             .unwrap()
             .intersect1(&ray)
             .unwrap()
@@ -333,7 +333,7 @@ fn flat_patches_meet_walked_ones_without_cracks() {
         assert!(flat > 1000, "N = {n}: only {flat} flat patches");
         // Random rays, and rays aimed at points on flat patches' edges (the straight lines
         // between their displaced corners), from above at random tilts.
-        let mut rays = microwalk::rays::random_rays(&mesh, 2000, seed);
+        let mut rays = microwalk::lab::rays::random_rays(&mesh, 2000, seed);
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
         let flat_ids: Vec<u32> = (0..mesh.patch_count())
             .filter(|&id| mesh.patch_bounds(id)[0] == mesh.patch_bounds(id)[1])
@@ -346,7 +346,7 @@ fn flat_patches_meet_walked_ones_without_cracks() {
                 [e, (e + 1) % 3].map(|k| mesh.surface_vertex(patch.prim, &patch.corners[k]));
             let s: f32 = rng.random();
             let target = a.point + (b.point - a.point) * s;
-            let tilt = microwalk::rays::random_unit(&mut rng) * 0.5;
+            let tilt = microwalk::lab::rays::random_unit(&mut rng) * 0.5;
             let dir = -(a.normal.normalize() + tilt).normalize();
             rays.push(Ray::new(target - dir * 0.3, dir));
         }

@@ -3,14 +3,14 @@
 use std::sync::Arc;
 
 use glam::{Affine3A, Quat, Vec3};
-use microwalk::compare::{pretess_scene, walk_scene};
 use microwalk::displacement::{BasePoint, BaseTriangle, Displacement};
 use microwalk::embree::{Device, Geometry, GeometryKind, Hit, INVALID_ID, Ray, Scene};
 use microwalk::error::Error;
 use microwalk::ffi;
 use microwalk::geometry::{callback_log, user_geometry};
+use microwalk::lab::compare::{pretess_scene, walk_scene};
+use microwalk::lab::{rays, scenes};
 use microwalk::mesh::DisplacedMesh;
-use microwalk::{rays, scenes};
 
 fn sphere(n: u32) -> Arc<DisplacedMesh<microwalk::displacement::Builtin>> {
     let spec = scenes::sphere(2);

@@ -4,10 +4,10 @@
 
 use std::sync::Arc;
 
-use microwalk::compare::{Agreement, compare};
 use microwalk::embree::Device;
+use microwalk::lab::compare::{Agreement, compare};
+use microwalk::lab::scenes;
 use microwalk::mesh::DisplacedMesh;
-use microwalk::scenes;
 
 const RAYS: usize = 100_000;
 const NS: [u32; 6] = [1, 2, 3, 7, 16, 64];

@@ -3,8 +3,8 @@
 
 use std::sync::Arc;
 
-use microwalk::compare::{pretess_scene, walk_cell, walk_scene};
 use microwalk::embree::Device;
+use microwalk::lab::compare::{pretess_scene, walk_cell, walk_scene};
 use microwalk::mesh::DisplacedMesh;
 
 fn main() -> microwalk::Result<()> {
@@ -14,9 +14,9 @@ fn main() -> microwalk::Result<()> {
     let count: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(100_000);
     let seed: u64 = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(1);
     let mut spec =
-        microwalk::scenes::builtin(name.strip_prefix("obj:").map_or(name, |_| "triangle"))?;
+        microwalk::lab::scenes::builtin(name.strip_prefix("obj:").map_or(name, |_| "triangle"))?;
     if let Some(path) = name.strip_prefix("obj:") {
-        spec.mesh = microwalk::scenes::load_obj(std::path::Path::new(path))?;
+        spec.mesh = microwalk::lab::scenes::load_obj(std::path::Path::new(path))?;
         spec.displacement = microwalk::displacement::Builtin::Fbm(microwalk::displacement::Fbm {
             amplitude: std::env::var("AMP")
                 .ok()
@@ -31,7 +31,7 @@ fn main() -> microwalk::Result<()> {
     }
     let device = Device::new()?;
     let mesh = Arc::new(DisplacedMesh::new(spec.mesh, n, spec.displacement)?);
-    let rays = microwalk::rays::random_rays(&mesh, count, seed);
+    let rays = microwalk::lab::rays::random_rays(&mesh, count, seed);
     let walk = walk_scene(&device, &mesh)?;
     let pre = pretess_scene(&device, &mesh, 16 << 30)?;
     use rayon::prelude::*;

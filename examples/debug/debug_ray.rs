@@ -16,10 +16,10 @@ fn main() -> microwalk::Result<()> {
     let seed: u64 = a[4].parse().unwrap();
     let index: usize = a[5].parse().unwrap();
     let prim: u32 = a[6].parse().unwrap();
-    let mesh = if let Ok(spec) = microwalk::scenes::builtin(path) {
+    let mesh = if let Ok(spec) = microwalk::lab::scenes::builtin(path) {
         DisplacedMesh::new(spec.mesh, n, spec.displacement)?
     } else {
-        let data = microwalk::scenes::load_obj(std::path::Path::new(path))?;
+        let data = microwalk::lab::scenes::load_obj(std::path::Path::new(path))?;
         let amplitude = std::env::var("AMP")
             .ok()
             .and_then(|a| a.parse().ok())
@@ -46,12 +46,12 @@ fn main() -> microwalk::Result<()> {
                 glam::Vec3::new(v[3], v[4], v[5]),
             )
         }
-        Err(_) => microwalk::rays::random_rays(&mesh, count, seed)[index],
+        Err(_) => microwalk::lab::rays::random_rays(&mesh, count, seed)[index],
     };
     println!("ray {ray:?}");
     if std::env::var("ALL").is_ok() {
         let best = (0..mesh.triangle_count() as u32)
-            .filter_map(|prim| microwalk::stress::brute_force(&mesh, prim, &ray))
+            .filter_map(|prim| microwalk::lab::stress::brute_force(&mesh, prim, &ray))
             .min_by(|a, b| a.t.total_cmp(&b.t));
         println!("brute over all microtriangles: {best:?}");
     }
@@ -61,7 +61,7 @@ fn main() -> microwalk::Result<()> {
         let mut st = WalkStats::default();
         let h = walk(&mesh, id, &wr, ray.tnear, ray.tfar, false, &mut st);
         let patch = mesh.patch(id);
-        let brute = microwalk::stress::patch_brute_force(&mesh, id, &ray);
+        let brute = microwalk::lab::stress::patch_brute_force(&mesh, id, &ray);
         if h.is_some() || brute.is_some() {
             let shell = mesh.patch_shell(id);
             let cr = shell.crossings(&wr.line);

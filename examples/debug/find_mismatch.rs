@@ -2,13 +2,13 @@
 //! both hits. `cargo run --release --example find_mismatch -- vase 16 20000 1`
 use std::sync::Arc;
 
-use microwalk::compare::{pretess_scene, walk_scene};
 use microwalk::embree::Device;
+use microwalk::lab::compare::{pretess_scene, walk_scene};
 use microwalk::mesh::DisplacedMesh;
 
 fn main() -> microwalk::Result<()> {
     let a: Vec<String> = std::env::args().collect();
-    let spec = microwalk::scenes::builtin(&a[1])?;
+    let spec = microwalk::lab::scenes::builtin(&a[1])?;
     let n: u32 = a[2].parse().unwrap();
     let count: usize = a[3].parse().unwrap();
     let seed: u64 = a[4].parse().unwrap();
@@ -16,7 +16,7 @@ fn main() -> microwalk::Result<()> {
     let device = Device::new()?;
     let walk = walk_scene(&device, &mesh)?;
     let pre = pretess_scene(&device, &mesh, 8 << 30)?;
-    let rays = microwalk::rays::random_rays(&mesh, count, seed);
+    let rays = microwalk::lab::rays::random_rays(&mesh, count, seed);
     // Rays starting on the surface (a t within 1e-5 of 0) are ties either way and not counted.
     let on_surface = |t: f32| t.abs() < 1e-5;
     let (mut shown, mut real, mut ties) = (0, 0, 0);

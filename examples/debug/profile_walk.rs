@@ -5,9 +5,9 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use microwalk::compare::{pretess_scene, walk_scene};
 use microwalk::embree::Device;
 use microwalk::geometry::callback_log;
+use microwalk::lab::compare::{pretess_scene, walk_scene};
 use microwalk::mesh::DisplacedMesh;
 
 fn main() -> microwalk::Result<()> {
@@ -15,7 +15,7 @@ fn main() -> microwalk::Result<()> {
     let name = args.get(1).map_or("terrain", |s| s.as_str());
     let n: u32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(16);
     let count: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(100_000);
-    let spec = microwalk::scenes::builtin(name)?;
+    let spec = microwalk::lab::scenes::builtin(name)?;
     let device = Device::new()?;
     let t = Instant::now();
     let mut mesh = DisplacedMesh::new(spec.mesh, n, spec.displacement)?;
@@ -32,7 +32,7 @@ fn main() -> microwalk::Result<()> {
         mesh.triangle_count()
     );
     let mesh = Arc::new(mesh);
-    let rays = microwalk::rays::random_rays(&mesh, count, 1);
+    let rays = microwalk::lab::rays::random_rays(&mesh, count, 1);
     let t = Instant::now();
     let walk = walk_scene(&device, &mesh)?;
     println!("walk build {:.1} ms", t.elapsed().as_secs_f64() * 1e3);

@@ -5,7 +5,7 @@
 
 use glam::Vec3;
 use microwalk::embree::Device;
-use microwalk::stress::{self, Bench};
+use microwalk::lab::stress::{self, Bench};
 use microwalk::walk::{WalkRay, WalkStats, walk};
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
@@ -40,16 +40,16 @@ fn main() -> microwalk::Result<()> {
         "along-normal-triangle" => {
             let m = stress::sphere_mesh(level, 1.0, Vec3::ZERO, sn)?;
             let _ = stress::normal_rays(&m, &mut rng, rays / 2, true);
-            let spec = microwalk::scenes::builtin("triangle")?;
+            let spec = microwalk::lab::scenes::builtin("triangle")?;
             let m = microwalk::mesh::DisplacedMesh::new(spec.mesh, sn, spec.displacement)?;
             let s = stress::normal_rays(&m, &mut rng, rays - rays / 2, false);
             (m, s)
         }
         "grazing-sphere" | "grazing-terrain" => {
             let spec = if name == "grazing-terrain" {
-                microwalk::scenes::terrain(32)
+                microwalk::lab::scenes::terrain(32)
             } else {
-                microwalk::scenes::sphere(3)
+                microwalk::lab::scenes::sphere(3)
             };
             let m = microwalk::mesh::DisplacedMesh::new(spec.mesh, sn, spec.displacement)?;
             let s = stress::grazing_rays(&m, &mut rng, rays, 0.01);
@@ -68,7 +68,7 @@ fn main() -> microwalk::Result<()> {
                 if let Ok(mesh) = build() {
                     let seed: u64 = rng.random();
                     let shots: Vec<stress::Shot> =
-                        microwalk::rays::random_rays(&mesh, c.rays, seed)
+                        microwalk::lab::rays::random_rays(&mesh, c.rays, seed)
                             .into_iter()
                             .map(|ray| stress::Shot {
                                 ray,

@@ -4,8 +4,8 @@
 
 use std::sync::Arc;
 
-use microwalk::compare::{pretess_scene, walk_scene};
 use microwalk::embree::Device;
+use microwalk::lab::compare::{pretess_scene, walk_scene};
 use microwalk::mesh::DisplacedMesh;
 
 fn main() -> microwalk::Result<()> {
@@ -13,10 +13,10 @@ fn main() -> microwalk::Result<()> {
     let name = args.get(1).map_or("sphere", |s| s.as_str());
     let n: u32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(16);
     let count: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(100_000);
-    let spec = microwalk::scenes::builtin(name)?;
+    let spec = microwalk::lab::scenes::builtin(name)?;
     let device = Device::new()?;
     let mesh = Arc::new(DisplacedMesh::new(spec.mesh, n, spec.displacement)?);
-    let rays = microwalk::rays::random_rays(&mesh, count, 1);
+    let rays = microwalk::lab::rays::random_rays(&mesh, count, 1);
     let walk = walk_scene(&device, &mesh)?;
     let pre = pretess_scene(&device, &mesh, 16 << 30)?;
     let mut worst: Vec<(f64, usize)> = Vec::new();

@@ -3,8 +3,8 @@
 
 use std::sync::Arc;
 
-use microwalk::compare::walk_scene;
 use microwalk::embree::Device;
+use microwalk::lab::compare::walk_scene;
 use microwalk::mesh::DisplacedMesh;
 
 fn main() -> microwalk::Result<()> {
@@ -12,10 +12,10 @@ fn main() -> microwalk::Result<()> {
     let name = args.get(1).map_or("terrain", |s| s.as_str());
     let n: u32 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(16);
     let count: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(20_000);
-    let spec = microwalk::scenes::builtin(name)?;
+    let spec = microwalk::lab::scenes::builtin(name)?;
     let device = Device::with_config("threads=1")?;
     let mesh = Arc::new(DisplacedMesh::new(spec.mesh, n, spec.displacement)?);
-    let rays = microwalk::rays::random_rays(&mesh, count, 1);
+    let rays = microwalk::lab::rays::random_rays(&mesh, count, 1);
     let scene = walk_scene(&device, &mesh)?;
     let hits = rays
         .iter()

@@ -9,12 +9,12 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use glam::Vec3;
 use microwalk::displacement::{Builtin, Constant, Fbm, HeightMap, Sine};
 use microwalk::embree::{Device, Geometry, GeometryKind, Ray, Scene};
+use microwalk::lab::scenes::{self, SceneSpec};
 use microwalk::mesh::DisplacedMesh;
-use microwalk::scenes::{self, SceneSpec};
 
 /// Counts the Rust heap, so that `bench` reports our bytes beside Embree's.
 #[global_allocator]
-static ALLOC: microwalk::heap::CountingAlloc = microwalk::heap::CountingAlloc;
+static ALLOC: microwalk::lab::heap::CountingAlloc = microwalk::lab::heap::CountingAlloc;
 
 #[derive(Parser)]
 #[command(
@@ -117,11 +117,11 @@ enum MethodArg {
 }
 
 impl MethodArg {
-    fn method(self) -> microwalk::bench::Method {
+    fn method(self) -> microwalk::lab::bench::Method {
         match self {
-            MethodArg::Walk => microwalk::bench::Method::Walk,
-            MethodArg::Pretess => microwalk::bench::Method::Pretess,
-            MethodArg::Subdiv => microwalk::bench::Method::Subdiv,
+            MethodArg::Walk => microwalk::lab::bench::Method::Walk,
+            MethodArg::Pretess => microwalk::lab::bench::Method::Pretess,
+            MethodArg::Subdiv => microwalk::lab::bench::Method::Subdiv,
         }
     }
 }
@@ -253,7 +253,7 @@ fn compare(args: CompareArgs) -> Result<()> {
     let device = Device::new()?;
     let mesh = Arc::new(DisplacedMesh::new(spec.mesh, args.n, spec.displacement)?);
     let start = std::time::Instant::now();
-    let a = microwalk::compare::compare(&device, mesh, args.rays, args.seed)?;
+    let a = microwalk::lab::compare::compare(&device, mesh, args.rays, args.seed)?;
     let mut value = serde_json::to_value(&a)?;
     value["scene"] = spec.name.clone().into();
     value["n"] = args.n.into();
@@ -285,7 +285,7 @@ fn compare(args: CompareArgs) -> Result<()> {
 }
 
 fn bench(args: BenchArgs) -> Result<()> {
-    use microwalk::bench::{self, BenchConfig};
+    use microwalk::lab::bench::{self, BenchConfig};
     let spec = args.scene.load()?;
     let mut config = if args.quick {
         BenchConfig::quick()
@@ -333,7 +333,7 @@ fn bench(args: BenchArgs) -> Result<()> {
         );
     }
     if let Some(path) = &args.plot {
-        microwalk::plot::time_vs_error(&report, path, 900, 640)?;
+        microwalk::lab::plot::time_vs_error(&report, path, 900, 640)?;
         eprintln!("plot written to {}", path.display());
     }
     let mut value = serde_json::to_value(&report)?;
@@ -342,16 +342,16 @@ fn bench(args: BenchArgs) -> Result<()> {
 }
 
 fn render(args: RenderArgs) -> Result<()> {
-    use microwalk::bench;
+    use microwalk::lab::bench;
     let spec = args.scene.load()?;
     let device = Device::new()?;
     let method = args.method.method();
     let built = bench::build(&device, &spec, method, args.n, args.budget)?;
     let (w, h) = args.size;
     let probe = DisplacedMesh::new(spec.mesh.clone(), 1, spec.displacement.clone())?;
-    let diagonal = microwalk::compare::diagonal(&probe);
+    let diagonal = microwalk::lab::compare::diagonal(&probe);
     let frame =
-        microwalk::render::render(&built.scene, &spec.camera, w, h, (1e-4 * diagonal) as f32);
+        microwalk::lab::render::render(&built.scene, &spec.camera, w, h, (1e-4 * diagonal) as f32);
     frame.image.save(&args.out)?;
     let mrays = (frame.rays.len() as u64 + frame.shadow_rays) as f64
         / (frame.primary + frame.shadow).as_secs_f64()
@@ -391,10 +391,16 @@ fn render(args: RenderArgs) -> Result<()> {
         drop(built);
         let oracle = bench::build(&device, &spec, bench::Method::Subdiv, rate, args.budget)?;
         let (reference, pinholes) =
-            microwalk::metrics::trace_guarded(&oracle.scene, &frame.rays, bench::GUARD_EPS);
-        let e = microwalk::metrics::errors(&frame.hits, &reference, &frame.rays, diagonal);
-        let img =
-            microwalk::render::depth_diff(&frame.hits, &reference, &frame.rays, diagonal, w, h);
+            microwalk::lab::metrics::trace_guarded(&oracle.scene, &frame.rays, bench::GUARD_EPS);
+        let e = microwalk::lab::metrics::errors(&frame.hits, &reference, &frame.rays, diagonal);
+        let img = microwalk::lab::render::depth_diff(
+            &frame.hits,
+            &reference,
+            &frame.rays,
+            diagonal,
+            w,
+            h,
+        );
         let stem = args.out.file_stem().unwrap_or_default().to_string_lossy();
         let ext = args
             .out
@@ -435,14 +441,14 @@ struct StressArgs {
 }
 
 fn stress(args: StressArgs) -> Result<()> {
-    let config = microwalk::stress::Config {
+    let config = microwalk::lab::stress::Config {
         rays: args.rays,
         seed: args.seed,
         only: args.case,
     };
-    let report = microwalk::stress::run(&config)?;
+    let report = microwalk::lab::stress::run(&config)?;
     if args.json.as_deref() != Some("-") {
-        print!("{}", microwalk::stress::table(&report));
+        print!("{}", microwalk::lab::stress::table(&report));
     }
     write_json(&args.json, &serde_json::to_value(&report)?)?;
     anyhow::ensure!(

@@ -209,6 +209,7 @@ impl Geometry {
     /// `user` must stay valid for as long as Embree can call `displacement` (e.g. it points into
     /// state given to [`Geometry::keep`]); the function must not unwind and must only read
     /// `user` as the type it points to. Embree calls it at commit time, from several threads.
+    #[cfg(feature = "lab")]
     pub(crate) unsafe fn set_displacement_function(
         &mut self,
         user: *const std::ffi::c_void,

@@ -1,7 +1,7 @@
 //! `bench`: the three ways of getting a displaced surface into Embree, side by side on the same
 //! scene and the same camera rays: `walk` (ours, at grid resolution N), `pretess` (the walk's
 //! microtriangles as plain Embree triangles) and `subdiv` (Embree's displaced subdivision at
-//! tessellation rate L, [`crate::oracle`]).
+//! tessellation rate L, [`crate::lab::oracle`]).
 //!
 //! Every row is built, traced on all cores, its hits kept and its scene dropped. The finest
 //! `subdiv` rate that fits the memory budget (or the one asked for) is the reference every row
@@ -15,15 +15,15 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::compare;
 use crate::embree::{Device, Hit, Ray, Scene};
 use crate::error::{Error, Result};
 use crate::geometry;
-use crate::heap;
+use crate::lab::compare;
+use crate::lab::heap;
+use crate::lab::metrics::{self, ErrorMetrics};
+use crate::lab::oracle;
+use crate::lab::scenes::SceneSpec;
 use crate::mesh::DisplacedMesh;
-use crate::metrics::{self, ErrorMetrics};
-use crate::oracle;
-use crate::scenes::SceneSpec;
 
 /// The three methods, and the walk without patches (the paper's walk over whole triangles,
 /// to measure what the patch hierarchy gains).

@@ -8,8 +8,9 @@ use serde::Serialize;
 use crate::displacement::Displacement;
 use crate::embree::{Device, Hit, Ray, Scene};
 use crate::error::Result;
+use crate::lab::rays;
 use crate::mesh::DisplacedMesh;
-use crate::{geometry, pretess, rays};
+use crate::{geometry, pretess};
 
 /// Agreement of the walk with `pretess` over a set of rays.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]

@@ -3,7 +3,7 @@
 //! through Rust's allocator, so nothing is counted twice).
 //!
 //! A program opts in with
-//! `#[global_allocator] static ALLOC: microwalk::heap::CountingAlloc = microwalk::heap::CountingAlloc;`
+//! `#[global_allocator] static ALLOC: microwalk::lab::heap::CountingAlloc = microwalk::lab::heap::CountingAlloc;`
 //! (the `microwalk` binary does). Without it, [`current`] and [`peak`] return `None`.
 
 use std::alloc::{GlobalAlloc, Layout, System};

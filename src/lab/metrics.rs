@@ -8,7 +8,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::embree::{Hit, Ray, Scene};
-use crate::scenes::Camera;
+use crate::lab::scenes::Camera;
 
 /// One primary ray per pixel of a `width x height` image, row by row from the top.
 pub fn camera_rays(camera: &Camera, width: u32, height: u32) -> Vec<Ray> {

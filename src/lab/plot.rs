@@ -11,8 +11,8 @@ use plotters_backend::{
     text_anchor::{HPos, VPos},
 };
 
-use crate::bench::{BenchReport, Method};
 use crate::error::{Error, Result};
+use crate::lab::bench::{BenchReport, Method};
 
 /// plotters' bitmap backend with text from an 8x8 bitmap font.
 struct Bitmap8<'a> {

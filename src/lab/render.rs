@@ -8,8 +8,8 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use crate::embree::{Hit, Ray, Scene};
-use crate::metrics;
-use crate::scenes::Camera;
+use crate::lab::metrics;
+use crate::lab::scenes::Camera;
 
 /// An RGB image, 8 bits per channel, rows top to bottom.
 #[derive(Debug, Clone, PartialEq)]

@@ -26,18 +26,19 @@ use glam::{DVec3, Vec2, Vec3};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
-use crate::rays::random_unit;
+use crate::lab::rays::random_unit;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::compare::{diagonal, pretess_scene, walk_cell, walk_scene};
 use crate::displacement::{Builtin, Constant, Displacement, Fbm, Sine};
 use crate::embree::{Device, Hit, Ray, Scene};
 use crate::error::{Error, Result};
 use crate::grid::{Cell, GridVertex};
+use crate::lab::compare::{diagonal, pretess_scene, walk_cell, walk_scene};
+use crate::lab::{rays, scenes};
 use crate::mesh::{DisplacedMesh, MAX_N, MeshData};
 use crate::microtriangle::{WatertightRay, refine};
-use crate::{geometry, pretess, rays, scenes};
+use crate::{geometry, pretess};
 
 /// The offset of Embree's own watertightness test (`verify`'s `watertight_*` tests).
 pub const EMBREE_OFFSET: Vec3 = Vec3::new(148376.0, 1234.0, -223423.0);
@@ -938,7 +939,7 @@ pub fn normal_rays(
 /// A random point of the shell of a random base triangle: `P(w) + s n(w)`, `s` in the shell's
 /// height range.
 fn shell_point(mesh: &DisplacedMesh<Builtin>, rng: &mut Pcg64Mcg) -> Vec3 {
-    let (prim, p, nrm) = crate::rays::random_base_sample(mesh, rng);
+    let (prim, p, nrm) = crate::lab::rays::random_base_sample(mesh, rng);
     let [lo, hi] = mesh.info(prim).shell;
     p + nrm * rng.random_range(lo..=hi)
 }

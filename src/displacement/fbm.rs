@@ -1,0 +1,478 @@
+//! Fractal Brownian motion over [`super::noise`], with bounds proved from Taylor models of each
+//! octave over the triangle.
+
+use glam::{DVec3, Vec3};
+
+use super::noise::*;
+use super::{BasePoint, BaseTriangle, Displacement, EPS, round_down, round_up};
+
+/// One octave's noise over a triangle, in noise units (see [`Fbm`]).
+struct OctaveBounds {
+    /// The tightest of the global, Lipschitz and first-order bounds.
+    range: [f64; 2],
+    /// The remainder of the second-order Taylor model, with its widening for `delta` and the
+    /// rounding of the f32 evaluation.
+    remainder: f64,
+    /// Whether the second-order model promises to be tighter than `range`.
+    second_order: bool,
+}
+
+/// Bounds of `perlin` over the points within `delta` (noise space) of the triangle `q + d[i]`
+/// (`d[i]` in noise space), where `jet` is taken at `q` and `r = max |d[i]|`.
+fn octave_bounds(jet: &NoiseJet, d: &[DVec3; 3], r: f64, delta: f64) -> OctaveBounds {
+    let (l, h2, h3) = (
+        PERLIN_LIPSCHITZ as f64,
+        PERLIN_HESSIAN as f64,
+        PERLIN_THIRD as f64,
+    );
+    let b = PERLIN_BOUND as f64;
+    let reach = r + delta;
+    let g = jet.gradient;
+    let gl = g.length();
+    let v = jet.value;
+    // Lipschitz, sharpened: along a segment from q, |∇n| ≤ min(L, |g| + H s).
+    let e = if gl >= l {
+        l * reach
+    } else {
+        let knee = (l - gl) / h2;
+        if reach <= knee {
+            reach * (gl + 0.5 * h2 * reach)
+        } else {
+            knee * (gl + 0.5 * h2 * knee) + l * (reach - knee)
+        }
+    };
+    // First order: n(q + x) ≤ v + g·x + ½ H |x|² for x = d + η, |η| ≤ delta, whose maximum
+    // over the triangle is at a vertex (it is convex in d); likewise for the minimum.
+    let (mut up, mut down) = (f64::NEG_INFINITY, f64::INFINITY);
+    let (mut lin_lo, mut lin_hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for d in d {
+        let (lin, rem) = (g.dot(*d), 0.5 * h2 * (d.length() + delta).powi(2));
+        up = up.max(lin + rem);
+        down = down.min(lin - rem);
+        lin_lo = lin_lo.min(lin);
+        lin_hi = lin_hi.max(lin);
+    }
+    // Rounding of the f32 evaluation (the global bound has it).
+    let lo = (v - e).max(v + down - gl * delta) - PERLIN_ROUNDING;
+    let hi = (v + e).min(v + up + gl * delta) + PERLIN_ROUNDING;
+    let (lo, hi) = (lo.max(-b), hi.min(b));
+    // Second order: n(q + x) = v + g·x + ½ xᵀ H x ± T |x|³ / 6; the quadratic part over the
+    // points within delta of the triangle strays from its range over the triangle by at most
+    // (|g| + |H| r) delta + ½ |H| delta² (|H| the Frobenius norm).
+    let frob = jet
+        .hessian
+        .iter()
+        .flatten()
+        .map(|x| x * x)
+        .sum::<f64>()
+        .sqrt();
+    let remainder = (gl + frob * r) * delta
+        + 0.5 * frob * delta * delta
+        + h3 * reach * reach * reach / 6.0
+        + PERLIN_ROUNDING;
+    // The quadratic part's range is about the linear part's (its own curvature is paid for in
+    // the first-order remainder too).
+    let second_order = (lin_hi - lin_lo) + 2.0 * remainder < hi - lo;
+    OctaveBounds {
+        range: [lo, hi],
+        remainder,
+        second_order,
+    }
+}
+
+/// `H x` for a symmetric 3 x 3 matrix.
+#[inline]
+fn mat_vec(h: &[[f64; 3]; 3], x: DVec3) -> DVec3 {
+    DVec3::new(
+        h[0][0] * x.x + h[0][1] * x.y + h[0][2] * x.z,
+        h[1][0] * x.x + h[1][1] * x.y + h[1][2] * x.z,
+        h[2][0] * x.x + h[2][1] * x.y + h[2][2] * x.z,
+    )
+}
+
+/// The centre of the smallest ball containing the triangle: the midpoint of the longest edge
+/// if the triangle is right or obtuse there, else the circumcentre (the centroid if degenerate).
+fn enclosing_centre(p: &[DVec3; 3]) -> DVec3 {
+    for i in 0..3 {
+        let (a, b, c) = (p[i], p[(i + 1) % 3], p[(i + 2) % 3]);
+        // The angle at a is right or obtuse: the ball on the opposite edge bc.
+        if (b - a).dot(c - a) <= 0.0 {
+            return (b + c) * 0.5;
+        }
+    }
+    let (a, b, c) = (p[0], p[1] - p[0], p[2] - p[0]);
+    let n = b.cross(c);
+    let n2 = n.length_squared();
+    if !(n2 > 0.0) {
+        return (p[0] + p[1] + p[2]) / 3.0;
+    }
+    a + (n.cross(b) * c.length_squared() + c.cross(n) * b.length_squared()) / (2.0 * n2)
+}
+
+/// The exact range of `q(x) = g · x + ½ xᵀ H x` over the triangle with vertices `d` (symmetric
+/// `H`): the extremes lie at a vertex, at the critical point of an
+/// edge, or at the critical point inside.
+fn quadratic_range(g: DVec3, h: &[[f64; 3]; 3], d: &[DVec3; 3]) -> [f64; 2] {
+    // On x = d0 + s e1 + u e2: q = q0 + a1 s + a2 u + ½ (m11 s² + 2 m12 s u + m22 u²).
+    let (e1, e2) = (d[1] - d[0], d[2] - d[0]);
+    let (hd0, he1, he2) = (mat_vec(h, d[0]), mat_vec(h, e1), mat_vec(h, e2));
+    let base = g + hd0;
+    let q0 = d[0].dot(g + hd0 * 0.5);
+    let (a1, a2) = (base.dot(e1), base.dot(e2));
+    let (m11, m12, m22) = (e1.dot(he1), e1.dot(he2), e2.dot(he2));
+    let q = |s: f64, u: f64| {
+        q0 + a1 * s + a2 * u + 0.5 * (m11 * s * s + 2.0 * m12 * s * u + m22 * u * u)
+    };
+    let (q1, q2) = (q0 + a1 + 0.5 * m11, q0 + a2 + 0.5 * m22);
+    let mut lo = q0.min(q1).min(q2);
+    let mut hi = q0.max(q1).max(q2);
+    let mut take = |v: f64| {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    };
+    // The edges' critical points: along u = 0, along s = 0, and from (1, 0) to (0, 1).
+    let critical = |slope: f64, curv: f64| -slope / curv;
+    let s = critical(a1, m11);
+    if s > 0.0 && s < 1.0 {
+        take(q(s, 0.0));
+    }
+    let u = critical(a2, m22);
+    if u > 0.0 && u < 1.0 {
+        take(q(0.0, u));
+    }
+    let w = critical(a2 + m12 - a1 - m11, m11 - 2.0 * m12 + m22);
+    if w > 0.0 && w < 1.0 {
+        take(q(1.0 - w, w));
+    }
+    // Inside: ∇q = 0.
+    let det = m11 * m22 - m12 * m12;
+    if det != 0.0 {
+        let s = (m12 * a2 - m22 * a1) / det;
+        let u = (m12 * a1 - m11 * a2) / det;
+        if s > 0.0 && u > 0.0 && s + u < 1.0 {
+            take(q(s, u));
+        }
+    }
+    [lo, hi]
+}
+
+/// Fractal Brownian motion: a sum of `octaves` [`perlin`] octaves at the base position,
+/// `h = Σᵢ amplitude · gainⁱ · perlin(frequency · lacunarityⁱ · position + oᵢ, sᵢ)`, where the
+/// octave seed `sᵢ` and sub-cell offset `oᵢ ∈ [0, 1)³` are hashed from `seed` and `i` (the
+/// offsets keep the octaves' zeros at lattice points from lining up). Deterministic for a seed
+/// and continuous across shared edges.
+///
+/// **Bounds** over a triangle (or sub-triangle, see [`Displacement::bounds`]) combine, per
+/// octave `i` with amplitude `aᵢ` and frequency `fᵢ`, in noise space (lattice cells), around
+/// `c` the centre of the triangle's smallest enclosing ball (radius `r`), with `R = fᵢ r + δ`
+/// where `δ` covers the f32 rounding of a sample's input `p fᵢ + oᵢ`:
+/// - global: `|n| ≤` [`PERLIN_BOUND`];
+/// - Lipschitz, sharpened by the gradient `g` at `c`: along a segment from `c`,
+///   `|∇n| ≤ min(L, |g| + H s)` ([`PERLIN_LIPSCHITZ`], [`PERLIN_HESSIAN`]);
+/// - first order: `n(c + x) ≤ n(c) + g·x + ½ H |x|²`, whose maximum over the triangle is at a
+///   vertex (it is convex), and likewise for the minimum;
+/// - second order: `n(c + x) = n(c) + g·x + ½ xᵀ∇²n(c) x ± T |x|³ / 6` ([`PERLIN_THIRD`]: the
+///   Hessian is `T`-Lipschitz), with the quadratic part's exact range over the triangle
+///   (vertices, edges' and interior critical points).
+///
+/// The value, gradient and Hessian at `c` are exact ([`perlin_jet`], f64); every bound adds
+/// [`PERLIN_ROUNDING`] for the f32 evaluation, and the sum a final slack for the f32 products
+/// and running sum. Two sums are intersected: the octaves' tightest intervals added up; and one
+/// second-order model of all the octaves where it is the tightest, summed as one quadratic
+/// before taking its range (so that the octaves' extremes need not coincide), plus the other
+/// octaves' intervals. Octaves reaching more than a tenth of a cell over the triangle (at most
+/// two of them) are modelled on its four half-size sub-triangles instead, where the cubic
+/// remainder is 8 times smaller, the other octaves' model shifted onto each. Octaves that reach
+/// too far for any of this to beat the global bound cost nothing. A call costs up to about ten
+/// noise jets (each like 2 to 3 f32 noise evaluations).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fbm {
+    /// Height scale of the first octave.
+    pub amplitude: f32,
+    /// Lattice cells per unit length of the first octave.
+    pub frequency: f32,
+    /// Number of octaves (0 gives a flat zero height).
+    pub octaves: u32,
+    /// Frequency ratio between successive octaves (typically 2).
+    pub lacunarity: f32,
+    /// Amplitude ratio between successive octaves (typically 0.5).
+    pub gain: f32,
+    /// Selects the noise; different seeds give unrelated noise.
+    pub seed: u32,
+}
+
+impl Fbm {
+    /// Octave `i`'s seed and offset, hashed from the seed.
+    #[inline]
+    fn octave(&self, i: u32) -> (u32, Vec3) {
+        let h = hash(i as i32, 0x5bd1_e995_u32 as i32, 0, self.seed);
+        let off = Vec3::new(
+            (h & 1023) as f32,
+            ((h >> 10) & 1023) as f32,
+            ((h >> 20) & 1023) as f32,
+        );
+        (h, off * (1.0 / 1024.0))
+    }
+}
+
+/// Noise-space coordinates beyond which the bounds fall back to the global bound (the lattice
+/// index must fit an `i32`, and f32 inputs are then whole numbers anyway).
+const NOISE_COORD_LIMIT: f64 = (1u32 << 24) as f64;
+
+/// Octaves whose reach over the triangle exceeds this (in lattice cells) may be modelled on its
+/// four half-size sub-triangles instead, where the cubic remainder is 8 times smaller.
+const SPLIT_REACH: f64 = 0.1;
+
+/// At most this many octaves are modelled on the sub-triangles (each costs 4 noise jets): those
+/// whose unsplit bound would be widest.
+const MAX_SPLIT_OCTAVES: usize = 2;
+
+/// A triangle as the Taylor models see it: vertices relative to the centre of its smallest
+/// enclosing ball, and that ball's radius.
+#[derive(Clone, Copy)]
+struct Region {
+    centre: DVec3,
+    d: [DVec3; 3],
+    r: f64,
+}
+
+impl Region {
+    fn new(p: [DVec3; 3]) -> Region {
+        let centre = enclosing_centre(&p);
+        let d = p.map(|p| p - centre);
+        let r = d.iter().map(|d| d.length()).fold(0.0, f64::max);
+        Region { centre, d, r }
+    }
+
+    /// The four half-size sub-triangles of the midpoint subdivision of the triangle `p` with
+    /// this region. Each is the triangle scaled by ½, about a vertex for the three at the
+    /// corners, by `x ↦ (3 g − x) / 2` (`g` the centroid) for the middle one, so their balls
+    /// are the triangle's, scaled the same way.
+    fn split(&self, p: &[DVec3; 3]) -> [Region; 4] {
+        let half = self.d.map(|d| d * 0.5);
+        let corner = |k: usize| Region {
+            centre: (p[k] + self.centre) * 0.5,
+            d: half,
+            r: 0.5 * self.r,
+        };
+        let g3 = p[0] + p[1] + p[2];
+        [
+            corner(0),
+            corner(1),
+            corner(2),
+            Region {
+                centre: (g3 - self.centre) * 0.5,
+                d: half.map(|d| -d),
+                r: 0.5 * self.r,
+            },
+        ]
+    }
+}
+
+/// A sum of octaves' second-order Taylor models, `value + grad·y + ½ yᵀ hess y ± rem` at
+/// `y = x − centre` (position space).
+#[derive(Clone, Copy, Default)]
+struct Model {
+    value: f64,
+    grad: DVec3,
+    hess: [[f64; 3]; 3],
+    rem: f64,
+}
+
+impl Model {
+    /// Adds octave `a · n(f x + o)` whose jet is taken at the model's centre.
+    fn add(&mut self, a: f64, f: f64, jet: &NoiseJet, remainder: f64) {
+        self.value += a * jet.value;
+        self.grad += jet.gradient * (a * f);
+        for (row, jet_row) in self.hess.iter_mut().zip(&jet.hessian) {
+            for (h, j) in row.iter_mut().zip(jet_row) {
+                *h += a * f * f * j;
+            }
+        }
+        self.rem += a.abs() * remainder;
+    }
+
+    /// The same model about a centre `shift` further along.
+    fn shifted(&self, shift: DVec3) -> Model {
+        let hs = mat_vec(&self.hess, shift);
+        Model {
+            value: self.value + shift.dot(self.grad + hs * 0.5),
+            grad: self.grad + hs,
+            ..*self
+        }
+    }
+
+    fn plus(&self, o: &Model) -> Model {
+        let mut hess = self.hess;
+        for (row, o_row) in hess.iter_mut().zip(&o.hess) {
+            for (h, x) in row.iter_mut().zip(o_row) {
+                *h += x;
+            }
+        }
+        Model {
+            value: self.value + o.value,
+            grad: self.grad + o.grad,
+            hess,
+            rem: self.rem + o.rem,
+        }
+    }
+
+    /// Bounds over a triangle with vertices `d` relative to the model's centre.
+    fn range(&self, d: &[DVec3; 3]) -> [f64; 2] {
+        let [lo, hi] = quadratic_range(self.grad, &self.hess, d);
+        [self.value + lo - self.rem, self.value + hi + self.rem]
+    }
+}
+
+/// `[a·lo, a·hi]` ordered.
+#[inline]
+fn scale_range(a: f64, [lo, hi]: [f64; 2]) -> [f64; 2] {
+    if a >= 0.0 {
+        [a * lo, a * hi]
+    } else {
+        [a * hi, a * lo]
+    }
+}
+
+impl Displacement for Fbm {
+    #[inline]
+    fn height(&self, at: &BasePoint) -> f32 {
+        let (mut a, mut f, mut sum) = (self.amplitude, self.frequency, 0.0);
+        for i in 0..self.octaves {
+            let (seed, off) = self.octave(i);
+            sum += a * perlin(at.position * f + off, seed);
+            a *= self.gain;
+            f *= self.lacunarity;
+        }
+        sum
+    }
+
+    fn bounds(&self, t: &BaseTriangle) -> [f32; 2] {
+        let p = t.positions.map(|p| p.as_dvec3());
+        let whole = Region::new(p);
+        let mut subs: Option<[Region; 4]> = None;
+        // Largest coordinate magnitude: scales the rounding of positions and scaled positions.
+        let m = t
+            .positions
+            .iter()
+            .map(|p| p.abs().max_element())
+            .fold(0.0, f32::max) as f64;
+        let b = PERLIN_BOUND as f64;
+        // Whether an octave reaching this far (noise space) is worth a jet: its Lipschitz or
+        // cubic remainder bound stays clearly below the global one.
+        let worth = |reach: f64| {
+            PERLIN_LIPSCHITZ as f64 * reach < b
+                || PERLIN_THIRD as f64 * reach * reach * reach / 6.0 < 0.75 * b
+        };
+        // Octave i's amplitude and frequency (the f32 running products `height` uses), how far
+        // its samples' f32 inputs may stray from the exact image of the triangle in noise space
+        // (the rounding of positions, blends and `p f + o`), and its reach over the triangle
+        // and over a half-size sub-triangle.
+        let octaves = || {
+            let (mut a, mut f) = (self.amplitude, self.frequency);
+            (0..self.octaves).map(move |i| {
+                let (aa, ff) = (a as f64, f as f64);
+                a *= self.gain;
+                f *= self.lacunarity;
+                let delta = 32.0 * EPS as f64 * (ff.abs() * m + 1.0);
+                let reach = ff.abs() * whole.r + delta;
+                let half = 0.5 * ff.abs() * whole.r + delta;
+                (i, aa, ff, delta, reach, half)
+            })
+        };
+        // The octaves to split: reaching far, but their halves within reach, and the widest
+        // cubic remainders (capped at the global bound) among those.
+        let mut chosen = [(0.0f64, u32::MAX); MAX_SPLIT_OCTAVES];
+        for (i, aa, _, _, reach, half) in octaves() {
+            if reach > SPLIT_REACH && worth(half) {
+                let score = aa.abs() * (PERLIN_THIRD as f64 * reach.powi(3) / 6.0).min(b);
+                if let Some(k) = chosen.iter().position(|c| score > c.0) {
+                    chosen[k..].rotate_right(1);
+                    chosen[k] = (score, i);
+                }
+            }
+        }
+        // Two bounds, intersected at the end. `sum`: each octave's interval, summed.
+        // `combined`: one Taylor model of the octaves where it pays over the whole triangle
+        // (`coarse`), plus one per sub-triangle of the split octaves (`fine`), plus the
+        // remaining octaves' intervals (`rest`).
+        let mut sum = [0.0f64; 2];
+        let mut rest = [0.0f64; 2];
+        let mut coarse = Model::default();
+        let mut fine = [Model::default(); 4];
+        let (mut split, mut total) = (0, 0.0);
+        let add = |acc: &mut [f64; 2], [lo, hi]: [f64; 2]| {
+            acc[0] += lo;
+            acc[1] += hi;
+        };
+        for (i, aa, ff, delta, reach, half) in octaves() {
+            let global = aa.abs() * b;
+            total += global;
+            let (seed, off) = self.octave(i);
+            let off = off.as_dvec3();
+            // The lattice index of every sample must fit (see NOISE_COORD_LIMIT).
+            let coords_ok =
+                (whole.centre * ff + off).abs().max_element() + reach < NOISE_COORD_LIMIT;
+            if coords_ok && chosen.iter().any(|c| c.1 == i) {
+                // Split: modelled on the sub-triangles.
+                debug_assert!(worth(half));
+                let subs = subs.get_or_insert_with(|| whole.split(&p));
+                let mut range = [f64::INFINITY, f64::NEG_INFINITY];
+                let mut parts = [(NoiseJet::default(), 0.0); 4];
+                let mut modelled = true;
+                for (s, part) in subs.iter().zip(&mut parts) {
+                    let jet = perlin_jet(s.centre * ff + off, seed);
+                    let o = octave_bounds(&jet, &s.d.map(|d| d * ff), ff.abs() * s.r, delta);
+                    let [lo, hi] = scale_range(aa, o.range);
+                    range = [range[0].min(lo), range[1].max(hi)];
+                    modelled &= o.second_order;
+                    *part = (jet, o.remainder);
+                }
+                add(&mut sum, range);
+                if modelled {
+                    split += 1;
+                    for (f, (jet, remainder)) in fine.iter_mut().zip(&parts) {
+                        f.add(aa, ff, jet, *remainder);
+                    }
+                } else {
+                    add(&mut rest, range);
+                }
+            } else if coords_ok && worth(reach) {
+                // Modelled over the whole triangle.
+                let jet = perlin_jet(whole.centre * ff + off, seed);
+                let o = octave_bounds(&jet, &whole.d.map(|d| d * ff), ff.abs() * whole.r, delta);
+                let range = scale_range(aa, o.range);
+                add(&mut sum, range);
+                if o.second_order {
+                    coarse.add(aa, ff, &jet, o.remainder);
+                } else {
+                    add(&mut rest, range);
+                }
+            } else {
+                add(&mut sum, [-global, global]);
+                add(&mut rest, [-global, global]);
+            }
+        }
+        let combined = match &subs {
+            Some(subs) if split > 0 => {
+                let mut r = [f64::INFINITY, f64::NEG_INFINITY];
+                for (s, fm) in subs.iter().zip(&fine) {
+                    // Both models about the whole triangle's centre, over the sub-triangle.
+                    let shift = s.centre - whole.centre;
+                    let model = coarse.plus(&fm.shifted(-shift));
+                    let [lo, hi] = model.range(&s.d.map(|d| d + shift));
+                    r = [r[0].min(lo), r[1].max(hi)];
+                }
+                r
+            }
+            _ => coarse.range(&whole.d),
+        };
+        let lo = sum[0].max(rest[0] + combined[0]);
+        let hi = sum[1].min(rest[1] + combined[1]);
+        // The f32 products and the running sum round by at most an ulp or two of each term.
+        let slack = (self.octaves as f64 + 2.0) * EPS as f64 * total;
+        [round_down(lo - slack), round_up(hi + slack)]
+    }
+}
+
+// ---------------------------------------------------------------------------------------------

@@ -1,0 +1,373 @@
+//! Gradient noise (3-D Perlin with a hash instead of tables) and its value, gradient and Hessian
+//! in double precision, from which [`super::Fbm`] proves its bounds.
+
+use glam::{DVec3, Vec3};
+
+/// finaliser). Pure, so noise needs no tables or global state.
+#[inline]
+pub(super) fn hash(x: i32, y: i32, z: i32, seed: u32) -> u32 {
+    let mut h = seed
+        .wrapping_add((x as u32).wrapping_mul(0x8da6_b343))
+        .wrapping_add((y as u32).wrapping_mul(0xd816_3841))
+        .wrapping_add((z as u32).wrapping_mul(0xcb1a_b31f));
+    h ^= h >> 16;
+    h = h.wrapping_mul(0x7feb_352d);
+    h ^= h >> 15;
+    h = h.wrapping_mul(0x846c_a68b);
+    h ^ (h >> 16)
+}
+
+/// Perlin's gradient selection: one of the 12 cube-edge vectors `(±1, ±1, 0)` and
+/// permutations (16 cases, 4 of them repeated), dotted with `(x, y, z)`.
+#[inline]
+fn grad(h: u32, x: f32, y: f32, z: f32) -> f32 {
+    let h = h >> 28;
+    let u = if h < 8 { x } else { y };
+    let v = if h < 4 {
+        y
+    } else if h == 12 || h == 14 {
+        x
+    } else {
+        z
+    };
+    (if h & 1 == 0 { u } else { -u }) + (if h & 2 == 0 { v } else { -v })
+}
+
+/// `x.floor()`, inline: without SSE4.1 the standard one is a call into libm, three per octave.
+/// Equal to it for every `f32` (below 2^23 in magnitude through the integer conversion; above,
+/// every float is already an integer; NaN gives NaN).
+#[inline]
+fn floor(x: f32) -> f32 {
+    if !(x.abs() < 8_388_608.0) {
+        return x;
+    }
+    let t = x as i32 as f32;
+    if t > x {
+        t - 1.0
+    } else {
+        // `x * 0.0` keeps the sign of -0.0.
+        if t == 0.0 { x * 0.0 } else { t }
+    }
+}
+
+/// The quintic fade `6t⁵ − 15t⁴ + 10t³` (`fade(1 − t) = 1 − fade(t)`).
+#[inline]
+fn fade(t: f32) -> f32 {
+    t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
+}
+
+#[inline]
+pub(super) fn lerp(a: f32, b: f32, t: f32) -> f32 {
+    a + t * (b - a)
+}
+
+/// One octave of 3-D gradient noise (Perlin's improved noise, 2002: 12 edge gradients, quintic
+/// fade) with lattice gradients chosen by hashing the lattice point with `seed`.
+///
+/// It is zero at lattice points, continuous with continuous first and second derivatives, and
+/// `|perlin(p, seed)| ≤` [`PERLIN_BOUND`], `|∇perlin| ≤` [`PERLIN_LIPSCHITZ`], the Hessian's
+/// norm `≤` [`PERLIN_HESSIAN`] and third directional derivatives `≤` [`PERLIN_THIRD`] for every
+/// `p` and `seed` ([`perlin_jet`] gives the derivatives).
+#[inline]
+pub fn perlin(p: Vec3, seed: u32) -> f32 {
+    let f = Vec3::new(floor(p.x), floor(p.y), floor(p.z));
+    let (x, y, z) = (p.x - f.x, p.y - f.y, p.z - f.z);
+    let (ix, iy, iz) = (f.x as i32, f.y as i32, f.z as i32);
+    let (jx, jy, jz) = (ix.wrapping_add(1), iy.wrapping_add(1), iz.wrapping_add(1));
+    let (u, v, w) = (fade(x), fade(y), fade(z));
+    let g = |cx: i32, cy: i32, cz: i32, dx: f32, dy: f32, dz: f32| {
+        grad(hash(cx, cy, cz, seed), dx, dy, dz)
+    };
+    let (x1, y1, z1) = (x - 1.0, y - 1.0, z - 1.0);
+    lerp(
+        lerp(
+            lerp(g(ix, iy, iz, x, y, z), g(jx, iy, iz, x1, y, z), u),
+            lerp(g(ix, jy, iz, x, y1, z), g(jx, jy, iz, x1, y1, z), u),
+            v,
+        ),
+        lerp(
+            lerp(g(ix, iy, jz, x, y, z1), g(jx, iy, jz, x1, y, z1), u),
+            lerp(g(ix, jy, jz, x, y1, z1), g(jx, jy, jz, x1, y1, z1), u),
+            v,
+        ),
+        w,
+    )
+}
+
+/// A bound on `|perlin(p, seed)|` over all points and seeds.
+///
+/// In a lattice cell the noise is `Σ_c w_c(t) g_c · (t − c)` over the 8 corners `c`, with weights
+/// `w_c ≥ 0` (products of fades) summing to 1. The hash can give every corner any gradient, so
+/// the worst case over seeds is `F(t) = Σ_c w_c(t) s₂(t − c)`, where `s₂` is the sum of the two
+/// largest absolute components (the best `g · d` for an edge gradient). Its maximum over the cell
+/// is ≈ 1.03635, at t ≈ (0.355, 0.48, 0.5) and its images under the cell's symmetries (the known
+/// ≈ 1.036 range of improved noise). A branch-and-bound over the cell with the Lipschitz constant
+/// `|∂F/∂t_i| ≤ 6.625` (the argument of [`PERLIN_LIPSCHITZ`] applies to `F` as well) proves
+/// `F ≤ 1.045` (test `perlin_bound_is_proved_by_branch_and_bound`); the remaining 0.005 absorbs
+/// the f32 rounding of the evaluation (at most [`PERLIN_ROUNDING`]). A simpler analytic bound is
+/// 1.5, see [`PERLIN_LIPSCHITZ`]. Actual seeds rarely approach the worst case (random samples
+/// peak near 0.9).
+pub const PERLIN_BOUND: f32 = 1.05;
+
+/// A bound on the gradient length `|∇perlin|`, hence a Lipschitz constant of [`perlin`]:
+/// `|perlin(p, s) − perlin(q, s)| ≤ PERLIN_LIPSCHITZ · |p − q|` for all points and seeds.
+///
+/// **Proof** (numerical, test `perlin_derivative_bounds_are_proved_by_branch_and_bound`). In a
+/// lattice cell, with `t ∈ [0, 1]³` the position in the cell, `n = Σ_c W_c(t) g_c · (t − c)`
+/// over the 8 corners `c`, where `W_c = φ(t_x) φ(t_y) φ(t_z)` with `φ = fade` or `1 − fade`
+/// per axis. For a unit direction `e`, `Dₑn = Σ_c g_c · u_c` with
+/// `u_c = (DₑW_c)(t − c) + W_c e`. The hash can give each corner any of the 12 edge gradients,
+/// so `|Dₑn| ≤ F(t, e) = Σ_c s₂(u_c)` (`s₂`: the sum of the two largest absolute components,
+/// the largest `g · u` over edge gradients). A branch-and-bound over `t` and `e` (reduced by the
+/// cube's symmetries) bounds `F` on boxes by interval arithmetic on products of one-variable
+/// factors, and proves `F ≤ 3.9` everywhere. The maximum of `F` is 3.75, at the cell's centre
+/// along an axis; sampled gradients of actual seeds peak near 2.9.
+///
+/// A simple analytic bound, used by [`PERLIN_BOUND`]'s proof: per axis,
+/// `∂n/∂x = Σ_c ∂W_c/∂x (g_c · d_c) + Σ_c W_c g_c,x`. The second sum is at most 1 (a
+/// convex combination of components in [−1, 1]). In the first, `|∂W_c/∂x| = fade'(t_x) W_y W_z`
+/// with `fade' ≤ 15/8`, and `|g · d| ≤ |d_x| + |d_y| + |d_z|`; summed over corners this is
+/// `fade'(t_x) (1 + 2 m(t_y) + 2 m(t_z))` with `m(t) = t (1 − fade t) + (1 − t) fade t`, and
+/// `m(t) − ½ = (t − ½)(1 − 2 fade t) ≤ 0`. So `|∂n/∂x| ≤ 15/8 · 3 + 1 = 6.625` (for the worst
+/// case of [`PERLIN_BOUND`] too), and `|∇n| ≤ √3 · 6.625 ≈ 11.5`. (The same `m ≤ ½` gives
+/// `|n| ≤ 1.5` directly.)
+pub const PERLIN_LIPSCHITZ: f32 = 3.9;
+
+/// A bound on the second directional derivative, `|eᵀ ∇²perlin e| ≤ PERLIN_HESSIAN` for unit
+/// `e` (the spectral norm of the Hessian), for all points and seeds; so the gradient is
+/// Lipschitz with this constant.
+///
+/// **Proof** as for [`PERLIN_LIPSCHITZ`], with `u_c = (D²ₑW_c)(t − c) + 2 (DₑW_c) e` (Leibniz;
+/// `g · (t − c)` is linear): the branch-and-bound proves `F ≤ 18`. The worst case over
+/// gradient choices is about 14.47 (inside the cell, along a near-diagonal); sampled Hessians
+/// of actual seeds peak near 11.
+pub const PERLIN_HESSIAN: f32 = 18.0;
+
+/// A bound on the third directional derivative `|D³ₑ perlin|` for unit `e`, for all points and
+/// seeds, inside lattice cells (where the noise is a polynomial). Across cell faces the Hessian
+/// is continuous, so it is Lipschitz with this constant everywhere:
+/// `|eᵀ (∇²n(p) − ∇²n(q)) e| ≤ PERLIN_THIRD · |p − q|` for unit `e`.
+///
+/// **Proof** as for [`PERLIN_LIPSCHITZ`], with `u_c = (D³ₑW_c)(t − c) + 3 (D²ₑW_c) e`: the
+/// branch-and-bound proves `F ≤ 156`. The worst case over gradient choices is about 150.67,
+/// on a cell face along its normal (where the fade's third derivative is 60); sampled values of
+/// actual seeds peak near 80.
+pub const PERLIN_THIRD: f32 = 156.0;
+
+/// A bound on how far the f32 evaluation of [`perlin`] at an f32 point `p` strays from the
+/// exact noise at `p` (the function [`perlin_jet`] evaluates in f64).
+///
+/// With `u = 2^-24` the unit roundoff, each operation rounding by a factor `1 + θ`, `|θ| ≤ u`
+/// (to first order in `u`): `p − ⌊p⌋` is exact; `x − 1` errs by at most `u/2`, so an
+/// edge-gradient term `±a ± b` (`|a|, |b| ≤ 1`) by at most `2u`. In
+/// `fade(t) = t·t·t·(t (6t − 15) + 10)` the inner factors err by at most `6u, 21u, 30u, 40u`
+/// (inside out) and `t³` by `2u t³`, so `fade` by at most `2u + 40u t³ + u ≤ 43u`. A
+/// `lerp(a, b, t) = a + t (b − a)` of values within `E` of exact ones of magnitude `M ≤ 2`
+/// (the terms `g · d` lie in [−2, 2], and so do lerps of them), with `t` within `43u`, errs by
+/// at most `E + 2M · 43u + 5Mu = E + 182u`. Three levels of lerps: `2u + 3 · 182u = 548u <
+/// 3.3e-5`; 4e-5 leaves room for the second-order terms. (Sampled errors stay near 1e-6.)
+pub const PERLIN_ROUNDING: f64 = 4e-5;
+
+/// Value, gradient and Hessian of [`perlin`] at a point, in double precision.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct NoiseJet {
+    pub value: f64,
+    pub gradient: DVec3,
+    /// Symmetric, row-major.
+    pub hessian: [[f64; 3]; 3],
+}
+
+/// The gradient vectors `g` of [`grad`], `grad(h, x, y, z) = g · (x, y, z)`, by `h >> 28`.
+const GRADIENTS: [[f64; 3]; 16] = {
+    let mut table = [[0.0; 3]; 16];
+    let mut h = 0;
+    while h < 16 {
+        // u is x for h < 8, else y; v is y for h < 4, x for 12 and 14, else z.
+        let u = if h < 8 { 0 } else { 1 };
+        let v = if h < 4 {
+            1
+        } else if h == 12 || h == 14 {
+            0
+        } else {
+            2
+        };
+        table[h][u] += if h & 1 == 0 { 1.0 } else { -1.0 };
+        table[h][v] += if h & 2 == 0 { 1.0 } else { -1.0 };
+        h += 1;
+    }
+    table
+};
+
+/// The quintic fade and its first two derivatives, in f64.
+#[inline]
+fn fade3(t: f64) -> [f64; 3] {
+    let s = t - 1.0;
+    [
+        t * t * t * (t * (t * 6.0 - 15.0) + 10.0),
+        30.0 * t * t * s * s,
+        60.0 * t * s * (2.0 * t - 1.0),
+    ]
+}
+
+/// A value with its gradient and Hessian, for [`perlin_jet`].
+#[derive(Clone, Copy)]
+struct Jet {
+    v: f64,
+    gx: f64,
+    gy: f64,
+    gz: f64,
+    xx: f64,
+    yy: f64,
+    zz: f64,
+    xy: f64,
+    xz: f64,
+    yz: f64,
+}
+
+/// The lattice corner's term `g · d`: a linear function (no curvature).
+#[inline(always)]
+fn corner(h: u32, dx: f64, dy: f64, dz: f64) -> Jet {
+    let [gx, gy, gz] = GRADIENTS[(h >> 28) as usize];
+    Jet {
+        v: gx * dx + gy * dy + gz * dz,
+        gx,
+        gy,
+        gz,
+        xx: 0.0,
+        yy: 0.0,
+        zz: 0.0,
+        xy: 0.0,
+        xz: 0.0,
+        yz: 0.0,
+    }
+}
+
+/// `a + u (b − a)` where `u = [u, u', u'']` depends on coordinate `K` only: with `w = b − a`,
+/// `∂ᵢ(u w) = u ∂ᵢw + [i = K] u' w` and
+/// `∂ᵢ∂ⱼ(u w) = u ∂ᵢ∂ⱼw + [i = K] u' ∂ⱼw + [j = K] u' ∂ᵢw + [i = j = K] u'' w`.
+#[inline(always)]
+fn lerp_jet<const K: usize>(a: &Jet, b: &Jet, [u, du, ddu]: [f64; 3]) -> Jet {
+    let w = Jet {
+        v: b.v - a.v,
+        gx: b.gx - a.gx,
+        gy: b.gy - a.gy,
+        gz: b.gz - a.gz,
+        xx: b.xx - a.xx,
+        yy: b.yy - a.yy,
+        zz: b.zz - a.zz,
+        xy: b.xy - a.xy,
+        xz: b.xz - a.xz,
+        yz: b.yz - a.yz,
+    };
+    let mut r = Jet {
+        v: a.v + u * w.v,
+        gx: a.gx + u * w.gx,
+        gy: a.gy + u * w.gy,
+        gz: a.gz + u * w.gz,
+        xx: a.xx + u * w.xx,
+        yy: a.yy + u * w.yy,
+        zz: a.zz + u * w.zz,
+        xy: a.xy + u * w.xy,
+        xz: a.xz + u * w.xz,
+        yz: a.yz + u * w.yz,
+    };
+    match K {
+        0 => {
+            r.gx += du * w.v;
+            r.xx += 2.0 * du * w.gx + ddu * w.v;
+            r.xy += du * w.gy;
+            r.xz += du * w.gz;
+        }
+        1 => {
+            r.gy += du * w.v;
+            r.yy += 2.0 * du * w.gy + ddu * w.v;
+            r.xy += du * w.gx;
+            r.yz += du * w.gz;
+        }
+        _ => {
+            r.gz += du * w.v;
+            r.zz += 2.0 * du * w.gz + ddu * w.v;
+            r.xz += du * w.gx;
+            r.yz += du * w.gy;
+        }
+    }
+    r
+}
+
+/// The exact value, gradient and Hessian of the function [`perlin`] evaluates (its f32 result
+/// differs by rounding only), computed in f64 at `p`, whose coordinates must be below `2³¹` in
+/// magnitude.
+pub fn perlin_jet(p: DVec3, seed: u32) -> NoiseJet {
+    // `floor`, without a library call: exact for these coordinates.
+    let floor = |x: f64| {
+        let t = x as i64 as f64;
+        if t > x { t - 1.0 } else { t }
+    };
+    let (fx, fy, fz) = (floor(p.x), floor(p.y), floor(p.z));
+    let (x, y, z) = (p.x - fx, p.y - fy, p.z - fz);
+    let (ix, iy, iz) = (fx as i64 as i32, fy as i64 as i32, fz as i64 as i32);
+    let (jx, jy, jz) = (ix.wrapping_add(1), iy.wrapping_add(1), iz.wrapping_add(1));
+    let (u, v, w) = (fade3(x), fade3(y), fade3(z));
+    let g = |cx: i32, cy: i32, cz: i32, dx: f64, dy: f64, dz: f64| {
+        corner(hash(cx, cy, cz, seed), dx, dy, dz)
+    };
+    let (x1, y1, z1) = (x - 1.0, y - 1.0, z - 1.0);
+    let n = lerp_jet::<2>(
+        &lerp_jet::<1>(
+            &lerp_jet::<0>(&g(ix, iy, iz, x, y, z), &g(jx, iy, iz, x1, y, z), u),
+            &lerp_jet::<0>(&g(ix, jy, iz, x, y1, z), &g(jx, jy, iz, x1, y1, z), u),
+            v,
+        ),
+        &lerp_jet::<1>(
+            &lerp_jet::<0>(&g(ix, iy, jz, x, y, z1), &g(jx, iy, jz, x1, y, z1), u),
+            &lerp_jet::<0>(&g(ix, jy, jz, x, y1, z1), &g(jx, jy, jz, x1, y1, z1), u),
+            v,
+        ),
+        w,
+    );
+    NoiseJet {
+        value: n.v,
+        gradient: DVec3::new(n.gx, n.gy, n.gz),
+        hessian: [[n.xx, n.xy, n.xz], [n.xy, n.yy, n.yz], [n.xz, n.yz, n.zz]],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn inline_floor_is_the_standard_floor() {
+        let mut x = 0x2545_f491_u32;
+        let special = [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            8_388_607.5,
+            -8_388_607.5,
+            8_388_608.0,
+            1e30,
+            -1e30,
+            f32::MAX,
+            f32::MIN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            1e-40,
+            -1e-40,
+        ];
+        let random = (0..200_000).map(|_| {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            f32::from_bits(x)
+        });
+        for v in special.into_iter().chain(random) {
+            if v.is_nan() {
+                assert!(super::floor(v).is_nan());
+            } else {
+                assert_eq!(super::floor(v).to_bits(), v.floor().to_bits(), "{v:e}");
+            }
+        }
+    }
+}

@@ -1,0 +1,15 @@
+//! The lab: what we measure microwalk with, behind the `lab` feature (on by default in this
+//! repository, off for a renderer that depends on the crate). The [`oracle`] (Embree's displaced
+//! subdivision), the [`bench`] and [`compare`] harnesses and their [`metrics`], the [`stress`]
+//! suite, built-in [`scenes`], [`render`] and [`plot`].
+
+pub mod bench;
+pub mod compare;
+pub mod heap;
+pub mod metrics;
+pub mod oracle;
+pub mod plot;
+pub mod rays;
+pub mod render;
+pub mod scenes;
+pub mod stress;
