@@ -106,12 +106,6 @@ pub fn orientation(a: &GridVertex, b: &GridVertex, c: &GridVertex) -> i64 {
     b1 * c2 - b2 * c1
 }
 
-/// Whether grid vertex `v` lies in the base triangle.
-#[inline]
-pub fn inside(v: &GridVertex) -> bool {
-    v[0] >= 0 && v[1] >= 0 && v[2] >= 0
-}
-
 /// The third vertex of the neighbour across edge `(x, y)` of the cell `(x, y, z)`: the
 /// parallelogram rule `x + y - z`.
 #[inline]

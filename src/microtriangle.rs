@@ -129,7 +129,12 @@ pub fn refine(origin: Vec3, dir: Vec3, a: Vec3, b: Vec3, c: Vec3) -> Option<(f64
 /// the point's barycentric weights, not clamped (outside the triangle some are negative).
 /// `None` for a line parallel to the plane or a degenerate triangle.
 pub fn plane_hit(o: DVec3, d: DVec3, p: [Vec3; 3]) -> Option<(f64, [f64; 3])> {
-    let [a, b, c] = p.map(|v| v.as_dvec3());
+    line_plane(o, d, p.map(|v| v.as_dvec3()))
+}
+
+/// [`plane_hit`] for a triangle given in double precision (Möller–Trumbore without the inside
+/// test).
+pub fn line_plane(o: DVec3, d: DVec3, [a, b, c]: [DVec3; 3]) -> Option<(f64, [f64; 3])> {
     let (e1, e2) = (b - a, c - a);
     let q = d.cross(e2);
     let det = e1.dot(q);
@@ -143,4 +148,98 @@ pub fn plane_hit(o: DVec3, d: DVec3, p: [Vec3; 3]) -> Option<(f64, [f64; 3])> {
     let l2 = d.dot(r) * inv;
     let t = e2.dot(r) * inv;
     Some((t, [1.0 - l1 - l2, l1, l2]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn xorshift(seed: u64) -> impl FnMut() -> f32 {
+        let mut state = seed;
+        move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        }
+    }
+
+    #[test]
+    fn hits_where_the_ray_meets_the_triangle_and_nowhere_else() {
+        let (a, b, c) = (Vec3::ZERO, Vec3::X, Vec3::Y);
+        let ray = WatertightRay::new(Vec3::new(0.25, 0.25, 2.0), -Vec3::Z);
+        let hit = ray.intersect(a, b, c, 0.0, f32::INFINITY).unwrap();
+        assert_eq!(hit.t, 2.0);
+        assert_eq!(hit.lambda, [0.5, 0.25, 0.25]);
+        // Double-sided: the other winding hits too, with its own weights.
+        let back = ray.intersect(a, c, b, 0.0, f32::INFINITY).unwrap();
+        assert_eq!((back.t, back.lambda), (2.0, [0.5, 0.25, 0.25]));
+        // Outside the triangle, behind the origin, or beyond tmax: no hit.
+        let off = WatertightRay::new(Vec3::new(0.75, 0.75, 2.0), -Vec3::Z);
+        assert_eq!(off.intersect(a, b, c, 0.0, f32::INFINITY), None);
+        assert_eq!(ray.intersect(a, b, c, 0.0, 1.5), None);
+        assert_eq!(ray.intersect(a, b, c, 2.5, 10.0), None);
+        let away = WatertightRay::new(Vec3::new(0.25, 0.25, 2.0), Vec3::Z);
+        assert_eq!(away.intersect(a, b, c, 0.0, f32::INFINITY), None);
+        // A ray in the triangle's plane: no hit (det = 0), whatever its direction.
+        let grazing = WatertightRay::new(Vec3::new(-1.0, 0.25, 0.0), Vec3::X);
+        assert_eq!(grazing.intersect(a, b, c, 0.0, f32::INFINITY), None);
+    }
+
+    /// Rays aimed at single-precision points of a shared edge or vertex hit at least one of the
+    /// triangles that share it, from every direction: no cracks.
+    #[test]
+    fn rays_through_shared_edges_and_vertices_hit_a_neighbour() {
+        let mut r = xorshift(0x2545_f491_4f6c_dd1d);
+        for _ in 0..20_000 {
+            let mut p = || Vec3::new(r() * 2.0 - 1.0, r() * 2.0 - 1.0, r() * 0.2 - 0.1);
+            // A fan of four triangles around `centre`, its corners spread so that no angle at
+            // the centre nears 180 degrees (the fan folds in no view of a steep ray): the edges
+            // centre-corner[k] are shared.
+            let centre = p();
+            let corners = [0, 1, 2, 3].map(|k| {
+                let angle = (k as f32 + (r() - 0.5) * 0.4) * std::f32::consts::FRAC_PI_2;
+                let radius = 2.0 + r();
+                centre + Vec3::new(angle.cos() * radius, angle.sin() * radius, r() * 0.2 - 0.1)
+            });
+            let s = r();
+            let k = (r() * 4.0) as usize % 4;
+            let target = if r() < 0.2 {
+                centre
+            } else {
+                centre + (corners[k] - centre) * s
+            };
+            let o = target + Vec3::new(r() - 0.5, r() - 0.5, 1.0 + r()) * 3.0;
+            let ray = WatertightRay::new(o, target - o);
+            let hits = (0..4)
+                .filter(|&j| {
+                    let (a, b) = (corners[j], corners[(j + 1) % 4]);
+                    ray.intersect(centre, a, b, 0.0, f32::INFINITY).is_some()
+                })
+                .count();
+            assert!(
+                hits >= 1,
+                "ray from {o} to {target} slipped through the fan"
+            );
+        }
+    }
+
+    #[test]
+    fn refine_places_the_hit_on_the_plane_in_double_precision() {
+        let (a, b, c) = (
+            Vec3::new(1.0, 0.0, 0.0),
+            Vec3::new(0.0, 1.0, 0.0),
+            Vec3::new(0.0, 0.0, 1.0),
+        );
+        let o = Vec3::new(1.0, 1.0, 1.0);
+        let (t, l) = refine(o, -o, a, b, c).unwrap();
+        assert!((t - 2.0 / 3.0).abs() < 1e-15, "{t}");
+        assert!(l.iter().all(|w| (w - 1.0 / 3.0).abs() < 1e-15), "{l:?}");
+        assert_eq!(
+            plane_hit(o.as_dvec3(), DVec3::X, [a, b, c]).map(|h| h.0),
+            Some(-2.0)
+        );
+        assert_eq!(refine(o, Vec3::new(1.0, -1.0, 0.0), a, b, c), None);
+        assert_eq!(refine(o, -o, a, a, c), None);
+    }
 }

@@ -9,6 +9,8 @@
 
 use glam::DVec3;
 
+use crate::microtriangle::line_plane;
+
 /// Where the ray line crosses the shell's boundary.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Crossing {
@@ -177,22 +179,12 @@ impl Shell {
 /// The crossing with a cap triangle `c`, whose outward normal is `orient * (c1-c0) x (c2-c0)`;
 /// also within distance `reach` outside its edges.
 fn cap_crossing(ray: &Line, c: &[DVec3; 3], orient: f64, reach: f64) -> Option<Crossing> {
-    let (e1, e2) = (c[1] - c[0], c[2] - c[0]);
-    let pv = ray.d.cross(e2);
-    let det = e1.dot(pv);
-    if det == 0.0 || !det.is_finite() {
-        return None;
-    }
-    let inv = 1.0 / det;
-    let tv = ray.o - c[0];
-    let w1 = tv.dot(pv) * inv;
-    let qv = tv.cross(e1);
-    let w2 = ray.d.dot(qv) * inv;
-    let w0 = 1.0 - w1 - w2;
+    let (t, [w0, w1, w2]) = line_plane(ray.o, ray.d, *c)?;
     let near = !(w0 >= -EDGE_TOL && w1 >= -EDGE_TOL && w2 >= -EDGE_TOL);
     if near {
         // Weight `w_i` is minus the distance past the edge opposite vertex `i` over that
         // vertex's altitude `|e1 x e2| / |edge|`.
+        let (e1, e2) = (c[1] - c[0], c[2] - c[0]);
         let area = e1.cross(e2).length();
         let edges = [c[2] - c[1], e2, e1];
         let near = [w0, w1, w2]
@@ -203,11 +195,10 @@ fn cap_crossing(ray: &Line, c: &[DVec3; 3], orient: f64, reach: f64) -> Option<C
             return None;
         }
     }
-    let t = e2.dot(qv) * inv;
     let clamp = |x: f64| x.max(0.0);
     let (w0, w1, w2) = (clamp(w0), clamp(w1), clamp(w2));
     let sum = w0 + w1 + w2;
-    let outward = orient * e1.cross(e2);
+    let outward = orient * (c[1] - c[0]).cross(c[2] - c[0]);
     Some(Crossing {
         t,
         w: [w0 / sum, w1 / sum, w2 / sum],
@@ -252,4 +243,181 @@ pub fn intervals(crossings: &Crossings) -> impl Iterator<Item = (Crossing, Optio
         i += 1;
         Some((entry, exit))
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn crossing(t: f64, entering: bool, near: bool) -> Crossing {
+        Crossing {
+            t,
+            w: [1.0 / 3.0; 3],
+            entering,
+            side: None,
+            near,
+        }
+    }
+
+    fn list(cs: &[Crossing]) -> Crossings {
+        let mut out = Crossings {
+            list: [crossing(0.0, false, false); 8],
+            len: 0,
+        };
+        cs.iter().for_each(|&c| out.push(c));
+        out
+    }
+
+    /// `(entry t, exit t, entry is a near pass)` of every interval.
+    fn spans(cs: &[Crossing]) -> Vec<(f64, Option<f64>, bool)> {
+        intervals(&list(cs))
+            .map(|(a, b)| (a.t, b.map(|b| b.t), a.near))
+            .collect()
+    }
+
+    #[test]
+    fn entries_open_and_leaves_close_intervals() {
+        let (i, o) = (true, false);
+        let c = |t, e| crossing(t, e, false);
+        assert_eq!(spans(&[c(1.0, i), c(2.0, o)]), [(1.0, Some(2.0), false)]);
+        assert_eq!(
+            spans(&[c(1.0, i), c(2.0, o), c(3.0, i), c(4.0, o)]),
+            [(1.0, Some(2.0), false), (3.0, Some(4.0), false)]
+        );
+        // No exit: the walk runs until it leaves the triangle.
+        assert_eq!(spans(&[c(1.0, i)]), [(1.0, None, false)]);
+        // A leave before any entry opens nothing.
+        assert_eq!(
+            spans(&[c(0.5, o), c(1.0, i), c(2.0, o)]),
+            [(1.0, Some(2.0), false)]
+        );
+        // Coincident entries (a ray through a seam of two faces) make one interval.
+        assert_eq!(
+            spans(&[c(1.0, i), c(1.0, i), c(2.0, o)]),
+            [(1.0, Some(2.0), false)]
+        );
+        assert_eq!(spans(&[]), []);
+    }
+
+    #[test]
+    fn near_passes_make_intervals_of_their_own_and_never_cut_real_ones() {
+        let c = |t, e| crossing(t, e, false);
+        let near = |t, e| crossing(t, e, true);
+        // Outside: a run of near crossings is one interval, first to last.
+        assert_eq!(
+            spans(&[near(1.0, true), near(1.5, false)]),
+            [(1.0, Some(1.5), true)]
+        );
+        assert_eq!(spans(&[near(1.0, false)]), [(1.0, Some(1.0), true)]);
+        // Inside a real interval near crossings are passed over.
+        assert_eq!(
+            spans(&[
+                c(1.0, true),
+                near(1.5, false),
+                near(1.6, true),
+                c(2.0, false)
+            ]),
+            [(1.0, Some(2.0), false)]
+        );
+        // A near pass, then a real interval, then another near pass.
+        assert_eq!(
+            spans(&[
+                near(0.5, true),
+                near(0.6, false),
+                c(1.0, true),
+                c(2.0, false),
+                near(3.0, true)
+            ]),
+            [
+                (0.5, Some(0.6), true),
+                (1.0, Some(2.0), false),
+                (3.0, Some(3.0), true)
+            ]
+        );
+    }
+
+    /// A right prism (every normal the face normal): inside exactly where the point projects
+    /// into the triangle and its height is within the range. Random lines: every point of a real
+    /// interval is inside, every point outside all intervals is outside (away from the faces).
+    #[test]
+    fn intervals_of_a_prism_are_where_the_line_is_inside() {
+        let p = [
+            DVec3::new(0.0, 0.0, 0.0),
+            DVec3::new(2.0, 0.0, 0.0),
+            DVec3::new(0.5, 1.5, 0.0),
+        ];
+        let shell = Shell {
+            p,
+            n: [DVec3::Z; 3],
+            lo: -0.25,
+            hi: 0.5,
+            sigma: 1.0,
+            slack: 0.0,
+        };
+        let inside = |x: DVec3, margin: f64| {
+            let e = |a: DVec3, b: DVec3| (b - a).x * (x - a).y - (b - a).y * (x - a).x;
+            let edges = [e(p[0], p[1]), e(p[1], p[2]), e(p[2], p[0])];
+            let scale = [
+                (p[1] - p[0]).length(),
+                (p[2] - p[1]).length(),
+                (p[0] - p[2]).length(),
+            ];
+            let d = edges
+                .iter()
+                .zip(scale)
+                .map(|(e, s)| e / s)
+                .fold(f64::MAX, f64::min);
+            let h = (x.z - shell.lo).min(shell.hi - x.z);
+            d.min(h) > margin
+        };
+        let outside = |x: DVec3, margin: f64| {
+            let e = |a: DVec3, b: DVec3| (b - a).x * (x - a).y - (b - a).y * (x - a).x;
+            let edges = [e(p[0], p[1]), e(p[1], p[2]), e(p[2], p[0])];
+            let scale = [
+                (p[1] - p[0]).length(),
+                (p[2] - p[1]).length(),
+                (p[0] - p[2]).length(),
+            ];
+            let d = edges
+                .iter()
+                .zip(scale)
+                .map(|(e, s)| e / s)
+                .fold(f64::MAX, f64::min);
+            let h = (x.z - shell.lo).min(shell.hi - x.z);
+            d < -margin || h < -margin
+        };
+        let mut state = 0x853c_49e6_748f_ea9b_u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut real, mut samples) = (0, 0);
+        for _ in 0..4000 {
+            let o = DVec3::new(next() * 4.0 - 1.0, next() * 4.0 - 1.5, next() * 3.0 - 1.5);
+            let target = DVec3::new(next() * 2.4 - 0.2, next() * 1.8 - 0.2, next() - 0.4);
+            let ray = Line { o, d: target - o };
+            let spans: Vec<_> = intervals(&shell.crossings(&ray))
+                .filter(|(a, _)| !a.near)
+                .map(|(a, b)| (a.t, b.map_or(f64::INFINITY, |b| b.t)))
+                .collect();
+            for k in 0..64 {
+                let t = -1.0 + 4.0 * k as f64 / 63.0;
+                let x = o + t * ray.d;
+                let within = spans.iter().any(|&(a, b)| t >= a && t <= b);
+                if within {
+                    assert!(!outside(x, 1e-9), "t = {t} in {spans:?} but outside");
+                } else {
+                    assert!(!inside(x, 1e-9), "t = {t} not in {spans:?} but inside");
+                }
+                samples += 1;
+            }
+            real += spans.len();
+        }
+        assert!(
+            real > 1000,
+            "only {real} intervals in 4000 lines ({samples} samples)"
+        );
+    }
 }

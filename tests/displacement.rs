@@ -1290,10 +1290,10 @@ fn looseness(name: &str, p: u32) -> (f64, f64, f64, f64) {
     )
 }
 
-/// Reports how loose the bounds are on the built-in scenes (run with `--ignored --nocapture`).
+/// The bounds contain every sampled height of every patch of the built-in scenes; prints how
+/// loose they are and what they cost (`--nocapture`).
 #[test]
-#[ignore]
-fn report_looseness_on_builtin_scenes() {
+fn bounds_contain_sampled_heights_on_builtin_scenes() {
     for name in ["terrain", "sphere", "triangle"] {
         for p in [1, 2, 4, 8] {
             let (bound, truth, ns, height_ns) = looseness(name, p);

@@ -2,7 +2,7 @@
 //! (`RTCRayN`, `RTCHitN`, `RTCRayHitN`), as the `RTCRayN_*`/`RTCHitN_*` inline helpers of
 //! `rtcore_ray.h` do in C: field f of lane i is float or uint number `f * N + i`.
 
-use super::{RTC_MAX_INSTANCE_LEVEL_COUNT, RTCHitN, RTCRayHitN, RTCRayN};
+use super::{RTC_MAX_INSTANCE_LEVEL_COUNT, RTCRayHitN, RTCRayN};
 
 /// Field numbers of `RTCRayN` (in units of N 4-byte words).
 pub mod ray {
@@ -48,14 +48,6 @@ impl Soa {
     /// `ptr` must point to an `RTCRayN` of width `n` that stays valid and unaliased by other
     /// writers for as long as the view is used.
     pub unsafe fn ray(ptr: *mut RTCRayN, n: u32) -> Soa {
-        Soa {
-            base: ptr.cast(),
-            n: n as usize,
-        }
-    }
-
-    /// The hit part of an `RTCHitN` of width `n`. Same safety contract as [`Soa::ray`].
-    pub unsafe fn hit(ptr: *mut RTCHitN, n: u32) -> Soa {
         Soa {
             base: ptr.cast(),
             n: n as usize,
