@@ -95,3 +95,44 @@ fn other_libraries_named_like_libclang_are_not_taken() {
     }
     assert_eq!(find_under(&root), None);
 }
+
+fn provision(args: &[&str]) -> std::process::Output {
+    Command::new(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/provision-embree"))
+        .args(args)
+        .output()
+        .expect("run scripts/provision-embree")
+}
+
+/// Where this crate built and its tests run, everything `scripts/provision-embree` provides is in
+/// place: `--check`, which installs nothing, finds every part present and exits 0 (a second run
+/// of the README's commands has nothing to do).
+#[test]
+fn check_finds_everything_in_place_where_the_crate_built() {
+    let out = provision(&["--check"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "provision-embree --check failed:\n{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for part in [
+        "C and C++ compilers and headers: present",
+        "CA certificates: present",
+        "libclang: present (",
+        "Embree 4: ",
+    ] {
+        assert!(text.contains(part), "no '{part}' in:\n{text}");
+    }
+    assert!(!text.contains("missing"), "{text}");
+    assert!(text.contains("nothing to do"), "{text}");
+}
+
+#[test]
+fn an_unknown_argument_is_refused_before_anything_runs() {
+    let out = provision(&["--install-everything"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(out.stdout.is_empty());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("unknown argument '--install-everything'")
+    );
+}
