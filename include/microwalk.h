@@ -13,8 +13,17 @@
  * - Every function that can fail returns an mw_status; MW_OK is 0. On failure nothing was
  *   created, output handles are set to NULL (output ids to RTC_INVALID_GEOMETRY_ID), and
  *   mw_last_error() describes the problem. No function aborts or unwinds on bad input.
- * - A required pointer that is NULL gives MW_ERROR_NULL_POINTER. Handles are checked for NULL
- *   only: a freed, foreign or garbage pointer is undefined behaviour, as with any C library.
+ * - Each such function lists, under "Returns:", every code it returns and when. Besides those,
+ *   any of them may return MW_ERROR_PANIC, which reports a bug in microwalk, never a mistake
+ *   of the caller.
+ * - The last error: every function that returns an mw_status sets mw_last_error() to a text
+ *   naming the problem when it fails and to "" when it succeeds. The functions that return
+ *   nothing (the _free functions), mw_last_error and mw_status_name leave it unchanged, so
+ *   handles can be freed while an error is being reported. Each function says which it does
+ *   ("Last error:").
+ * - A required pointer that is NULL gives MW_ERROR_NULL_POINTER; a misaligned one gives
+ *   MW_ERROR_INVALID_ARGUMENT. Handles are checked for NULL only: a freed, foreign or garbage
+ *   pointer is undefined behaviour, as with any C library.
  * - Barycentric coordinates follow Embree: a point of a triangle (p0, p1, p2) is
  *   (1 - u - v) p0 + u p1 + v p2, and Ng = (p1 - p0) x (p2 - p0).
  * - The displaced surface of a triangle is S(u, v) = P(u, v) + h(u, v) n(u, v), with P the
@@ -73,13 +82,16 @@ typedef enum mw_status {
     MW_ERROR_PANIC = 13
 } mw_status;
 
-/* The error text of the last mw_ call on this thread, "" if it succeeded, e.g.
+/* The error text of the last call on this thread of a function returning an mw_status, ""
+ * if it succeeded (or none was made), e.g.
  * "mw_mesh_new: triangle 3 refers to vertex 9, but the mesh has 8 vertices".
- * Never NULL. Valid until the next mw_ call on this thread; copy it to keep it. */
+ * Never NULL. Valid until the next call of such a function on this thread; copy it to keep it.
+ * Last error: unchanged. */
 const char *mw_last_error(void);
 
 /* The name of a status code, e.g. "MW_ERROR_NULL_POINTER"; "MW_STATUS_UNKNOWN" for any
- * other value. A static string. */
+ * other value. A static string.
+ * Last error: unchanged. */
 const char *mw_status_name(mw_status status);
 
 /* ------------------------------------------------------------------------------------------
@@ -92,8 +104,9 @@ const char *mw_status_name(mw_status status);
 typedef struct mw_displacement mw_displacement;
 
 /* The caller's height function: the height at the point (u, v) of base triangle prim, whose
- * undisplaced position is p (p[0], p[1], p[2], valid during the call). Points on an edge or vertex shared by two
- * triangles get bit-identical p from both, so a height that depends on p alone is continuous.
+ * undisplaced position is p (p[0], p[1], p[2], valid during the call). Points on an edge or
+ * vertex shared by two triangles get bit-identical p from both, so a height that depends on p
+ * alone is continuous.
  *
  * It is called while Embree traces rays, from many threads at once, and by
  * mw_mesh_microtriangle: it must be thread-safe, must not change the scenes being traced, and
@@ -106,16 +119,31 @@ typedef float (*mw_height_fn)(void *user, unsigned int prim, float u, float v,
  * the last reference (mw_displacement_free, mw_mesh_free, mw_detach, mw_geometry_release). */
 typedef void (*mw_free_fn)(void *user);
 
-/* The same height everywhere: the base surface offset along its normals. */
+/* The same height everywhere: the base surface offset along its normals.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   out is misaligned
+ *   MW_ERROR_NON_FINITE         height is NaN or infinite
+ * Last error: set on failure, cleared on success. */
 mw_status mw_displacement_constant(float height, mw_displacement **out);
 
-/* A plane wave: h = amplitude * sin(2 pi frequency (p . axis)), axis[3] used as given. */
+/* A plane wave: h = amplitude * sin(2 pi frequency (p . axis)), axis[3] used as given.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       axis or out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   axis or out is misaligned
+ *   MW_ERROR_NON_FINITE         amplitude, frequency or a component of axis is NaN or infinite
+ * Last error: set on failure, cleared on success. */
 mw_status mw_displacement_sine(float amplitude, float frequency, const float axis[3],
                                mw_displacement **out);
 
 /* Fractal gradient noise of the base position: octaves (0 to 64) of Perlin noise, the first
  * with the given amplitude and frequency (cells per unit length), each next one scaled by
- * gain and lacunarity. Deterministic for a seed. */
+ * gain and lacunarity. Deterministic for a seed.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   out is misaligned, or octaves > 64
+ *   MW_ERROR_NON_FINITE         amplitude, frequency, lacunarity or gain is NaN or infinite
+ * Last error: set on failure, cleared on success. */
 mw_status mw_displacement_fbm(float amplitude, float frequency, uint32_t octaves,
                               float lacunarity, float gain, uint32_t seed,
                               mw_displacement **out);
@@ -123,17 +151,36 @@ mw_status mw_displacement_fbm(float amplitude, float frequency, uint32_t octaves
 /* A grayscale height map over the mesh's texture coordinates: h = offset + amplitude * t,
  * with the texel value t in [0, 1], sampled bilinearly, clamped at the edges. u runs left to
  * right, v bottom to top. texels holds texel_count = width * height values in rows, TOP row
- * first (as images are stored); they are copied. 8-bit values mean t = value / 255. */
+ * first (as images are stored); they are copied. 8-bit values mean t = value / 255.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       texels or out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   out is misaligned, or texel_count exceeds what memory can hold
+ *   MW_ERROR_NON_FINITE         amplitude or offset is NaN or infinite
+ *   MW_ERROR_HEIGHT_MAP         width or height is 0, or texel_count is not width * height
+ * Last error: set on failure, cleared on success. */
 mw_status mw_displacement_height_map_luma8(const uint8_t *texels, size_t texel_count,
                                            uint32_t width, uint32_t height, float amplitude,
                                            float offset, mw_displacement **out);
 
-/* As mw_displacement_height_map_luma8, with 16-bit values: t = value / 65535. */
+/* As mw_displacement_height_map_luma8, with 16-bit values: t = value / 65535.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       texels or out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   texels or out is misaligned, or texel_count exceeds what
+ *                               memory can hold
+ *   MW_ERROR_NON_FINITE         amplitude or offset is NaN or infinite
+ *   MW_ERROR_HEIGHT_MAP         width or height is 0, or texel_count is not width * height
+ * Last error: set on failure, cleared on success. */
 mw_status mw_displacement_height_map_luma16(const uint16_t *texels, size_t texel_count,
                                             uint32_t width, uint32_t height, float amplitude,
                                             float offset, mw_displacement **out);
 
-/* A grayscale (8- or 16-bit, alpha ignored) PNG file as a height map, as above. */
+/* A grayscale (8- or 16-bit, alpha ignored) PNG file as a height map, as above.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       path or out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   out is misaligned
+ *   MW_ERROR_NON_FINITE         amplitude or offset is NaN or infinite
+ *   MW_ERROR_HEIGHT_MAP         the file cannot be read, is not a PNG, or is not grayscale
+ * Last error: set on failure, cleared on success. */
 mw_status mw_displacement_height_map_file(const char *path, float amplitude, float offset,
                                           mw_displacement **out);
 
@@ -142,12 +189,19 @@ mw_status mw_displacement_height_map_file(const char *path, float amplitude, flo
  * size the shell each ray walks through, so tighter is faster). The bounds are copied.
  * The mesh using it must have exactly triangle_count triangles.
  * On success the displacement owns user and calls free_user(user) (if not NULL) when its last
- * reference goes; on failure it does not. */
+ * reference goes; on failure it does not.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       height, bounds or out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   bounds or out is misaligned, or triangle_count is too large
+ *   MW_ERROR_EMPTY_MESH         triangle_count is 0
+ *   MW_ERROR_INVALID_BOUNDS     a bound is NaN or infinite, or a triangle's min > max
+ * Last error: set on failure, cleared on success. */
 mw_status mw_displacement_callback(mw_height_fn height, const float *bounds,
                                    size_t triangle_count, void *user, mw_free_fn free_user,
                                    mw_displacement **out);
 
-/* Releases the handle. NULL is ignored. */
+/* Releases the handle. NULL is ignored.
+ * Last error: unchanged. */
 void mw_displacement_free(mw_displacement *displacement);
 
 /* ------------------------------------------------------------------------------------------
@@ -162,15 +216,28 @@ typedef struct mw_mesh mw_mesh;
  *   uvs        2 * vertex_count floats, or NULL for none (height maps then sample uv = 0)
  *   indices    3 * triangle_count vertex indices, counter-clockwise as Embree's
  *   n          the grid resolution: N x N microtriangles per triangle, 1 to 32768
- * Checked: NULL pointers, counts, NaN or infinite data (MW_ERROR_NON_FINITE), indices
- * (MW_ERROR_INDEX_OUT_OF_RANGE), zero-area triangles, zero normals, N, the displacement's
- * bounds and a folding shell. The first problem found is reported. */
+ * The first problem found is reported.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER        positions, normals, indices, displacement or out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT    an array or out is misaligned, a count is too large, or a
+ *                                callback displacement has bounds for another triangle_count
+ *   MW_ERROR_NON_FINITE          a position, normal or uv is NaN or infinite
+ *   MW_ERROR_INDEX_OUT_OF_RANGE  an index is not below vertex_count
+ *   MW_ERROR_EMPTY_MESH          vertex_count or triangle_count is 0
+ *   MW_ERROR_ZERO_AREA_TRIANGLE  a triangle has (numerically) zero area
+ *   MW_ERROR_ZERO_NORMAL         a normal has (near) zero length
+ *   MW_ERROR_RESOLUTION          n is 0 or above 32768
+ *   MW_ERROR_INVALID_BOUNDS      the displacement's bounds over a triangle are not finite
+ *                                (e.g. a height map whose offset + amplitude overflows)
+ *   MW_ERROR_SHELL_FOLDS         a triangle's shell folds (see MW_ERROR_SHELL_FOLDS)
+ * Last error: set on failure, cleared on success. */
 mw_status mw_mesh_new(const float *positions, const float *normals, const float *uvs,
                       size_t vertex_count, const uint32_t *indices, size_t triangle_count,
                       uint32_t n, const mw_displacement *displacement, mw_mesh **out);
 
 /* Releases the handle. NULL is ignored. Safe at any time, even while scenes holding
- * geometries of the mesh are traced: each geometry keeps the mesh data alive itself. */
+ * geometries of the mesh are traced: each geometry keeps the mesh data alive itself.
+ * Last error: unchanged. */
 void mw_mesh_free(mw_mesh *mesh);
 
 /* ------------------------------------------------------------------------------------------
@@ -204,20 +271,41 @@ void mw_mesh_free(mw_mesh *mesh);
 
 /* Makes a committed user geometry of the mesh on the scene's device, attaches it to the scene
  * and writes its geomID. The scene holds the only reference; commit the scene before tracing.
- * The geometry belongs to this scene: attach the mesh again to use it in another one. */
+ * The geometry belongs to this scene: attach the mesh again to use it in another one.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       mesh, scene or out_geom_id is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   out_geom_id is misaligned, or Embree gave no geomID
+ *   MW_ERROR_EMBREE             Embree reported an error (also one that your own calls left
+ *                               unread on this thread: read those first, see above)
+ * Last error: set on failure, cleared on success. */
 mw_status mw_mesh_attach(const mw_mesh *mesh, RTCScene scene, unsigned int *out_geom_id);
 
 /* Detaches geometry geom_id, attached to scene by mw_mesh_attach, and frees its state.
- * MW_ERROR_INVALID_ARGUMENT, touching nothing, if no such attachment is registered. */
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       scene is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   no such attachment is registered (nothing is touched)
+ *   MW_ERROR_EMBREE             Embree reported an error (also one that your own calls left
+ *                               unread on this thread: read those first, see above)
+ *                               (the attachment is kept)
+ * Last error: set on failure, cleared on success. */
 mw_status mw_detach(RTCScene scene, unsigned int geom_id);
 
 /* Makes a committed user geometry of the mesh on device and writes it to *out, with one
- * Embree reference that is yours. Give it back with mw_geometry_release. */
+ * Embree reference that is yours. Give it back with mw_geometry_release.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       mesh, device or out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   out is misaligned
+ *   MW_ERROR_EMBREE             Embree reported an error (also one that your own calls left
+ *                               unread on this thread: read those first, see above)
+ * Last error: set on failure, cleared on success. */
 mw_status mw_mesh_new_geometry(const mw_mesh *mesh, RTCDevice device, RTCGeometry *out);
 
 /* Gives back a geometry made by mw_mesh_new_geometry: releases your reference and its state.
- * MW_ERROR_INVALID_ARGUMENT, touching nothing, if geometry was not made by
- * mw_mesh_new_geometry or was given back already. */
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       geometry is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   geometry was not made by mw_mesh_new_geometry, or was given
+ *                               back already (nothing is touched)
+ * Last error: set on failure, cleared on success. */
 mw_status mw_geometry_release(RTCGeometry geometry);
 
 /* ------------------------------------------------------------------------------------------
@@ -242,14 +330,27 @@ typedef struct mw_hit_info {
  * hit's primID, u and v (with instancing: the mesh of the geometry geomID names in the
  * instanced scene). microwalk rounds each hit's (u, v) into the cell it hit, so this names
  * the hit microtriangle exactly, even for a hit on a cell's edge. Other (u, v) outside the
- * triangle are clamped into it. Errors: MW_ERROR_INDEX_OUT_OF_RANGE for a prim the mesh does
- * not have, MW_ERROR_NON_FINITE for NaN or infinite u or v. */
+ * triangle are clamped into it.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER        mesh or out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT    out is misaligned
+ *   MW_ERROR_INDEX_OUT_OF_RANGE  the mesh has no triangle prim
+ *   MW_ERROR_NON_FINITE          u or v is NaN or infinite
+ * Last error: set on failure, cleared on success. */
 mw_status mw_mesh_hit(const mw_mesh *mesh, unsigned int prim, float u, float v,
                       mw_hit_info *out);
 
 /* The three displaced vertices of microtriangle index (0 .. N*N - 1) of triangle prim,
- * counter-clockwise as the base triangle, written to out_vertices[9] (x, y, z each). Calls
- * the height function. MW_ERROR_INDEX_OUT_OF_RANGE for a prim or index out of range. */
+ * written to out_vertices[9] (x, y, z each). Calls the height function. They are the grid
+ * vertices of the microtriangle's cell (i, j, k) (labelled as in mw_hit_info), in this order:
+ *   lower cell: (i+1, j, k), (i, j+1, k), (i, j, k+1)
+ *   upper cell: (i, j+1, k+1), (i+1, j, k+1), (i+1, j+1, k)
+ * Both orders are counter-clockwise as the base triangle (p0, p1, p2).
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER        mesh or out_vertices is NULL
+ *   MW_ERROR_INVALID_ARGUMENT    out_vertices is misaligned
+ *   MW_ERROR_INDEX_OUT_OF_RANGE  the mesh has no triangle prim, or index >= N * N
+ * Last error: set on failure, cleared on success. */
 mw_status mw_mesh_microtriangle(const mw_mesh *mesh, unsigned int prim, uint32_t index,
                                 float out_vertices[9]);
 

@@ -1,9 +1,15 @@
 //! Every C function with bad arguments: NULL pointers, NaN data, out-of-range indices and
 //! counts, misaligned pointers, foreign handles. Each call must return the right code and a
 //! text naming the problem, leave its outputs NULL (or invalid), and crash nothing.
+//!
+//! The header is the contract: every code a function's comment lists under "Returns:" is
+//! produced here by a call that should produce it, no call returns a code its function does not
+//! list, and every function sets or keeps `mw_last_error` as its "Last error:" line says.
 
+use std::collections::{BTreeMap, BTreeSet};
 use std::ffi::{CStr, CString, c_uint, c_void};
 use std::ptr::{null, null_mut};
+use std::sync::OnceLock;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use microwalk::capi::*;
@@ -17,11 +23,112 @@ fn last_error() -> String {
         .into_owned()
 }
 
-/// Asserts the call returned `code` and the error text contains every one of `words`.
+/// What the header says of one function.
+#[derive(Debug)]
+struct Documented {
+    /// The codes listed under "Returns:" (empty for a function returning no status).
+    codes: Vec<MwStatus>,
+    /// The "Last error:" line, e.g. "set on failure, cleared on success.".
+    last_error: String,
+}
+
+const SETS: &str = "set on failure, cleared on success.";
+const KEEPS: &str = "unchanged.";
+
+/// Each `mw_` function the header declares, with the comment block right above it.
+fn header_docs() -> &'static BTreeMap<String, Documented> {
+    static DOCS: OnceLock<BTreeMap<String, Documented>> = OnceLock::new();
+    DOCS.get_or_init(|| {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/include/microwalk.h");
+        let header = std::fs::read_to_string(path).unwrap();
+        let mut docs = BTreeMap::new();
+        let mut comment: Vec<&str> = Vec::new();
+        let mut in_comment = false;
+        let mut last_comment: Vec<&str> = Vec::new();
+        for line in header.lines() {
+            if in_comment || line.starts_with("/*") {
+                in_comment = !line.contains("*/");
+                comment.push(line);
+                if !in_comment {
+                    last_comment = std::mem::take(&mut comment);
+                }
+                continue;
+            }
+            // A declaration: at column 0, not a typedef, `... mw_name(`.
+            let declared = (!line.starts_with(' ') && !line.starts_with("typedef"))
+                .then(|| line.split('(').next().unwrap())
+                .and_then(|head| head.rsplit([' ', '*']).next())
+                .filter(|name| name.starts_with("mw_") && line.contains('('));
+            if let Some(name) = declared {
+                let doc = parse_doc(name, &last_comment);
+                assert!(docs.insert(name.to_string(), doc).is_none(), "{name} twice");
+            }
+            if !line.trim().is_empty() {
+                last_comment.clear();
+            }
+        }
+        docs
+    })
+}
+
+/// The "Returns:" codes and the "Last error:" line of one function's comment.
+fn parse_doc(name: &str, comment: &[&str]) -> Documented {
+    assert!(!comment.is_empty(), "{name} has no comment");
+    let body: Vec<String> = comment
+        .iter()
+        .map(|l| {
+            let l = l
+                .trim_start()
+                .trim_start_matches("/*")
+                .trim_start_matches('*');
+            l.trim_end().trim_end_matches("*/").trim().to_string()
+        })
+        .collect();
+    let last_error = body
+        .iter()
+        .find_map(|l| l.strip_prefix("Last error: "))
+        .unwrap_or_else(|| panic!("{name}'s comment has no \"Last error:\" line"))
+        .to_string();
+    let mut codes = Vec::new();
+    if let Some(start) = body.iter().position(|l| l.starts_with("Returns:")) {
+        for l in &body[start..] {
+            if l.starts_with("Last error:") {
+                break;
+            }
+            let first = l.trim_start_matches("Returns:").split_whitespace().next();
+            if let Some(code) = first.filter(|w| w.starts_with("MW_")) {
+                let status = MwStatus::ALL
+                    .into_iter()
+                    .find(|s| s.name().to_str().unwrap() == code)
+                    .unwrap_or_else(|| panic!("{name} lists an unknown code {code}"));
+                codes.push(status);
+            }
+        }
+    }
+    Documented { codes, last_error }
+}
+
+/// The codes the header lists for `function`, with `MW_ERROR_PANIC`, which the conventions
+/// allow every function returning a status (only for a microwalk bug: no test expects it).
+fn documented_codes(function: &str) -> Vec<MwStatus> {
+    let doc = header_docs()
+        .get(function)
+        .unwrap_or_else(|| panic!("the header does not declare {function}"));
+    assert!(!doc.codes.is_empty(), "{function} lists no codes");
+    doc.codes.iter().copied().chain([MwStatus::Panic]).collect()
+}
+
+/// Asserts the call returned `code`, a code its function documents, and the error text (which
+/// names the function) contains every one of `words`.
 #[track_caller]
 fn expect(status: MwStatus, code: MwStatus, words: &[&str]) {
     let text = last_error();
     assert_eq!(status, code, "error text: {text:?}");
+    let function = text.split(':').next().unwrap();
+    assert!(
+        documented_codes(function).contains(&code),
+        "{function} returned {code:?}, which the header does not list for it"
+    );
     for w in words {
         assert!(text.contains(w), "error text {text:?} lacks {w:?}");
     }
@@ -233,10 +340,16 @@ fn height_maps_reject_bad_arguments() {
             MwStatus::HeightMap,
             &["zero size"],
         );
+        // NaN or infinite parameters, as in the other constructors.
         expect(
             luma8(texels.as_ptr(), 4, 2, 2, f32::NAN, &mut d),
-            MwStatus::HeightMap,
-            &["must be finite"],
+            MwStatus::NonFinite,
+            &["mw_displacement_height_map_luma8: amplitude is not finite: NaN"],
+        );
+        expect(
+            mw_displacement_height_map_luma8(texels.as_ptr(), 4, 2, 2, 1.0, f32::INFINITY, &mut d),
+            MwStatus::NonFinite,
+            &["offset is not finite: inf"],
         );
         // A count no buffer can have: rejected before anything is read.
         expect(
@@ -270,6 +383,16 @@ fn height_maps_reject_bad_arguments() {
             luma16(wide.as_ptr(), 5, &mut d),
             MwStatus::HeightMap,
             &["got 5"],
+        );
+        expect(
+            mw_displacement_height_map_luma16(wide.as_ptr(), 4, 2, 2, f32::NAN, 0.0, &mut d),
+            MwStatus::NonFinite,
+            &["mw_displacement_height_map_luma16: amplitude is not finite"],
+        );
+        expect(
+            mw_displacement_height_map_luma16(wide.as_ptr(), 4, 2, 2, 1.0, -f32::INFINITY, &mut d),
+            MwStatus::NonFinite,
+            &["offset is not finite: -inf"],
         );
         let odd = (wide.as_ptr() as *const u8).wrapping_add(1) as *const u16;
         expect(
@@ -306,6 +429,17 @@ fn height_maps_reject_bad_arguments() {
             open(null(), &mut d),
             MwStatus::NullPointer,
             &["path is NULL"],
+        );
+        // A valid PNG with a NaN or infinite parameter.
+        expect(
+            mw_displacement_height_map_file(gray.as_ptr(), f32::NAN, 0.0, &mut d),
+            MwStatus::NonFinite,
+            &["mw_displacement_height_map_file: amplitude is not finite"],
+        );
+        expect(
+            mw_displacement_height_map_file(gray.as_ptr(), 1.0, f32::INFINITY, &mut d),
+            MwStatus::NonFinite,
+            &["offset is not finite"],
         );
         expect(
             open(file("missing.png").as_ptr(), &mut d),
@@ -784,4 +918,717 @@ fn hit_queries_reject_bad_arguments() {
         expect_ok(mw_mesh_microtriangle(mesh, 0, 15, vertices.as_mut_ptr()));
         mw_mesh_free(mesh);
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The header's contract, function by function
+// ---------------------------------------------------------------------------------------------
+
+const PLANTED: &str = "mw_displacement_fbm: octaves = 99 is out of range (0 to 64)";
+
+/// Leaves another call's failure as this thread's error text.
+fn plant_error() {
+    let mut d = null_mut();
+    // SAFETY: `d` is writable.
+    let status = unsafe { mw_displacement_fbm(1.0, 1.0, 99, 2.0, 0.5, 0, &mut d) };
+    assert_eq!(
+        (status, last_error().as_str()),
+        (MwStatus::InvalidArgument, PLANTED)
+    );
+}
+
+/// Runs `call` on top of a planted error: its status and the error text right after it.
+fn probe(call: impl FnOnce() -> MwStatus) -> (MwStatus, String) {
+    plant_error();
+    let status = call();
+    (status, last_error())
+}
+
+/// An output pointer one byte off its alignment.
+fn misaligned_out<T>(buf: *mut u64) -> *mut T {
+    (buf as *mut u8).wrapping_add(1) as *mut T
+}
+
+/// Leaves an error of the caller's own Embree calls unread on `device`.
+fn leave_embree_error(device: &Device) {
+    // SAFETY: a query on a live device; an unknown property only records an error.
+    unsafe { ffi::rtcGetDeviceProperty(device.as_raw(), 0x7777_7777 as ffi::RTCDeviceProperty) };
+}
+
+type Keeper<'a> = (&'static str, Box<dyn FnMut() + 'a>);
+
+type Case<'a> = (
+    &'static str,
+    MwStatus,
+    Box<dyn FnMut() -> (MwStatus, String) + 'a>,
+);
+
+#[test]
+fn every_documented_code_comes_back_and_the_last_error_follows_the_rule() {
+    use MwStatus::*;
+    let device = Device::new().unwrap();
+    let scene = Scene::new(&device).unwrap();
+    let (dev, sc) = (device.as_raw(), scene.as_raw());
+    let mesh = good_mesh();
+    let d = constant(0.1);
+    let axis = [1.0f32, 0.0, 0.0];
+    let texels = [0u8, 64, 128, 255];
+    let wide = [0u16, 1000, 40000, 65535];
+    let bounds = [-0.1f32, 0.1];
+    let (p, n, i) = (POSITIONS.as_ptr(), NORMALS.as_ptr(), INDICES.as_ptr());
+    let dir = std::env::temp_dir().join(format!("microwalk-contract-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    image::GrayImage::from_raw(2, 2, texels.to_vec())
+        .unwrap()
+        .save(dir.join("gray.png"))
+        .unwrap();
+    let png = CString::new(dir.join("gray.png").to_str().unwrap()).unwrap();
+    let missing = CString::new(dir.join("missing.png").to_str().unwrap()).unwrap();
+    // A height map whose top value, offset + amplitude, overflows to infinity.
+    let overflowing = {
+        let mut h = null_mut();
+        let top = [255u8];
+        expect_ok(unsafe {
+            mw_displacement_height_map_luma8(top.as_ptr(), 1, 1, 1, f32::MAX, f32::MAX, &mut h)
+        });
+        h
+    };
+
+    /// A displacement constructor's outcome; the handle it made (if any) is freed.
+    fn made(call: impl FnOnce(*mut *mut MwDisplacement) -> MwStatus) -> (MwStatus, String) {
+        let mut out = null_mut();
+        let r = probe(|| call(&mut out));
+        // SAFETY: NULL or a live handle of this call.
+        unsafe { mw_displacement_free(out) };
+        r
+    }
+    let new_mesh_with = |p: *const f32,
+                         n: *const f32,
+                         uv: *const f32,
+                         vc: usize,
+                         i: *const u32,
+                         tc: usize,
+                         res: u32,
+                         d: *const MwDisplacement| {
+        let mut out = null_mut();
+        // SAFETY: the arrays hold what the counts say (or the call rejects them unread).
+        let r = probe(|| unsafe { mw_mesh_new(p, n, uv, vc, i, tc, res, d, &mut out) });
+        // SAFETY: NULL or the mesh this call made.
+        unsafe { mw_mesh_free(out) };
+        r
+    };
+    let attach = || {
+        let mut id = 0;
+        // SAFETY: live handles.
+        expect_ok(unsafe { mw_mesh_attach(mesh, sc, &mut id) });
+        id
+    };
+    let new_geometry = || {
+        let mut g = null_mut();
+        // SAFETY: live handles.
+        expect_ok(unsafe { mw_mesh_new_geometry(mesh, dev, &mut g) });
+        g
+    };
+    let folded = {
+        let mut bad = NORMALS;
+        bad[8] = -1.0;
+        bad
+    };
+    let zero_normal = {
+        let mut bad = NORMALS;
+        bad[5] = 0.0;
+        bad
+    };
+    let nan_position = {
+        let mut bad = POSITIONS;
+        bad[4] = f32::NAN;
+        bad
+    };
+    let (bad_index, flat_triangle) = ([0u32, 1, 7], [0u32, 1, 1]);
+    let inverted = [0.2f32, 0.1];
+    let mut info = MwHitInfo::default();
+    let info = &raw mut info;
+    let mut vertices = [0.0f32; 9];
+    let vertices = vertices.as_mut_ptr();
+    let mut buf = [0u64; 3];
+    let buf = buf.as_mut_ptr();
+
+    // SAFETY (every call below): the pointers are live handles, NULL, or arrays of the sizes
+    // the counts give, except the deliberately misaligned ones, which are rejected unread.
+    let mut cases: Vec<Case> = vec![
+        (
+            "mw_displacement_constant",
+            Ok,
+            Box::new(|| made(|o| unsafe { mw_displacement_constant(0.5, o) })),
+        ),
+        (
+            "mw_displacement_constant",
+            NullPointer,
+            Box::new(|| probe(|| unsafe { mw_displacement_constant(0.5, null_mut()) })),
+        ),
+        (
+            "mw_displacement_constant",
+            InvalidArgument,
+            Box::new(|| probe(|| unsafe { mw_displacement_constant(0.5, misaligned_out(buf)) })),
+        ),
+        (
+            "mw_displacement_constant",
+            NonFinite,
+            Box::new(|| made(|o| unsafe { mw_displacement_constant(f32::NAN, o) })),
+        ),
+        (
+            "mw_displacement_sine",
+            Ok,
+            Box::new(|| made(|o| unsafe { mw_displacement_sine(1.0, 2.0, axis.as_ptr(), o) })),
+        ),
+        (
+            "mw_displacement_sine",
+            NullPointer,
+            Box::new(|| made(|o| unsafe { mw_displacement_sine(1.0, 2.0, null(), o) })),
+        ),
+        (
+            "mw_displacement_sine",
+            InvalidArgument,
+            Box::new(|| {
+                made(|o| unsafe { mw_displacement_sine(1.0, 2.0, misaligned(&POSITIONS), o) })
+            }),
+        ),
+        (
+            "mw_displacement_sine",
+            NonFinite,
+            Box::new(|| {
+                made(|o| unsafe { mw_displacement_sine(1.0, f32::INFINITY, axis.as_ptr(), o) })
+            }),
+        ),
+        (
+            "mw_displacement_fbm",
+            Ok,
+            Box::new(|| made(|o| unsafe { mw_displacement_fbm(1.0, 1.0, 4, 2.0, 0.5, 1, o) })),
+        ),
+        (
+            "mw_displacement_fbm",
+            NullPointer,
+            Box::new(|| {
+                probe(|| unsafe { mw_displacement_fbm(1.0, 1.0, 4, 2.0, 0.5, 1, null_mut()) })
+            }),
+        ),
+        (
+            "mw_displacement_fbm",
+            InvalidArgument,
+            Box::new(|| made(|o| unsafe { mw_displacement_fbm(1.0, 1.0, 65, 2.0, 0.5, 1, o) })),
+        ),
+        (
+            "mw_displacement_fbm",
+            NonFinite,
+            Box::new(|| made(|o| unsafe { mw_displacement_fbm(1.0, 1.0, 4, 2.0, f32::NAN, 1, o) })),
+        ),
+        (
+            "mw_displacement_height_map_luma8",
+            Ok,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_height_map_luma8(texels.as_ptr(), 4, 2, 2, 1.0, 0.0, o)
+                })
+            }),
+        ),
+        (
+            "mw_displacement_height_map_luma8",
+            NullPointer,
+            Box::new(|| {
+                made(|o| unsafe { mw_displacement_height_map_luma8(null(), 4, 2, 2, 1.0, 0.0, o) })
+            }),
+        ),
+        (
+            "mw_displacement_height_map_luma8",
+            InvalidArgument,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_height_map_luma8(texels.as_ptr(), usize::MAX, 2, 2, 1.0, 0.0, o)
+                })
+            }),
+        ),
+        (
+            "mw_displacement_height_map_luma8",
+            NonFinite,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_height_map_luma8(texels.as_ptr(), 4, 2, 2, f32::NAN, 0.0, o)
+                })
+            }),
+        ),
+        (
+            "mw_displacement_height_map_luma8",
+            HeightMap,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_height_map_luma8(texels.as_ptr(), 3, 2, 2, 1.0, 0.0, o)
+                })
+            }),
+        ),
+        (
+            "mw_displacement_height_map_luma16",
+            Ok,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_height_map_luma16(wide.as_ptr(), 4, 2, 2, 1.0, 0.0, o)
+                })
+            }),
+        ),
+        (
+            "mw_displacement_height_map_luma16",
+            NullPointer,
+            Box::new(|| {
+                made(|o| unsafe { mw_displacement_height_map_luma16(null(), 4, 2, 2, 1.0, 0.0, o) })
+            }),
+        ),
+        (
+            "mw_displacement_height_map_luma16",
+            InvalidArgument,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_height_map_luma16(
+                        (wide.as_ptr() as *const u8).wrapping_add(1) as *const u16,
+                        2,
+                        2,
+                        1,
+                        1.0,
+                        0.0,
+                        o,
+                    )
+                })
+            }),
+        ),
+        (
+            "mw_displacement_height_map_luma16",
+            NonFinite,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_height_map_luma16(wide.as_ptr(), 4, 2, 2, 1.0, f32::NAN, o)
+                })
+            }),
+        ),
+        (
+            "mw_displacement_height_map_luma16",
+            HeightMap,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_height_map_luma16(wide.as_ptr(), 4, 0, 4, 1.0, 0.0, o)
+                })
+            }),
+        ),
+        (
+            "mw_displacement_height_map_file",
+            Ok,
+            Box::new(|| {
+                made(|o| unsafe { mw_displacement_height_map_file(png.as_ptr(), 1.0, 0.0, o) })
+            }),
+        ),
+        (
+            "mw_displacement_height_map_file",
+            NullPointer,
+            Box::new(|| made(|o| unsafe { mw_displacement_height_map_file(null(), 1.0, 0.0, o) })),
+        ),
+        (
+            "mw_displacement_height_map_file",
+            InvalidArgument,
+            Box::new(|| {
+                probe(|| unsafe {
+                    mw_displacement_height_map_file(png.as_ptr(), 1.0, 0.0, misaligned_out(buf))
+                })
+            }),
+        ),
+        (
+            "mw_displacement_height_map_file",
+            NonFinite,
+            Box::new(|| {
+                made(|o| unsafe { mw_displacement_height_map_file(png.as_ptr(), f32::NAN, 0.0, o) })
+            }),
+        ),
+        (
+            "mw_displacement_height_map_file",
+            HeightMap,
+            Box::new(|| {
+                made(|o| unsafe { mw_displacement_height_map_file(missing.as_ptr(), 1.0, 0.0, o) })
+            }),
+        ),
+        (
+            "mw_displacement_callback",
+            Ok,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_callback(Some(flat), bounds.as_ptr(), 1, null_mut(), None, o)
+                })
+            }),
+        ),
+        (
+            "mw_displacement_callback",
+            NullPointer,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_callback(None, bounds.as_ptr(), 1, null_mut(), None, o)
+                })
+            }),
+        ),
+        (
+            "mw_displacement_callback",
+            InvalidArgument,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_callback(
+                        Some(flat),
+                        misaligned(&bounds),
+                        1,
+                        null_mut(),
+                        None,
+                        o,
+                    )
+                })
+            }),
+        ),
+        (
+            "mw_displacement_callback",
+            EmptyMesh,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_callback(Some(flat), bounds.as_ptr(), 0, null_mut(), None, o)
+                })
+            }),
+        ),
+        (
+            "mw_displacement_callback",
+            InvalidBounds,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_callback(Some(flat), inverted.as_ptr(), 1, null_mut(), None, o)
+                })
+            }),
+        ),
+        (
+            "mw_mesh_new",
+            Ok,
+            Box::new(|| new_mesh_with(p, n, UVS.as_ptr(), 3, i, 1, 4, d)),
+        ),
+        (
+            "mw_mesh_new",
+            NullPointer,
+            Box::new(|| new_mesh_with(p, n, null(), 3, i, 1, 4, null())),
+        ),
+        (
+            "mw_mesh_new",
+            InvalidArgument,
+            Box::new(|| new_mesh_with(misaligned(&POSITIONS), n, null(), 2, i, 1, 4, d)),
+        ),
+        (
+            "mw_mesh_new",
+            NonFinite,
+            Box::new(|| new_mesh_with(nan_position.as_ptr(), n, null(), 3, i, 1, 4, d)),
+        ),
+        (
+            "mw_mesh_new",
+            IndexOutOfRange,
+            Box::new(|| new_mesh_with(p, n, null(), 3, bad_index.as_ptr(), 1, 4, d)),
+        ),
+        (
+            "mw_mesh_new",
+            EmptyMesh,
+            Box::new(|| new_mesh_with(p, n, null(), 3, i, 0, 4, d)),
+        ),
+        (
+            "mw_mesh_new",
+            ZeroAreaTriangle,
+            Box::new(|| new_mesh_with(p, n, null(), 3, flat_triangle.as_ptr(), 1, 4, d)),
+        ),
+        (
+            "mw_mesh_new",
+            ZeroNormal,
+            Box::new(|| new_mesh_with(p, zero_normal.as_ptr(), null(), 3, i, 1, 4, d)),
+        ),
+        (
+            "mw_mesh_new",
+            Resolution,
+            Box::new(|| new_mesh_with(p, n, null(), 3, i, 1, 0, d)),
+        ),
+        (
+            "mw_mesh_new",
+            InvalidBounds,
+            Box::new(|| new_mesh_with(p, n, null(), 3, i, 1, 4, overflowing)),
+        ),
+        (
+            "mw_mesh_new",
+            ShellFolds,
+            Box::new(|| new_mesh_with(p, folded.as_ptr(), null(), 3, i, 1, 4, d)),
+        ),
+        (
+            "mw_mesh_attach",
+            Ok,
+            Box::new(|| {
+                let mut id = 0;
+                let r = probe(|| unsafe { mw_mesh_attach(mesh, sc, &mut id) });
+                expect_ok(unsafe { mw_detach(sc, id) });
+                r
+            }),
+        ),
+        (
+            "mw_mesh_attach",
+            NullPointer,
+            Box::new(|| probe(|| unsafe { mw_mesh_attach(mesh, null_mut(), &mut 0) })),
+        ),
+        (
+            "mw_mesh_attach",
+            InvalidArgument,
+            Box::new(|| probe(|| unsafe { mw_mesh_attach(mesh, sc, misaligned_out(buf)) })),
+        ),
+        (
+            "mw_mesh_attach",
+            Embree,
+            Box::new(|| {
+                leave_embree_error(&device);
+                probe(|| unsafe { mw_mesh_attach(mesh, sc, &mut 0) })
+            }),
+        ),
+        (
+            "mw_detach",
+            Ok,
+            Box::new(|| {
+                let id = attach();
+                probe(|| unsafe { mw_detach(sc, id) })
+            }),
+        ),
+        (
+            "mw_detach",
+            NullPointer,
+            Box::new(|| probe(|| unsafe { mw_detach(null_mut(), 0) })),
+        ),
+        (
+            "mw_detach",
+            InvalidArgument,
+            Box::new(|| probe(|| unsafe { mw_detach(sc, 12345) })),
+        ),
+        (
+            "mw_detach",
+            Embree,
+            Box::new(|| {
+                let id = attach();
+                leave_embree_error(&device);
+                let r = probe(|| unsafe { mw_detach(sc, id) });
+                // The attachment was kept: it is given back now.
+                expect_ok(unsafe { mw_detach(sc, id) });
+                r
+            }),
+        ),
+        (
+            "mw_mesh_new_geometry",
+            Ok,
+            Box::new(|| {
+                let mut g = null_mut();
+                let r = probe(|| unsafe { mw_mesh_new_geometry(mesh, dev, &mut g) });
+                expect_ok(unsafe { mw_geometry_release(g) });
+                r
+            }),
+        ),
+        (
+            "mw_mesh_new_geometry",
+            NullPointer,
+            Box::new(|| {
+                probe(|| unsafe { mw_mesh_new_geometry(mesh, null_mut(), &mut null_mut()) })
+            }),
+        ),
+        (
+            "mw_mesh_new_geometry",
+            InvalidArgument,
+            Box::new(|| probe(|| unsafe { mw_mesh_new_geometry(mesh, dev, misaligned_out(buf)) })),
+        ),
+        (
+            "mw_mesh_new_geometry",
+            Embree,
+            Box::new(|| {
+                leave_embree_error(&device);
+                probe(|| unsafe { mw_mesh_new_geometry(mesh, dev, &mut null_mut()) })
+            }),
+        ),
+        (
+            "mw_geometry_release",
+            Ok,
+            Box::new(|| {
+                let g = new_geometry();
+                probe(|| unsafe { mw_geometry_release(g) })
+            }),
+        ),
+        (
+            "mw_geometry_release",
+            NullPointer,
+            Box::new(|| probe(|| unsafe { mw_geometry_release(null_mut()) })),
+        ),
+        (
+            "mw_geometry_release",
+            InvalidArgument,
+            Box::new(|| {
+                let g = new_geometry();
+                expect_ok(unsafe { mw_geometry_release(g) });
+                probe(|| unsafe { mw_geometry_release(g) })
+            }),
+        ),
+        (
+            "mw_mesh_hit",
+            Ok,
+            Box::new(|| probe(|| unsafe { mw_mesh_hit(mesh, 0, 0.2, 0.3, info) })),
+        ),
+        (
+            "mw_mesh_hit",
+            NullPointer,
+            Box::new(|| probe(|| unsafe { mw_mesh_hit(null(), 0, 0.2, 0.3, info) })),
+        ),
+        (
+            "mw_mesh_hit",
+            InvalidArgument,
+            Box::new(|| probe(|| unsafe { mw_mesh_hit(mesh, 0, 0.2, 0.3, misaligned_out(buf)) })),
+        ),
+        (
+            "mw_mesh_hit",
+            IndexOutOfRange,
+            Box::new(|| probe(|| unsafe { mw_mesh_hit(mesh, 1, 0.2, 0.3, info) })),
+        ),
+        (
+            "mw_mesh_hit",
+            NonFinite,
+            Box::new(|| probe(|| unsafe { mw_mesh_hit(mesh, 0, f32::NAN, 0.3, info) })),
+        ),
+        (
+            "mw_mesh_microtriangle",
+            Ok,
+            Box::new(|| probe(|| unsafe { mw_mesh_microtriangle(mesh, 0, 15, vertices) })),
+        ),
+        (
+            "mw_mesh_microtriangle",
+            NullPointer,
+            Box::new(|| probe(|| unsafe { mw_mesh_microtriangle(mesh, 0, 15, null_mut()) })),
+        ),
+        (
+            "mw_mesh_microtriangle",
+            InvalidArgument,
+            Box::new(|| {
+                probe(|| unsafe { mw_mesh_microtriangle(mesh, 0, 15, misaligned_out(buf)) })
+            }),
+        ),
+        (
+            "mw_mesh_microtriangle",
+            IndexOutOfRange,
+            Box::new(|| probe(|| unsafe { mw_mesh_microtriangle(mesh, 0, 16, vertices) })),
+        ),
+    ];
+
+    let docs = header_docs();
+    let mut returned = BTreeSet::new();
+    for (function, code, call) in &mut cases {
+        let (status, text) = call();
+        assert_eq!(status, *code, "{function}: {text:?}");
+        assert!(
+            documented_codes(function).contains(code),
+            "{function} returned {code:?}, which the header does not list for it"
+        );
+        // Set on failure (naming the function), cleared on success.
+        if *code == Ok {
+            assert_eq!(
+                text, "",
+                "{function} succeeded but did not clear the error text"
+            );
+        } else {
+            assert!(
+                text.starts_with(&format!("{function}: ")),
+                "{function} failed but left the error text {text:?}"
+            );
+        }
+        assert_eq!(docs[*function].last_error, SETS, "{function}");
+        returned.insert((function.to_string(), *code as i32));
+    }
+    // Every code listed for a function, MW_OK included, came back from some call.
+    let listed: BTreeSet<(String, i32)> = docs
+        .iter()
+        .flat_map(|(f, doc)| doc.codes.iter().map(move |c| (f.clone(), *c as i32)))
+        .collect();
+    let never: Vec<_> = listed.difference(&returned).collect();
+    assert!(never.is_empty(), "listed but never returned: {never:?}");
+    let unlisted: Vec<_> = returned.difference(&listed).collect();
+    assert!(unlisted.is_empty(), "returned but not listed: {unlisted:?}");
+
+    // The functions without a status leave the error text alone, whatever they do.
+    let mut keepers: Vec<Keeper> = vec![
+        (
+            "mw_last_error",
+            Box::new(|| {
+                let _ = mw_last_error();
+            }),
+        ),
+        (
+            "mw_status_name",
+            Box::new(|| {
+                let _ = mw_status_name(3);
+                let _ = mw_status_name(-1);
+            }),
+        ),
+        (
+            "mw_displacement_free",
+            Box::new(|| unsafe {
+                mw_displacement_free(null_mut());
+                mw_displacement_free(constant_quietly());
+            }),
+        ),
+        (
+            "mw_mesh_free",
+            Box::new(|| unsafe {
+                mw_mesh_free(null_mut());
+                mw_mesh_free(mesh_quietly(d));
+            }),
+        ),
+    ];
+    for (function, call) in &mut keepers {
+        plant_error();
+        call();
+        assert_eq!(last_error(), PLANTED, "{function} changed the error text");
+        assert_eq!(docs[*function].last_error, KEEPS, "{function}");
+        assert!(docs[*function].codes.is_empty(), "{function} lists codes");
+    }
+    // That is every function the header declares.
+    let tested: BTreeSet<&str> = cases
+        .iter()
+        .map(|c| c.0)
+        .chain(keepers.iter().map(|k| k.0))
+        .collect();
+    let declared: BTreeSet<&str> = docs.keys().map(|k| k.as_str()).collect();
+    assert_eq!(tested, declared);
+    assert_eq!(declared.len(), 18);
+
+    drop(cases);
+    unsafe {
+        mw_mesh_free(mesh);
+        mw_displacement_free(d);
+        mw_displacement_free(overflowing);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A displacement made with the error text left as it was before (made on another thread).
+fn constant_quietly() -> *mut MwDisplacement {
+    let d = std::thread::spawn(|| constant(0.2) as usize)
+        .join()
+        .unwrap();
+    d as *mut MwDisplacement
+}
+
+/// A mesh made on another thread, so that this thread's error text stays as it is.
+fn mesh_quietly(d: *mut MwDisplacement) -> *mut MwMesh {
+    let d = d as usize;
+    std::thread::spawn(move || {
+        let (status, mesh) = new_mesh(
+            &POSITIONS,
+            &NORMALS,
+            &INDICES,
+            4,
+            d as *const MwDisplacement,
+        );
+        expect_ok(status);
+        mesh as usize
+    })
+    .join()
+    .unwrap() as *mut MwMesh
 }

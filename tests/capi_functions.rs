@@ -278,6 +278,73 @@ fn hit_queries_name_the_microtriangle_that_was_hit() {
     unsafe { mw_mesh_free(mesh) };
 }
 
+#[test]
+fn microtriangle_vertices_come_in_the_documented_order() {
+    // A flat triangle lifted by 0.25: grid vertex (p, q, r) of an N = 4 grid sits at
+    // (q / 4, r / 4, 0.25), exactly in binary.
+    let n = 4u32;
+    let positions = [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+    let normals = [0.0f32, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0];
+    let indices = [0u32, 1, 2];
+    let mut d = null_mut();
+    ok(unsafe { mw_displacement_constant(0.25, &mut d) });
+    let mut mesh = null_mut();
+    ok(unsafe {
+        mw_mesh_new(
+            positions.as_ptr(),
+            normals.as_ptr(),
+            null(),
+            3,
+            indices.as_ptr(),
+            1,
+            n,
+            d,
+            &mut mesh,
+        )
+    });
+    unsafe { mw_displacement_free(d) };
+    let at = |[_, q, r]: [u32; 3]| [q as f32 / n as f32, r as f32 / n as f32, 0.25];
+    let mut seen = 0;
+    for i in 0..n {
+        for j in 0..n - i {
+            for upper in [0u32, 1] {
+                let Some(k) = (n - 1 - i - j).checked_sub(upper) else {
+                    continue;
+                };
+                // The header's numbering and vertex order.
+                let index = i * (2 * n - i) + 2 * j + upper;
+                let grid = if upper == 1 {
+                    [[i, j + 1, k + 1], [i + 1, j, k + 1], [i + 1, j + 1, k]]
+                } else {
+                    [[i + 1, j, k], [i, j + 1, k], [i, j, k + 1]]
+                };
+                let want: Vec<f32> = grid.into_iter().flat_map(at).collect();
+                let mut v = [0.0f32; 9];
+                ok(unsafe { mw_mesh_microtriangle(mesh, 0, index, v.as_mut_ptr()) });
+                assert_eq!(v.to_vec(), want, "cell ({i}, {j}, {k}) upper {upper}");
+                // Counter-clockwise seen from +z, as the base triangle.
+                let (a, b, c) = (&v[0..3], &v[3..6], &v[6..9]);
+                let cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+                assert!(
+                    cross > 0.0,
+                    "cell ({i}, {j}, {k}) upper {upper} is clockwise"
+                );
+                // mw_mesh_hit names the same cell at the microtriangle's centre.
+                let (u, w) = ((a[0] + b[0] + c[0]) / 3.0, (a[1] + b[1] + c[1]) / 3.0);
+                let mut info = MwHitInfo::default();
+                ok(unsafe { mw_mesh_hit(mesh, 0, u, w, &mut info) });
+                assert_eq!(
+                    (info.i, info.j, info.k, info.upper, info.index),
+                    (i, j, k, upper, index)
+                );
+                seen += 1;
+            }
+        }
+    }
+    assert_eq!(seen, n * n);
+    unsafe { mw_mesh_free(mesh) };
+}
+
 // ---------------------------------------------------------------------------------------------
 // The Rust embed API on raw Embree handles
 // ---------------------------------------------------------------------------------------------

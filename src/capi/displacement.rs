@@ -208,6 +208,13 @@ pub unsafe extern "C" fn mw_displacement_fbm(
     })
 }
 
+/// `MW_ERROR_NON_FINITE` for a NaN or infinite amplitude or offset, as the other constructors
+/// report their parameters (checked before the texels are looked at).
+fn height_map_parameters(amplitude: f32, offset: f32) -> Result<(), Failure> {
+    finite("amplitude", amplitude)?;
+    finite("offset", offset)
+}
+
 fn height_map(map: crate::Result<HeightMap>, out: &mut *mut MwDisplacement) -> Result<(), Failure> {
     *out = new_handle(Kind::Builtin(Builtin::HeightMap(map?)));
     Ok(())
@@ -232,6 +239,7 @@ pub unsafe extern "C" fn mw_displacement_height_map_luma8(
         let out = unsafe { out_slot(out, "out") }?;
         // SAFETY: `texels` is NULL or `texel_count` readable values (the contract).
         let texels = unsafe { array(texels, texel_count, "texels") }?;
+        height_map_parameters(amplitude, offset)?;
         height_map(
             HeightMap::from_luma8(width, height, texels, amplitude, offset),
             out,
@@ -258,6 +266,7 @@ pub unsafe extern "C" fn mw_displacement_height_map_luma16(
         let out = unsafe { out_slot(out, "out") }?;
         // SAFETY: `texels` is NULL or `texel_count` readable values (the contract).
         let texels = unsafe { array(texels, texel_count, "texels") }?;
+        height_map_parameters(amplitude, offset)?;
         height_map(
             HeightMap::from_luma16(width, height, texels.to_vec(), amplitude, offset),
             out,
@@ -282,6 +291,7 @@ pub unsafe extern "C" fn mw_displacement_height_map_file(
         if path.is_null() {
             return Err(Failure::null("path"));
         }
+        height_map_parameters(amplitude, offset)?;
         // SAFETY: non-null and NUL-terminated per the contract.
         let bytes = unsafe { CStr::from_ptr(path) }.to_bytes();
         let path = path_from_bytes(bytes);

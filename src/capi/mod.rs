@@ -193,13 +193,18 @@ pub(crate) fn guard(name: &str, body: impl FnOnce() -> Result<(), Failure>) -> M
     reported.unwrap_or(MwStatus::Panic)
 }
 
-/// Runs the body of a C function that returns nothing (the `_free` functions): a panic is
-/// caught, recorded as the error text and otherwise ignored.
+/// Runs the body of a C function that returns nothing (the `_free` functions). They leave the
+/// thread's error text as it is, so that they can be called while handling another call's
+/// error; only a panic (a microwalk bug, which they cannot return) is caught and recorded.
 pub(crate) fn guard_void(name: &str, body: impl FnOnce()) {
-    let _ = guard(name, || {
-        body();
-        Ok(())
-    });
+    if let Err(payload) = catch_unwind(AssertUnwindSafe(body)) {
+        let _ = catch_unwind(AssertUnwindSafe(|| {
+            set_last_error(&format!(
+                "{name}: internal error (a panic in microwalk, please report it): {}",
+                panic_text(&*payload)
+            ))
+        }));
+    }
 }
 
 /// `const char *mw_last_error(void)`: the error text of the last `mw_` call on this thread,
@@ -315,9 +320,17 @@ mod tests {
         assert!(text.starts_with("mw_test: internal error"), "{text}");
         assert!(text.ends_with("boom"), "{text}");
         guard_void("mw_test_void", || panic!("again"));
-        assert!(last_error().contains("again"));
+        assert!(last_error().starts_with("mw_test_void: internal error"));
+        assert!(last_error().ends_with("again"));
         assert_eq!(guard("mw_test", || Ok(())), MwStatus::Ok);
         assert_eq!(last_error(), "");
+    }
+
+    #[test]
+    fn void_functions_leave_the_error_text_alone_unless_they_panic() {
+        let _ = guard("mw_test", || Err(Failure::invalid("kept")));
+        guard_void("mw_test_void", || ());
+        assert_eq!(last_error(), "mw_test: kept");
     }
 
     #[test]

@@ -3,7 +3,8 @@
  * C++17 with -Wall -Wextra -Werror, linked with libmicrowalk.a (and with libmicrowalk.so),
  * and run. It takes the address of every declared function (a missing or misnamed symbol
  * fails the link), checks that every status code's name in the library matches its name in
- * the header, and prints the layout of mw_hit_info for the Rust side to compare.
+ * the header and that the last error follows the header's rule, and prints the layout of
+ * mw_hit_info for the Rust side to compare.
  */
 #include <stddef.h>
 #include <stdio.h>
@@ -89,6 +90,26 @@ int main(void) {
         printf("mismatch: last error is not empty at start\n");
         failures++;
     }
+    /* The last error: set by a failing call, kept by the _free functions and the helpers,
+     * cleared by a succeeding call. */
+    mw_displacement *d = NULL;
+    if (mw_displacement_constant(0.0f, NULL) != MW_ERROR_NULL_POINTER ||
+        strcmp(mw_last_error(), "mw_displacement_constant: out is NULL") != 0) {
+        printf("mismatch: a failing call's last error: %s\n", mw_last_error());
+        failures++;
+    }
+    mw_displacement_free(NULL);
+    mw_mesh_free(NULL);
+    (void)mw_status_name(MW_OK);
+    if (strcmp(mw_last_error(), "mw_displacement_constant: out is NULL") != 0) {
+        printf("mismatch: the last error was not kept: %s\n", mw_last_error());
+        failures++;
+    }
+    if (mw_displacement_constant(0.0f, &d) != MW_OK || strcmp(mw_last_error(), "") != 0) {
+        printf("mismatch: a succeeding call did not clear the last error\n");
+        failures++;
+    }
+    mw_displacement_free(d);
     printf("layout sizeof mw_hit_info %u\n", (unsigned)sizeof(mw_hit_info));
     printf("layout offsetof mw_hit_info.i %u\n", (unsigned)offsetof(mw_hit_info, i));
     printf("layout offsetof mw_hit_info.j %u\n", (unsigned)offsetof(mw_hit_info, j));
