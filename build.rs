@@ -37,6 +37,7 @@ fn main() {
     println!("cargo:rustc-env=MICROWALK_EMBREE_LIB={lib}");
     println!("cargo:rustc-env=MICROWALK_TARGET={target}");
     link(&embree);
+    write_pkg_config(&embree);
     println!("cargo::rustc-check-cfg=cfg(embree_instance_array)");
     let config = std::fs::read_to_string(embree.include.join("embree4/rtcore_config.h"))
         .expect("read rtcore_config.h");
@@ -129,11 +130,89 @@ fn link(embree: &Embree) {
         // Debian 13's libraries need glibc 2.38 and reference symbols that Debian 12's
         // link-time libc lacks; at run time they must be loaded by Debian 13's own loader,
         // with an RPATH (not RUNPATH, which libembree4 would not use for libtbb.so.12).
-        let lib = embree.lib.display();
-        println!("cargo:rustc-link-arg=-Wl,--allow-shlib-undefined");
-        println!("cargo:rustc-link-arg=-Wl,--dynamic-linker={lib}/ld-linux-x86-64.so.2");
-        println!("cargo:rustc-link-arg=-Wl,--disable-new-dtags,-rpath,{lib}");
-        println!("cargo:rustc-env=MICROWALK_EMBREE_LOCAL_RUNTIME={lib}");
+        for flag in &embree_link_flags(embree)[2..] {
+            println!("cargo:rustc-link-arg={flag}");
+        }
+        println!(
+            "cargo:rustc-env=MICROWALK_EMBREE_LOCAL_RUNTIME={}",
+            embree.lib.display()
+        );
+    }
+}
+
+/// The linker flags a program needs for Embree as found: the library, and for the project-local
+/// runtime the loader and RPATH that `link` gives this package's own programs.
+fn embree_link_flags(embree: &Embree) -> Vec<String> {
+    let lib = embree.lib.display();
+    let mut flags = vec![format!("-L{lib}"), "-lembree4".to_string()];
+    if embree.local_runtime {
+        flags.push("-Wl,--allow-shlib-undefined".into());
+        flags.push(format!("-Wl,--dynamic-linker={lib}/ld-linux-x86-64.so.2"));
+        flags.push(format!("-Wl,--disable-new-dtags,-rpath,{lib}"));
+    }
+    flags
+}
+
+/// The system libraries a Rust static library needs on this target, as rustc reports them for
+/// an empty one (`--print native-static-libs`).
+fn native_static_libs() -> String {
+    let out = PathBuf::from(env::var("OUT_DIR").unwrap());
+    let source = out.join("native_libs_probe.rs");
+    std::fs::write(&source, "pub fn probe() {}\n").expect("write the native-libs probe");
+    let rustc = env::var("RUSTC").unwrap_or_else(|_| "rustc".into());
+    let output = Command::new(rustc)
+        .args([
+            "--crate-type",
+            "staticlib",
+            "--print",
+            "native-static-libs",
+            "--target",
+        ])
+        .arg(env::var("TARGET").unwrap())
+        .arg("-o")
+        .arg(out.join("libnative_libs_probe.a"))
+        .arg(&source)
+        .output()
+        .expect("run rustc --print native-static-libs");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    stderr
+        .lines()
+        .find_map(|l| l.split("native-static-libs:").nth(1))
+        .map(|libs| libs.trim().to_string())
+        .unwrap_or_else(|| panic!("rustc printed no native-static-libs:\n{stderr}"))
+}
+
+/// Writes `microwalk.pc` into `target/<profile>/`, beside the `libmicrowalk.a` that `cargo
+/// build` puts there, so that a C program is built with exactly the flags this build found:
+/// `PKG_CONFIG_PATH=target/release pkg-config --cflags --libs microwalk` (docs/c-api.md).
+fn write_pkg_config(embree: &Embree) {
+    // OUT_DIR is <target dir>/<profile>/build/microwalk-<hash>/out.
+    let out = PathBuf::from(env::var("OUT_DIR").unwrap());
+    let profile = out
+        .ancestors()
+        .nth(3)
+        .expect("OUT_DIR inside target/<profile>");
+    let manifest = env::var("CARGO_MANIFEST_DIR").unwrap();
+    let libs = embree_link_flags(embree).join(" ");
+    let pc = format!(
+        "prefix={manifest}\n\
+         libdir={}\n\
+         includedir=${{prefix}}/include\n\
+         \n\
+         Name: microwalk\n\
+         Description: Ray tracing displacement-mapped triangles directly, as Embree 4 user \
+         geometry (static library)\n\
+         Version: {}\n\
+         Cflags: -I${{includedir}} -I{}\n\
+         Libs: ${{libdir}}/libmicrowalk.a {libs} {}\n",
+        profile.display(),
+        env::var("CARGO_PKG_VERSION").unwrap(),
+        embree.include.display(),
+        native_static_libs(),
+    );
+    let path = profile.join("microwalk.pc");
+    if std::fs::read_to_string(&path).ok().as_deref() != Some(pc.as_str()) {
+        std::fs::write(&path, pc).expect("write microwalk.pc");
     }
 }
 

@@ -5,6 +5,8 @@
  *
  * Link with libmicrowalk.a (plus -lembree4 and the system libraries a Rust static library
  * needs, on Linux: -lgcc_s -lutil -lrt -lpthread -lm -ldl -lc) or with libmicrowalk.so.
+ * `cargo build --release` makes both and target/release/microwalk.pc, which holds the exact
+ * flags: cc ... $(PKG_CONFIG_PATH=target/release pkg-config --cflags --libs microwalk).
  * This header is written by hand; microwalk's test suite checks it against the library
  * (names, values, layouts) and compiles it with -Wall -Wextra -Werror as C99 and C++17.
  * Guide: docs/c-api.md.

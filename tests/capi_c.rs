@@ -27,28 +27,49 @@ fn profile_dir() -> PathBuf {
     dir
 }
 
-/// `cargo test` builds the library only as an rlib; the C programs need the static and shared
-/// libraries of the same sources, so build them (once per test run; a no-op when up to date).
+/// The two commands of docs/c-api.md's "Build and link" block: the cargo command that makes
+/// the library, and the compile-and-link line (continuation lines joined).
+fn documented_build() -> (String, String) {
+    let doc = std::fs::read_to_string(format!("{MANIFEST}/docs/c-api.md")).unwrap();
+    let section = doc
+        .split("## Build and link")
+        .nth(1)
+        .expect("no Build and link section");
+    let block = section
+        .split("```sh\n")
+        .nth(1)
+        .and_then(|b| b.split("\n```").next())
+        .expect("no sh block in Build and link");
+    let joined = block.replace("\\\n", " ");
+    let mut lines = joined
+        .lines()
+        .map(|l| l.split_whitespace().collect::<Vec<_>>().join(" "));
+    let (build, link) = (lines.next().unwrap(), lines.next().unwrap());
+    assert!(lines.next().is_none(), "more than two commands:\n{block}");
+    assert!(build.starts_with("cargo build"), "{build}");
+    (build, link)
+}
+
+/// `cargo test` leaves the static and shared libraries in `deps/`; the C programs link the ones
+/// the documented command puts in `target/<profile>/`, so run it (once per test run; a no-op
+/// when up to date). In a debug test run, the same command without `--release`.
 fn ensure_libraries(profile: &std::path::Path) {
     static BUILT: std::sync::Once = std::sync::Once::new();
     BUILT.call_once(|| {
+        let (build, _) = documented_build();
+        let release = profile.file_name().is_some_and(|n| n == "release");
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
-        cmd.args([
-            "build",
-            "--lib",
-            "--manifest-path",
-            &format!("{MANIFEST}/Cargo.toml"),
-        ]);
-        if profile.file_name().is_some_and(|n| n == "release") {
-            cmd.arg("--release");
-        }
+        cmd.args(
+            build
+                .split_whitespace()
+                .skip(1)
+                .filter(|a| release || *a != "--release"),
+        );
+        cmd.current_dir(MANIFEST);
         cmd.env("CARGO_TARGET_DIR", profile.parent().unwrap());
         let status = cmd.status().expect("run cargo to build the C libraries");
-        assert!(
-            status.success(),
-            "building libmicrowalk.a and libmicrowalk.so failed"
-        );
+        assert!(status.success(), "`{build}` failed");
     });
 }
 
@@ -560,4 +581,118 @@ fn readme_snippet_compiles_and_runs() {
             run(cmd, &format!("compiling the snippet {k} of {doc}"));
         }
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The documented build line and microwalk.pc
+// ---------------------------------------------------------------------------------------------
+
+/// `target/release`, where the documented commands put the library and `microwalk.pc`.
+fn release_dir() -> PathBuf {
+    let profile = profile_dir();
+    let release = profile.parent().unwrap().join("release");
+    if release != profile {
+        // A debug test run: the documented command is a release build.
+        ensure_release(&release);
+    }
+    release
+}
+
+fn ensure_release(release: &Path) {
+    let (build, _) = documented_build();
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.args(build.split_whitespace().skip(1))
+        .current_dir(MANIFEST)
+        .env("CARGO_TARGET_DIR", release.parent().unwrap());
+    run(cmd, &build);
+}
+
+/// The documented link line with `my_renderer` made `source` and `exe`, and `target/release`
+/// made the release directory this test run uses.
+fn documented_link_line(source: &Path, exe: &Path) -> String {
+    let (_, link) = documented_build();
+    assert!(
+        link.contains("$(PKG_CONFIG_PATH=target/release pkg-config --cflags --libs microwalk)"),
+        "{link}"
+    );
+    let release = release_dir();
+    link.replace("target/release", &release.display().to_string())
+        .replace("my_renderer.c", &source.display().to_string())
+        .replace("-o my_renderer", &format!("-o {}", exe.display()))
+}
+
+#[test]
+fn the_documented_commands_build_the_c_example_which_renders_the_rust_image() {
+    let dir = scratch("documented");
+    let exe = dir.join("render");
+    let source = PathBuf::from(format!("{MANIFEST}/examples/c/render.c"));
+    let line = documented_link_line(&source, &exe);
+    let mut sh = Command::new("sh");
+    sh.arg("-c").arg(&line).current_dir(MANIFEST);
+    run(sh, &format!("the documented link line `{line}`"));
+
+    let pgm = dir.join("render.pgm");
+    let mut cmd = Command::new(&exe);
+    cmd.arg(&pgm);
+    assert!(run(cmd, "the example").contains("wrote"));
+    let (w, h, c_image) = read_pgm(&pgm);
+    assert_eq!((w, h), (reference::WIDTH, reference::HEIGHT));
+    let (rust_image, _) = reference::render();
+    let differing = (0..w * h).filter(|&i| c_image[i] != rust_image[i]).count();
+    assert_eq!(differing, 0, "{differing} pixels differ");
+}
+
+/// The flags of the docs' expanded line for `embree` ("the project-local Embree" or "a system
+/// Embree 4"), `<repo>` made the repository's path: everything after `-o my_renderer`.
+fn documented_expansion(embree: &str) -> Vec<String> {
+    let doc = std::fs::read_to_string(format!("{MANIFEST}/docs/c-api.md")).unwrap();
+    let after = doc.split(&format!("- {embree}")).nth(1).unwrap();
+    let block = after
+        .split("```sh\n")
+        .nth(1)
+        .unwrap()
+        .split("\n  ```")
+        .next()
+        .unwrap();
+    let line = block.replace("\\\n", " ").replace("<repo>", MANIFEST);
+    let words: Vec<String> = line.split_whitespace().map(String::from).collect();
+    let o = words.iter().position(|w| w == "-o").unwrap();
+    words[o + 2..].to_vec()
+}
+
+#[test]
+fn microwalk_pc_holds_the_documented_flags_of_the_embree_in_use() {
+    let release = release_dir();
+    let pc = release.join("microwalk.pc");
+    assert!(pc.is_file(), "{} was not written", pc.display());
+    let mut cmd = Command::new("pkg-config");
+    cmd.args(["--cflags", "--libs", "microwalk"])
+        .env("PKG_CONFIG_PATH", &release);
+    let flags: Vec<String> = run(cmd, "pkg-config --cflags --libs microwalk")
+        .split_whitespace()
+        .map(String::from)
+        .collect();
+    let lib = release.join("libmicrowalk.a");
+    assert!(lib.is_file(), "{} was not built", lib.display());
+    assert!(flags.contains(&lib.display().to_string()), "{flags:?}");
+    let embree_lib = env!("MICROWALK_EMBREE_LIB");
+    let embree = if option_env!("MICROWALK_EMBREE_LOCAL_RUNTIME").is_some() {
+        "the project-local Embree"
+    } else if embree_lib.trim_end_matches('/') == "/usr/lib/x86_64-linux-gnu" {
+        "a system Embree 4"
+    } else {
+        // EMBREE_DIR: the docs give no literal line; the flags must still name its library.
+        assert!(flags.contains(&format!("-L{embree_lib}")), "{flags:?}");
+        return;
+    };
+    let mut want = documented_expansion(embree);
+    let default_release = format!("{MANIFEST}/target/release");
+    for w in &mut want {
+        *w = w.replace(&default_release, &release.display().to_string());
+    }
+    assert_eq!(
+        flags, want,
+        "pkg-config's flags differ from the docs' line for {embree}"
+    );
 }
