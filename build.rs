@@ -1,5 +1,6 @@
 //! Finds Debian's (or any) Embree 4, generates bindings from the headers of the library that is
-//! linked, and compiles the small C file that reports Embree's struct layouts for the ABI test.
+//! linked, compiles the small C file that reports Embree's struct layouts for the ABI test, and
+//! writes `target/<profile>/microwalk.pc`, the flags a C program links the library with.
 //!
 //! Search order: `EMBREE_DIR`, the project-local Debian 13 runtime in `.embree/` (made by
 //! `scripts/provision-embree`), then the system (pkg-config `embree4`, then standard paths).
