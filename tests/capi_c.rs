@@ -4,7 +4,10 @@
 //!
 //! The programs are built into this test binary's target directory and linked like the
 //! package's own binaries: against the Embree that `build.rs` found, with Debian 13's loader
-//! and an RPATH when that is the project-local runtime, so they run natively.
+//! and an RPATH when that is the project-local runtime, so they run natively. The example is
+//! also built with exactly the commands docs/c-api.md gives a C user (`cargo build --release`,
+//! then `cc` with `pkg-config --cflags --libs microwalk`), and `microwalk.pc`'s flags are
+//! checked against the line the docs spell out.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
