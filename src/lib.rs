@@ -24,6 +24,7 @@ pub mod mesh;
 pub mod microtriangle;
 pub mod patch;
 pub mod pretess;
+pub mod shading;
 pub mod shell;
 pub mod walk;
 

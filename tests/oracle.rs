@@ -351,7 +351,14 @@ fn render_gives_the_same_picture_with_walk_and_pretess() {
         .iter()
         .map(|&m| {
             let built = bench::build(&device, &spec, m, 32, 1 << 30).unwrap();
-            render::render(&built.scene, &spec.camera, 64, 48, (1e-4 * d) as f32)
+            render::render(
+                &built.scene,
+                &spec.camera,
+                64,
+                48,
+                (1e-4 * d) as f32,
+                &render::Geometric,
+            )
         })
         .collect();
     let (a, b) = (&frames[0].image, &frames[1].image);

@@ -61,6 +61,20 @@ fn parse_bytes(s: &str) -> std::result::Result<u64, String> {
 }
 
 /// `640x480`.
+/// `WxH+X+Y`: a rectangle of `W x H` pixels whose top left corner is `(X, Y)`.
+fn parse_crop(s: &str) -> std::result::Result<[u32; 4], String> {
+    let (size, at) = s
+        .split_once('+')
+        .ok_or_else(|| format!("{s:?} is not a crop like 300x300+600+420"))?;
+    let (w, h) = parse_size(size)?;
+    let (x, y) = at
+        .split_once('+')
+        .ok_or_else(|| format!("{s:?} is not a crop like 300x300+600+420"))?;
+    let x: u32 = x.trim().parse().map_err(|_| format!("bad x in {s:?}"))?;
+    let y: u32 = y.trim().parse().map_err(|_| format!("bad y in {s:?}"))?;
+    Ok([x, y, w, h])
+}
+
 fn parse_size(s: &str) -> std::result::Result<(u32, u32), String> {
     let (w, h) = s
         .split_once(['x', 'X'])
@@ -150,6 +164,19 @@ struct RenderArgs {
     /// Memory a build may take, estimated before building.
     #[arg(long, value_parser = parse_bytes, default_value = "4GiB")]
     budget: u64,
+    /// Light the walk's hits with the displaced surface's smooth normal, or with each
+    /// microtriangle's own (faceted) normal. Other methods always use the geometric normal.
+    #[arg(long, value_enum, default_value = "smooth")]
+    shading: ShadingArg,
+    /// Write only this part of the image, `WxH+X+Y` (e.g. 300x300+600+420).
+    #[arg(long, value_parser = parse_crop)]
+    crop: Option<[u32; 4]>,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ShadingArg {
+    Smooth,
+    Geometric,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -350,15 +377,31 @@ fn render(args: RenderArgs) -> Result<()> {
     let (w, h) = args.size;
     let probe = DisplacedMesh::new(spec.mesh.clone(), 1, spec.displacement.clone())?;
     let diagonal = microwalk::lab::compare::diagonal(&probe);
-    let frame =
-        microwalk::lab::render::render(&built.scene, &spec.camera, w, h, (1e-4 * diagonal) as f32);
-    frame.image.save(&args.out)?;
+    let offset = (1e-4 * diagonal) as f32;
+    let frame = match (&built.mesh, args.shading) {
+        (Some(mesh), ShadingArg::Smooth) => {
+            let smooth = microwalk::lab::render::Smooth {
+                // The walk scenes hold one geometry.
+                geom_id: 0,
+                shader: microwalk::shading::Shader::new(mesh.clone()),
+            };
+            microwalk::lab::render::render(&built.scene, &spec.camera, w, h, offset, &smooth)
+        }
+        _ => {
+            let geometric = microwalk::lab::render::Geometric;
+            microwalk::lab::render::render(&built.scene, &spec.camera, w, h, offset, &geometric)
+        }
+    };
+    match args.crop {
+        Some([x, y, cw, ch]) => frame.image.crop(x, y, cw, ch)?.save(&args.out)?,
+        None => frame.image.save(&args.out)?,
+    }
     let mrays = (frame.rays.len() as u64 + frame.shadow_rays) as f64
         / (frame.primary + frame.shadow).as_secs_f64()
         / 1e6;
     println!(
-        "{} {} {} = {}: build {:.1} ms ({}), primary {} rays {:.1} ms, shadow {} rays {:.1} ms \
-         ({mrays:.3} Mrays/s on {} threads) -> {}",
+        "{} {} {} = {}: build {:.1} ms ({}), primary {} rays {:.1} ms, shading normals {:.1} ms, \
+         shadow {} rays {:.1} ms ({mrays:.3} Mrays/s on {} threads) -> {}",
         spec.name,
         method.name(),
         if method == bench::Method::Subdiv {
@@ -371,6 +414,7 @@ fn render(args: RenderArgs) -> Result<()> {
         bench::human_bytes(built.memory_bytes()),
         frame.rays.len(),
         frame.primary.as_secs_f64() * 1e3,
+        frame.shading.as_secs_f64() * 1e3,
         frame.shadow_rays,
         frame.shadow.as_secs_f64() * 1e3,
         rayon::current_num_threads(),

@@ -86,6 +86,8 @@ pub fn estimate_bytes(method: Method, triangles: usize, n: u32) -> u64 {
 /// A built scene and what building it cost.
 pub struct Built {
     pub scene: Scene,
+    /// The mesh the walk traces (walk methods only), for shading its hits.
+    pub mesh: Option<Arc<DisplacedMesh<crate::displacement::Builtin>>>,
     /// Wall time of mesh validation, geometry setup and commit.
     pub build_ms: f64,
     /// Bytes Embree holds for it after the commit (its memory monitor).
@@ -133,24 +135,32 @@ pub fn build(
     let start = Instant::now();
     let mesh_n = if method == Method::Subdiv { 1 } else { n };
     let mesh = DisplacedMesh::new(spec.mesh.clone(), mesh_n, spec.displacement.clone())?;
-    let scene = match method {
-        Method::Walk => compare::walk_scene(device, &Arc::new(mesh))?,
+    let (scene, mesh) = match method {
+        Method::Walk => {
+            let mesh = Arc::new(mesh);
+            (compare::walk_scene(device, &mesh)?, Some(mesh))
+        }
         Method::WalkFlat => {
-            compare::walk_scene(device, &Arc::new(mesh.with_patches(1)?.without_hierarchy()))?
+            let mesh = Arc::new(mesh.with_patches(1)?.without_hierarchy());
+            (compare::walk_scene(device, &mesh)?, Some(mesh))
         }
         Method::Pretess => {
             // The microtriangles are in Embree's buffers now: pretess keeps nothing of ours.
             let scene = compare::pretess_scene(device, &mesh, budget)?;
             drop(mesh);
-            scene
+            (scene, None)
         }
-        Method::Subdiv => oracle::subdiv_scene(device, Arc::new(mesh), n as f32)?,
+        Method::Subdiv => (
+            oracle::subdiv_scene(device, Arc::new(mesh), n as f32)?,
+            None,
+        ),
     };
     let build_ms = start.elapsed().as_secs_f64() * 1e3;
     let heap_bytes = heap::current().zip(heap0).map(|(a, b)| a - b);
     let heap_peak_bytes = heap::peak().zip(heap0).map(|(a, b)| a - b);
     Ok(Built {
         scene,
+        mesh,
         build_ms,
         embree_bytes: device.memory().current() - embree0,
         embree_peak_bytes: device.memory().peak() - embree0,

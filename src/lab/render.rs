@@ -7,9 +7,11 @@ use std::time::{Duration, Instant};
 use glam::Vec3;
 use rayon::prelude::*;
 
+use crate::displacement::Displacement;
 use crate::embree::{Hit, Ray, Scene};
 use crate::lab::metrics;
 use crate::lab::scenes::Camera;
+use crate::shading::Shader;
 
 /// An RGB image, 8 bits per channel, rows top to bottom.
 #[derive(Debug, Clone, PartialEq)]
@@ -31,6 +33,28 @@ impl Image {
         )
         .map_err(|e| crate::Error::InvalidArgument(format!("writing {}: {e}", path.display())))
     }
+
+    /// The `width x height` pixels whose top left corner is `(x, y)`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`](crate::Error::InvalidArgument) if the rectangle is empty or
+    /// leaves the image.
+    pub fn crop(&self, x: u32, y: u32, width: u32, height: u32) -> crate::Result<Image> {
+        let fits = |at: u32, len: u32, size: u32| len > 0 && at.checked_add(len) <= Some(size);
+        if !(fits(x, width, self.width) && fits(y, height, self.height)) {
+            return Err(crate::Error::InvalidArgument(format!(
+                "the crop {width}x{height}+{x}+{y} leaves the {}x{} image",
+                self.width, self.height
+            )));
+        }
+        let rgb = (y..y + height)
+            .flat_map(|row| {
+                let start = 3 * (row * self.width + x) as usize;
+                self.rgb[start..start + 3 * width as usize].iter().copied()
+            })
+            .collect();
+        Ok(Image { width, height, rgb })
+    }
 }
 
 /// A rendered frame: the image, the primary hits and how long each pass took.
@@ -40,8 +64,46 @@ pub struct Frame {
     pub rays: Vec<Ray>,
     pub hits: Vec<Option<Hit>>,
     pub primary: Duration,
+    /// Computing the shading normals of the hits (all cores).
+    pub shading: Duration,
     pub shadow: Duration,
     pub shadow_rays: u64,
+}
+
+/// Which normal a hit is lit with.
+pub trait Normals: Sync {
+    /// The unit shading normal at `hit`, on either side; `None`: the hit's geometric normal.
+    fn normal(&self, hit: &Hit) -> Option<Vec3>;
+}
+
+/// Lights every hit with its geometric normal (the microtriangle's, for the walk: faceted).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Geometric;
+
+impl Normals for Geometric {
+    fn normal(&self, _hit: &Hit) -> Option<Vec3> {
+        None
+    }
+}
+
+/// Lights the hits of geometry `geom_id` with the displaced surface's smooth normal.
+pub struct Smooth<D: Displacement> {
+    /// The walk geometry's id in the scene.
+    pub geom_id: u32,
+    /// The shader of its mesh.
+    pub shader: Shader<D>,
+}
+
+impl<D: Displacement> Normals for Smooth<D> {
+    fn normal(&self, hit: &Hit) -> Option<Vec3> {
+        if hit.geom_id != self.geom_id {
+            return None;
+        }
+        self.shader
+            .shade(hit.prim_id, hit.u, hit.v)
+            .ok()
+            .map(|s| s.normal)
+    }
 }
 
 /// The direction towards the light (a sun from the upper left, behind the camera's shoulder).
@@ -57,31 +119,51 @@ fn to_u8(x: f32) -> u8 {
 }
 
 /// Renders `scene` through `camera` at `width x height`: one primary ray per pixel, then one
-/// shadow ray (occluded) per hit; Lambertian shading with a sun and a sky ambient term.
-/// `offset` is how far shadow rays start above the surface (a small fraction of the scene).
-pub fn render(scene: &Scene, camera: &Camera, width: u32, height: u32, offset: f32) -> Frame {
+/// shadow ray (occluded) per hit; Lambertian shading with a sun and a sky ambient term, lit
+/// with the normals `normals` gives. `offset` is how far shadow rays start above the surface
+/// (a small fraction of the scene), along the geometric normal.
+pub fn render(
+    scene: &Scene,
+    camera: &Camera,
+    width: u32,
+    height: u32,
+    offset: f32,
+    normals: &dyn Normals,
+) -> Frame {
     let rays = metrics::camera_rays(camera, width, height);
     let (hits, primary) = metrics::trace(scene, &rays);
     let light = light_dir(camera);
     let start = Instant::now();
+    let shading: Vec<Option<Vec3>> = hits
+        .par_iter()
+        .map(|h| h.as_ref().and_then(|h| normals.normal(h)))
+        .collect();
+    let shading_time = start.elapsed();
+    let start = Instant::now();
     let shaded: Vec<[f32; 3]> = rays
         .par_iter()
         .zip(hits.par_iter())
-        .map(|(ray, hit)| {
+        .zip(shading.par_iter())
+        .map(|((ray, hit), smooth)| {
             let d = ray.dir.normalize();
             let Some(h) = hit else {
                 // Sky: a gradient by the ray's elevation.
                 let e = d.dot(camera.up).clamp(-1.0, 1.0) * 0.5 + 0.5;
                 return [0.55 + 0.2 * e, 0.62 + 0.2 * e, 0.72 + 0.25 * e];
             };
-            let mut n = h.ng.normalize_or_zero();
-            if n.dot(d) > 0.0 {
+            let mut ng = h.ng.normalize_or_zero();
+            let mut n = smooth.unwrap_or(ng);
+            if ng.dot(d) > 0.0 {
+                ng = -ng;
+            }
+            // The shading normal on the viewer's side of the surface.
+            if n.dot(ng) < 0.0 {
                 n = -n;
             }
             let p = ray.at(h.t);
             let lit = n.dot(light);
-            let sun = if lit > 0.0 {
-                let shadow = Ray::new(p + n * offset, light);
+            let sun = if lit > 0.0 && ng.dot(light) > 0.0 {
+                let shadow = Ray::new(p + ng * offset, light);
                 if scene.occluded1(&shadow) { 0.0 } else { lit }
             } else {
                 0.0
@@ -100,6 +182,7 @@ pub fn render(scene: &Scene, camera: &Camera, width: u32, height: u32, offset: f
         rays,
         hits,
         primary,
+        shading: shading_time,
         shadow,
         shadow_rays,
     }
