@@ -1,0 +1,165 @@
+//! [`DisplacedMeshBuilder`]: a [`DisplacedMesh`] with its options named.
+
+use crate::displacement::Displacement;
+use crate::error::Result;
+use crate::mesh::{DisplacedMesh, MeshData};
+
+/// The grid resolution a builder uses unless told otherwise.
+pub const DEFAULT_RESOLUTION: u32 = 64;
+
+/// Options for building a [`DisplacedMesh`]; made by [`DisplacedMesh::builder`].
+///
+/// ```no_run
+/// # fn main() -> microwalk::Result<()> {
+/// use microwalk::{Constant, DisplacedMesh, MeshData};
+/// # let data = MeshData::default();
+/// let mesh = DisplacedMesh::builder(data, Constant(0.1))
+///     .resolution(256)
+///     .patches(8)
+///     .build()?;
+/// # Ok(()) }
+/// ```
+#[derive(Debug, Clone)]
+#[must_use = "a builder does nothing until `build` is called"]
+pub struct DisplacedMeshBuilder<D: Displacement> {
+    data: MeshData,
+    displacement: D,
+    n: u32,
+    patches: Option<u32>,
+    hierarchy: bool,
+}
+
+impl<D: Displacement> DisplacedMesh<D> {
+    /// A builder for a mesh of `data` displaced by `displacement`, at grid resolution
+    /// [`DEFAULT_RESOLUTION`], with the default patches and the hierarchy inside them.
+    pub fn builder(data: MeshData, displacement: D) -> DisplacedMeshBuilder<D> {
+        DisplacedMeshBuilder {
+            data,
+            displacement,
+            n: DEFAULT_RESOLUTION,
+            patches: None,
+            hierarchy: true,
+        }
+    }
+}
+
+impl<D: Displacement> DisplacedMeshBuilder<D> {
+    /// The grid resolution `N`: each base triangle is cut into `N²` microtriangles, in
+    /// `1..=`[`MAX_N`](crate::MAX_N).
+    pub fn resolution(mut self, n: u32) -> Self {
+        self.n = n;
+        self
+    }
+
+    /// Patches per side `P` (must divide `N`): each base triangle becomes `P²` Embree
+    /// primitives, each with its own shell, so that Embree's BVH skips empty space. The
+    /// default is the largest divisor of `N` up to 8 and `N / 2`. The microtriangles do not
+    /// change.
+    pub fn patches(mut self, per_side: u32) -> Self {
+        self.patches = Some(per_side);
+        self
+    }
+
+    /// Whether walks descend through a hierarchy of sub-triangles inside large patches (on by
+    /// default); off, each patch is walked whole, as the paper does. The microtriangles do not
+    /// change.
+    pub fn hierarchy(mut self, on: bool) -> Self {
+        self.hierarchy = on;
+        self
+    }
+
+    /// Validates the data and builds the mesh.
+    ///
+    /// # Errors
+    /// Every error of [`DisplacedMesh::new`], and [`Error::InvalidArgument`](crate::Error) if
+    /// the patches per side do not divide `N`.
+    pub fn build(self) -> Result<DisplacedMesh<D>> {
+        let mut mesh = DisplacedMesh::new(self.data, self.n, self.displacement)?;
+        if !self.hierarchy {
+            mesh = mesh.without_hierarchy();
+        }
+        match self.patches {
+            // Patch bounds are computed again for a count other than the default.
+            Some(p) if p != mesh.patches_per_side() => mesh.with_patches(p),
+            _ => Ok(mesh),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use glam::Vec3;
+
+    use super::*;
+    use crate::displacement::Sine;
+
+    fn triangle() -> MeshData {
+        MeshData {
+            positions: vec![Vec3::ZERO, Vec3::X, Vec3::Y],
+            normals: vec![Vec3::Z; 3],
+            uvs: None,
+            triangles: vec![[0, 1, 2]],
+        }
+    }
+
+    fn ripple() -> Sine {
+        Sine {
+            amplitude: 0.05,
+            frequency: 2.0,
+            axis: Vec3::X,
+        }
+    }
+
+    fn error(b: DisplacedMeshBuilder<Sine>) -> String {
+        match b.build() {
+            Ok(_) => panic!("built"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn options_reach_the_mesh() {
+        let mesh = DisplacedMesh::builder(triangle(), ripple())
+            .build()
+            .unwrap();
+        assert_eq!(mesh.n(), DEFAULT_RESOLUTION);
+        assert_eq!(
+            mesh.patches_per_side(),
+            crate::patch::default_per_side(DEFAULT_RESOLUTION)
+        );
+        let mesh = DisplacedMesh::builder(triangle(), ripple())
+            .resolution(48)
+            .patches(3)
+            .hierarchy(false)
+            .build()
+            .unwrap();
+        assert_eq!((mesh.n(), mesh.patches_per_side()), (48, 3));
+        assert_eq!(mesh.patch_count(), 9);
+        // Without the hierarchy no patch splits, however large.
+        let big = DisplacedMesh::builder(triangle(), ripple())
+            .resolution(1024)
+            .patches(1)
+            .hierarchy(false)
+            .build()
+            .unwrap();
+        assert!(!big.splits(&big.patch(0)));
+        let split = DisplacedMesh::builder(triangle(), ripple())
+            .resolution(1024)
+            .patches(1)
+            .build()
+            .unwrap();
+        assert!(split.splits(&split.patch(0)));
+    }
+
+    #[test]
+    fn bad_options_are_errors() {
+        let e = error(DisplacedMesh::builder(triangle(), ripple()).resolution(0));
+        assert!(e.contains("N = 0"), "{e}");
+        let e = error(
+            DisplacedMesh::builder(triangle(), ripple())
+                .resolution(10)
+                .patches(3),
+        );
+        assert!(e.contains("do not divide"), "{e}");
+    }
+}
