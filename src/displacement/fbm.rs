@@ -162,29 +162,9 @@ fn quadratic_range(g: DVec3, h: &[[f64; 3]; 3], d: &[DVec3; 3]) -> [f64; 2] {
 /// offsets keep the octaves' zeros at lattice points from lining up). Deterministic for a seed
 /// and continuous across shared edges.
 ///
-/// **Bounds** over a triangle (or sub-triangle, see [`Displacement::bounds`]) combine, per
-/// octave `i` with amplitude `aᵢ` and frequency `fᵢ`, in noise space (lattice cells), around
-/// `c` the centre of the triangle's smallest enclosing ball (radius `r`), with `R = fᵢ r + δ`
-/// where `δ` covers the f32 rounding of a sample's input `p fᵢ + oᵢ`:
-/// - global: `|n| ≤` [`PERLIN_BOUND`];
-/// - Lipschitz, sharpened by the gradient `g` at `c`: along a segment from `c`,
-///   `|∇n| ≤ min(L, |g| + H s)` ([`PERLIN_LIPSCHITZ`], [`PERLIN_HESSIAN`]);
-/// - first order: `n(c + x) ≤ n(c) + g·x + ½ H |x|²`, whose maximum over the triangle is at a
-///   vertex (it is convex), and likewise for the minimum;
-/// - second order: `n(c + x) = n(c) + g·x + ½ xᵀ∇²n(c) x ± T |x|³ / 6` ([`PERLIN_THIRD`]: the
-///   Hessian is `T`-Lipschitz), with the quadratic part's exact range over the triangle
-///   (vertices, edges' and interior critical points).
-///
-/// The value, gradient and Hessian at `c` are exact ([`perlin_jet`], f64); every bound adds
-/// [`PERLIN_ROUNDING`] for the f32 evaluation, and the sum a final slack for the f32 products
-/// and running sum. Two sums are intersected: the octaves' tightest intervals added up; and one
-/// second-order model of all the octaves where it is the tightest, summed as one quadratic
-/// before taking its range (so that the octaves' extremes need not coincide), plus the other
-/// octaves' intervals. Octaves reaching more than a tenth of a cell over the triangle (at most
-/// two of them) are modelled on its four half-size sub-triangles instead, where the cubic
-/// remainder is 8 times smaller, the other octaves' model shifted onto each. Octaves that reach
-/// too far for any of this to beat the global bound cost nothing. A call costs up to about ten
-/// noise jets (each like 2 to 3 f32 noise evaluations).
+/// Bounds over a triangle combine global, Lipschitz, first- and second-order Taylor bounds of
+/// each octave, proved from the noise's derivative bounds (docs/noise-bounds.md); a call costs
+/// up to about ten noise jets (each like 2 to 3 f32 noise evaluations).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Fbm {
     /// Height scale of the first octave.

@@ -94,78 +94,26 @@ pub fn perlin(p: Vec3, seed: u32) -> f32 {
     )
 }
 
-/// A bound on `|perlin(p, seed)|` over all points and seeds.
-///
-/// In a lattice cell the noise is `Σ_c w_c(t) g_c · (t − c)` over the 8 corners `c`, with weights
-/// `w_c ≥ 0` (products of fades) summing to 1. The hash can give every corner any gradient, so
-/// the worst case over seeds is `F(t) = Σ_c w_c(t) s₂(t − c)`, where `s₂` is the sum of the two
-/// largest absolute components (the best `g · d` for an edge gradient). Its maximum over the cell
-/// is ≈ 1.03635, at t ≈ (0.355, 0.48, 0.5) and its images under the cell's symmetries (the known
-/// ≈ 1.036 range of improved noise). A branch-and-bound over the cell with the Lipschitz constant
-/// `|∂F/∂t_i| ≤ 6.625` (the argument of [`PERLIN_LIPSCHITZ`] applies to `F` as well) proves
-/// `F ≤ 1.045` (test `perlin_bound_is_proved_by_branch_and_bound`); the remaining 0.005 absorbs
-/// the f32 rounding of the evaluation (at most [`PERLIN_ROUNDING`]). A simpler analytic bound is
-/// 1.5, see [`PERLIN_LIPSCHITZ`]. Actual seeds rarely approach the worst case (random samples
-/// peak near 0.9).
+/// A bound on `|perlin(p, seed)|` over all points and seeds (proof: docs/noise-bounds.md;
+/// checked by test `perlin_bound_is_proved_by_branch_and_bound`).
 pub const PERLIN_BOUND: f32 = 1.05;
 
 /// A bound on the gradient length `|∇perlin|`, hence a Lipschitz constant of [`perlin`]:
-/// `|perlin(p, s) − perlin(q, s)| ≤ PERLIN_LIPSCHITZ · |p − q|` for all points and seeds.
-///
-/// **Proof** (numerical, test `perlin_derivative_bounds_are_proved_by_branch_and_bound`). In a
-/// lattice cell, with `t ∈ [0, 1]³` the position in the cell, `n = Σ_c W_c(t) g_c · (t − c)`
-/// over the 8 corners `c`, where `W_c = φ(t_x) φ(t_y) φ(t_z)` with `φ = fade` or `1 − fade`
-/// per axis. For a unit direction `e`, `Dₑn = Σ_c g_c · u_c` with
-/// `u_c = (DₑW_c)(t − c) + W_c e`. The hash can give each corner any of the 12 edge gradients,
-/// so `|Dₑn| ≤ F(t, e) = Σ_c s₂(u_c)` (`s₂`: the sum of the two largest absolute components,
-/// the largest `g · u` over edge gradients). A branch-and-bound over `t` and `e` (reduced by the
-/// cube's symmetries) bounds `F` on boxes by interval arithmetic on products of one-variable
-/// factors, and proves `F ≤ 3.9` everywhere. The maximum of `F` is 3.75, at the cell's centre
-/// along an axis; sampled gradients of actual seeds peak near 2.9.
-///
-/// A simple analytic bound, used by [`PERLIN_BOUND`]'s proof: per axis,
-/// `∂n/∂x = Σ_c ∂W_c/∂x (g_c · d_c) + Σ_c W_c g_c,x`. The second sum is at most 1 (a
-/// convex combination of components in [−1, 1]). In the first, `|∂W_c/∂x| = fade'(t_x) W_y W_z`
-/// with `fade' ≤ 15/8`, and `|g · d| ≤ |d_x| + |d_y| + |d_z|`; summed over corners this is
-/// `fade'(t_x) (1 + 2 m(t_y) + 2 m(t_z))` with `m(t) = t (1 − fade t) + (1 − t) fade t`, and
-/// `m(t) − ½ = (t − ½)(1 − 2 fade t) ≤ 0`. So `|∂n/∂x| ≤ 15/8 · 3 + 1 = 6.625` (for the worst
-/// case of [`PERLIN_BOUND`] too), and `|∇n| ≤ √3 · 6.625 ≈ 11.5`. (The same `m ≤ ½` gives
-/// `|n| ≤ 1.5` directly.)
+/// `|perlin(p, s) − perlin(q, s)| ≤ PERLIN_LIPSCHITZ · |p − q|` for all points and seeds (proof:
+/// docs/noise-bounds.md; test `perlin_derivative_bounds_are_proved_by_branch_and_bound`).
 pub const PERLIN_LIPSCHITZ: f32 = 3.9;
 
 /// A bound on the second directional derivative, `|eᵀ ∇²perlin e| ≤ PERLIN_HESSIAN` for unit
-/// `e` (the spectral norm of the Hessian), for all points and seeds; so the gradient is
-/// Lipschitz with this constant.
-///
-/// **Proof** as for [`PERLIN_LIPSCHITZ`], with `u_c = (D²ₑW_c)(t − c) + 2 (DₑW_c) e` (Leibniz;
-/// `g · (t − c)` is linear): the branch-and-bound proves `F ≤ 18`. The worst case over
-/// gradient choices is about 14.47 (inside the cell, along a near-diagonal); sampled Hessians
-/// of actual seeds peak near 11.
+/// `e`, for all points and seeds: the gradient is Lipschitz with this constant (proof:
+/// docs/noise-bounds.md).
 pub const PERLIN_HESSIAN: f32 = 18.0;
 
-/// A bound on the third directional derivative `|D³ₑ perlin|` for unit `e`, for all points and
-/// seeds, inside lattice cells (where the noise is a polynomial). Across cell faces the Hessian
-/// is continuous, so it is Lipschitz with this constant everywhere:
-/// `|eᵀ (∇²n(p) − ∇²n(q)) e| ≤ PERLIN_THIRD · |p − q|` for unit `e`.
-///
-/// **Proof** as for [`PERLIN_LIPSCHITZ`], with `u_c = (D³ₑW_c)(t − c) + 3 (D²ₑW_c) e`: the
-/// branch-and-bound proves `F ≤ 156`. The worst case over gradient choices is about 150.67,
-/// on a cell face along its normal (where the fade's third derivative is 60); sampled values of
-/// actual seeds peak near 80.
+/// A bound on the third directional derivative `|D³ₑ perlin|` for unit `e` inside lattice cells;
+/// the Hessian is Lipschitz with this constant everywhere (proof: docs/noise-bounds.md).
 pub const PERLIN_THIRD: f32 = 156.0;
 
-/// A bound on how far the f32 evaluation of [`perlin`] at an f32 point `p` strays from the
-/// exact noise at `p` (the function [`perlin_jet`] evaluates in f64).
-///
-/// With `u = 2^-24` the unit roundoff, each operation rounding by a factor `1 + θ`, `|θ| ≤ u`
-/// (to first order in `u`): `p − ⌊p⌋` is exact; `x − 1` errs by at most `u/2`, so an
-/// edge-gradient term `±a ± b` (`|a|, |b| ≤ 1`) by at most `2u`. In
-/// `fade(t) = t·t·t·(t (6t − 15) + 10)` the inner factors err by at most `6u, 21u, 30u, 40u`
-/// (inside out) and `t³` by `2u t³`, so `fade` by at most `2u + 40u t³ + u ≤ 43u`. A
-/// `lerp(a, b, t) = a + t (b − a)` of values within `E` of exact ones of magnitude `M ≤ 2`
-/// (the terms `g · d` lie in [−2, 2], and so do lerps of them), with `t` within `43u`, errs by
-/// at most `E + 2M · 43u + 5Mu = E + 182u`. Three levels of lerps: `2u + 3 · 182u = 548u <
-/// 3.3e-5`; 4e-5 leaves room for the second-order terms. (Sampled errors stay near 1e-6.)
+/// A bound on how far the f32 evaluation of [`perlin`] at an f32 point strays from the exact
+/// noise there, as [`perlin_jet`] evaluates it in f64 (derivation: docs/noise-bounds.md).
 pub const PERLIN_ROUNDING: f64 = 4e-5;
 
 /// Value, gradient and Hessian of [`perlin`] at a point, in double precision.
