@@ -23,15 +23,21 @@ pub enum Error {
     /// Two per-vertex arrays disagree in length.
     #[error("{what} has {got} entries but the mesh has {expected} vertices")]
     LengthMismatch {
+        /// Which array.
         what: &'static str,
+        /// Its length.
         got: usize,
+        /// The number of vertices.
         expected: usize,
     },
     /// A coordinate is NaN or infinite.
     #[error("{what} {index} is not finite: {value:?}")]
     NonFinite {
+        /// Which array.
         what: &'static str,
+        /// The entry's index.
         index: usize,
+        /// Its value (uv padded with a zero).
         value: [f32; 3],
     },
     /// A triangle refers to a vertex that does not exist.
@@ -39,38 +45,79 @@ pub enum Error {
         "triangle {triangle} refers to vertex {index}, but the mesh has {vertex_count} vertices"
     )]
     IndexOutOfRange {
+        /// The triangle.
         triangle: usize,
+        /// The index it holds.
         index: u32,
+        /// The number of vertices.
         vertex_count: usize,
     },
     /// A triangle has (numerically) zero area.
     #[error("triangle {triangle} has zero area (vertices {vertices:?})")]
-    ZeroAreaTriangle { triangle: usize, vertices: [u32; 3] },
+    ZeroAreaTriangle {
+        /// The triangle.
+        triangle: usize,
+        /// Its vertex indices.
+        vertices: [u32; 3],
+    },
     /// A vertex normal is zero (or too short to normalise).
     #[error("vertex normal {vertex} has zero length")]
-    ZeroNormal { vertex: usize },
+    ZeroNormal {
+        /// The vertex.
+        vertex: usize,
+    },
     /// The vertex normals of a triangle, with its displacement bounds, make the shell fold
     /// through itself (a normal on the wrong side of the face, or normals so tilted or a
     /// displacement so large that the columns along the normals cross).
     #[error("triangle {triangle}: the displacement shell folds: {reason}")]
-    ShellFolds { triangle: usize, reason: String },
+    ShellFolds {
+        /// The triangle.
+        triangle: usize,
+        /// What folds, and what to change.
+        reason: String,
+    },
     /// The grid resolution is out of range.
     #[error("grid resolution N = {n} is out of range (1 to {max})")]
-    Resolution { n: u32, max: u32 },
+    Resolution {
+        /// The resolution asked for.
+        n: u32,
+        /// The largest allowed ([`crate::MAX_N`]).
+        max: u32,
+    },
     /// A displacement's bounds are not finite or have min > max.
     #[error("displacement bounds of triangle {triangle} are invalid: [{min}, {max}]")]
-    InvalidBounds { triangle: usize, min: f32, max: f32 },
+    InvalidBounds {
+        /// The triangle.
+        triangle: usize,
+        /// The lower bound given.
+        min: f32,
+        /// The upper bound given.
+        max: f32,
+    },
     /// A height map could not be used.
     #[error("height map {path:?}: {reason}")]
-    HeightMap { path: PathBuf, reason: String },
+    HeightMap {
+        /// The file (or a placeholder for one made in memory).
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// A mesh file could not be read.
     #[error("mesh file {path:?}: {reason}")]
-    MeshFile { path: PathBuf, reason: String },
+    MeshFile {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// Memory needed exceeds what is allowed.
     #[error("{what} needs {bytes} bytes, more than the budget of {budget} bytes")]
     TooLarge {
+        /// What was to be built.
         what: String,
+        /// The bytes it needs (estimated).
         bytes: u64,
+        /// The bytes allowed.
         budget: u64,
     },
     /// Rust code called from an Embree callback panicked; the ray reported no hit.

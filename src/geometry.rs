@@ -62,6 +62,7 @@ impl CallbackLog {
         }
     }
 
+    /// Sets the work counters to zero.
     pub fn reset_counters(&self) {
         self.rays.store(0, Ordering::Relaxed);
         self.cells.store(0, Ordering::Relaxed);
@@ -104,6 +105,9 @@ struct CallbackState<D: Displacement> {
 /// An Embree user geometry tracing `mesh` by the walk. Attach it to a scene with
 /// [`Scene::attach`](crate::embree::Scene::attach); the geometry owns (a share of) the mesh, so
 /// the callbacks' data lives as long as Embree can call them.
+///
+/// # Errors
+/// [`Error::Embree`] if Embree refuses the geometry (e.g. more patches than it takes).
 pub fn user_geometry<D: Displacement>(
     device: &Device,
     mesh: Arc<DisplacedMesh<D>>,

@@ -16,8 +16,11 @@ pub type GridVertex = [i32; 3];
 /// A cell of the grid: the paper's `(i, j, k)` label plus which kind it is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct Cell {
+    /// The paper's `i`: the smallest first coordinate of the cell's vertices.
     pub i: u32,
+    /// The paper's `j`.
     pub j: u32,
+    /// The paper's `k`.
     pub k: u32,
     /// `true` for an upper cell (`i + j + k = N - 2`), `false` for a lower one (`N - 1`).
     pub upper: bool,
@@ -115,7 +118,7 @@ pub fn inside(v: &GridVertex) -> bool {
 /// The third vertex of the neighbour across edge `(x, y)` of the cell `(x, y, z)`: the
 /// parallelogram rule `x + y - z`.
 #[inline]
-pub fn across(x: &GridVertex, y: &GridVertex, z: &GridVertex) -> GridVertex {
+pub(crate) fn across(x: &GridVertex, y: &GridVertex, z: &GridVertex) -> GridVertex {
     [x[0] + y[0] - z[0], x[1] + y[1] - z[1], x[2] + y[2] - z[2]]
 }
 

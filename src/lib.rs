@@ -19,6 +19,7 @@
 
 // `!(x > y)` is how this crate rejects NaN along with small values; keep it readable as is.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
+#![deny(missing_docs)]
 
 pub mod builder;
 pub mod capi;

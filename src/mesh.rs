@@ -23,12 +23,15 @@ pub const MAX_N: u32 = 32768;
 /// A base mesh as a renderer hands it over.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct MeshData {
+    /// Vertex positions.
     pub positions: Vec<Vec3>,
     /// One normal per vertex, shared by the triangles that share the vertex (any length but
     /// zero; normalised here).
     pub normals: Vec<Vec3>,
     /// Optional texture coordinates, one per vertex.
     pub uvs: Option<Vec<Vec2>>,
+    /// Triangles as indices into the vertex arrays, counter-clockwise seen from the side
+    /// the normals face (either orientation is accepted per triangle).
     pub triangles: Vec<[u32; 3]>,
 }
 
@@ -133,6 +136,7 @@ fn dequantize(q: u32, range: [f32; 2]) -> [f32; 2] {
 /// Where on the mesh a hit lies: see [`DisplacedMesh::locate`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Located {
+    /// The hit microtriangle's cell.
     pub cell: Cell,
     /// The cell's number in `0..N²` ([`Cell::index`]).
     pub index: u32,
@@ -147,6 +151,7 @@ pub struct SurfaceVertex {
     pub base: Vec3,
     /// Blended normal `n(w)` (unnormalised).
     pub normal: Vec3,
+    /// Interpolated texture coordinate (zero without uv).
     pub uv: Vec2,
     /// Clamped height.
     pub height: f32,
@@ -157,7 +162,7 @@ pub struct SurfaceVertex {
 /// A base triangle's corners (position, unit normal, uv) and, per edge, which end it is
 /// interpolated from: everything [`DisplacedMesh::surface_vertex`] reads of the mesh.
 #[derive(Debug, Clone, Copy)]
-pub struct BaseCorners {
+pub(crate) struct BaseCorners {
     pub prim: u32,
     n: u32,
     c: [(Vec3, Vec3, Vec2); 3],
@@ -170,7 +175,7 @@ impl BaseCorners {
     /// are interpolated from the edge's lower end in [`vertex_key`] order (so both triangles
     /// sharing the edge compute the same bits), interior points from all three corners.
     #[inline]
-    pub fn interpolate(&self, g: &GridVertex) -> (Vec3, Vec3, Vec2) {
+    pub(crate) fn interpolate(&self, g: &GridVertex) -> (Vec3, Vec3, Vec2) {
         let nf = self.n as f32;
         let c = &self.c;
         let zeros = g.iter().filter(|&&x| x == 0).count();
@@ -254,10 +259,11 @@ fn vertex_key(p: Vec3, n: Vec3, uv: Vec2) -> [u32; 8] {
 impl<D: Displacement> DisplacedMesh<D> {
     /// Validates `data` and builds the mesh.
     ///
-    /// Errors name the first problem found: an empty mesh, arrays of different lengths, a
-    /// NaN or infinite coordinate, an index out of range, a zero-area triangle, a zero-length
-    /// normal, an `N` out of `1..=MAX_N`, invalid displacement bounds, or vertex normals and
-    /// bounds that fold the shell.
+    /// # Errors
+    /// The first problem found, named: an empty mesh, arrays of different lengths, a NaN or
+    /// infinite coordinate, an index out of range, a zero-area triangle, a zero-length normal,
+    /// an `N` out of `1..=MAX_N`, invalid displacement bounds, or vertex normals and bounds that
+    /// fold the shell ([`Error::ShellFolds`]).
     pub fn new(data: MeshData, n: u32, displacement: D) -> Result<Self> {
         let MeshData {
             positions,
@@ -355,7 +361,11 @@ impl<D: Displacement> DisplacedMesh<D> {
     }
 
     /// Cuts each base triangle into `per_side²` patches (Embree primitives with their own
-    /// shells); `per_side` must divide `N`. The microtriangles do not change.
+    /// shells). The microtriangles do not change.
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] if `per_side` is zero or does not divide `N`, or the patches
+    /// would be more than 2³².
     pub fn with_patches(mut self, per_side: u32) -> Result<Self> {
         self.set_patches(per_side)?;
         Ok(self)
@@ -416,14 +426,14 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// The cache entry of child `c` of the region at `depth` below patch `top`, number `index`
     /// of its level (see [`patch::cache_slot`]); `None` below the cached levels.
     #[inline]
-    pub fn cache_slot(&self, top: u32, depth: u32, index: usize, c: usize) -> Option<usize> {
+    pub(crate) fn cache_slot(&self, top: u32, depth: u32, index: usize, c: usize) -> Option<usize> {
         let per_patch = patch::cached_per_patch(self.cached_levels);
         patch::cache_slot(self.cached_levels, depth, index, c).map(|s| top as usize * per_patch + s)
     }
 
     /// The bounds kept in cache entry `slot` of patch `top`, if they were computed.
     #[inline]
-    pub fn cached_bounds(&self, top: u32, slot: Option<usize>) -> Option<[f32; 2]> {
+    pub(crate) fn cached_bounds(&self, top: u32, slot: Option<usize>) -> Option<[f32; 2]> {
         let q = self.sub_bounds.get(slot?)?.load(Ordering::Relaxed);
         (q != NO_BOUNDS).then(|| dequantize(q, self.patch_bounds(top)))
     }
@@ -433,7 +443,7 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// contain its heights). With a `slot` (from [`Self::cache_slot`], whose entry
     /// [`Self::cached_bounds`] found empty) they are kept, rounded outwards to 16-bit steps of
     /// the patch's range, and returned as kept.
-    pub fn region_bounds(
+    pub(crate) fn region_bounds(
         &self,
         c: &BaseCorners,
         region: &Patch,
@@ -544,7 +554,7 @@ impl<D: Displacement> DisplacedMesh<D> {
 
     /// The shell of `region` (a patch or a sub-triangle of one, of a triangle whose walls are
     /// planar and whose corners are `c`) for height bounds `bounds` over it.
-    pub fn region_shell(&self, c: &BaseCorners, region: &Patch, bounds: [f32; 2]) -> Shell {
+    pub(crate) fn region_shell(&self, c: &BaseCorners, region: &Patch, bounds: [f32; 2]) -> Shell {
         let info = &self.info[region.prim as usize];
         let lines = region.corners.map(|g| c.interpolate(&g));
         let (p, n) = (lines.map(|l| l.0.as_dvec3()), lines.map(|l| l.1.as_dvec3()));
@@ -715,22 +725,27 @@ impl<D: Displacement> DisplacedMesh<D> {
         })
     }
 
+    /// The grid resolution `N`.
     pub fn n(&self) -> u32 {
         self.n
     }
 
+    /// The displacement.
     pub fn displacement(&self) -> &D {
         &self.displacement
     }
 
+    /// The number of base triangles.
     pub fn triangle_count(&self) -> usize {
         self.triangles.len()
     }
 
+    /// The base triangles (vertex indices).
     pub fn triangles(&self) -> &[[u32; 3]] {
         &self.triangles
     }
 
+    /// The vertex positions.
     pub fn positions(&self) -> &[Vec3] {
         &self.positions
     }
@@ -740,10 +755,15 @@ impl<D: Displacement> DisplacedMesh<D> {
         &self.normals
     }
 
+    /// The vertex texture coordinates, if any.
     pub fn uvs(&self) -> Option<&[Vec2]> {
         self.uvs.as_deref()
     }
 
+    /// What the walk knows of base triangle `prim` (bounds, shell, rounding).
+    ///
+    /// # Panics
+    /// If `prim` is not a triangle of the mesh.
     pub fn info(&self, prim: u32) -> &TriangleInfo {
         &self.info[prim as usize]
     }
@@ -769,7 +789,7 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// The corners of base triangle `prim`, ready to interpolate grid vertices from (see
     /// [`BaseCorners`]). A walk takes them once and reuses them for every vertex.
     #[inline]
-    pub fn base_corners(&self, prim: u32) -> BaseCorners {
+    pub(crate) fn base_corners(&self, prim: u32) -> BaseCorners {
         let c = [0, 1, 2].map(|l| self.corner(prim, l));
         // Edge z (opposite corner z) is interpolated from its lower end in `vertex_key` order.
         let from_second = [0, 1, 2].map(|z| {
@@ -788,7 +808,7 @@ impl<D: Displacement> DisplacedMesh<D> {
     ///
     /// Computed so that a grid point on a shared edge or vertex is bit-identical from every
     /// triangle that contains it: vertices are copied, edge points are interpolated from the
-    /// edge's lower end in [`vertex_key`] order with the same weights, and the height is asked
+    /// edge's lower end in `vertex_key` order with the same weights, and the height is asked
     /// for at that same base point.
     #[inline]
     pub fn surface_vertex(&self, prim: u32, g: &GridVertex) -> SurfaceVertex {
@@ -798,7 +818,7 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// Grid vertex `g` of the triangle whose corners are `c`, displaced; bit-identical to
     /// [`surface_vertex`](Self::surface_vertex).
     #[inline]
-    pub fn displaced(&self, c: &BaseCorners, g: &GridVertex) -> SurfaceVertex {
+    pub(crate) fn displaced(&self, c: &BaseCorners, g: &GridVertex) -> SurfaceVertex {
         let (base, normal, uv) = c.interpolate(g);
         let nf = self.n as f32;
         let at = BasePoint {

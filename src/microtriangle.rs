@@ -13,6 +13,7 @@ use glam::{DVec3, Vec3};
 /// 0.01 degree off a microtriangle's plane, 1 unit away, was seen to miss an interior point).
 #[derive(Debug, Clone, Copy)]
 pub struct WatertightRay {
+    /// The ray's origin.
     pub origin: Vec3,
     o: DVec3,
     kx: usize,
@@ -26,7 +27,9 @@ pub struct WatertightRay {
 /// A hit of a microtriangle: `t` and the barycentric weights of its three vertices.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TriangleHit {
+    /// Ray parameter of the hit.
     pub t: f32,
+    /// Barycentric weights of the hit in the microtriangle.
     pub lambda: [f32; 3],
 }
 

@@ -10,7 +10,7 @@ use crate::grid::{Cell, GridVertex};
 
 /// The largest number of patches a side: `P² ≤ 64` primitives per base triangle keeps
 /// Embree's BVH a few megabytes for thousands of triangles.
-pub const MAX_PER_SIDE: u32 = 8;
+pub(crate) const MAX_PER_SIDE: u32 = 8;
 
 /// Patches (or sub-triangles of them) of at most this many cells a side are walked cell by
 /// cell; larger ones are split into their four children ([`Patch::children`]), each with its
@@ -18,15 +18,15 @@ pub const MAX_PER_SIDE: u32 = 8;
 pub const LEAF_CELLS: i32 = 16;
 
 /// How many levels of children below each patch keep their bounds once computed.
-pub const CACHED_LEVELS: u32 = 2;
+pub(crate) const CACHED_LEVELS: u32 = 2;
 
 /// Cache entries per patch for `levels` cached levels: `4 + 16 + ...`.
-pub fn cached_per_patch(levels: u32) -> usize {
+pub(crate) fn cached_per_patch(levels: u32) -> usize {
     (4usize.pow(levels + 1) - 4) / 3
 }
 
 /// How many times a patch of `m` cells a side splits before its children are walked.
-pub fn split_levels(mut m: i32) -> u32 {
+pub(crate) fn split_levels(mut m: i32) -> u32 {
     let mut levels = 0;
     while m > LEAF_CELLS && m % 2 == 0 {
         m /= 2;
@@ -38,14 +38,14 @@ pub fn split_levels(mut m: i32) -> u32 {
 /// Where in a patch's cache entries (of `levels` cached levels) the bounds of child `c` (0..4)
 /// of a region go: the region is at `depth` below the patch (0 for the patch itself) and has
 /// number `index` among the `4^depth` regions of its level. `None` below the cached levels.
-pub fn cache_slot(levels: u32, depth: u32, index: usize, c: usize) -> Option<usize> {
+pub(crate) fn cache_slot(levels: u32, depth: u32, index: usize, c: usize) -> Option<usize> {
     let level = depth + 1;
     (level <= levels).then(|| cached_per_patch(level - 1) + 4 * index + c)
 }
 
 /// The default patches per side for resolution `N`: the largest divisor of `N` not above
 /// [`MAX_PER_SIDE`] that leaves patches at least two cells a side (1 for small or prime `N`).
-pub fn default_per_side(n: u32) -> u32 {
+pub(crate) fn default_per_side(n: u32) -> u32 {
     (1..=MAX_PER_SIDE.min(n / 2))
         .rev()
         .find(|p| n.is_multiple_of(*p))
@@ -139,14 +139,14 @@ impl Patch {
 /// The shell's height range for bounds `[lo, hi]` of a (sub-)triangle of the given diameter,
 /// padded by a hair, plus `rounding` (how far single-precision rounding can move a displaced
 /// point), so that the shell strictly contains its microtriangles.
-pub fn padded(bounds: [f32; 2], diameter: f64, rounding: f64) -> [f32; 2] {
+pub(crate) fn padded(bounds: [f32; 2], diameter: f64, rounding: f64) -> [f32; 2] {
     let [lo, hi] = bounds;
     let pad = 1e-5 * diameter + 1e-5 * (lo.abs().max(hi.abs()) as f64) + rounding;
     [(lo as f64 - pad) as f32, (hi as f64 + pad) as f32]
 }
 
 /// The f32 box containing the points, rounded outwards.
-pub fn outward_box(points: impl IntoIterator<Item = DVec3>) -> (Vec3, Vec3) {
+pub(crate) fn outward_box(points: impl IntoIterator<Item = DVec3>) -> (Vec3, Vec3) {
     let mut lo = DVec3::INFINITY;
     let mut hi = DVec3::NEG_INFINITY;
     for p in points {

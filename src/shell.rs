@@ -21,41 +21,47 @@ pub struct Crossing {
     /// The side patch crossed: `Some(a)` for the patch over base edge `a -> a+1 (mod 3)`;
     /// `None` for a cap.
     pub side: Option<usize>,
-    /// Outside the face, within [`Shell::slack`] of its edges: the ray passes the shell that
+    /// Outside the face, within `Shell::slack` of its edges: the ray passes the shell that
     /// close without (as far as double precision tells) entering it, and may still hit a
     /// microtriangle sticking out by rounding. Such crossings make intervals of their own (see
-    /// [`intervals`]).
+    /// `intervals`).
     pub near: bool,
 }
 
 /// The ray as the shell and the walk see it, in double precision.
 #[derive(Debug, Clone, Copy)]
 pub struct Line {
+    /// Origin.
     pub o: DVec3,
+    /// Direction.
     pub d: DVec3,
 }
 
 /// A triangle's shell: base vertices, unit vertex normals, height range and orientation.
 #[derive(Debug, Clone, Copy)]
 pub struct Shell {
-    pub p: [DVec3; 3],
-    pub n: [DVec3; 3],
-    pub lo: f64,
-    pub hi: f64,
+    /// The base vertices.
+    pub(crate) p: [DVec3; 3],
+    /// The vertex normals (blends of unit ones for a patch's corners).
+    pub(crate) n: [DVec3; 3],
+    /// The height range's lower end.
+    pub(crate) lo: f64,
+    /// The height range's upper end.
+    pub(crate) hi: f64,
     /// `+1` if the normals face along `Ng = (P1 - P0) x (P2 - P0)`, else `-1`.
-    pub sigma: f64,
+    pub(crate) sigma: f64,
     /// How far (a distance) outside a face's edges a crossing still counts: microtriangle
     /// vertices are single-precision points, off the grid lines the sides are made of by
     /// rounding, so a ray passing that close outside the shell may still hit one of its
     /// microtriangles (see [`crate::mesh::TriangleInfo::slack`]).
-    pub slack: f64,
+    pub(crate) slack: f64,
 }
 
 /// Up to eight crossings: two caps, and each side patch at most twice.
 #[derive(Debug, Clone, Copy)]
 pub struct Crossings {
-    pub list: [Crossing; 8],
-    pub len: usize,
+    pub(crate) list: [Crossing; 8],
+    pub(crate) len: usize,
 }
 
 impl Crossings {
@@ -66,6 +72,7 @@ impl Crossings {
         }
     }
 
+    /// The crossings, in the order found.
     pub fn as_slice(&self) -> &[Crossing] {
         &self.list[..self.len]
     }
@@ -222,7 +229,9 @@ fn cap_crossing(ray: &Line, c: &[DVec3; 3], orient: f64, reach: f64) -> Option<C
 /// the walk runs until it leaves the triangle. Outside the shell, a run of consecutive
 /// [`Crossing::near`] crossings (a near pass) is an interval from its first to its last, with
 /// `entry.near` set; inside one, near crossings are passed over.
-pub fn intervals(crossings: &Crossings) -> impl Iterator<Item = (Crossing, Option<Crossing>)> + '_ {
+pub(crate) fn intervals(
+    crossings: &Crossings,
+) -> impl Iterator<Item = (Crossing, Option<Crossing>)> + '_ {
     let list = crossings.as_slice();
     let mut i = 0;
     std::iter::from_fn(move || {

@@ -24,7 +24,9 @@ use crate::shell::{Crossing, Crossings, Line, intervals};
 /// A ray as the walk takes it.
 #[derive(Debug, Clone, Copy)]
 pub struct WalkRay {
+    /// The ray in double precision (for shells and side tests).
     pub line: Line,
+    /// The ray prepared for the watertight microtriangle test.
     pub watertight: WatertightRay,
 }
 
@@ -50,9 +52,11 @@ impl WalkRay {
 pub struct MicroHit {
     /// The base triangle (Embree's `primID`).
     pub prim: u32,
+    /// Ray parameter of the hit.
     pub t: f32,
     /// Barycentric coordinates of the hit point in the base triangle (Embree's `u`, `v`).
     pub u: f32,
+    /// See `u`.
     pub v: f32,
     /// The cell whose microtriangle was hit.
     pub cell: Cell,
@@ -72,7 +76,12 @@ impl MicroHit {
 /// could land in the neighbour; such points are pulled towards the cell's centre by the least
 /// amount (at most a millionth of a cell) that keeps [`Cell::containing`] on `cell`, so that a
 /// hit's microtriangle can always be recovered from its `(u, v)`.
-pub fn cell_barycentrics(lambda: [f64; 3], g: [&GridVertex; 3], cell: Cell, n: u32) -> [f32; 2] {
+pub(crate) fn cell_barycentrics(
+    lambda: [f64; 3],
+    g: [&GridVertex; 3],
+    cell: Cell,
+    n: u32,
+) -> [f32; 2] {
     let nf = n as f64;
     let w = |k: usize| {
         (lambda[0] * g[0][k] as f64 + lambda[1] * g[1][k] as f64 + lambda[2] * g[2][k] as f64) / nf

@@ -257,7 +257,7 @@ fn walk_and_pretess_report_the_same_error() {
 }
 
 #[test]
-fn bench_reports_every_row_with_the_issues_json_keys() {
+fn bench_reports_every_row_with_its_json_keys() {
     let device = Device::new().unwrap();
     let spec = scenes::builtin("triangle").unwrap();
     let config = BenchConfig {

@@ -1,4 +1,4 @@
-//! The numerical stress suite (issue 5) at a reduced ray count: every case must have zero
+//! The numerical stress suite at a reduced ray count: every case must have zero
 //! leaks, zero mismatches against its reference and zero errors. The reference is the
 //! double-precision brute force (the walk's own microtriangle test over every microtriangle):
 //! on every ray in the grazing and along-the-normal cases, elsewhere where the walk and

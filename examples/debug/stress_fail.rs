@@ -151,7 +151,7 @@ fn main() -> microwalk::Result<()> {
                         );
                     }
                 }
-                if h.is_some() || brute.is_some() || cr.len > 0 {
+                if h.is_some() || brute.is_some() || !cr.as_slice().is_empty() {
                     println!(
                         "  patch {id} m {:?} corners {:?}: walk {:?} brute {:?} stats {:?}",
                         patch.m,

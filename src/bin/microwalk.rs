@@ -37,7 +37,7 @@ enum Command {
     Bench(BenchArgs),
     /// Render a shaded image of a scene (diffuse plus shadow rays) with one method.
     Render(RenderArgs),
-    /// Numerical stress suite: leaks, mismatches against pretess, bad input (issue 5).
+    /// Numerical stress suite: leaks, mismatches against pretess, bad input.
     Stress(StressArgs),
 }
 
@@ -189,7 +189,7 @@ enum Procedural {
 /// Which scene: a built-in one, or an OBJ file with a displacement.
 #[derive(Args)]
 struct SceneArgs {
-    /// Built-in scene: triangle, terrain or sphere.
+    /// Built-in scene: triangle, terrain, sphere or vase.
     #[arg(long, default_value = "terrain")]
     scene: String,
     /// Load this OBJ mesh instead of the built-in scene's (normals computed when missing).

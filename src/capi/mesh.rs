@@ -24,7 +24,9 @@ pub struct MwMesh {
 pub struct MwHitInfo {
     /// The cell's `(i, j, k)` label in the base triangle's grid.
     pub i: u32,
+    /// The cell's `j` index.
     pub j: u32,
+    /// The cell's `k` index.
     pub k: u32,
     /// 1 for an upper cell (`i + j + k = N - 2`), 0 for a lower one (`N - 1`).
     pub upper: u32,

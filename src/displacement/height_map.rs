@@ -47,8 +47,11 @@ pub struct HeightMap {
 
 impl HeightMap {
     /// Reads a grayscale image (any format the `image` crate is built with; PNG here) of 8 or 16
-    /// bits, with or without alpha (alpha is ignored). Errors name the path: unreadable file,
-    /// undecodable data, a colour image (the reason names its colour type), or zero size.
+    /// bits, with or without alpha (alpha is ignored).
+    ///
+    /// # Errors
+    /// [`Error::HeightMap`] naming the path: an unreadable file, undecodable data, a colour
+    /// image (the reason names its colour type), or zero size.
     pub fn open(path: impl AsRef<Path>, amplitude: f32, offset: f32) -> Result<HeightMap> {
         let path = path.as_ref();
         let fail = |reason: String| Error::HeightMap {

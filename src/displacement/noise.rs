@@ -119,7 +119,9 @@ pub const PERLIN_ROUNDING: f64 = 4e-5;
 /// Value, gradient and Hessian of [`perlin`] at a point, in double precision.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct NoiseJet {
+    /// The noise's value.
     pub value: f64,
+    /// Its gradient.
     pub gradient: DVec3,
     /// Symmetric, row-major.
     pub hessian: [[f64; 3]; 3],

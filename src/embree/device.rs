@@ -143,11 +143,18 @@ pub(crate) fn check_raw(raw: ffi::RTCDevice) -> Result<()> {
 
 impl Device {
     /// A device with Embree's default configuration.
+    ///
+    /// # Errors
+    /// [`Error::Embree`] if Embree cannot make a device (e.g. an unsupported CPU).
     pub fn new() -> Result<Device> {
         Device::with_config("")
     }
 
     /// A device with an Embree configuration string, e.g. `"threads=2,verbose=0"`.
+    ///
+    /// # Errors
+    /// [`Error::InvalidArgument`] if `config` holds a NUL byte; [`Error::Embree`] if Embree
+    /// rejects the configuration or cannot make a device.
     pub fn with_config(config: &str) -> Result<Device> {
         let config = CString::new(config)
             .map_err(|_| Error::InvalidArgument("device config contains a NUL byte".into()))?;

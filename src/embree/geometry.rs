@@ -12,9 +12,13 @@ use crate::ffi;
 /// The Embree geometry types microwalk uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum GeometryKind {
+    /// `RTC_GEOMETRY_TYPE_TRIANGLE`: a triangle mesh.
     Triangle,
+    /// `RTC_GEOMETRY_TYPE_USER`: primitives with callbacks (the walk).
     User,
+    /// `RTC_GEOMETRY_TYPE_SUBDIVISION`: a subdivision surface.
     Subdivision,
+    /// `RTC_GEOMETRY_TYPE_INSTANCE`: an instance of a scene.
     Instance,
 }
 
@@ -70,10 +74,12 @@ impl Geometry {
         self.raw
     }
 
+    /// The geometry's type.
     pub fn kind(&self) -> GeometryKind {
         self.kind
     }
 
+    /// The device it was made on.
     pub fn device(&self) -> &Device {
         &self.device
     }

@@ -10,12 +10,17 @@ pub const INVALID_ID: u32 = ffi::RTC_INVALID_GEOMETRY_ID;
 /// A ray `origin + t * dir` for `t` in `[tnear, tfar]`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ray {
+    /// Origin.
     pub origin: Vec3,
+    /// Direction (any length but zero; `t` is in its units).
     pub dir: Vec3,
+    /// Start of the ray's segment.
     pub tnear: f32,
+    /// End of the ray's segment (infinity for a whole ray).
     pub tfar: f32,
     /// Ray mask, ANDed with each geometry's mask (Embree's default geometry mask is 1).
     pub mask: u32,
+    /// Time for motion blur (Embree's `time`).
     pub time: f32,
 }
 
@@ -91,10 +96,13 @@ pub struct Hit {
     /// Barycentric coordinates of the hit in the hit primitive (Embree's convention:
     /// the point is `(1 - u - v) p0 + u p1 + v p2`).
     pub u: f32,
+    /// See `u`.
     pub v: f32,
     /// Geometric normal, unnormalised, as Embree returns it.
     pub ng: Vec3,
+    /// Embree's `geomID`: the hit geometry.
     pub geom_id: u32,
+    /// Embree's `primID`: for the walk's geometry, the base triangle.
     pub prim_id: u32,
     /// Id of the instance the hit is in ([`INVALID_ID`] when not instanced).
     pub inst_id: u32,

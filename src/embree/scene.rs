@@ -39,6 +39,9 @@ struct ValidMask([i32; 16]);
 
 impl Scene {
     /// An empty scene on `device`.
+    ///
+    /// # Errors
+    /// [`Error::Embree`](crate::Error::Embree) if Embree cannot make one.
     pub fn new(device: &Device) -> Result<Scene> {
         // SAFETY: creating a scene on a live device; null comes with an error code.
         let raw = unsafe { ffi::rtcNewScene(device.as_raw()) };
@@ -60,6 +63,7 @@ impl Scene {
         self.raw
     }
 
+    /// The device the scene was made on.
     pub fn device(&self) -> &Device {
         &self.device
     }
@@ -79,6 +83,10 @@ impl Scene {
     }
 
     /// Commits `geometry`, attaches it and takes ownership; returns its geometry id.
+    ///
+    /// # Errors
+    /// [`Error::Embree`](crate::Error::Embree) if Embree refuses the geometry (e.g. one of
+    /// another device).
     pub fn attach(&mut self, mut geometry: Geometry) -> Result<u32> {
         geometry.commit()?;
         // SAFETY: both handles are live; the scene retains the geometry, and we keep the Rust
@@ -106,6 +114,9 @@ impl Scene {
     }
 
     /// Builds the BVH. Must be called after changes and before tracing.
+    ///
+    /// # Errors
+    /// [`Error::Embree`](crate::Error::Embree) if the build fails (e.g. out of memory).
     pub fn commit(&mut self) -> Result<()> {
         // SAFETY: committing a live scene; errors (e.g. a geometry without an index buffer)
         // come back through the error code.

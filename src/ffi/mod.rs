@@ -11,10 +11,15 @@
 #![allow(clippy::all)]
 #![allow(unsafe_op_in_unsafe_fn)]
 
-include!(concat!(env!("OUT_DIR"), "/embree_bindings.rs"));
+// bindgen output: documented by the Embree headers, not here.
+#[allow(missing_docs)]
+mod bindings {
+    include!(concat!(env!("OUT_DIR"), "/embree_bindings.rs"));
+}
+pub use bindings::*;
 
 pub mod abi;
-pub mod packet;
+pub(crate) mod packet;
 
 /// `RTC_INVALID_GEOMETRY_ID`, a cast macro (`((unsigned int)-1)`) that bindgen cannot evaluate;
 /// the ABI test checks it against the C value.

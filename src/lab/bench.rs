@@ -30,14 +30,19 @@ use crate::mesh::DisplacedMesh;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
+    /// The walk of this crate.
     Walk,
     #[serde(rename = "walk-flat")]
+    /// The paper's walk: no patches, no hierarchy.
     WalkFlat,
+    /// The walk's microtriangles as Embree triangles.
     Pretess,
+    /// Embree's displaced subdivision surfaces.
     Subdiv,
 }
 
 impl Method {
+    /// The method's name as the command line and the reports spell it.
     pub fn name(self) -> &'static str {
         match self {
             Method::Walk => "walk",
@@ -85,6 +90,7 @@ pub fn estimate_bytes(method: Method, triangles: usize, n: u32) -> u64 {
 
 /// A built scene and what building it cost.
 pub struct Built {
+    /// The committed scene.
     pub scene: Scene,
     /// The mesh the walk traces (walk methods only), for shading its hits.
     pub mesh: Option<Arc<DisplacedMesh<crate::displacement::Builtin>>>,
@@ -174,8 +180,11 @@ pub fn build(
 pub struct BenchConfig {
     /// Camera rays: one per pixel of a `width x height` image of the scene's camera.
     pub width: u32,
+    /// Height of the ray image.
     pub height: u32,
+    /// Grid resolutions of the walk rows.
     pub walk_ns: Vec<u32>,
+    /// Grid resolutions of the pretess rows.
     pub pretess_ns: Vec<u32>,
     /// `subdiv` rates, ascending. The finest one built is the reference unless `oracle_rate`.
     pub subdiv_rates: Vec<u32>,
@@ -222,30 +231,42 @@ impl BenchConfig {
 /// One measured row.
 #[derive(Debug, Clone, Serialize)]
 pub struct Row {
+    /// The method.
     pub method: Method,
     /// N for walk and pretess, L for subdiv.
     pub n: u32,
+    /// Build time in milliseconds.
     pub build_ms: f64,
     /// The fastest of the traces of all the rays on all cores (traces shorter than 0.2 s are
     /// repeated, up to 20 times).
     pub trace_ms: f64,
+    /// Millions of rays a second, all threads.
     pub mrays_per_s: f64,
     /// Embree's bytes plus our heap, kept after the build.
     pub memory_bytes: i64,
+    /// Bytes Embree holds after the build.
     pub embree_bytes: i64,
+    /// Rust heap kept by the build (with the counting allocator).
     pub heap_bytes: Option<i64>,
     /// Peaks during the build (Embree's, and our heap's above what was live before).
     pub embree_peak_bytes: i64,
+    /// Most Rust heap used during the build.
     pub heap_peak_bytes: Option<i64>,
+    /// Rays that hit.
     pub hits: u64,
     /// Against the reference at `oracle_rate`.
     pub mismatch_frac: f64,
+    /// RMS of the relative `t` error against the reference.
     pub rms_rel_t_err: f64,
+    /// 99th percentile of the relative `t` error.
     pub p99_rel_t_err: f64,
+    /// Largest relative `t` error.
     pub max_rel_t_err: f64,
+    /// Mean angle between the geometric normals and the reference's, in degrees.
     pub mean_normal_angle_deg: f64,
     /// The same two figures against the reference at half the rate (the doubling check).
     pub mismatch_frac_half_ref: f64,
+    /// RMS of the relative `t` error against the reference at half its rate.
     pub rms_rel_t_err_half_ref: f64,
     /// Walk only: microtriangles tested per ray walked into a shell.
     pub cells_per_walk: Option<f64>,
@@ -268,29 +289,45 @@ pub struct Row {
 /// A configuration left out, and why.
 #[derive(Debug, Clone, Serialize)]
 pub struct Skipped {
+    /// The method.
     pub method: Method,
+    /// Its resolution or rate.
     pub n: u32,
+    /// Why it was skipped.
     pub reason: String,
 }
 
 /// Everything a bench run measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchReport {
+    /// The scene's name.
     pub scene: String,
+    /// Rays traced per row.
     pub rays: u64,
+    /// Width of the ray image.
     pub width: u32,
+    /// Height of the ray image.
     pub height: u32,
+    /// Base triangles.
     pub triangles: usize,
+    /// Threads used.
     pub threads: usize,
+    /// The reference's subdivision rate.
     pub oracle_rate: u32,
+    /// The rate of the reference's own check (half its rate).
     pub oracle_check_rate: u32,
     /// Reference rays patched by the pinhole guard ([`metrics::trace_guarded`]), at the
     /// reference rate and at the check rate.
     pub oracle_pinholes: usize,
+    /// Pinholes patched in the check's rays.
     pub oracle_check_pinholes: usize,
+    /// The scene's diagonal, the unit of relative errors.
     pub scene_diagonal: f64,
+    /// The memory budget per build.
     pub budget_bytes: u64,
+    /// One row per method and resolution.
     pub rows: Vec<Row>,
+    /// Configurations over the budget.
     pub skipped: Vec<Skipped>,
 }
 

@@ -15,8 +15,11 @@ use crate::{geometry, pretess};
 /// Agreement of the walk with `pretess` over a set of rays.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct Agreement {
+    /// Rays shot.
     pub rays: u64,
+    /// Rays both methods hit.
     pub both_hit: u64,
+    /// Rays both methods missed.
     pub both_miss: u64,
     /// One method hits and the other misses.
     pub hit_mismatch: u64,
@@ -34,7 +37,9 @@ pub struct Agreement {
     /// Largest distance between the walk's `t` and the same microtriangle intersected in
     /// double precision, and the same for `pretess`: who is closer to exact.
     pub max_walk_t_err_vs_f64: f64,
+    /// Largest `t` error of pretess against the double-precision reference.
     pub max_pretess_t_err_vs_f64: f64,
+    /// The scene's diagonal, the unit of relative errors.
     pub scene_diagonal: f64,
 }
 

@@ -91,6 +91,7 @@ pub fn trace_guarded(scene: &Scene, rays: &[Ray], eps: f32) -> (Vec<Option<Hit>>
 /// How far one method's hits are from a reference's, over the same rays.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct ErrorMetrics {
+    /// Rays compared.
     pub rays: u64,
     /// Rays that both hit.
     pub both_hit: u64,

@@ -1,6 +1,6 @@
 //! The lab: what we measure microwalk with, behind the `lab` feature (on by default in this
 //! repository, off for a renderer that depends on the crate). The [`oracle`] (Embree's displaced
-//! subdivision), the [`bench`] and [`compare`] harnesses and their [`metrics`], the [`stress`]
+//! subdivision), the [`bench`](mod@bench) and [`compare`] harnesses and their [`metrics`], the [`stress`]
 //! suite, built-in [`scenes`], [`render`] and [`plot`].
 
 pub mod bench;

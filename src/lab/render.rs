@@ -16,8 +16,11 @@ use crate::shading::Shader;
 /// An RGB image, 8 bits per channel, rows top to bottom.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Image {
+    /// Width in pixels.
     pub width: u32,
+    /// Height in pixels.
     pub height: u32,
+    /// Pixels, 3 bytes each.
     pub rgb: Vec<u8>,
 }
 
@@ -60,13 +63,19 @@ impl Image {
 /// A rendered frame: the image, the primary hits and how long each pass took.
 #[derive(Debug, Clone)]
 pub struct Frame {
+    /// The shaded image.
     pub image: Image,
+    /// The primary rays, row by row.
     pub rays: Vec<Ray>,
+    /// Their hits.
     pub hits: Vec<Option<Hit>>,
+    /// Tracing the primary rays (all cores).
     pub primary: Duration,
     /// Computing the shading normals of the hits (all cores).
     pub shading: Duration,
+    /// Shading and the shadow rays (all cores).
     pub shadow: Duration,
+    /// Shadow rays traced.
     pub shadow_rays: u64,
 }
 

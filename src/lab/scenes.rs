@@ -12,8 +12,11 @@ use crate::mesh::MeshData;
 /// A pinhole camera.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Camera {
+    /// Where the camera is.
     pub eye: Vec3,
+    /// The point it looks at.
     pub target: Vec3,
+    /// Its up direction.
     pub up: Vec3,
     /// Vertical field of view in degrees.
     pub fov_deg: f32,
@@ -37,9 +40,13 @@ impl Camera {
 /// A scene: what to displace, how, and from where to look.
 #[derive(Clone)]
 pub struct SceneSpec {
+    /// The scene's name.
     pub name: String,
+    /// The base mesh.
     pub mesh: MeshData,
+    /// The displacement.
     pub displacement: Builtin,
+    /// The camera.
     pub camera: Camera,
 }
 

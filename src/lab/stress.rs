@@ -1,4 +1,4 @@
-//! `stress`: the numerical stress suite (issue 5). Named cases, each shooting seeded rays at a
+//! `stress`: the numerical stress suite. Named cases, each shooting seeded rays at a
 //! displaced mesh with the walk and, where it applies, with `pretess` (Embree's own triangles
 //! in robust mode) on the very same rays, and counting what went wrong:
 //!
@@ -48,6 +48,7 @@ pub const EMBREE_OFFSET: Vec3 = Vec3::new(148376.0, 1234.0, -223423.0);
 pub struct Config {
     /// Rays per case (some cases use a stated fraction of it).
     pub rays: usize,
+    /// The random seed.
     pub seed: u64,
     /// Only the cases whose names contain one of these (all if empty).
     pub only: Vec<String>,
@@ -56,14 +57,19 @@ pub struct Config {
 /// The outcome of one case.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct CaseResult {
+    /// The case's name.
     pub name: String,
     /// What the case does.
     pub what: String,
     /// Grid resolution (the largest, where a case uses several).
     pub n: u32,
+    /// Rays shot.
     pub rays: u64,
+    /// Rays that must hit and did not.
     pub leaks: u64,
+    /// Rays whose hit differs from the reference's.
     pub mismatches: u64,
+    /// Rays that gave an error.
     pub errors: u64,
     /// Meshes rejected with `ShellFolds` (not failures).
     pub rejected: u64,
@@ -74,6 +80,7 @@ pub struct CaseResult {
     /// Rays where `pretess` differs from the brute force (asked where the walk and `pretess`
     /// disagree, or on every ray where the reference is `brute force`).
     pub pretess_mismatches: Option<u64>,
+    /// Errors of pretess on the same rays, where it is run.
     pub pretess_errors: Option<u64>,
     /// Largest `|t_walk - t_ref|` (as a distance, relative to the scene diagonal) over the rays
     /// both hit on the same microtriangle.
@@ -86,17 +93,29 @@ pub struct CaseResult {
 /// The whole suite's outcome.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct Report {
+    /// The random seed.
     pub seed: u64,
+    /// Rays per case.
     pub rays_per_case: u64,
+    /// One result per case.
     pub cases: Vec<CaseResult>,
+    /// Rays over all cases.
     pub total_rays: u64,
+    /// Leaks over all cases.
     pub total_leaks: u64,
+    /// Mismatches over all cases.
     pub total_mismatches: u64,
+    /// Errors over all cases.
     pub total_errors: u64,
+    /// Meshes rejected at construction over all cases.
     pub total_rejected: u64,
+    /// Pretess's leaks over all cases.
     pub total_pretess_leaks: u64,
+    /// Pretess's mismatches over all cases.
     pub total_pretess_mismatches: u64,
+    /// Pretess's errors over all cases.
     pub total_pretess_errors: u64,
+    /// Wall time of the run.
     pub seconds: f64,
 }
 
@@ -413,20 +432,26 @@ impl CaseResult {
 /// A ray and whether it must hit (a miss is a leak).
 #[derive(Debug, Clone, Copy)]
 pub struct Shot {
+    /// The ray.
     pub ray: Ray,
+    /// Whether it must hit (it aims at the surface).
     pub must_hit: bool,
 }
 
 /// The microtriangle a reference found: `t`, base triangle, cell.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RefHit {
+    /// Ray parameter of the hit.
     pub t: f32,
+    /// The base triangle.
     pub prim: u32,
+    /// The hit microtriangle's cell.
     pub cell: Cell,
 }
 
 /// A mesh with its walk scene and, if it is small enough, its `pretess` scene.
 pub struct Bench {
+    /// The mesh.
     pub mesh: Arc<DisplacedMesh<Builtin>>,
     walk: Scene,
     pretess: Option<Scene>,
@@ -944,6 +969,7 @@ fn shell_point(mesh: &DisplacedMesh<Builtin>, rng: &mut Pcg64Mcg) -> Vec3 {
     p + nrm * rng.random_range(lo..=hi)
 }
 
+/// `count` rays starting inside `mesh`'s shells, in random directions.
 pub fn in_shell_rays(mesh: &DisplacedMesh<Builtin>, rng: &mut Pcg64Mcg, count: usize) -> Vec<Shot> {
     (0..count)
         .map(|_| Shot {
@@ -1035,9 +1061,13 @@ pub const TILTED_CONFIGS: usize = 24;
 /// One configuration of the tilted-normals case: a quad's four vertex normals, a sine
 /// displacement, a resolution, and its share of the case's rays.
 pub struct TiltedConfig {
+    /// The four vertex normals (of a quad of two triangles).
     pub normals: [Vec3; 4],
+    /// The displacement.
     pub displacement: Builtin,
+    /// The grid resolution.
     pub n: u32,
+    /// Rays to shoot.
     pub rays: usize,
 }
 
@@ -1195,10 +1225,15 @@ fn extreme_rays(device: &Device, rng: &mut Pcg64Mcg, rays: usize) -> Result<Case
 
 /// One bad construction input and (part of) the text its error must have.
 pub struct BadInput {
+    /// The case's name.
     pub name: &'static str,
+    /// The mesh data.
     pub data: MeshData,
+    /// The grid resolution.
     pub n: u32,
+    /// The displacement.
     pub displacement: Builtin,
+    /// A part of the error text it must give.
     pub expected: &'static str,
 }
 
