@@ -190,13 +190,23 @@ unsafe fn read_lane(r: &Soa, i: usize) -> Lane {
     }
 }
 
-/// Walks `prim` for one lane and offers hits to `accept`, nearest first, until it takes one.
-/// After a rejected hit the walk resumes just behind it. Returns the accepted hit.
+/// What a query wants of the walk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Query {
+    /// The nearest hit (`rtcIntersect*`).
+    Nearest,
+    /// Any hit (`rtcOccluded*`): the first one found will do.
+    Any,
+}
+
+/// Walks `prim` for one lane and offers hits to `accept` (nearest first for
+/// [`Query::Nearest`]) until it takes one. After a rejected hit the walk resumes just behind
+/// it. Returns the accepted hit.
 fn first_accepted<D: Displacement>(
     state: &CallbackState<D>,
     prim: u32,
     lane: &Lane,
-    any: bool,
+    query: Query,
     mut accept: impl FnMut(&MicroHit) -> bool,
 ) -> Option<MicroHit> {
     if !(lane.tnear <= lane.tfar) || lane.tnear.is_nan() {
@@ -214,7 +224,7 @@ fn first_accepted<D: Displacement>(
             &walk_ray,
             tmin,
             lane.tfar,
-            any,
+            query == Query::Any,
             &mut stats,
         ) else {
             break;
@@ -250,7 +260,7 @@ unsafe extern "C" fn intersect_callback<D: Displacement>(
         // SAFETY: i < N.
         let lane = unsafe { read_lane(&rays, i) };
         let accepted = guarded(&state.log, None, || {
-            first_accepted(state, args.primID, &lane, false, |h| {
+            first_accepted(state, args.primID, &lane, Query::Nearest, |h| {
                 // SAFETY: builds this lane's candidate as Embree's 1-wide ray and hit, asks
                 // Embree's filters (which may read and write only those), as the Embree
                 // documentation prescribes for user geometry.
@@ -357,7 +367,7 @@ unsafe extern "C" fn occluded_callback<D: Displacement>(
         // SAFETY: i < N.
         let lane = unsafe { read_lane(&rays, i) };
         let occluded = guarded(&state.log, None, || {
-            first_accepted(state, args.primID, &lane, true, |h| {
+            first_accepted(state, args.primID, &lane, Query::Any, |h| {
                 // SAFETY: as for the intersection filter.
                 unsafe { filter_occlusion(args, context, &rays, i, h) }
             })
