@@ -257,7 +257,7 @@ fn walk_and_pretess_report_the_same_error() {
 }
 
 #[test]
-fn bench_reports_every_row_with_the_issues_json_keys() {
+fn bench_reports_every_row_with_its_json_keys() {
     let device = Device::new().unwrap();
     let spec = scenes::builtin("triangle").unwrap();
     let config = BenchConfig {
@@ -351,7 +351,14 @@ fn render_gives_the_same_picture_with_walk_and_pretess() {
         .iter()
         .map(|&m| {
             let built = bench::build(&device, &spec, m, 32, 1 << 30).unwrap();
-            render::render(&built.scene, &spec.camera, 64, 48, (1e-4 * d) as f32)
+            render::render(
+                &built.scene,
+                &spec.camera,
+                64,
+                48,
+                (1e-4 * d) as f32,
+                &render::Geometric,
+            )
         })
         .collect();
     let (a, b) = (&frames[0].image, &frames[1].image);
