@@ -82,51 +82,79 @@ unsafe fn add_instance(
     }
 }
 
-fn run(n: u32) -> Result<(), String> {
-    let ripple = Sine {
-        amplitude: 0.05,
-        frequency: 2.0,
-        axis: Vec3::new(0.6, 0.8, 0.0),
-    };
-    let mesh = DisplacedMesh::builder(octahedron(), ripple)
-        .resolution(n)
-        .build()
-        .map_err(|e| e.to_string())?;
-    let mesh = Arc::new(mesh);
-    let shader = Shader::new(mesh.clone());
+/// The renderer's Embree handles, and what microwalk made on them.
+struct Handles {
+    device: ffi::RTCDevice,
+    scene: ffi::RTCScene,
+    child: ffi::RTCScene,
+    /// The geomID of the mesh attached to `scene` by `embed::attach`.
+    direct: Option<u32>,
+    /// The geometry made by `embed::new_geometry`, attached to `child`.
+    geometry: Option<ffi::RTCGeometry>,
+}
 
-    // SAFETY: every handle is made here with Embree's own calls and released once, below, after
-    // microwalk's state for it has been given back (detach) or before (release_geometry, once
-    // no scene can trace the geometry any more).
-    unsafe {
-        let device = ffi::rtcNewDevice(c"".as_ptr());
-        if device.is_null() {
-            return Err("rtcNewDevice failed".into());
+impl Handles {
+    /// Gives everything back: the attached geometry by `embed::detach`, the scenes, then our
+    /// own geometry once no scene can trace it, then the device.
+    ///
+    /// # Safety
+    /// No ray is being traced, and the handles are live.
+    unsafe fn release(self) -> Result<(), String> {
+        // SAFETY: the caller's contract; each handle is released once.
+        unsafe {
+            let detached = match self.direct {
+                Some(id) => embed::detach(self.scene, id).map_err(|e| e.to_string()),
+                None => Ok(()),
+            };
+            ffi::rtcReleaseScene(self.scene);
+            ffi::rtcReleaseScene(self.child);
+            let released = match self.geometry {
+                Some(g) => embed::release_geometry(g).map_err(|e| e.to_string()),
+                None => Ok(()),
+            };
+            ffi::rtcReleaseDevice(self.device);
+            detached.and(released)
         }
-        let scene = ffi::rtcNewScene(device);
+    }
+}
 
+/// Adds the mesh to the renderer's scene directly and, through a child scene, as two
+/// instances; traces a ray at each copy and prints the hits.
+///
+/// # Safety
+/// The handles are live and nothing traces them meanwhile.
+unsafe fn trace(
+    h: &mut Handles,
+    mesh: &Arc<DisplacedMesh<Sine>>,
+    shader: &Shader<Sine>,
+) -> Result<(), String> {
+    // SAFETY: the caller's contract; microwalk's geometries are recorded in `h` as soon as they
+    // exist, so `release` gives them back whatever happens next.
+    unsafe {
         // The mesh itself, at the origin: microwalk makes the geometry and attaches it.
-        let direct = embed::attach(scene, mesh.clone()).map_err(|e| e.to_string())?;
+        let direct = embed::attach(h.scene, mesh.clone()).map_err(|e| e.to_string())?;
+        h.direct = Some(direct);
 
         // Two more copies: one geometry in a child scene, instanced twice.
-        let child = ffi::rtcNewScene(device);
-        let geometry = embed::new_geometry(device, mesh.clone()).map_err(|e| e.to_string())?;
-        ffi::rtcAttachGeometry(child, geometry);
-        ffi::rtcCommitScene(child);
+        let geometry = embed::new_geometry(h.device, mesh.clone()).map_err(|e| e.to_string())?;
+        h.geometry = Some(geometry);
+        ffi::rtcAttachGeometry(h.child, geometry);
+        ffi::rtcCommitScene(h.child);
         let moved = [Vec3::new(3.0, 0.0, 0.0), Vec3::new(-3.0, 0.0, 0.0)];
-        let left = add_instance(device, scene, child, Affine3A::from_translation(moved[0]));
-        let right = add_instance(
-            device,
-            scene,
-            child,
-            Affine3A::from_scale_rotation_translation(
-                Vec3::splat(0.5),
-                microwalk::glam::Quat::from_rotation_z(0.5),
-                moved[1],
-            ),
+        let left = add_instance(
+            h.device,
+            h.scene,
+            h.child,
+            Affine3A::from_translation(moved[0]),
         );
-        ffi::rtcCommitScene(scene);
-        if ffi::rtcGetDeviceError(device) != ffi::RTC_ERROR_NONE {
+        let turned = Affine3A::from_scale_rotation_translation(
+            Vec3::splat(0.5),
+            microwalk::glam::Quat::from_rotation_z(0.5),
+            moved[1],
+        );
+        let right = add_instance(h.device, h.scene, h.child, turned);
+        ffi::rtcCommitScene(h.scene);
+        if ffi::rtcGetDeviceError(h.device) != ffi::RTC_ERROR_NONE {
             return Err("Embree reported an error while building the scene".into());
         }
         println!(
@@ -141,7 +169,7 @@ fn run(n: u32) -> Result<(), String> {
             ("instance", moved[1]),
         ] {
             let ray = Ray::new(at + Vec3::new(0.1, 0.2, 5.0), -Vec3::Z);
-            match intersect(scene, &ray) {
+            match intersect(h.scene, &ray) {
                 None => println!("{name}: miss"),
                 Some(hit) => {
                     // Instanced hits carry the instance's id; prim and (u, v) are the mesh's,
@@ -149,33 +177,58 @@ fn run(n: u32) -> Result<(), String> {
                     let s = shader
                         .shade(hit.prim_id, hit.u, hit.v)
                         .map_err(|e| e.to_string())?;
+                    let instance = if hit.inst_id == microwalk::embree::INVALID_ID {
+                        "none".to_string()
+                    } else {
+                        hit.inst_id.to_string()
+                    };
                     println!(
-                        "{name}: geometry {} instance {} triangle {} t {:.4} object-space normal {}",
-                        hit.geom_id,
-                        if hit.inst_id == microwalk::embree::INVALID_ID {
-                            "none".to_string()
-                        } else {
-                            hit.inst_id.to_string()
-                        },
-                        hit.prim_id,
-                        hit.t,
-                        s.normal
+                        "{name}: geometry {} instance {instance} triangle {} t {:.4} \
+                         object-space normal {}",
+                        hit.geom_id, hit.prim_id, hit.t, s.normal
                     );
                 }
             }
         }
-        if let Some(e) = embed::take_callback_error(geometry) {
-            return Err(format!("a callback failed: {e}"));
+        match embed::take_callback_error(geometry) {
+            Some(e) => Err(format!("a callback failed: {e}")),
+            None => Ok(()),
         }
-
-        // Giving back: the attached geometry by detach, the scenes, then our own geometry once
-        // no scene can trace it.
-        embed::detach(scene, direct).map_err(|e| e.to_string())?;
-        ffi::rtcReleaseScene(scene);
-        ffi::rtcReleaseScene(child);
-        embed::release_geometry(geometry).map_err(|e| e.to_string())?;
-        ffi::rtcReleaseDevice(device);
     }
+}
+
+fn run(n: u32) -> Result<(), String> {
+    let ripple = Sine {
+        amplitude: 0.05,
+        frequency: 2.0,
+        axis: Vec3::new(0.6, 0.8, 0.0),
+    };
+    let mesh = DisplacedMesh::builder(octahedron(), ripple)
+        .resolution(n)
+        .build()
+        .map_err(|e| e.to_string())?;
+    let mesh = Arc::new(mesh);
+    let shader = Shader::new(mesh.clone());
+
+    // SAFETY: a device and scenes made with Embree's own calls, released once by `release`.
+    let mut handles = unsafe {
+        let device = ffi::rtcNewDevice(c"".as_ptr());
+        if device.is_null() {
+            return Err("rtcNewDevice failed".into());
+        }
+        Handles {
+            device,
+            scene: ffi::rtcNewScene(device),
+            child: ffi::rtcNewScene(device),
+            direct: None,
+            geometry: None,
+        }
+    };
+    // SAFETY: the handles are live until `release`, which runs whatever `trace` returns.
+    let traced = unsafe { trace(&mut handles, &mesh, &shader) };
+    // SAFETY: nothing traces the scenes any more.
+    let released = unsafe { handles.release() };
+    traced.and(released)?;
     drop(shader);
     println!(
         "given back: {} geometries registered, {} share(s) of the mesh left (ours)",
