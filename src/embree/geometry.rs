@@ -13,6 +13,8 @@ use crate::ffi;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum GeometryKind {
     Triangle,
+    /// Embree's grid primitive (`RTC_GEOMETRY_TYPE_GRID`): vertex grids split into triangles.
+    Grid,
     User,
     Subdivision,
     Instance,
@@ -22,6 +24,7 @@ impl GeometryKind {
     fn raw(self) -> ffi::RTCGeometryType {
         match self {
             GeometryKind::Triangle => ffi::RTC_GEOMETRY_TYPE_TRIANGLE,
+            GeometryKind::Grid => ffi::RTC_GEOMETRY_TYPE_GRID,
             GeometryKind::User => ffi::RTC_GEOMETRY_TYPE_USER,
             GeometryKind::Subdivision => ffi::RTC_GEOMETRY_TYPE_SUBDIVISION,
             GeometryKind::Instance => ffi::RTC_GEOMETRY_TYPE_INSTANCE,

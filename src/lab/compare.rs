@@ -85,6 +85,26 @@ pub fn agreement<D: Displacement>(
     rays: &[Ray],
     diagonal: f64,
 ) -> Agreement {
+    agreement_with(
+        mesh,
+        walk,
+        &|h: &Hit| walk_cell(mesh, h),
+        pretess,
+        rays,
+        diagonal,
+    )
+}
+
+/// [`agreement`] of any scene of `mesh`'s microtriangles with `pretess`: `locate` gives the
+/// base triangle and cell of the scene's hits (the `walk` fields are then that scene's).
+pub fn agreement_with<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    walk: &Scene,
+    locate: &(dyn Fn(&Hit) -> (u32, crate::grid::Cell) + Sync),
+    pretess: &Scene,
+    rays: &[Ray],
+    diagonal: f64,
+) -> Agreement {
     let n = mesh.n();
     let tally = |a: Agreement, ray: &Ray| {
         let mut a = a;
@@ -107,7 +127,7 @@ pub fn agreement<D: Displacement>(
                 if cos >= 0.01 {
                     a.max_abs_t_err_non_grazing = a.max_abs_t_err_non_grazing.max(err);
                 }
-                if walk_cell(mesh, &w) == (prim, cell) {
+                if locate(&w) == (prim, cell) {
                     a.same_microtriangle += 1;
                     let exact = (pts[0] - o).dot(ng) / d.dot(ng);
                     let (we, pe) = (

@@ -5,6 +5,7 @@
 
 pub mod bench;
 pub mod compare;
+pub mod grid_prim;
 pub mod heap;
 pub mod metrics;
 pub mod oracle;
