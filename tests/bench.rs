@@ -1,11 +1,15 @@
-//! The bench's methods trace the same surface: Embree's grid primitive, laid out by
-//! `lab::grid_prim`, holds exactly `pretess`'s microtriangles (seeded random rays from outside,
-//! grazing and from inside the shell, both in Embree's robust mode; N = 1, 2, 3, 7, 16, 33).
+//! The bench: Embree's grid primitive, laid out by `lab::grid_prim`, holds exactly `pretess`'s
+//! microtriangles (seeded random rays from outside, grazing and from inside the shell, both in
+//! Embree's robust mode; N = 1, 2, 3, 7, 16, 33); the walk, pretess and grid rows of a bench
+//! run trace the same microtriangles on primary and diffuse rays; a row out of time stops
+//! early and says so; diffuse bounces are cosine-distributed on the incoming side; the
+//! `terrain-map` scene reads its generated height map.
 
 use std::sync::Arc;
 
 use microwalk::embree::Device;
 use microwalk::ffi;
+use microwalk::lab::bench::{self, Method};
 use microwalk::lab::compare::{self, Agreement};
 use microwalk::lab::{grid_prim, rays, scenes};
 use microwalk::mesh::DisplacedMesh;
@@ -48,4 +52,208 @@ fn grid_primitive_holds_exactly_the_microtriangles_of_pretess() {
             );
         }
     }
+}
+
+fn small_config() -> bench::BenchConfig {
+    bench::BenchConfig {
+        width: 40,
+        height: 30,
+        walk_ns: vec![4, 16],
+        pretess_ns: vec![4, 16],
+        subdiv_rates: vec![16, 32],
+        ..bench::BenchConfig::quick()
+    }
+}
+
+#[test]
+fn walk_pretess_and_grid_rows_trace_the_same_microtriangles() {
+    let spec = scenes::builtin("terrain").unwrap();
+    let device = Device::new().unwrap();
+    for kind in [bench::RayKind::Primary, bench::RayKind::Diffuse] {
+        let config = bench::BenchConfig {
+            methods: vec![
+                Method::Walk,
+                Method::Pretess,
+                Method::PretessRobust,
+                Method::Grid,
+            ],
+            rays: kind,
+            ..small_config()
+        };
+        let mut finished = 0;
+        let report = bench::run(&device, &spec, &config, &mut |e| {
+            if let bench::Event::Finished { .. } = e {
+                finished += 1;
+            }
+        })
+        .unwrap();
+        // Rays, 8 rows, the reference and its check (subdiv is not asked for), the errors.
+        assert_eq!(report.rows.len(), 10, "{kind:?}");
+        assert_eq!(finished, 12, "{kind:?}");
+        assert_eq!(report.oracle_rate, 32);
+        assert_eq!(report.oracle_check_rate, 16);
+        for n in [4, 16] {
+            let rows: Vec<&bench::Row> = report.rows.iter().filter(|r| r.n == n).collect();
+            let walk = rows.iter().find(|r| r.method == Method::Walk).unwrap();
+            // Most bounces off the terrain leave for the sky.
+            let least = if kind == bench::RayKind::Primary {
+                walk.rays / 3
+            } else {
+                10
+            };
+            assert!(walk.hits > least, "{kind:?} N = {n}: {walk:?}");
+            for r in rows.iter().filter(|r| r.method != Method::Subdiv) {
+                assert!(!r.stopped_early && r.rays == r.rays_total, "{r:?}");
+                // The same hits (ties on shared edges aside), the same distances.
+                assert!(
+                    r.hits.abs_diff(walk.hits) <= r.rays / 1000,
+                    "{kind:?}: {r:?}"
+                );
+                assert!(
+                    (r.rms_rel_t_err - walk.rms_rel_t_err).abs() <= 1e-3 * walk.rms_rel_t_err,
+                    "{kind:?}: {r:?} against {walk:?}"
+                );
+            }
+        }
+        if kind == bench::RayKind::Diffuse {
+            for set in &report.ray_sets {
+                let walk = report
+                    .rows
+                    .iter()
+                    .find(|r| r.method == Method::Walk && r.n == set.n);
+                assert!(set.rays > 0 && set.rays <= report.rays, "{set:?}");
+                if let Some(w) = walk {
+                    assert_eq!(w.rays_total, set.rays);
+                }
+            }
+        }
+        let ratios = &report.ratios;
+        assert_eq!(ratios.len(), 2);
+        assert!(ratios.iter().all(|r| r.throughput_vs_grid.is_some()
+            && r.memory_vs_pretess.is_some()
+            && r.throughput_vs_pretess_64.is_none()));
+        let json = serde_json::to_value(&report).unwrap();
+        for key in [
+            "method",
+            "n",
+            "build_ms",
+            "trace_ms",
+            "mrays_per_s",
+            "memory_bytes",
+            "mismatch_frac",
+            "rms_rel_t_err",
+            "cells_per_ray",
+            "height_evals_per_ray",
+        ] {
+            assert!(json["rows"][0].get(key).is_some(), "{key}");
+        }
+        let text = bench::table(&report);
+        assert!(
+            text.contains("best rms rel t error within a memory budget"),
+            "{text}"
+        );
+    }
+}
+
+#[test]
+fn a_row_out_of_time_stops_early_and_says_so() {
+    let spec = scenes::builtin("terrain").unwrap();
+    let device = Device::new().unwrap();
+    let config = bench::BenchConfig {
+        methods: vec![Method::Walk],
+        walk_ns: vec![16],
+        row_seconds: 1e-9,
+        ..small_config()
+    };
+    let report = bench::run(&device, &spec, &config, &mut |_| {}).unwrap();
+    let walk = &report.rows[0];
+    assert_eq!(walk.method, Method::Walk);
+    // Both threads start a chunk of 64 rays before they see the time is out.
+    assert!(walk.stopped_early, "{walk:?}");
+    assert!(
+        walk.rays > 0 && walk.rays <= 2 * 64 && walk.rays < walk.rays_total,
+        "{walk:?}"
+    );
+    assert!(bench::table(&report).contains("! stopped after"));
+}
+
+#[test]
+fn diffuse_bounces_leave_the_surface_on_the_side_the_ray_came_from() {
+    let spec = scenes::builtin("sphere").unwrap();
+    let device = Device::new().unwrap();
+    let mesh = Arc::new(DisplacedMesh::new(spec.mesh, 16, spec.displacement).unwrap());
+    let scene = compare::walk_scene(&device, &mesh).unwrap();
+    let camera = microwalk::lab::metrics::camera_rays(&spec.camera, 64, 48);
+    let (hits, _) = microwalk::lab::metrics::trace(&scene, &camera);
+    let bounces = rays::diffuse_bounces(&camera, &hits, 3);
+    assert_eq!(bounces.len(), hits.iter().flatten().count());
+    assert_eq!(
+        bounces,
+        rays::diffuse_bounces(&camera, &hits, 3),
+        "deterministic"
+    );
+    let (mut cos_sum, mut k) = (0.0f64, 0);
+    for (ray, hit) in camera.iter().zip(&hits) {
+        let Some(h) = hit else { continue };
+        let b = bounces[k];
+        k += 1;
+        let n = if h.ng.dot(ray.dir) > 0.0 { -h.ng } else { h.ng }.normalize();
+        let p = ray.origin + ray.dir * h.t;
+        let cos = b.dir.normalize().dot(n) as f64;
+        assert!(cos >= 0.0, "into the surface: {b:?}");
+        assert!((b.origin - p).length() < 1e-5, "origin off the hit: {b:?}");
+        cos_sum += cos;
+    }
+    // Cosine-distributed: the mean cosine to the normal is 2/3.
+    let mean = cos_sum / k as f64;
+    assert!((mean - 2.0 / 3.0).abs() < 0.02, "mean cosine {mean}");
+}
+
+#[test]
+fn terrain_map_reads_a_2048_texel_height_map_from_its_file() {
+    let spec = scenes::builtin("terrain-map").unwrap();
+    let path = scenes::data_dir().join("terrain-map-2048x2048.png");
+    assert!(path.exists());
+    let microwalk::displacement::Builtin::HeightMap(map) = &spec.displacement else {
+        panic!("terrain-map is displaced by a height map");
+    };
+    assert_eq!(map.dimensions(), (2048, 2048));
+    // The texels fill the 16-bit range (the generator scales them so).
+    assert_eq!(
+        map.texel_range(0, 2047, 0, 2047),
+        [0, 65535],
+        "the generated map spans the full range"
+    );
+    assert_eq!(
+        microwalk::displacement::HeightMap::open(&path, 0.16, -0.08).unwrap(),
+        *map
+    );
+    assert_eq!(spec.mesh.triangles.len(), 2048);
+}
+
+#[test]
+fn plots_draw_time_and_memory_against_error() {
+    let spec = scenes::builtin("triangle").unwrap();
+    let device = Device::new().unwrap();
+    let config = bench::BenchConfig {
+        methods: vec![Method::Walk, Method::Grid],
+        ..small_config()
+    };
+    let report = bench::run(&device, &spec, &config, &mut |_| {}).unwrap();
+    let dir = std::env::temp_dir();
+    let id = std::process::id();
+    let time = dir.join(format!("microwalk-bench-time-{id}.png"));
+    let memory = dir.join(format!("microwalk-bench-memory-{id}.png"));
+    microwalk::lab::plot::time_vs_error(&report, &time, 400, 300).unwrap();
+    microwalk::lab::plot::memory_vs_error(&report, &memory, 400, 300).unwrap();
+    for path in [&time, &memory] {
+        let img = image::open(path).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (400, 300));
+        // Something besides the white background was drawn.
+        assert!(img.pixels().filter(|p| p.0 != [255, 255, 255]).count() > 1000);
+        let _ = std::fs::remove_file(path);
+    }
+    // Memory budgets: every method has a row within 16 MiB on one triangle.
+    assert_eq!(report.best_within.len(), 2 * bench::MEMORY_BUDGETS.len());
+    assert!(report.best_within.iter().all(|b| b.n.is_some()));
 }

@@ -268,10 +268,19 @@ fn bench_reports_every_row_with_the_issues_json_keys() {
         subdiv_rates: vec![4, 8, 16, 4096],
         oracle_rate: None,
         budget: 256 << 20,
+        methods: vec![
+            Method::Walk,
+            Method::WalkFlat,
+            Method::Pretess,
+            Method::Subdiv,
+        ],
+        ..BenchConfig::quick()
     };
     let mut steps = Vec::new();
-    let report = bench::run(&device, &spec, &config, &mut |done, total, what| {
-        steps.push((done, total, what.to_string()))
+    let report = bench::run(&device, &spec, &config, &mut |event| {
+        if let bench::Event::Finished { index, total, .. } = event {
+            steps.push((index + 1, total))
+        }
     })
     .unwrap();
     assert_eq!(report.rays, 32 * 24);

@@ -1,6 +1,6 @@
 //! The `microwalk` command line.
 
-use std::io::Write;
+use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -32,8 +32,9 @@ enum Command {
     Info,
     /// Shoot seeded random rays at a scene with the walk and with pretess; report agreement.
     Compare(CompareArgs),
-    /// Time and error of walk, pretess and subdiv on the scene camera's rays, against Embree's
-    /// displaced subdivision at a high rate (the oracle).
+    /// Time, memory and error of walk, pretess, grid and subdiv on the scene camera's rays (or
+    /// their diffuse bounces), against Embree's displaced subdivision at a high rate (the
+    /// oracle). FULL_RUN_TIME
     Bench(BenchArgs),
     /// Render a shaded image of a scene (diffuse plus shadow rays) with one method.
     Render(RenderArgs),
@@ -86,42 +87,65 @@ struct BenchArgs {
     /// Write the report as JSON here ("-" for standard output).
     #[arg(long)]
     json: Option<String>,
-    /// Draw trace time against error (log-log) into this PNG.
+    /// Draw trace time against error (log-log) into this PNG, and memory against error into
+    /// the same name with "-memory" before the extension.
     #[arg(long)]
     plot: Option<PathBuf>,
-    /// A run of under a minute: 80x60 rays and a 1 GiB budget.
+    /// A short run: 80x60 rays, a 2 GiB budget, subdiv up to L = 64, 10 s a row.
     #[arg(long)]
     quick: bool,
+    /// The rows to run, comma-separated: walk, walk-flat, pretess (Embree's default flags),
+    /// pretess-robust, grid (Embree's grid primitive), subdiv (default: all). The reference
+    /// subdiv rates are built either way.
+    #[arg(long, value_delimiter = ',')]
+    methods: Option<Vec<String>>,
+    /// primary: the camera's rays; diffuse: one cosine-distributed bounce from each camera hit
+    /// of the walk at the row's N (the same rays for every method at that N).
+    #[arg(long, default_value = "primary")]
+    rays: String,
+    /// Seed of the diffuse bounces.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Seconds one row's trace may take; a row out of time stops early and says so (default
+    /// 30; quick 10).
+    #[arg(long)]
+    row_seconds: Option<f64>,
     /// Rays: one per pixel of a WxH image of the scene camera (default 256x192; quick 80x60).
     #[arg(long, value_parser = parse_size)]
     size: Option<(u32, u32)>,
-    /// Memory one build may take, estimated before building (default 8GiB; quick 1GiB).
+    /// Memory one build may take, estimated before building (default 8GiB; quick 2GiB).
     #[arg(long, value_parser = parse_bytes)]
     budget: Option<u64>,
     /// The reference subdiv rate (default: the finest of the subdiv rates within the budget).
     #[arg(long)]
     oracle_rate: Option<u32>,
-    /// Largest walk and pretess N (powers of two from 4).
+    /// Largest walk, pretess and grid N (powers of two from 4).
     #[arg(long, default_value_t = 1024)]
     max_n: u32,
-    /// Largest subdiv rate L (powers of two from 4; Embree's limit is 4096).
-    #[arg(long, default_value_t = 1024)]
-    max_l: u32,
+    /// Largest subdiv rate L (powers of two from 4; Embree's limit is 4096; default 1024,
+    /// quick 64).
+    #[arg(long)]
+    max_l: Option<u32>,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
 enum MethodArg {
     Walk,
     Pretess,
+    PretessRobust,
+    Grid,
     Subdiv,
 }
 
 impl MethodArg {
     fn method(self) -> microwalk::lab::bench::Method {
+        use microwalk::lab::bench::Method;
         match self {
-            MethodArg::Walk => microwalk::lab::bench::Method::Walk,
-            MethodArg::Pretess => microwalk::lab::bench::Method::Pretess,
-            MethodArg::Subdiv => microwalk::lab::bench::Method::Subdiv,
+            MethodArg::Walk => Method::Walk,
+            MethodArg::Pretess => Method::Pretess,
+            MethodArg::PretessRobust => Method::PretessRobust,
+            MethodArg::Grid => Method::Grid,
+            MethodArg::Subdiv => Method::Subdiv,
         }
     }
 }
@@ -162,7 +186,8 @@ enum Procedural {
 /// Which scene: a built-in one, or an OBJ file with a displacement.
 #[derive(Args)]
 struct SceneArgs {
-    /// Built-in scene: triangle, terrain or sphere.
+    /// Built-in scene: triangle, terrain, terrain-map (a 16-bit height map, made on first use),
+    /// sphere or vase.
     #[arg(long, default_value = "terrain")]
     scene: String,
     /// Load this OBJ mesh instead of the built-in scene's (normals computed when missing).
@@ -253,7 +278,21 @@ fn compare(args: CompareArgs) -> Result<()> {
     let device = Device::new()?;
     let mesh = Arc::new(DisplacedMesh::new(spec.mesh, args.n, spec.displacement)?);
     let start = std::time::Instant::now();
-    let a = microwalk::lab::compare::compare(&device, mesh, args.rays, args.seed)?;
+    let show = Progress::new("compare");
+    let a = microwalk::lab::compare::compare_with_progress(
+        &device,
+        mesh,
+        args.rays,
+        args.seed,
+        &mut |step| {
+            if step.done == step.total {
+                show.finished(&format!("{} done in {:.1} s", step.stage, step.seconds));
+            } else {
+                show.at(step.done, step.total, step.stage);
+            }
+        },
+    )?;
+    show.clear();
     let mut value = serde_json::to_value(&a)?;
     value["scene"] = spec.name.clone().into();
     value["n"] = args.n.into();
@@ -284,8 +323,53 @@ fn compare(args: CompareArgs) -> Result<()> {
     write_json(&args.json, &value)
 }
 
+/// Progress on long work: a bar on a terminal, and a line per finished row or stage when
+/// standard error is not a terminal (a log).
+struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    name: &'static str,
+}
+
+impl Progress {
+    fn new(name: &'static str) -> Progress {
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let bar = indicatif::ProgressBar::new(1);
+            if let Ok(style) = indicatif::ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:30}] {pos}/{len} {msg}",
+            ) {
+                bar.set_style(style.progress_chars("=> "));
+            }
+            bar
+        });
+        Progress { bar, name }
+    }
+
+    /// At `done` of `total`, doing `what`.
+    fn at(&self, done: u64, total: u64, what: &str) {
+        if let Some(bar) = &self.bar {
+            bar.set_length(total);
+            bar.set_position(done);
+            bar.set_message(what.to_string());
+        }
+    }
+
+    /// A finished row or stage.
+    fn finished(&self, line: &str) {
+        match &self.bar {
+            Some(bar) => bar.println(line),
+            None => eprintln!("{}: {line}", self.name),
+        }
+    }
+
+    fn clear(&self) {
+        if let Some(bar) = &self.bar {
+            bar.finish_and_clear();
+        }
+    }
+}
+
 fn bench(args: BenchArgs) -> Result<()> {
-    use microwalk::lab::bench::{self, BenchConfig};
+    use microwalk::lab::bench::{self, BenchConfig, Event, Method, RayKind};
     let spec = args.scene.load()?;
     let mut config = if args.quick {
         BenchConfig::quick()
@@ -298,23 +382,38 @@ fn bench(args: BenchArgs) -> Result<()> {
     if let Some(b) = args.budget {
         config.budget = b;
     }
+    if let Some(m) = &args.methods {
+        let mut methods = m
+            .iter()
+            .map(|s| s.trim().parse::<Method>())
+            .collect::<std::result::Result<Vec<_>, _>>()?;
+        methods.sort_unstable();
+        methods.dedup();
+        config.methods = methods;
+    }
+    config.rays = args.rays.parse::<RayKind>()?;
+    config.seed = args.seed;
+    if let Some(t) = args.row_seconds {
+        anyhow::ensure!(t > 0.0, "--row-seconds must be positive");
+        config.row_seconds = t;
+    }
     config.walk_ns = bench::doublings(4, args.max_n);
     config.pretess_ns = bench::doublings(4, args.max_n);
-    config.subdiv_rates = bench::doublings(4, args.max_l.min(4096));
+    if let Some(l) = args.max_l {
+        config.subdiv_rates = bench::doublings(4, l.min(4096));
+    }
     config.oracle_rate = args.oracle_rate;
     let device = Device::new()?;
-    let bar = indicatif::ProgressBar::new(1);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {msg}")?
-            .progress_chars("=> "),
-    );
+    let show = Progress::new("bench");
     let start = std::time::Instant::now();
-    let report = bench::run(&device, &spec, &config, &mut |done, total, what| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-        bar.set_message(what.to_string());
+    let report = bench::run(&device, &spec, &config, &mut |event| match event {
+        Event::Started { index, total, what } => show.at(index as u64, total as u64, &what),
+        Event::Finished { index, total, line } => {
+            show.finished(&format!("[{}/{total}] {line}", index + 1));
+            show.at(index as u64 + 1, total as u64, "");
+        }
     })?;
-    bar.finish_and_clear();
+    show.clear();
     let seconds = start.elapsed().as_secs_f64();
     if args.json.as_deref() != Some("-") {
         print!("{}", bench::table(&report));
@@ -334,7 +433,17 @@ fn bench(args: BenchArgs) -> Result<()> {
     }
     if let Some(path) = &args.plot {
         microwalk::lab::plot::time_vs_error(&report, path, 900, 640)?;
-        eprintln!("plot written to {}", path.display());
+        let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+        let ext = path
+            .extension()
+            .map_or("png".into(), |e| e.to_string_lossy());
+        let memory = path.with_file_name(format!("{stem}-memory.{ext}"));
+        microwalk::lab::plot::memory_vs_error(&report, &memory, 900, 640)?;
+        eprintln!(
+            "plots written to {} and {}",
+            path.display(),
+            memory.display()
+        );
     }
     let mut value = serde_json::to_value(&report)?;
     value["seconds"] = seconds.into();

@@ -1,63 +1,122 @@
-//! `bench`: the three ways of getting a displaced surface into Embree, side by side on the same
-//! scene and the same camera rays: `walk` (ours, at grid resolution N), `pretess` (the walk's
-//! microtriangles as plain Embree triangles) and `subdiv` (Embree's displaced subdivision at
-//! tessellation rate L, [`crate::lab::oracle`]).
+//! `bench`: the ways of getting a displaced surface into Embree, side by side on the same
+//! scene and the same rays: `walk` (ours, at grid resolution N, and `walk-flat`, without the
+//! patch hierarchy), `pretess` (the walk's microtriangles as plain Embree triangles, with
+//! Embree's default scene flags: what a user picks for speed), `pretess-robust` (the same in
+//! Embree's robust mode), `grid` (the same points in Embree's grid primitive,
+//! [`crate::lab::grid_prim`]) and `subdiv` (Embree's displaced subdivision at tessellation
+//! rate L, [`crate::lab::oracle`]).
 //!
-//! Every row is built, traced on all cores, its hits kept and its scene dropped. The finest
-//! `subdiv` rate that fits the memory budget (or the one asked for) is the reference every row
-//! is measured against, traced with a guard against the pinholes of Embree's tessellation
-//! ([`metrics::trace_guarded`]); each row is also measured against the reference at half that
-//! rate, and the difference shows how much the figures still depend on the oracle's own
-//! resolution (the doubling check).
+//! The rays are the scene camera's ([`RayKind::Primary`]) or one cosine-distributed bounce from
+//! each camera hit ([`RayKind::Diffuse`], the incoherent rays of a path tracer), generated once
+//! for each N from the walk at that N (the same microtriangles as pretess and grid), and traced
+//! by every method at that N; subdiv at rate L traces those of N = L.
+//!
+//! Every row is built, traced on all cores within a time budget (a row out of time stops early
+//! and says so), its hits kept and its scene dropped. The finest `subdiv` rate that fits the
+//! memory budget (or the one asked for) is the reference every row is measured against, traced
+//! with a guard against the pinholes of Embree's tessellation ([`metrics::trace_guarded`]);
+//! each row is also measured against the reference at half that rate, and the difference shows
+//! how much the figures still depend on the oracle's own resolution (the doubling check).
 
+use std::collections::BTreeMap;
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
+use crate::displacement::Builtin;
 use crate::embree::{Device, Hit, Ray, Scene};
 use crate::error::{Error, Result};
+use crate::ffi;
 use crate::geometry;
 use crate::lab::compare;
+use crate::lab::grid_prim;
 use crate::lab::heap;
 use crate::lab::metrics::{self, ErrorMetrics};
 use crate::lab::oracle;
+use crate::lab::rays;
 use crate::lab::scenes::SceneSpec;
 use crate::mesh::DisplacedMesh;
 
-/// The three methods, and the walk without patches (the paper's walk over whole triangles,
-/// to measure what the patch hierarchy gains).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+/// The methods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
     Walk,
+    /// The walk without patches (the paper's walk over whole triangles, to measure what the
+    /// patch hierarchy gains).
     #[serde(rename = "walk-flat")]
     WalkFlat,
+    /// Embree triangles, default scene flags.
     Pretess,
+    /// Embree triangles, `RTC_SCENE_FLAG_ROBUST`.
+    #[serde(rename = "pretess-robust")]
+    PretessRobust,
+    /// Embree's grid primitive, default scene flags.
+    Grid,
     Subdiv,
 }
 
 impl Method {
+    /// Every method, in the order the bench runs them.
+    pub const ALL: [Method; 6] = [
+        Method::Walk,
+        Method::WalkFlat,
+        Method::Pretess,
+        Method::PretessRobust,
+        Method::Grid,
+        Method::Subdiv,
+    ];
+
     pub fn name(self) -> &'static str {
         match self {
             Method::Walk => "walk",
             Method::WalkFlat => "walk-flat",
             Method::Pretess => "pretess",
+            Method::PretessRobust => "pretess-robust",
+            Method::Grid => "grid",
             Method::Subdiv => "subdiv",
         }
+    }
+
+    fn is_walk(self) -> bool {
+        matches!(self, Method::Walk | Method::WalkFlat)
     }
 }
 
 impl std::str::FromStr for Method {
     type Err = Error;
     fn from_str(s: &str) -> Result<Method> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                Error::InvalidArgument(format!(
+                    "unknown method {s:?} ({})",
+                    Method::ALL.map(Method::name).join(", ")
+                ))
+            })
+    }
+}
+
+/// Which rays the bench traces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RayKind {
+    /// One camera ray per pixel.
+    Primary,
+    /// One cosine-distributed bounce ray from each camera hit ([`rays::diffuse_bounces`]).
+    Diffuse,
+}
+
+impl std::str::FromStr for RayKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<RayKind> {
         match s {
-            "walk" => Ok(Method::Walk),
-            "walk-flat" => Ok(Method::WalkFlat),
-            "pretess" => Ok(Method::Pretess),
-            "subdiv" => Ok(Method::Subdiv),
+            "primary" => Ok(RayKind::Primary),
+            "diffuse" => Ok(RayKind::Diffuse),
             _ => Err(Error::InvalidArgument(format!(
-                "unknown method {s:?} (walk, walk-flat, pretess or subdiv)"
+                "unknown ray kind {s:?} (primary or diffuse)"
             ))),
         }
     }
@@ -66,22 +125,28 @@ impl std::str::FromStr for Method {
 /// Bytes a method is expected to need for `triangles` base triangles at resolution `n` (N or
 /// L), Embree's and ours, at the peak of its build, before it is built. `pretess`: 8.5 times
 /// its vertex and index buffers ([`crate::pretess::buffer_bytes`]), which it holds in
-/// per-triangle lists, merged lists and Embree's copy while Embree builds its BVH;
-/// `subdiv`: [`oracle::estimate_bytes`]; `walk`: the base mesh.
+/// per-triangle lists, merged lists and Embree's copy while Embree builds its BVH; `grid`:
+/// GRID_PEAK times its buffers ([`grid_prim::buffer_bytes`]); `subdiv`:
+/// [`oracle::estimate_bytes`]; `walk`: the base mesh.
 pub fn estimate_bytes(method: Method, triangles: usize, n: u32) -> u64 {
     let t = triangles as u64;
     let n64 = n as u64;
     match method {
         Method::Walk | Method::WalkFlat => t * 200,
-        Method::Pretess => {
+        Method::Pretess | Method::PretessRobust => {
             // Measured on Embree 4.3.3 (terrain, N = 4..64): Embree's peak is 6 times the
             // buffers and our build-time heap 2 times.
             let buffers = t * ((n64 + 1) * (n64 + 2) / 2 * 12 + n64 * n64 * 12);
             buffers * 17 / 2
         }
+        Method::Grid => grid_prim::buffer_bytes(triangles, n) * GRID_PEAK,
         Method::Subdiv => oracle::estimate_bytes(triangles, n),
     }
 }
+
+/// The peak bytes of a grid build over its buffers: our per-triangle lists and merged copy,
+/// Embree's copy and its BVH. Measured on Embree 4.3.3 (terrain, N = 4..64): 4.0 to 4.7.
+const GRID_PEAK: u64 = 5;
 
 /// A built scene and what building it cost.
 pub struct Built {
@@ -96,6 +161,8 @@ pub struct Built {
     pub heap_bytes: Option<i64>,
     /// The most Rust heap used during the build above what was live before it.
     pub heap_peak_bytes: Option<i64>,
+    /// The walk's mesh (walk methods only), for what it measures while tracing.
+    pub walk_mesh: Option<Arc<DisplacedMesh<Builtin>>>,
 }
 
 impl Built {
@@ -133,14 +200,31 @@ pub fn build(
     let start = Instant::now();
     let mesh_n = if method == Method::Subdiv { 1 } else { n };
     let mesh = DisplacedMesh::new(spec.mesh.clone(), mesh_n, spec.displacement.clone())?;
+    let mut walk_mesh = None;
     let scene = match method {
-        Method::Walk => compare::walk_scene(device, &Arc::new(mesh))?,
-        Method::WalkFlat => {
-            compare::walk_scene(device, &Arc::new(mesh.with_patches(1)?.without_hierarchy()))?
+        Method::Walk | Method::WalkFlat => {
+            let mesh = if method == Method::Walk {
+                mesh
+            } else {
+                mesh.with_patches(1)?.without_hierarchy()
+            };
+            let mesh = Arc::new(mesh);
+            walk_mesh = Some(mesh.clone());
+            compare::walk_scene(device, &mesh)?
         }
-        Method::Pretess => {
+        Method::Pretess | Method::PretessRobust => {
+            let flags = if method == Method::Pretess {
+                ffi::RTC_SCENE_FLAG_NONE
+            } else {
+                ffi::RTC_SCENE_FLAG_ROBUST
+            };
             // The microtriangles are in Embree's buffers now: pretess keeps nothing of ours.
-            let scene = compare::pretess_scene(device, &mesh, budget)?;
+            let scene = compare::pretess_scene_with_flags(device, &mesh, budget, flags)?;
+            drop(mesh);
+            scene
+        }
+        Method::Grid => {
+            let scene = grid_prim::scene(device, &mesh, budget, ffi::RTC_SCENE_FLAG_NONE)?;
             drop(mesh);
             scene
         }
@@ -156,6 +240,7 @@ pub fn build(
         embree_peak_bytes: device.memory().peak() - embree0,
         heap_bytes,
         heap_peak_bytes,
+        walk_mesh,
     })
 }
 
@@ -165,7 +250,14 @@ pub struct BenchConfig {
     /// Camera rays: one per pixel of a `width x height` image of the scene's camera.
     pub width: u32,
     pub height: u32,
+    /// The rows to run; the reference subdiv rates are built whether `subdiv` is here or not.
+    pub methods: Vec<Method>,
+    pub rays: RayKind,
+    /// Seed of the diffuse bounces' directions.
+    pub seed: u64,
+    /// N of walk and walk-flat.
     pub walk_ns: Vec<u32>,
+    /// N of pretess, pretess-robust and grid.
     pub pretess_ns: Vec<u32>,
     /// `subdiv` rates, ascending. The finest one built is the reference unless `oracle_rate`.
     pub subdiv_rates: Vec<u32>,
@@ -173,6 +265,9 @@ pub struct BenchConfig {
     pub oracle_rate: Option<u32>,
     /// Bytes any one build may need (estimated beforehand).
     pub budget: u64,
+    /// Time one row's trace may take: no chunk of rays is started after it (the row then says
+    /// how many rays it traced).
+    pub row_seconds: f64,
 }
 
 /// Powers of two from `lo` to `hi`.
@@ -183,44 +278,73 @@ pub fn doublings(lo: u32, hi: u32) -> Vec<u32> {
 }
 
 impl BenchConfig {
-    /// The full run: walk N = 4..1024, pretess the same N, subdiv L = 4..1024 (each within an
-    /// 8 GiB budget), on 256 x 192 rays.
+    /// The full run: every method, walk N = 4..1024, pretess and grid the same N, subdiv
+    /// L = 4..1024 (each within an 8 GiB budget), on 256 x 192 camera rays, 30 s a row.
     pub fn full() -> BenchConfig {
         BenchConfig {
             width: 256,
             height: 192,
+            methods: Method::ALL.to_vec(),
+            rays: RayKind::Primary,
+            seed: 1,
             walk_ns: doublings(4, 1024),
             pretess_ns: doublings(4, 1024),
             subdiv_rates: doublings(4, 1024),
             oracle_rate: None,
             budget: 8 << 30,
+            row_seconds: 30.0,
         }
     }
 
-    /// A run that finishes in under a minute on 2 cores: 80 x 60 rays, walk N = 4..1024,
-    /// pretess and subdiv within a 1 GiB budget.
+    /// A short run: 80 x 60 rays, a 2 GiB budget (pretess fits up to N = 64 on `terrain`),
+    /// subdiv up to L = 64, 10 s a row.
     pub fn quick() -> BenchConfig {
         BenchConfig {
             width: 80,
             height: 60,
-            budget: 1 << 30,
+            budget: 2 << 30,
+            subdiv_rates: doublings(4, 64),
+            row_seconds: 10.0,
             ..BenchConfig::full()
         }
     }
+}
+
+/// What a walk row's height cache held and how often it answered, once the mesh has one.
+#[derive(Debug, Clone, Copy)]
+struct CacheFigures {
+    bytes: u64,
+    hit_rate: f64,
+}
+
+/// THE ONE PLACE the walk rows' `cache_bytes` and `cache_hit_rate` come from (read after the
+/// row's traces). `None` until `DisplacedMesh` has a height cache: then read
+/// `mesh.cache_stats()` (`bytes`, `hits`, `misses`) here, with `hit_rate = hits / (hits +
+/// misses)`. The bytes are added to the row's `memory_bytes`.
+fn walk_cache(_mesh: &DisplacedMesh<Builtin>) -> Option<CacheFigures> {
+    None
 }
 
 /// One measured row.
 #[derive(Debug, Clone, Serialize)]
 pub struct Row {
     pub method: Method,
-    /// N for walk and pretess, L for subdiv.
+    /// N for walk, pretess and grid, L for subdiv.
     pub n: u32,
     pub build_ms: f64,
-    /// The fastest of the traces of all the rays on all cores (traces shorter than 0.2 s are
-    /// repeated, up to 20 times).
+    /// The fastest of the traces of the row's rays on all cores (traces shorter than 0.2 s
+    /// are repeated, up to 20 times).
     pub trace_ms: f64,
+    /// Rays traced per second, in millions.
     pub mrays_per_s: f64,
-    /// Embree's bytes plus our heap, kept after the build.
+    /// Rays this row traced (all of its ray set unless it stopped early).
+    pub rays: u64,
+    /// Rays in the row's ray set.
+    pub rays_total: u64,
+    /// The row ran out of time ([`BenchConfig::row_seconds`]) and traced only `rays` of them
+    /// (a uniform sample of chunks); its figures are over those.
+    pub stopped_early: bool,
+    /// Embree's bytes plus our heap, kept after the build (plus the walk's cache, once read).
     pub memory_bytes: i64,
     pub embree_bytes: i64,
     pub heap_bytes: Option<i64>,
@@ -247,6 +371,12 @@ pub struct Row {
     pub height_evals_per_ray: Option<f64>,
     /// Walk only: sub-triangle bounds computed per ray traced (the hierarchy inside patches).
     pub bounds_per_ray: Option<f64>,
+    /// Walk only, once the mesh has a height cache: its bytes after the traces.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cache_bytes: Option<u64>,
+    /// Walk only, once the mesh has a height cache: the fraction of lookups it answered.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cache_hit_rate: Option<f64>,
     /// This row is the reference itself.
     pub reference: bool,
     /// The doubling check passes: measuring against the reference at half its rate moves both
@@ -263,11 +393,54 @@ pub struct Skipped {
     pub reason: String,
 }
 
+/// The rays of one N.
+#[derive(Debug, Clone, Serialize)]
+pub struct RaySet {
+    pub n: u32,
+    pub rays: u64,
+    /// Where they come from.
+    pub source: String,
+}
+
+/// A walk row beside the Embree rows: throughput as a multiple of theirs (above 1: the walk is
+/// faster), build speed-up (their build time over the walk's) and memory as a fraction of
+/// theirs. `None` where the other row was not run.
+#[derive(Debug, Clone, Serialize)]
+pub struct Ratios {
+    pub n: u32,
+    pub throughput_vs_pretess: Option<f64>,
+    pub throughput_vs_grid: Option<f64>,
+    pub throughput_vs_pretess_64: Option<f64>,
+    pub throughput_vs_grid_64: Option<f64>,
+    pub build_speedup_vs_pretess: Option<f64>,
+    pub build_speedup_vs_grid: Option<f64>,
+    pub memory_vs_pretess: Option<f64>,
+    pub memory_vs_grid: Option<f64>,
+}
+
+/// The best error a method reaches within a memory budget.
+#[derive(Debug, Clone, Serialize)]
+pub struct BestWithin {
+    pub method: Method,
+    pub budget_bytes: u64,
+    /// The row (its N or L) with the smallest `rms_rel_t_err` among those within the budget.
+    pub n: Option<u32>,
+    pub rms_rel_t_err: Option<f64>,
+    pub mismatch_frac: Option<f64>,
+}
+
+/// The memory budgets of [`BenchReport::best_within`].
+pub const MEMORY_BUDGETS: [u64; 3] = [16 << 20, 128 << 20, 1 << 30];
+
 /// Everything a bench run measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchReport {
     pub scene: String,
+    /// Camera rays (one per pixel).
     pub rays: u64,
+    pub ray_kind: RayKind,
+    /// The rays each N traced.
+    pub ray_sets: Vec<RaySet>,
     pub width: u32,
     pub height: u32,
     pub triangles: usize,
@@ -275,17 +448,37 @@ pub struct BenchReport {
     pub oracle_rate: u32,
     pub oracle_check_rate: u32,
     /// Reference rays patched by the pinhole guard ([`metrics::trace_guarded`]), at the
-    /// reference rate and at the check rate.
+    /// reference rate and at the check rate, over all ray sets.
     pub oracle_pinholes: usize,
     pub oracle_check_pinholes: usize,
     pub scene_diagonal: f64,
     pub budget_bytes: u64,
+    pub row_seconds: f64,
     pub rows: Vec<Row>,
     pub skipped: Vec<Skipped>,
+    pub ratios: Vec<Ratios>,
+    pub best_within: Vec<BestWithin>,
 }
 
-/// Progress as the bench goes: `(done, total, what is being done now)`.
-pub type Progress<'a> = dyn FnMut(usize, usize, &str) + 'a;
+/// What the bench reports as it goes.
+#[derive(Debug, Clone)]
+pub enum Event {
+    /// Starting step `index` of `total` (a row, or making rays, or the errors).
+    Started {
+        index: usize,
+        total: usize,
+        what: String,
+    },
+    /// Finished step `index`: a line saying what it measured.
+    Finished {
+        index: usize,
+        total: usize,
+        line: String,
+    },
+}
+
+/// Progress as the bench goes.
+pub type Progress<'a> = dyn FnMut(Event) + 'a;
 
 struct Measured {
     method: Method,
@@ -297,42 +490,50 @@ struct Measured {
     embree_peak_bytes: i64,
     heap_peak_bytes: Option<i64>,
     trace_ms: f64,
-    hits: Vec<Option<Hit>>,
-    /// Subdiv only: the hits traced as a reference ([`metrics::trace_guarded`]) and how many
-    /// pinholes that patched.
-    guarded: Option<(Vec<Option<Hit>>, usize)>,
+    traced: metrics::Traced,
     cells_per_walk: Option<f64>,
     walks_per_ray: Option<f64>,
     cells_per_ray: Option<f64>,
     height_evals_per_ray: Option<f64>,
     bounds_per_ray: Option<f64>,
+    cache: Option<CacheFigures>,
 }
 
 /// How far the guard's companion rays are turned (radians): far wider than Embree's cracks
 /// (about 1e-6 of the distance), far narrower than a pixel of the bench's images.
 pub const GUARD_EPS: f32 = 2e-5;
 
-/// Builds, traces (keeping the hits), and drops the scene.
+/// A reference's guarded hits on every ray set, and the pinholes patched.
+type Guarded = (BTreeMap<u32, Vec<Option<Hit>>>, usize);
+
+/// Builds, traces within `row_seconds` (keeping the hits), and drops the scene; a subdiv row
+/// that is a reference also traces every ray set guarded.
+#[allow(clippy::too_many_arguments)]
 fn measure(
     device: &Device,
     spec: &SceneSpec,
     method: Method,
     n: u32,
-    budget: u64,
+    config: &BenchConfig,
     rays: &[Ray],
-) -> Result<Measured> {
-    let built = build(device, spec, method, n, budget)?;
-    let log = matches!(method, Method::Walk | Method::WalkFlat)
+    guard_sets: Option<&RaySets>,
+) -> Result<(Measured, Option<Guarded>)> {
+    let built = build(device, spec, method, n, config.budget)?;
+    let log = method
+        .is_walk()
         .then(|| built.scene.geometry(0).and_then(geometry::callback_log))
         .flatten()
         .cloned();
     if let Some(l) = &log {
         l.reset_counters();
     }
-    // Short traces are repeated (same rays, same hits) for up to 0.2 s and the fastest kept.
-    let (hits, mut elapsed) = metrics::trace(&built.scene, rays);
+    let budget = Duration::from_secs_f64(config.row_seconds.max(0.0));
+    let traced = metrics::trace_within(&built.scene, rays, budget);
+    let mut elapsed = traced.elapsed;
+    // Short complete traces are repeated (same rays, same hits) for up to 0.2 s and the
+    // fastest kept.
     let (mut spent, mut repeats) = (elapsed, 1);
-    while spent.as_secs_f64() < 0.2 && repeats < 20 {
+    while !traced.stopped_early() && spent.as_secs_f64() < 0.2 && repeats < 20 {
         let (_, again) = metrics::trace(&built.scene, rays);
         elapsed = elapsed.min(again);
         spent += again;
@@ -345,48 +546,110 @@ fn measure(
             return Err(e);
         }
         let c = l.counters();
-        let traced = (rays.len().max(1) * repeats) as f64;
+        // The counters cover the first (maybe partial) trace and the repeats.
+        let all = (traced.traced + rays.len() * (repeats - 1)).max(1) as f64;
         cells_per_walk = Some(c.cells as f64 / c.walks.max(1) as f64);
-        walks_per_ray = Some(c.walks as f64 / traced);
-        cells_per_ray = Some(c.cells as f64 / traced);
-        height_evals_per_ray = Some(c.heights as f64 / traced);
-        bounds_per_ray = Some(c.bounds as f64 / traced);
+        walks_per_ray = Some(c.walks as f64 / all);
+        cells_per_ray = Some(c.cells as f64 / all);
+        height_evals_per_ray = Some(c.heights as f64 / all);
+        bounds_per_ray = Some(c.bounds as f64 / all);
     }
-    let guarded =
-        (method == Method::Subdiv).then(|| metrics::trace_guarded(&built.scene, rays, GUARD_EPS));
-    Ok(Measured {
-        method,
-        n,
-        build_ms: built.build_ms,
-        memory_bytes: built.memory_bytes(),
-        embree_bytes: built.embree_bytes,
-        heap_bytes: built.heap_bytes,
-        embree_peak_bytes: built.embree_peak_bytes,
-        heap_peak_bytes: built.heap_peak_bytes,
-        trace_ms: elapsed.as_secs_f64() * 1e3,
-        hits,
+    let cache = built.walk_mesh.as_deref().and_then(walk_cache);
+    let guarded = guard_sets.map(|sets| {
+        let mut pinholes = 0;
+        let hits = sets
+            .iter()
+            .map(|(&k, set)| {
+                let (h, p) = metrics::trace_guarded(&built.scene, set, GUARD_EPS);
+                pinholes += p;
+                (k, h)
+            })
+            .collect();
+        (hits, pinholes)
+    });
+    Ok((
+        Measured {
+            method,
+            n,
+            build_ms: built.build_ms,
+            memory_bytes: built.memory_bytes(),
+            embree_bytes: built.embree_bytes,
+            heap_bytes: built.heap_bytes,
+            embree_peak_bytes: built.embree_peak_bytes,
+            heap_peak_bytes: built.heap_peak_bytes,
+            trace_ms: elapsed.as_secs_f64() * 1e3,
+            traced,
+            cells_per_walk,
+            walks_per_ray,
+            cells_per_ray,
+            height_evals_per_ray,
+            bounds_per_ray,
+            cache,
+        },
         guarded,
-        cells_per_walk,
-        walks_per_ray,
-        cells_per_ray,
-        height_evals_per_ray,
-        bounds_per_ray,
-    })
+    ))
 }
 
-/// Runs the bench on `spec` (its camera's rays), reporting progress to `progress`.
+/// The rays of each N.
+type RaySets = BTreeMap<u32, Arc<Vec<Ray>>>;
+
+/// The ray set of every N in `ns`: the camera's rays, or the bounces off the walk at that N.
+fn ray_sets(
+    device: &Device,
+    spec: &SceneSpec,
+    config: &BenchConfig,
+    camera: &Arc<Vec<Ray>>,
+    ns: &[u32],
+    progress: &mut dyn FnMut(u32),
+) -> Result<(RaySets, Vec<RaySet>)> {
+    let mut sets = BTreeMap::new();
+    let mut info = Vec::new();
+    for &n in ns {
+        let (set, source) = match config.rays {
+            RayKind::Primary => (camera.clone(), "camera".to_string()),
+            RayKind::Diffuse => {
+                progress(n);
+                let walk = build(device, spec, Method::Walk, n, config.budget)?;
+                let (hits, _) = metrics::trace(&walk.scene, camera);
+                let bounces = rays::diffuse_bounces(camera, &hits, config.seed);
+                (
+                    Arc::new(bounces),
+                    format!(
+                        "cosine bounces off the walk at N = {n}, seed {}",
+                        config.seed
+                    ),
+                )
+            }
+        };
+        info.push(RaySet {
+            n,
+            rays: set.len() as u64,
+            source,
+        });
+        sets.insert(n, set);
+    }
+    Ok((sets, info))
+}
+
+/// Runs the bench on `spec`, reporting progress to `progress`.
 pub fn run(
     device: &Device,
     spec: &SceneSpec,
     config: &BenchConfig,
     progress: &mut Progress,
 ) -> Result<BenchReport> {
-    let rays = metrics::camera_rays(&spec.camera, config.width, config.height);
+    let camera = Arc::new(metrics::camera_rays(
+        &spec.camera,
+        config.width,
+        config.height,
+    ));
     let triangles = spec.mesh.triangles.len();
     let probe = DisplacedMesh::new(spec.mesh.clone(), 1, spec.displacement.clone())?;
     let diagonal = compare::diagonal(&probe);
     drop(probe);
+    let fits = |m: Method, n: u32| estimate_bytes(m, triangles, n) <= config.budget;
 
+    // The reference and its check are decided before anything is built.
     let mut rates: Vec<u32> = config.subdiv_rates.clone();
     if let Some(r) = config.oracle_rate {
         rates.retain(|&l| l < r);
@@ -397,19 +660,51 @@ pub fn run(
         rates.sort_unstable();
         rates.dedup();
     }
-    let mut plan: Vec<(Method, u32)> = Vec::new();
-    plan.extend(config.walk_ns.iter().map(|&n| (Method::Walk, n)));
-    plan.extend(config.walk_ns.iter().map(|&n| (Method::WalkFlat, n)));
-    plan.extend(config.pretess_ns.iter().map(|&n| (Method::Pretess, n)));
-    plan.extend(rates.iter().map(|&l| (Method::Subdiv, l)));
+    let oracle_rate = match config.oracle_rate {
+        Some(r) if fits(Method::Subdiv, r) => r,
+        Some(r) => {
+            return Err(Error::TooLarge {
+                what: format!("the reference subdiv at L = {r} (estimated)"),
+                bytes: estimate_bytes(Method::Subdiv, triangles, r),
+                budget: config.budget,
+            });
+        }
+        None => rates
+            .iter()
+            .rev()
+            .copied()
+            .find(|&l| fits(Method::Subdiv, l))
+            .ok_or_else(|| {
+                Error::InvalidArgument(
+                    "no subdiv rate fits the budget: no reference to measure".into(),
+                )
+            })?,
+    };
+    let check_rate = rates
+        .iter()
+        .rev()
+        .copied()
+        .find(|&l| l < oracle_rate)
+        .unwrap_or(oracle_rate);
+    if !config.methods.contains(&Method::Subdiv) {
+        rates.retain(|&l| l == oracle_rate || l == check_rate);
+    }
 
-    let mut measured: Vec<Measured> = Vec::new();
+    let mut plan: Vec<(Method, u32)> = Vec::new();
+    for &m in &config.methods {
+        let ns = match m {
+            Method::Walk | Method::WalkFlat => &config.walk_ns,
+            Method::Pretess | Method::PretessRobust | Method::Grid => &config.pretess_ns,
+            Method::Subdiv => continue,
+        };
+        plan.extend(ns.iter().map(|&n| (m, n)));
+    }
+    plan.extend(rates.iter().map(|&l| (Method::Subdiv, l)));
     let mut skipped = Vec::new();
-    let total = plan.len();
-    for (i, &(method, n)) in plan.iter().enumerate() {
-        progress(i, total, &format!("{} {}", method.name(), n));
+    plan.retain(|&(method, n)| {
         let estimate = estimate_bytes(method, triangles, n);
-        if estimate > config.budget {
+        let ok = estimate <= config.budget;
+        if !ok {
             skipped.push(Skipped {
                 method,
                 n,
@@ -419,50 +714,140 @@ pub fn run(
                     human_bytes(config.budget as i64)
                 ),
             });
-            continue;
         }
-        measured.push(measure(device, spec, method, n, config.budget, &rays)?);
-    }
-    progress(total, total, "errors");
+        ok
+    });
 
-    let subdiv: Vec<&Measured> = measured
-        .iter()
-        .filter(|m| m.method == Method::Subdiv)
-        .collect();
-    let reference = match config.oracle_rate {
-        Some(r) => subdiv.iter().find(|m| m.n == r).copied(),
-        None => subdiv.last().copied(),
-    }
-    .ok_or_else(|| {
-        Error::InvalidArgument("no subdiv rate fits the budget: no reference to measure".into())
+    let mut ns: Vec<u32> = plan.iter().map(|p| p.1).collect();
+    ns.sort_unstable();
+    ns.dedup();
+    let total = plan.len() + 2;
+    progress(Event::Started {
+        index: 0,
+        total,
+        what: format!("{:?} rays", config.rays).to_lowercase(),
+    });
+    let rays_start = Instant::now();
+    let (sets, ray_set_info) = ray_sets(device, spec, config, &camera, &ns, &mut |n| {
+        progress(Event::Started {
+            index: 0,
+            total,
+            what: format!("diffuse rays off the walk at N = {n}"),
+        })
     })?;
-    let oracle_rate = reference.n;
-    let (reference_hits, oracle_pinholes) = reference.guarded.as_ref().expect("subdiv row");
-    let half = subdiv
-        .iter()
-        .filter(|m| m.n < oracle_rate)
-        .max_by_key(|m| m.n)
-        .copied()
-        .unwrap_or(reference);
-    let (half_hits, check_pinholes) = half.guarded.as_ref().expect("subdiv row");
+    progress(Event::Finished {
+        index: 0,
+        total,
+        line: format!(
+            "rays: {} set(s), {} to {} rays, in {:.1} s",
+            sets.len(),
+            ray_set_info.iter().map(|r| r.rays).min().unwrap_or(0),
+            ray_set_info.iter().map(|r| r.rays).max().unwrap_or(0),
+            rays_start.elapsed().as_secs_f64()
+        ),
+    });
+
+    let mut measured: Vec<Measured> = Vec::new();
+    let (mut reference, mut check): (Option<Guarded>, Option<Guarded>) = (None, None);
+    for (i, &(method, n)) in plan.iter().enumerate() {
+        let index = i + 1;
+        let what = format!(
+            "{} {} {n}",
+            method.name(),
+            if method == Method::Subdiv {
+                "L ="
+            } else {
+                "N ="
+            }
+        );
+        progress(Event::Started {
+            index,
+            total,
+            what: what.clone(),
+        });
+        let row_start = Instant::now();
+        let is_ref = method == Method::Subdiv && n == oracle_rate;
+        let is_check = method == Method::Subdiv && n == check_rate;
+        let (m, guarded) = measure(
+            device,
+            spec,
+            method,
+            n,
+            config,
+            &sets[&n],
+            (is_ref || is_check).then_some(&sets),
+        )?;
+        let mut line = format!(
+            "{what}: build {:.1} ms, trace {:.1} ms, {:.3} Mrays/s, {}",
+            m.build_ms,
+            m.trace_ms,
+            m.traced.traced as f64 / (m.trace_ms * 1e3),
+            human_bytes(m.memory_bytes)
+        );
+        if m.traced.stopped_early() {
+            line += &format!(
+                ", stopped after {:.0} s with {} of {} rays",
+                config.row_seconds,
+                m.traced.traced,
+                m.traced.hits.len()
+            );
+        }
+        line += &format!(" ({:.1} s)", row_start.elapsed().as_secs_f64());
+        progress(Event::Finished { index, total, line });
+        if is_check {
+            check = guarded.clone();
+        }
+        if is_ref {
+            reference = guarded;
+        }
+        measured.push(m);
+    }
+    progress(Event::Started {
+        index: total - 1,
+        total,
+        what: "errors".into(),
+    });
+    let (reference_hits, oracle_pinholes) =
+        reference.ok_or_else(|| Error::InvalidArgument("the reference was not built".into()))?;
+    let (check_hits, check_pinholes) = check.unwrap_or_else(|| (reference_hits.clone(), 0));
+    let check_rate = if check_hits.is_empty() {
+        oracle_rate
+    } else {
+        check_rate
+    };
     let threads = rayon::current_num_threads();
-    let rows = measured
+    let rows: Vec<Row> = measured
         .iter()
         .map(|m| {
-            let e: ErrorMetrics = metrics::errors(&m.hits, reference_hits, &rays, diagonal);
-            let h = metrics::errors(&m.hits, half_hits, &rays, diagonal);
+            let set = &sets[&m.n];
+            // Over the rays the row traced.
+            let keep: Vec<usize> = (0..set.len())
+                .filter(|&k| m.traced.hits[k].is_some())
+                .collect();
+            let hits: Vec<Option<Hit>> = keep.iter().map(|&k| m.traced.hits[k].unwrap()).collect();
+            let pick = |all: &[Option<Hit>]| -> Vec<Option<Hit>> {
+                keep.iter().map(|&k| all[k]).collect()
+            };
+            let rays: Vec<Ray> = keep.iter().map(|&k| set[k]).collect();
+            let e: ErrorMetrics =
+                metrics::errors(&hits, &pick(&reference_hits[&m.n]), &rays, diagonal);
+            let h = metrics::errors(&hits, &pick(&check_hits[&m.n]), &rays, diagonal);
+            let traced = m.traced.traced as u64;
             Row {
                 method: m.method,
                 n: m.n,
                 build_ms: m.build_ms,
                 trace_ms: m.trace_ms,
-                mrays_per_s: rays.len() as f64 / (m.trace_ms * 1e3),
-                memory_bytes: m.memory_bytes,
+                mrays_per_s: traced as f64 / (m.trace_ms * 1e3),
+                rays: traced,
+                rays_total: set.len() as u64,
+                stopped_early: m.traced.stopped_early(),
+                memory_bytes: m.memory_bytes + m.cache.map_or(0, |c| c.bytes as i64),
                 embree_bytes: m.embree_bytes,
                 heap_bytes: m.heap_bytes,
                 embree_peak_bytes: m.embree_peak_bytes,
                 heap_peak_bytes: m.heap_peak_bytes,
-                hits: m.hits.iter().filter(|h| h.is_some()).count() as u64,
+                hits: hits.iter().filter(|h| h.is_some()).count() as u64,
                 mismatch_frac: e.mismatch_frac,
                 rms_rel_t_err: e.rms_rel_t_err,
                 p99_rel_t_err: e.p99_rel_t_err,
@@ -475,6 +860,8 @@ pub fn run(
                 cells_per_ray: m.cells_per_ray,
                 height_evals_per_ray: m.height_evals_per_ray,
                 bounds_per_ray: m.bounds_per_ray,
+                cache_bytes: m.cache.map(|c| c.bytes),
+                cache_hit_rate: m.cache.map(|c| c.hit_rate),
                 reference: m.method == Method::Subdiv && m.n == oracle_rate,
                 resolved: (e.rms_rel_t_err - h.rms_rel_t_err).abs() < e.rms_rel_t_err
                     && ((e.mismatch_frac - h.mismatch_frac).abs() < e.mismatch_frac
@@ -482,22 +869,85 @@ pub fn run(
             }
         })
         .collect();
+    let ratios = ratios(&rows);
+    let best_within = best_within(&rows, &config.methods);
+    progress(Event::Finished {
+        index: total - 1,
+        total,
+        line: "errors measured".into(),
+    });
     Ok(BenchReport {
         scene: spec.name.clone(),
-        rays: rays.len() as u64,
+        rays: camera.len() as u64,
+        ray_kind: config.rays,
+        ray_sets: ray_set_info,
         width: config.width,
         height: config.height,
         triangles,
         threads,
         oracle_rate,
-        oracle_check_rate: half.n,
-        oracle_pinholes: *oracle_pinholes,
-        oracle_check_pinholes: *check_pinholes,
+        oracle_check_rate: check_rate,
+        oracle_pinholes,
+        oracle_check_pinholes: check_pinholes,
         scene_diagonal: diagonal,
         budget_bytes: config.budget,
+        row_seconds: config.row_seconds,
         rows,
         skipped,
+        ratios,
+        best_within,
     })
+}
+
+/// The walk rows beside pretess and grid at the same N and at N = 64.
+pub fn ratios(rows: &[Row]) -> Vec<Ratios> {
+    let find = |m: Method, n: u32| rows.iter().find(|r| r.method == m && r.n == n);
+    let per = |a: Option<&Row>, b: Option<&Row>, f: &dyn Fn(&Row, &Row) -> f64| {
+        a.zip(b).map(|(a, b)| f(a, b))
+    };
+    let speed = |w: &Row, o: &Row| w.mrays_per_s / o.mrays_per_s;
+    let build = |w: &Row, o: &Row| o.build_ms / w.build_ms;
+    let memory = |w: &Row, o: &Row| w.memory_bytes as f64 / o.memory_bytes as f64;
+    rows.iter()
+        .filter(|r| r.method == Method::Walk)
+        .map(|w| {
+            let (p, g) = (find(Method::Pretess, w.n), find(Method::Grid, w.n));
+            let (p64, g64) = (find(Method::Pretess, 64), find(Method::Grid, 64));
+            Ratios {
+                n: w.n,
+                throughput_vs_pretess: per(Some(w), p, &speed),
+                throughput_vs_grid: per(Some(w), g, &speed),
+                throughput_vs_pretess_64: per(Some(w), p64, &speed),
+                throughput_vs_grid_64: per(Some(w), g64, &speed),
+                build_speedup_vs_pretess: per(Some(w), p, &build),
+                build_speedup_vs_grid: per(Some(w), g, &build),
+                memory_vs_pretess: per(Some(w), p, &memory),
+                memory_vs_grid: per(Some(w), g, &memory),
+            }
+        })
+        .collect()
+}
+
+/// For each method and each of [`MEMORY_BUDGETS`], the row of least RMS error within it.
+pub fn best_within(rows: &[Row], methods: &[Method]) -> Vec<BestWithin> {
+    let mut out = Vec::new();
+    for &method in methods {
+        for budget in MEMORY_BUDGETS {
+            let best = rows
+                .iter()
+                .filter(|r| r.method == method && !r.reference)
+                .filter(|r| r.memory_bytes >= 0 && r.memory_bytes as u64 <= budget)
+                .min_by(|a, b| a.rms_rel_t_err.total_cmp(&b.rms_rel_t_err));
+            out.push(BestWithin {
+                method,
+                budget_bytes: budget,
+                n: best.map(|r| r.n),
+                rms_rel_t_err: best.map(|r| r.rms_rel_t_err),
+                mismatch_frac: best.map(|r| r.mismatch_frac),
+            });
+        }
+    }
+    out
 }
 
 /// `1.5 GiB`, `12.0 MiB`, `800 B`.
@@ -515,20 +965,23 @@ pub fn human_bytes(b: i64) -> String {
     }
 }
 
-/// The report as a plain-text table (the doubling check in the last column: how much the RMS
-/// figure moves when the reference's rate is halved).
+/// The report as plain text: the rows (the doubling check in the last column: how much the
+/// RMS figure moves when the reference's rate is halved), the walk rows' ratios, and the best
+/// error each method reaches within 16 MiB, 128 MiB and 1 GiB.
 pub fn table(report: &BenchReport) -> String {
     use std::fmt::Write;
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "scene {}: {} triangles, {} rays ({}x{}), {} threads; reference subdiv L = {} (check: L = {}; \
-         pinholes patched {} and {}); distances relative to the scene diagonal {:.3}",
+        "scene {}: {} triangles, {} rays ({}x{} camera, {} rays), {} threads; reference subdiv \
+         L = {} (check: L = {}; pinholes patched {} and {}); distances relative to the scene \
+         diagonal {:.3}",
         report.scene,
         report.triangles,
         report.rays,
         report.width,
         report.height,
+        format!("{:?}", report.ray_kind).to_lowercase(),
         report.threads,
         report.oracle_rate,
         report.oracle_check_rate,
@@ -536,9 +989,22 @@ pub fn table(report: &BenchReport) -> String {
         report.oracle_check_pinholes,
         report.scene_diagonal
     );
+    if report.ray_kind == RayKind::Diffuse {
+        let _ = writeln!(
+            s,
+            "rays of each N: one cosine bounce from each camera hit of the walk at that N \
+             (subdiv at L: those of N = L); {}",
+            report
+                .ray_sets
+                .iter()
+                .map(|r| format!("N = {}: {}", r.n, r.rays))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     let _ = writeln!(
         s,
-        "{:<8} {:>5} {:>10} {:>10} {:>8} {:>11} {:>9} {:>11} {:>11} {:>11} {:>7} {:>10}",
+        "{:<14} {:>5} {:>10} {:>10} {:>8} {:>11} {:>9} {:>11} {:>11} {:>11} {:>7} {:>10}",
         "method",
         "N/L",
         "build ms",
@@ -562,7 +1028,7 @@ pub fn table(report: &BenchReport) -> String {
         };
         let _ = writeln!(
             s,
-            "{:<8} {:>5} {:>10.1} {:>10.1} {:>8.3} {:>11} {:>9} {:>11} {:>11} {:>11} {:>7.3} {:>10}",
+            "{:<14} {:>5} {:>10.1} {:>10.1} {:>8.3} {:>11} {:>9} {:>11} {:>11} {:>11} {:>7.3} {:>10}{}",
             r.method.name(),
             r.n,
             r.build_ms,
@@ -579,6 +1045,14 @@ pub fn table(report: &BenchReport) -> String {
             err(r.max_rel_t_err),
             r.mean_normal_angle_deg,
             format!("{:.3e}", r.rms_rel_t_err_half_ref),
+            if r.stopped_early {
+                format!(
+                    "  ! stopped after {:.0} s: {} of {} rays",
+                    report.row_seconds, r.rays, r.rays_total
+                )
+            } else {
+                String::new()
+            }
         );
     }
     let _ = writeln!(
@@ -587,8 +1061,84 @@ pub fn table(report: &BenchReport) -> String {
          mismatch) moves by as much as it is (rms@L/2)",
         report.oracle_check_rate
     );
+    if report.rows.iter().any(|r| r.stopped_early) {
+        let _ = writeln!(
+            s,
+            "! the row's trace ran out of its {:.0} s: its figures are over the rays it traced \
+             (a uniform sample of chunks of 64 neighbouring rays)",
+            report.row_seconds
+        );
+    }
     for k in &report.skipped {
         let _ = writeln!(s, "skipped {} {}: {}", k.method.name(), k.n, k.reason);
+    }
+    if !report.ratios.is_empty() {
+        let x = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
+        let _ = writeln!(
+            s,
+            "\nwalk beside Embree (throughput: walk Mrays/s over theirs; build: their build time \
+             over the walk's; memory: the walk's over theirs)"
+        );
+        let _ = writeln!(
+            s,
+            "{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
+            "N",
+            "thr/pre",
+            "thr/grid",
+            "thr/pre64",
+            "thr/grid64",
+            "build/pre",
+            "build/grid",
+            "mem/pre",
+            "mem/grid"
+        );
+        for r in &report.ratios {
+            let _ = writeln!(
+                s,
+                "{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
+                r.n,
+                x(r.throughput_vs_pretess),
+                x(r.throughput_vs_grid),
+                x(r.throughput_vs_pretess_64),
+                x(r.throughput_vs_grid_64),
+                x(r.build_speedup_vs_pretess),
+                x(r.build_speedup_vs_grid),
+                x(r.memory_vs_pretess),
+                x(r.memory_vs_grid)
+            );
+        }
+    }
+    let _ = writeln!(
+        s,
+        "\nbest rms rel t error within a memory budget (N or L of that row)"
+    );
+    let _ = writeln!(
+        s,
+        "{:<14} {:>20} {:>20} {:>20}",
+        "method", "16 MiB", "128 MiB", "1 GiB"
+    );
+    let mut methods: Vec<Method> = report.best_within.iter().map(|b| b.method).collect();
+    methods.dedup();
+    for m in methods {
+        let cells: Vec<String> = MEMORY_BUDGETS
+            .iter()
+            .map(|&budget| {
+                report
+                    .best_within
+                    .iter()
+                    .find(|b| b.method == m && b.budget_bytes == budget)
+                    .and_then(|b| b.n.zip(b.rms_rel_t_err))
+                    .map_or("-".to_string(), |(n, e)| format!("{e:.3e} ({n})"))
+            })
+            .collect();
+        let _ = writeln!(
+            s,
+            "{:<14} {:>20} {:>20} {:>20}",
+            m.name(),
+            cells[0],
+            cells[1],
+            cells[2]
+        );
     }
     s
 }

@@ -59,8 +59,18 @@ pub fn pretess_scene<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     budget: u64,
 ) -> Result<Scene> {
+    pretess_scene_with_flags(device, mesh, budget, crate::ffi::RTC_SCENE_FLAG_ROBUST)
+}
+
+/// The same with scene `flags` (`RTC_SCENE_FLAG_NONE`: Embree's default, for speed).
+pub fn pretess_scene_with_flags<D: Displacement>(
+    device: &Device,
+    mesh: &DisplacedMesh<D>,
+    budget: u64,
+    flags: crate::ffi::RTCSceneFlags,
+) -> Result<Scene> {
     let mut scene = Scene::new(device)?;
-    scene.set_flags(crate::ffi::RTC_SCENE_FLAG_ROBUST);
+    scene.set_flags(flags);
     scene.attach(pretess::geometry(device, mesh, budget)?)?;
     scene.commit()?;
     Ok(scene)
@@ -174,8 +184,66 @@ pub fn compare<D: Displacement>(
     count: usize,
     seed: u64,
 ) -> Result<Agreement> {
-    let walk = walk_scene(device, &mesh)?;
-    let pre = pretess_scene(device, &mesh, 16 << 30)?;
-    let rays = rays::random_rays(&mesh, count, seed);
-    Ok(agreement(&mesh, &walk, &pre, &rays, diagonal(&mesh)))
+    compare_with_progress(device, mesh, count, seed, &mut |_| {})
+}
+
+/// A step of [`compare_with_progress`]: `done` of `total` units of stage `stage` (a stage is
+/// finished when `done == total`), after `seconds` in that stage.
+#[derive(Debug, Clone, Copy)]
+pub struct Step<'a> {
+    pub stage: &'a str,
+    pub done: u64,
+    pub total: u64,
+    pub seconds: f64,
+}
+
+/// [`compare`], reporting each stage (building the walk, building pretess, making the rays)
+/// when done and the tracing as it goes (in 64 blocks of rays).
+pub fn compare_with_progress<D: Displacement>(
+    device: &Device,
+    mesh: Arc<DisplacedMesh<D>>,
+    count: usize,
+    seed: u64,
+    progress: &mut dyn FnMut(Step),
+) -> Result<Agreement> {
+    let mut stage = |name: &str, f: &mut dyn FnMut() -> Result<()>| -> Result<()> {
+        let start = std::time::Instant::now();
+        f()?;
+        progress(Step {
+            stage: name,
+            done: 1,
+            total: 1,
+            seconds: start.elapsed().as_secs_f64(),
+        });
+        Ok(())
+    };
+    let (mut walk, mut pre, mut rays) = (None, None, Vec::new());
+    stage("walk scene", &mut || {
+        walk = Some(walk_scene(device, &mesh)?);
+        Ok(())
+    })?;
+    stage("pretess scene", &mut || {
+        pre = Some(pretess_scene(device, &mesh, 16 << 30)?);
+        Ok(())
+    })?;
+    stage("rays", &mut || {
+        rays = rays::random_rays(&mesh, count, seed);
+        Ok(())
+    })?;
+    let (walk, pre) = (walk.expect("built"), pre.expect("built"));
+    let d = diagonal(&mesh);
+    let block = count.div_ceil(64).max(1);
+    let start = std::time::Instant::now();
+    let mut total = Agreement::default();
+    for part in rays.chunks(block) {
+        total = merge(total, agreement(&mesh, &walk, &pre, part, d));
+        progress(Step {
+            stage: "tracing",
+            done: total.rays,
+            total: rays.len() as u64,
+            seconds: start.elapsed().as_secs_f64(),
+        });
+    }
+    total.scene_diagonal = d;
+    Ok(total)
 }

@@ -30,6 +30,68 @@ pub fn trace(scene: &Scene, rays: &[Ray]) -> (Vec<Option<Hit>>, Duration) {
     (hits, start.elapsed())
 }
 
+/// What [`trace_within`] traced.
+#[derive(Debug, Clone)]
+pub struct Traced {
+    /// One entry a ray: `None` for a ray left untraced when the time ran out.
+    pub hits: Vec<Option<Option<Hit>>>,
+    /// Rays traced.
+    pub traced: usize,
+    pub elapsed: Duration,
+}
+
+impl Traced {
+    /// Whether the time ran out before every ray was traced.
+    pub fn stopped_early(&self) -> bool {
+        self.traced < self.hits.len()
+    }
+}
+
+/// Rays a chunk of [`trace_within`]: neighbours in a camera's image, so a chunk stays coherent.
+const CHUNK: usize = 64;
+
+/// Traces `rays` on all cores in chunks of 64 visited in a fixed shuffled order, starting no
+/// chunk after `budget` has passed once one chunk is done (a chunk already started is
+/// finished). A trace stopped early has traced a uniform sample of the chunks, not the top of
+/// the image.
+pub fn trace_within(scene: &Scene, rays: &[Ray], budget: Duration) -> Traced {
+    use rand::SeedableRng;
+    use rand::seq::SliceRandom;
+    let chunks = rays.len().div_ceil(CHUNK);
+    let mut order: Vec<usize> = (0..chunks).collect();
+    order.shuffle(&mut rand_pcg::Pcg64Mcg::seed_from_u64(0x5eed));
+    let finished = std::sync::atomic::AtomicBool::new(false);
+    let start = Instant::now();
+    let done: Vec<(usize, Option<Vec<Option<Hit>>>)> = order
+        .par_iter()
+        .map(|&c| {
+            if finished.load(std::sync::atomic::Ordering::Relaxed) && start.elapsed() > budget {
+                return (c, None);
+            }
+            let part = &rays[c * CHUNK..((c + 1) * CHUNK).min(rays.len())];
+            let hits = part.iter().map(|r| scene.intersect1(r)).collect();
+            finished.store(true, std::sync::atomic::Ordering::Relaxed);
+            (c, Some(hits))
+        })
+        .collect();
+    let elapsed = start.elapsed();
+    let mut hits = vec![None; rays.len()];
+    let mut traced = 0;
+    for (c, part) in done {
+        if let Some(part) = part {
+            traced += part.len();
+            for (k, h) in part.into_iter().enumerate() {
+                hits[c * CHUNK + k] = Some(h);
+            }
+        }
+    }
+    Traced {
+        hits,
+        traced,
+        elapsed,
+    }
+}
+
 /// Traces `rays` for use as a reference, guarding against pinholes: each ray is traced with
 /// six companions whose directions are turned by `eps` radians, at 60 degree steps around it.
 /// Where at least four companions hit and agree on `t` to within `1e-3` of their median, and the

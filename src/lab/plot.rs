@@ -1,4 +1,5 @@
-//! The bench's log-log plot of trace time against error, drawn with `plotters` into a bitmap.
+//! The bench's log-log plots of trace time and of memory against error, drawn with `plotters`
+//! into a bitmap.
 //!
 //! Text is drawn with the public-domain 8x8 bitmap font of `font8x8` through a thin wrapper
 //! around plotters' bitmap backend, so no system font (fontconfig, FreeType) is needed.
@@ -12,7 +13,7 @@ use plotters_backend::{
 };
 
 use crate::error::{Error, Result};
-use crate::lab::bench::{BenchReport, Method};
+use crate::lab::bench::{BenchReport, Method, Row, human_bytes};
 
 /// plotters' bitmap backend with text from an 8x8 bitmap font.
 struct Bitmap8<'a> {
@@ -164,6 +165,55 @@ fn plot_error(e: impl std::fmt::Display) -> Error {
 /// each point labelled by its N or L, into a `width x height` PNG at `path`. Rows with zero
 /// error (the reference itself) cannot sit on a log axis and are left out.
 pub fn time_vs_error(report: &BenchReport, path: &Path, width: u32, height: u32) -> Result<()> {
+    let caption = format!(
+        "{}: trace time vs error, {} {} rays",
+        report.scene,
+        report.rays,
+        format!("{:?}", report.ray_kind).to_lowercase()
+    );
+    let label = |y: f64| {
+        if y >= 10.0 {
+            format!("{y:.0}")
+        } else if y >= 1.0 {
+            format!("{y:.1}")
+        } else {
+            format!("{y:.3}")
+        }
+    };
+    against_error(
+        report,
+        path,
+        (width, height),
+        &caption,
+        ("trace ms", &|r: &Row| r.trace_ms, &label),
+    )
+}
+
+/// Draws memory (Embree's bytes plus ours, log scale) against `rms_rel_t_err`, as
+/// [`time_vs_error`] draws time: what each method's error costs in memory.
+pub fn memory_vs_error(report: &BenchReport, path: &Path, width: u32, height: u32) -> Result<()> {
+    let caption = format!("{}: memory vs error", report.scene);
+    against_error(
+        report,
+        path,
+        (width, height),
+        &caption,
+        ("memory", &|r: &Row| r.memory_bytes as f64, &|y: f64| {
+            human_bytes(y as i64)
+        }),
+    )
+}
+
+/// A figure of one row quantity (`y`: its name, value and tick labels) against error.
+type Quantity<'a> = (&'a str, &'a dyn Fn(&Row) -> f64, &'a dyn Fn(f64) -> String);
+
+fn against_error(
+    report: &BenchReport,
+    path: &Path,
+    (width, height): (u32, u32),
+    caption: &str,
+    (y_name, y_of, y_label): Quantity,
+) -> Result<()> {
     let mut buf = vec![255u8; width as usize * height as usize * 3];
     {
         let root = Bitmap8 {
@@ -174,8 +224,8 @@ pub fn time_vs_error(report: &BenchReport, path: &Path, width: u32, height: u32)
         let pts: Vec<(Method, u32, f64, f64)> = report
             .rows
             .iter()
-            .filter(|r| r.rms_rel_t_err > 0.0 && r.trace_ms > 0.0)
-            .map(|r| (r.method, r.n, r.rms_rel_t_err, r.trace_ms))
+            .filter(|r| r.rms_rel_t_err > 0.0 && y_of(r) > 0.0)
+            .map(|r| (r.method, r.n, r.rms_rel_t_err, y_of(r)))
             .collect();
         if pts.is_empty() {
             return Err(Error::InvalidArgument(
@@ -188,15 +238,11 @@ pub fn time_vs_error(report: &BenchReport, path: &Path, width: u32, height: u32)
         }
         let (x0, x1) = (x0 / 2.0, x1 * 2.0);
         let (y0, y1) = (y0 / 2.0, y1 * 2.0);
-        let caption = format!(
-            "{}: trace time vs error, {} rays",
-            report.scene, report.rays
-        );
         let mut chart = ChartBuilder::on(&root)
             .caption(caption, ("sans-serif", 22))
             .margin(14)
             .x_label_area_size(44)
-            .y_label_area_size(72)
+            .y_label_area_size(80)
             .build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale())
             .map_err(plot_error)?;
         chart
@@ -205,17 +251,9 @@ pub fn time_vs_error(report: &BenchReport, path: &Path, width: u32, height: u32)
                 "RMS |t - t_ref| / scene diagonal (ref: subdiv L={})",
                 report.oracle_rate
             ))
-            .y_desc("trace ms")
+            .y_desc(y_name)
             .x_label_formatter(&|x| format!("{x:.0e}"))
-            .y_label_formatter(&|&y| {
-                if y >= 10.0 {
-                    format!("{y:.0}")
-                } else if y >= 1.0 {
-                    format!("{y:.1}")
-                } else {
-                    format!("{y:.3}")
-                }
-            })
+            .y_label_formatter(&|&y| y_label(y))
             .label_style(("sans-serif", 11))
             .axis_desc_style(("sans-serif", 11))
             .draw()
@@ -224,6 +262,8 @@ pub fn time_vs_error(report: &BenchReport, path: &Path, width: u32, height: u32)
             (Method::Walk, RGBColor(200, 30, 30)),
             (Method::WalkFlat, RGBColor(230, 150, 30)),
             (Method::Pretess, RGBColor(30, 90, 200)),
+            (Method::PretessRobust, RGBColor(120, 60, 180)),
+            (Method::Grid, RGBColor(20, 170, 190)),
             (Method::Subdiv, RGBColor(20, 150, 60)),
         ];
         for (method, colour) in colours {

@@ -1,12 +1,12 @@
 //! Seeded random rays for comparing methods: from outside at the surface, grazing it, and from
-//! inside the shell and the object.
+//! inside the shell and the object; and the diffuse bounce rays of a path tracer.
 
 use glam::Vec3;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use crate::displacement::Displacement;
-use crate::embree::Ray;
+use crate::embree::{Hit, Ray};
 use crate::mesh::DisplacedMesh;
 
 /// A point of the base mesh: random triangle, uniform barycentrics. Returns the base point,
@@ -89,6 +89,40 @@ pub fn random_rays<D: Displacement>(mesh: &DisplacedMesh<D>, count: usize, seed:
                 }
                 _ => Ray::new(on_surface, random_unit(&mut rng)),
             }
+        })
+        .collect()
+}
+
+/// The bounce rays of a path tracer's first diffuse bounce: for each ray of `primary` that hits
+/// (`hits`, one per ray), one ray from the hit point in a cosine-distributed direction about
+/// the geometric normal turned to face the incoming ray, deterministic in `seed`. The origin is
+/// the hit point computed in double precision, moved off the surface along that normal by 8
+/// ulps of `|p|∞ + t |d|` (the size of the rounding in a single-precision hit point), so it
+/// starts on the side the ray came from. Rays that miss have no bounce.
+pub fn diffuse_bounces(primary: &[Ray], hits: &[Option<Hit>], seed: u64) -> Vec<Ray> {
+    assert_eq!(primary.len(), hits.len());
+    let mut rng = Pcg64Mcg::seed_from_u64(seed);
+    primary
+        .iter()
+        .zip(hits)
+        .filter_map(|(ray, hit)| {
+            let hit = hit.as_ref()?;
+            let ng = hit.ng.as_dvec3();
+            let len = ng.length();
+            if !(len > 0.0 && len.is_finite() && hit.t.is_finite()) {
+                return None;
+            }
+            let d = ray.dir.as_dvec3();
+            let n = if ng.dot(d) > 0.0 { -ng / len } else { ng / len };
+            let p = ray.origin.as_dvec3() + d * hit.t as f64;
+            let scale = p.abs().max_element() + hit.t.abs() as f64 * d.length();
+            let origin = (p + n * (8.0 * f32::EPSILON as f64 * scale)).as_vec3();
+            // Cosine-distributed about n (Malley's method: a uniform disk point lifted).
+            let (u1, u2): (f64, f64) = (rng.random(), rng.random());
+            let (r, phi) = (u1.sqrt(), 2.0 * std::f64::consts::PI * u2);
+            let (t, b) = n.any_orthonormal_pair();
+            let dir = t * (r * phi.cos()) + b * (r * phi.sin()) + n * (1.0 - u1).max(0.0).sqrt();
+            Some(Ray::new(origin, dir.as_vec3()))
         })
         .collect()
 }

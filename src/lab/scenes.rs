@@ -1,7 +1,7 @@
 //! Built-in scenes: base meshes with normals, a displacement and a camera.
 
 use std::f32::consts::PI;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use glam::{Vec2, Vec3};
 
@@ -44,16 +44,18 @@ pub struct SceneSpec {
 }
 
 /// The names [`builtin`] knows.
-pub const NAMES: [&str; 4] = ["triangle", "terrain", "sphere", "vase"];
+pub const NAMES: [&str; 5] = ["triangle", "terrain", "terrain-map", "sphere", "vase"];
 
 /// A built-in scene by name: `triangle` (one triangle with tilted normals and a sine ripple),
-/// `terrain` (2,048 triangles over gentle hills with fbm noise), `sphere` (a closed icosphere of
+/// `terrain` (2,048 triangles over gentle hills with fbm noise), `terrain-map` (the same hills
+/// displaced by a 16-bit height-map image, [`terrain_map`]), `sphere` (a closed icosphere of
 /// 1,280 triangles with fbm noise), `vase` (the showcase: a vase of revolution, 12,288 triangles,
 /// with fluted ridges and rings from a height map, standing on a floor).
 pub fn builtin(name: &str) -> Result<SceneSpec> {
     match name {
         "triangle" => Ok(triangle()),
         "terrain" => Ok(terrain(32)),
+        "terrain-map" => terrain_map(),
         "sphere" => Ok(sphere(3)),
         "vase" => Ok(vase(128, 48)),
         _ => Err(Error::InvalidArgument(format!(
@@ -156,6 +158,91 @@ pub fn terrain(cells: u32) -> SceneSpec {
             fov_deg: 40.0,
         },
     }
+}
+
+/// Texels a side of the `terrain-map` scene's height map.
+pub const TERRAIN_MAP_SIZE: u32 = 2048;
+
+/// The folder generated lab data goes to: `MICROWALK_DATA_DIR` if set, else `generated/` in
+/// this package's folder (ignored by git).
+pub fn data_dir() -> PathBuf {
+    std::env::var_os("MICROWALK_DATA_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("generated"))
+}
+
+/// The `terrain` hills displaced by a 16-bit grayscale height map of 2048 x 2048 texels over
+/// the terrain's uv, read from [`data_dir`] as a user's image would be ([`HeightMap::open`],
+/// sampled bilinearly), heights in [-0.08, 0.08] (the fbm terrain's range). The image is made
+/// on first use ([`terrain_height_map`]) and then read from the file.
+pub fn terrain_map() -> Result<SceneSpec> {
+    let path = data_dir().join(format!(
+        "terrain-map-{TERRAIN_MAP_SIZE}x{TERRAIN_MAP_SIZE}.png"
+    ));
+    if !path.exists() {
+        write_terrain_height_map(&path, TERRAIN_MAP_SIZE)?;
+    }
+    let map = HeightMap::open(&path, 0.16, -0.08)?;
+    let mut spec = terrain(32);
+    spec.name = "terrain-map".into();
+    spec.displacement = Builtin::HeightMap(map);
+    Ok(spec)
+}
+
+/// The texels (rows top first) of a `size x size` height map of hills: eight octaves of
+/// Perlin noise (four cycles across to 512), ridged in the upper octaves, scaled to fill
+/// [0, 65535]. Deterministic: the same texels on every machine.
+pub fn terrain_height_map(size: u32) -> Vec<u16> {
+    use rayon::prelude::*;
+    let heights: Vec<f32> = (0..size * size)
+        .into_par_iter()
+        .map(|k| {
+            let (x, y) = (
+                (k % size) as f32 / size as f32,
+                (k / size) as f32 / size as f32,
+            );
+            let (mut sum, mut amp, mut freq) = (0.0f32, 1.0f32, 4.0f32);
+            for octave in 0..8u32 {
+                let p = Vec3::new(x * freq, y * freq, 0.37 * octave as f32);
+                let v = crate::displacement::perlin(p, 11 + octave);
+                sum += amp * if octave >= 3 { 0.5 - v.abs() } else { v };
+                amp *= 0.5;
+                freq *= 2.0;
+            }
+            sum
+        })
+        .collect();
+    let (lo, hi) = heights
+        .iter()
+        .fold((f32::MAX, f32::MIN), |(l, h), &v| (l.min(v), h.max(v)));
+    let span = (hi - lo).max(f32::MIN_POSITIVE);
+    heights
+        .iter()
+        .map(|&v| ((v - lo) / span * 65535.0).round() as u16)
+        .collect()
+}
+
+/// Writes [`terrain_height_map`] as a 16-bit grayscale PNG at `path` (through a temporary file
+/// renamed into place, so a reader never sees half a file).
+fn write_terrain_height_map(path: &Path, size: u32) -> Result<()> {
+    let fail = |reason: String| Error::HeightMap {
+        path: path.to_path_buf(),
+        reason,
+    };
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| fail(format!("cannot create folder: {e}")))?;
+    }
+    let image = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(
+        size,
+        size,
+        terrain_height_map(size),
+    )
+    .ok_or_else(|| fail("texel count does not match the size".into()))?;
+    let tmp = path.with_extension(format!("png.tmp-{}", std::process::id()));
+    image
+        .save_with_format(&tmp, image::ImageFormat::Png)
+        .map_err(|e| fail(format!("cannot write image: {e}")))?;
+    std::fs::rename(&tmp, path).map_err(|e| fail(format!("cannot rename into place: {e}")))
 }
 
 /// A unit icosphere subdivided `levels` times (20·4^levels triangles), normals radial.
