@@ -34,7 +34,7 @@ enum Command {
     Compare(CompareArgs),
     /// Time, memory and error of walk, pretess, grid and subdiv on the scene camera's rays (or
     /// their diffuse bounces), against Embree's displaced subdivision at a high rate (the
-    /// oracle). FULL_RUN_TIME
+    /// oracle).
     Bench(BenchArgs),
     /// Render a shaded image of a scene (diffuse plus shadow rays) with one method.
     Render(RenderArgs),
