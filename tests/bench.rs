@@ -104,6 +104,8 @@ fn walk_pretess_and_grid_rows_trace_the_same_microtriangles() {
             assert!(walk.hits > least, "{kind:?} N = {n}: {walk:?}");
             for r in rows.iter().filter(|r| r.method != Method::Subdiv) {
                 assert!(!r.stopped_early && r.rays == r.rays_total, "{r:?}");
+                // The CPU clock of the tracing threads is read on Linux.
+                assert!(r.cpu_mrays_per_s.is_some_and(|c| c > 0.0), "{r:?}");
                 // The same hits (ties on shared edges aside), the same distances.
                 assert!(
                     r.hits.abs_diff(walk.hits) <= r.rays / 1000,

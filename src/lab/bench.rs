@@ -337,6 +337,11 @@ pub struct Row {
     pub trace_ms: f64,
     /// Rays traced per second, in millions.
     pub mrays_per_s: f64,
+    /// CPU time of the fastest trace (all threads; the least of the repeats).
+    pub trace_cpu_ms: Option<f64>,
+    /// Rays per CPU-second times the threads, in millions: the throughput with the threads
+    /// never preempted, which on a shared machine wall time does not give.
+    pub cpu_mrays_per_s: Option<f64>,
     /// Rays this row traced (all of its ray set unless it stopped early).
     pub rays: u64,
     /// Rays in the row's ray set.
@@ -403,7 +408,7 @@ pub struct RaySet {
 }
 
 /// A walk row beside the Embree rows: throughput as a multiple of theirs (above 1: the walk is
-/// faster), build speed-up (their build time over the walk's) and memory as a fraction of
+/// faster; from CPU-time throughput where measured, [`Row::cpu_mrays_per_s`]), build speed-up (their build time over the walk's) and memory as a fraction of
 /// theirs. `None` where the other row was not run.
 #[derive(Debug, Clone, Serialize)]
 pub struct Ratios {
@@ -490,6 +495,7 @@ struct Measured {
     embree_peak_bytes: i64,
     heap_peak_bytes: Option<i64>,
     trace_ms: f64,
+    trace_cpu_ms: Option<f64>,
     traced: metrics::Traced,
     cells_per_walk: Option<f64>,
     walks_per_ray: Option<f64>,
@@ -528,13 +534,18 @@ fn measure(
         l.reset_counters();
     }
     let budget = Duration::from_secs_f64(config.row_seconds.max(0.0));
+    let cpu0 = metrics::process_cpu_time();
     let traced = metrics::trace_within(&built.scene, rays, budget);
+    let mut cpu = cpu0.zip(metrics::process_cpu_time()).map(|(a, b)| b - a);
     let mut elapsed = traced.elapsed;
     // Short complete traces are repeated (same rays, same hits) for up to 0.2 s and the
-    // fastest kept.
+    // fastest kept (wall and CPU time apart).
     let (mut spent, mut repeats) = (elapsed, 1);
     while !traced.stopped_early() && spent.as_secs_f64() < 0.2 && repeats < 20 {
+        let cpu0 = metrics::process_cpu_time();
         let (_, again) = metrics::trace(&built.scene, rays);
+        let again_cpu = cpu0.zip(metrics::process_cpu_time()).map(|(a, b)| b - a);
+        cpu = cpu.zip(again_cpu).map(|(a, b)| a.min(b));
         elapsed = elapsed.min(again);
         spent += again;
         repeats += 1;
@@ -578,6 +589,7 @@ fn measure(
             embree_peak_bytes: built.embree_peak_bytes,
             heap_peak_bytes: built.heap_peak_bytes,
             trace_ms: elapsed.as_secs_f64() * 1e3,
+            trace_cpu_ms: cpu.map(|c| c.as_secs_f64() * 1e3),
             traced,
             cells_per_walk,
             walks_per_ray,
@@ -778,10 +790,14 @@ pub fn run(
             (is_ref || is_check).then_some(&sets),
         )?;
         let mut line = format!(
-            "{what}: build {:.1} ms, trace {:.1} ms, {:.3} Mrays/s, {}",
+            "{what}: build {:.1} ms, trace {:.1} ms, {:.3} Mrays/s ({} on the CPU clock), {}",
             m.build_ms,
             m.trace_ms,
             m.traced.traced as f64 / (m.trace_ms * 1e3),
+            m.trace_cpu_ms.map_or("-".to_string(), |c| format!(
+                "{:.3}",
+                m.traced.traced as f64 * rayon::current_num_threads() as f64 / (c * 1e3)
+            )),
             human_bytes(m.memory_bytes)
         );
         if m.traced.stopped_early() {
@@ -839,6 +855,10 @@ pub fn run(
                 build_ms: m.build_ms,
                 trace_ms: m.trace_ms,
                 mrays_per_s: traced as f64 / (m.trace_ms * 1e3),
+                trace_cpu_ms: m.trace_cpu_ms,
+                cpu_mrays_per_s: m
+                    .trace_cpu_ms
+                    .map(|c| traced as f64 * threads as f64 / (c * 1e3)),
                 rays: traced,
                 rays_total: set.len() as u64,
                 stopped_early: m.traced.stopped_early(),
@@ -905,7 +925,12 @@ pub fn ratios(rows: &[Row]) -> Vec<Ratios> {
     let per = |a: Option<&Row>, b: Option<&Row>, f: &dyn Fn(&Row, &Row) -> f64| {
         a.zip(b).map(|(a, b)| f(a, b))
     };
-    let speed = |w: &Row, o: &Row| w.mrays_per_s / o.mrays_per_s;
+    // CPU-time throughput where both rows have it: on a shared machine wall time mostly
+    // measures the other processes.
+    let speed = |w: &Row, o: &Row| match (w.cpu_mrays_per_s, o.cpu_mrays_per_s) {
+        (Some(a), Some(b)) => a / b,
+        _ => w.mrays_per_s / o.mrays_per_s,
+    };
     let build = |w: &Row, o: &Row| o.build_ms / w.build_ms;
     let memory = |w: &Row, o: &Row| w.memory_bytes as f64 / o.memory_bytes as f64;
     rows.iter()
@@ -993,7 +1018,9 @@ pub fn table(report: &BenchReport) -> String {
         let _ = writeln!(
             s,
             "rays of each N: one cosine bounce from each camera hit of the walk at that N \
-             (subdiv at L: those of N = L); {}",
+             (subdiv at L: those of N = L); their origins are on that N's surface, so the errors \
+             below count where the reference's surface lies on the other side of an origin (the \
+             surface's own error is the primary rays'); {}",
             report
                 .ray_sets
                 .iter()
@@ -1004,12 +1031,13 @@ pub fn table(report: &BenchReport) -> String {
     }
     let _ = writeln!(
         s,
-        "{:<14} {:>5} {:>10} {:>10} {:>8} {:>11} {:>9} {:>11} {:>11} {:>11} {:>7} {:>10}",
+        "{:<14} {:>5} {:>10} {:>10} {:>8} {:>8} {:>11} {:>9} {:>11} {:>11} {:>11} {:>7} {:>10}",
         "method",
         "N/L",
         "build ms",
         "trace ms",
         "Mrays/s",
+        "cpu Mr/s",
         "memory",
         "mismatch",
         "rms rel t",
@@ -1028,12 +1056,14 @@ pub fn table(report: &BenchReport) -> String {
         };
         let _ = writeln!(
             s,
-            "{:<14} {:>5} {:>10.1} {:>10.1} {:>8.3} {:>11} {:>9} {:>11} {:>11} {:>11} {:>7.3} {:>10}{}",
+            "{:<14} {:>5} {:>10.1} {:>10.1} {:>8.3} {:>8} {:>11} {:>9} {:>11} {:>11} {:>11} {:>7.3} {:>10}{}",
             r.method.name(),
             r.n,
             r.build_ms,
             r.trace_ms,
             r.mrays_per_s,
+            r.cpu_mrays_per_s
+                .map_or("-".to_string(), |c| format!("{c:.3}")),
             human_bytes(r.memory_bytes),
             if r.reference {
                 "ref".to_string()
@@ -1076,8 +1106,8 @@ pub fn table(report: &BenchReport) -> String {
         let x = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
         let _ = writeln!(
             s,
-            "\nwalk beside Embree (throughput: walk Mrays/s over theirs; build: their build time \
-             over the walk's; memory: the walk's over theirs)"
+            "\nwalk beside Embree (throughput: walk cpu Mrays/s over theirs; build: their build \
+             time over the walk's; memory: the walk's over theirs)"
         );
         let _ = writeln!(
             s,

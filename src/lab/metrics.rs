@@ -20,6 +20,37 @@ pub fn camera_rays(camera: &Camera, width: u32, height: u32) -> Vec<Ray> {
         .collect()
 }
 
+/// CPU time used so far by all threads of this process (`CLOCK_PROCESS_CPUTIME_ID`), or `None`
+/// where it cannot be read. Around a trace it is the tracing threads' time: unlike wall time it
+/// does not count what other processes on a shared machine take from them.
+pub fn process_cpu_time() -> Option<Duration> {
+    #[cfg(all(target_os = "linux", target_pointer_width = "64"))]
+    {
+        /// `struct timespec` of 64-bit Linux: two `long`s.
+        #[repr(C)]
+        struct Timespec {
+            tv_sec: i64,
+            tv_nsec: i64,
+        }
+        unsafe extern "C" {
+            fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+        }
+        const CLOCK_PROCESS_CPUTIME_ID: i32 = 2;
+        let mut ts = Timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: the C library's clock_gettime writes one `struct timespec` (laid out as
+        // `Timespec` on 64-bit Linux) through a pointer to a live, writable value.
+        let rc = unsafe { clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+        (rc == 0).then(|| Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32))
+    }
+    #[cfg(not(all(target_os = "linux", target_pointer_width = "64")))]
+    {
+        None
+    }
+}
+
 /// Traces `rays` on all cores (rayon) and returns the first hits and the wall time.
 pub fn trace(scene: &Scene, rays: &[Ray]) -> (Vec<Option<Hit>>, Duration) {
     let start = Instant::now();
