@@ -170,12 +170,14 @@ fn a_row_out_of_time_stops_early_and_says_so() {
     let report = bench::run(&device, &spec, &config, &mut |_| {}).unwrap();
     let walk = &report.rows[0];
     assert_eq!(walk.method, Method::Walk);
-    // Both threads start a chunk of 64 rays before they see the time is out.
+    // The first ray is always traced; then the clock is read every 4 rays, so each of the
+    // threads traces at most 4 more after the time is out.
     assert!(walk.stopped_early, "{walk:?}");
     assert!(
-        walk.rays > 0 && walk.rays <= 2 * 64 && walk.rays < walk.rays_total,
+        walk.rays >= 1 && walk.rays <= 4 * report.threads as u64,
         "{walk:?}"
     );
+    assert!(walk.mrays_per_s > 0.0, "{walk:?}");
     assert!(bench::table(&report).contains("! stopped after"));
 }
 

@@ -347,7 +347,7 @@ pub struct Row {
     /// Rays in the row's ray set.
     pub rays_total: u64,
     /// The row ran out of time ([`BenchConfig::row_seconds`]) and traced only `rays` of them
-    /// (a uniform sample of chunks); its figures are over those.
+    /// (a uniform sample of chunks, [`metrics::trace_within`]); its figures are over those.
     pub stopped_early: bool,
     /// Embree's bytes plus our heap, kept after the build (plus the walk's cache, once read).
     pub memory_bytes: i64,
@@ -825,12 +825,8 @@ pub fn run(
     });
     let (reference_hits, oracle_pinholes) =
         reference.ok_or_else(|| Error::InvalidArgument("the reference was not built".into()))?;
+    // The check is the reference itself when no coarser rate was built.
     let (check_hits, check_pinholes) = check.unwrap_or_else(|| (reference_hits.clone(), 0));
-    let check_rate = if check_hits.is_empty() {
-        oracle_rate
-    } else {
-        check_rate
-    };
     let threads = rayon::current_num_threads();
     let rows: Vec<Row> = measured
         .iter()
@@ -1095,7 +1091,7 @@ pub fn table(report: &BenchReport) -> String {
         let _ = writeln!(
             s,
             "! the row's trace ran out of its {:.0} s: its figures are over the rays it traced \
-             (a uniform sample of chunks of 64 neighbouring rays)",
+             (a uniform sample of chunks of 64 neighbouring rays, the last ones in part)",
             report.row_seconds
         );
     }

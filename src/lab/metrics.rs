@@ -81,41 +81,42 @@ impl Traced {
 /// Rays a chunk of [`trace_within`]: neighbours in a camera's image, so a chunk stays coherent.
 const CHUNK: usize = 64;
 
-/// Traces `rays` on all cores in chunks of 64 visited in a fixed shuffled order, starting no
-/// chunk after `budget` has passed once one chunk is done (a chunk already started is
-/// finished). A trace stopped early has traced a uniform sample of the chunks, not the top of
-/// the image.
+/// Traces `rays` on all cores in chunks of 64 visited in a fixed shuffled order, tracing no
+/// ray after `budget` has passed once one ray is done (the clock is read every 4 rays, so a
+/// trace overruns by at most 4 rays a thread). A trace stopped early has traced a uniform
+/// sample of the chunks (the last ones in part), not the top of the image.
 pub fn trace_within(scene: &Scene, rays: &[Ray], budget: Duration) -> Traced {
     use rand::SeedableRng;
     use rand::seq::SliceRandom;
+    use std::sync::atomic::{AtomicBool, Ordering};
     let chunks = rays.len().div_ceil(CHUNK);
     let mut order: Vec<usize> = (0..chunks).collect();
     order.shuffle(&mut rand_pcg::Pcg64Mcg::seed_from_u64(0x5eed));
-    let finished = std::sync::atomic::AtomicBool::new(false);
+    let started = AtomicBool::new(false);
     let start = Instant::now();
-    let done: Vec<(usize, Option<Vec<Option<Hit>>>)> = order
+    let done: Vec<(usize, Vec<Option<Option<Hit>>>)> = order
         .par_iter()
         .map(|&c| {
-            if finished.load(std::sync::atomic::Ordering::Relaxed) && start.elapsed() > budget {
-                return (c, None);
-            }
             let part = &rays[c * CHUNK..((c + 1) * CHUNK).min(rays.len())];
-            let hits = part.iter().map(|r| scene.intersect1(r)).collect();
-            finished.store(true, std::sync::atomic::Ordering::Relaxed);
-            (c, Some(hits))
+            let mut out = vec![None; part.len()];
+            for (k, r) in part.iter().enumerate() {
+                if k % 4 == 0 && started.load(Ordering::Relaxed) && start.elapsed() > budget {
+                    break;
+                }
+                out[k] = Some(scene.intersect1(r));
+                if k == 0 && !started.load(Ordering::Relaxed) {
+                    started.store(true, Ordering::Relaxed);
+                }
+            }
+            (c, out)
         })
         .collect();
     let elapsed = start.elapsed();
     let mut hits = vec![None; rays.len()];
-    let mut traced = 0;
     for (c, part) in done {
-        if let Some(part) = part {
-            traced += part.len();
-            for (k, h) in part.into_iter().enumerate() {
-                hits[c * CHUNK + k] = Some(h);
-            }
-        }
+        hits[c * CHUNK..c * CHUNK + part.len()].copy_from_slice(&part);
     }
+    let traced = hits.iter().filter(|h| h.is_some()).count();
     Traced {
         hits,
         traced,
