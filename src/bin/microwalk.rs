@@ -35,6 +35,10 @@ enum Command {
     /// Time, memory and error of walk, pretess, grid and subdiv on the scene camera's rays (or
     /// their diffuse bounces), against Embree's displaced subdivision at a high rate (the
     /// oracle).
+    ///
+    /// How long it takes (measured on 2 cores shared with other work): a full run (every
+    /// method on terrain, 256x192 rays, an 8 GiB budget) 12 minutes, peaking at 6 GB of
+    /// memory; `--quick --methods walk,pretess,grid` 40 to 70 seconds.
     Bench(BenchArgs),
     /// Render a shaded image of a scene (diffuse plus shadow rays) with one method.
     Render(RenderArgs),
