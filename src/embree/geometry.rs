@@ -14,6 +14,8 @@ use crate::ffi;
 pub enum GeometryKind {
     /// `RTC_GEOMETRY_TYPE_TRIANGLE`: a triangle mesh.
     Triangle,
+    /// Embree's grid primitive (`RTC_GEOMETRY_TYPE_GRID`): vertex grids split into triangles.
+    Grid,
     /// `RTC_GEOMETRY_TYPE_USER`: primitives with callbacks (the walk).
     User,
     /// `RTC_GEOMETRY_TYPE_SUBDIVISION`: a subdivision surface.
@@ -26,6 +28,7 @@ impl GeometryKind {
     fn raw(self) -> ffi::RTCGeometryType {
         match self {
             GeometryKind::Triangle => ffi::RTC_GEOMETRY_TYPE_TRIANGLE,
+            GeometryKind::Grid => ffi::RTC_GEOMETRY_TYPE_GRID,
             GeometryKind::User => ffi::RTC_GEOMETRY_TYPE_USER,
             GeometryKind::Subdivision => ffi::RTC_GEOMETRY_TYPE_SUBDIVISION,
             GeometryKind::Instance => ffi::RTC_GEOMETRY_TYPE_INSTANCE,

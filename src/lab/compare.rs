@@ -64,8 +64,18 @@ pub fn pretess_scene<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     budget: u64,
 ) -> Result<Scene> {
+    pretess_scene_with_flags(device, mesh, budget, crate::ffi::RTC_SCENE_FLAG_ROBUST)
+}
+
+/// The same with scene `flags` (`RTC_SCENE_FLAG_NONE`: Embree's default, for speed).
+pub fn pretess_scene_with_flags<D: Displacement>(
+    device: &Device,
+    mesh: &DisplacedMesh<D>,
+    budget: u64,
+    flags: crate::ffi::RTCSceneFlags,
+) -> Result<Scene> {
     let mut scene = Scene::new(device)?;
-    scene.set_flags(crate::ffi::RTC_SCENE_FLAG_ROBUST);
+    scene.set_flags(flags);
     scene.attach(pretess::geometry(device, mesh, budget)?)?;
     scene.commit()?;
     Ok(scene)
@@ -86,6 +96,26 @@ pub fn diagonal<D: Displacement>(mesh: &DisplacedMesh<D>) -> f64 {
 pub fn agreement<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     walk: &Scene,
+    pretess: &Scene,
+    rays: &[Ray],
+    diagonal: f64,
+) -> Agreement {
+    agreement_with(
+        mesh,
+        walk,
+        &|h: &Hit| walk_cell(mesh, h),
+        pretess,
+        rays,
+        diagonal,
+    )
+}
+
+/// [`agreement`] of any scene of `mesh`'s microtriangles with `pretess`: `locate` gives the
+/// base triangle and cell of the scene's hits (the `walk` fields are then that scene's).
+pub fn agreement_with<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    walk: &Scene,
+    locate: &(dyn Fn(&Hit) -> (u32, crate::grid::Cell) + Sync),
     pretess: &Scene,
     rays: &[Ray],
     diagonal: f64,
@@ -112,7 +142,7 @@ pub fn agreement<D: Displacement>(
                 if cos >= 0.01 {
                     a.max_abs_t_err_non_grazing = a.max_abs_t_err_non_grazing.max(err);
                 }
-                if walk_cell(mesh, &w) == (prim, cell) {
+                if locate(&w) == (prim, cell) {
                     a.same_microtriangle += 1;
                     let exact = (pts[0] - o).dot(ng) / d.dot(ng);
                     let (we, pe) = (
@@ -159,8 +189,70 @@ pub fn compare<D: Displacement>(
     count: usize,
     seed: u64,
 ) -> Result<Agreement> {
-    let walk = walk_scene(device, &mesh)?;
-    let pre = pretess_scene(device, &mesh, 16 << 30)?;
-    let rays = rays::random_rays(&mesh, count, seed);
-    Ok(agreement(&mesh, &walk, &pre, &rays, diagonal(&mesh)))
+    compare_with_progress(device, mesh, count, seed, &mut |_| {})
+}
+
+/// A step of [`compare_with_progress`]: `done` of `total` units of stage `stage` (a stage is
+/// finished when `done == total`), after `seconds` in that stage.
+#[derive(Debug, Clone, Copy)]
+pub struct Step<'a> {
+    /// The stage's name.
+    pub stage: &'a str,
+    /// Units done.
+    pub done: u64,
+    /// Units in the stage.
+    pub total: u64,
+    /// Seconds spent in the stage so far.
+    pub seconds: f64,
+}
+
+/// [`compare`], reporting each stage (building the walk, building pretess, making the rays)
+/// when done and the tracing as it goes (in 64 blocks of rays).
+pub fn compare_with_progress<D: Displacement>(
+    device: &Device,
+    mesh: Arc<DisplacedMesh<D>>,
+    count: usize,
+    seed: u64,
+    progress: &mut dyn FnMut(Step),
+) -> Result<Agreement> {
+    let mut stage = |name: &str, f: &mut dyn FnMut() -> Result<()>| -> Result<()> {
+        let start = std::time::Instant::now();
+        f()?;
+        progress(Step {
+            stage: name,
+            done: 1,
+            total: 1,
+            seconds: start.elapsed().as_secs_f64(),
+        });
+        Ok(())
+    };
+    let (mut walk, mut pre, mut rays) = (None, None, Vec::new());
+    stage("walk scene", &mut || {
+        walk = Some(walk_scene(device, &mesh)?);
+        Ok(())
+    })?;
+    stage("pretess scene", &mut || {
+        pre = Some(pretess_scene(device, &mesh, 16 << 30)?);
+        Ok(())
+    })?;
+    stage("rays", &mut || {
+        rays = rays::random_rays(&mesh, count, seed);
+        Ok(())
+    })?;
+    let (walk, pre) = (walk.expect("built"), pre.expect("built"));
+    let d = diagonal(&mesh);
+    let block = count.div_ceil(64).max(1);
+    let start = std::time::Instant::now();
+    let mut total = Agreement::default();
+    for part in rays.chunks(block) {
+        total = merge(total, agreement(&mesh, &walk, &pre, part, d));
+        progress(Step {
+            stage: "tracing",
+            done: total.rays,
+            total: rays.len() as u64,
+            seconds: start.elapsed().as_secs_f64(),
+        });
+    }
+    total.scene_diagonal = d;
+    Ok(total)
 }

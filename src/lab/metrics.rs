@@ -20,6 +20,37 @@ pub fn camera_rays(camera: &Camera, width: u32, height: u32) -> Vec<Ray> {
         .collect()
 }
 
+/// CPU time used so far by all threads of this process (`CLOCK_PROCESS_CPUTIME_ID`), or `None`
+/// where it cannot be read. Around a trace it is the tracing threads' time: unlike wall time it
+/// does not count what other processes on a shared machine take from them.
+pub fn process_cpu_time() -> Option<Duration> {
+    #[cfg(all(target_os = "linux", target_pointer_width = "64"))]
+    {
+        /// `struct timespec` of 64-bit Linux: two `long`s.
+        #[repr(C)]
+        struct Timespec {
+            tv_sec: i64,
+            tv_nsec: i64,
+        }
+        unsafe extern "C" {
+            fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+        }
+        const CLOCK_PROCESS_CPUTIME_ID: i32 = 2;
+        let mut ts = Timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: the C library's clock_gettime writes one `struct timespec` (laid out as
+        // `Timespec` on 64-bit Linux) through a pointer to a live, writable value.
+        let rc = unsafe { clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+        (rc == 0).then(|| Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32))
+    }
+    #[cfg(not(all(target_os = "linux", target_pointer_width = "64")))]
+    {
+        None
+    }
+}
+
 /// Traces `rays` on all cores (rayon) and returns the first hits and the wall time.
 pub fn trace(scene: &Scene, rays: &[Ray]) -> (Vec<Option<Hit>>, Duration) {
     let start = Instant::now();
@@ -28,6 +59,70 @@ pub fn trace(scene: &Scene, rays: &[Ray]) -> (Vec<Option<Hit>>, Duration) {
         .flat_map_iter(|chunk| chunk.iter().map(|r| scene.intersect1(r)))
         .collect();
     (hits, start.elapsed())
+}
+
+/// What [`trace_within`] traced.
+#[derive(Debug, Clone)]
+pub struct Traced {
+    /// One entry a ray: `None` for a ray left untraced when the time ran out.
+    pub hits: Vec<Option<Option<Hit>>>,
+    /// Rays traced.
+    pub traced: usize,
+    /// Wall time spent tracing.
+    pub elapsed: Duration,
+}
+
+impl Traced {
+    /// Whether the time ran out before every ray was traced.
+    pub fn stopped_early(&self) -> bool {
+        self.traced < self.hits.len()
+    }
+}
+
+/// Rays a chunk of [`trace_within`]: neighbours in a camera's image, so a chunk stays coherent.
+const CHUNK: usize = 64;
+
+/// Traces `rays` on all cores in chunks of 64 visited in a fixed shuffled order, tracing no
+/// ray after `budget` has passed once one ray is done (the clock is read every 4 rays, so a
+/// trace overruns by at most 4 rays a thread). A trace stopped early has traced a uniform
+/// sample of the chunks (the last ones in part), not the top of the image.
+pub fn trace_within(scene: &Scene, rays: &[Ray], budget: Duration) -> Traced {
+    use rand::SeedableRng;
+    use rand::seq::SliceRandom;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let chunks = rays.len().div_ceil(CHUNK);
+    let mut order: Vec<usize> = (0..chunks).collect();
+    order.shuffle(&mut rand_pcg::Pcg64Mcg::seed_from_u64(0x5eed));
+    let started = AtomicBool::new(false);
+    let start = Instant::now();
+    let done: Vec<(usize, Vec<Option<Option<Hit>>>)> = order
+        .par_iter()
+        .map(|&c| {
+            let part = &rays[c * CHUNK..((c + 1) * CHUNK).min(rays.len())];
+            let mut out = vec![None; part.len()];
+            for (k, r) in part.iter().enumerate() {
+                if k % 4 == 0 && started.load(Ordering::Relaxed) && start.elapsed() > budget {
+                    break;
+                }
+                out[k] = Some(scene.intersect1(r));
+                if k == 0 && !started.load(Ordering::Relaxed) {
+                    started.store(true, Ordering::Relaxed);
+                }
+            }
+            (c, out)
+        })
+        .collect();
+    let elapsed = start.elapsed();
+    let mut hits = vec![None; rays.len()];
+    for (c, part) in done {
+        hits[c * CHUNK..c * CHUNK + part.len()].copy_from_slice(&part);
+    }
+    let traced = hits.iter().filter(|h| h.is_some()).count();
+    Traced {
+        hits,
+        traced,
+        elapsed,
+    }
 }
 
 /// Traces `rays` for use as a reference, guarding against pinholes: each ray is traced with
