@@ -237,6 +237,47 @@ mw_status mw_mesh_new(const float *positions, const float *normals, const float 
                       size_t vertex_count, const uint32_t *indices, size_t triangle_count,
                       uint32_t n, const mw_displacement *displacement, mw_mesh **out);
 
+/* How mw_mesh_new_with_options builds a mesh. Set size to sizeof(mw_mesh_options): later
+ * versions of this header may add fields at the end, and the size tells the library which
+ * fields you have. None of these options changes the microtriangles or the hits, only how fast
+ * rays find them. MW_MESH_OPTIONS_INIT(n) gives the options mw_mesh_new uses. */
+typedef struct mw_mesh_options {
+    size_t size;
+    /* The grid resolution N, as mw_mesh_new's n. */
+    uint32_t n;
+    /* Patches per side P, dividing N: each triangle becomes P x P Embree primitives, each
+     * with its own shell, so that Embree's BVH skips empty space. 0: the default (the largest
+     * divisor of N up to 8 and N / 2). */
+    uint32_t patches_per_side;
+    /* 1: walks descend through a hierarchy of sub-triangles inside large patches (the
+     * default); 0: each patch is walked whole, as the paper does. */
+    uint32_t hierarchy;
+} mw_mesh_options;
+
+#define MW_MESH_OPTIONS_INIT(n) {sizeof(mw_mesh_options), (n), 0, 1}
+
+/* As mw_mesh_new, with the resolution and the options from options (copied).
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER        positions, normals, indices, options, displacement or out is
+ *                                NULL
+ *   MW_ERROR_INVALID_ARGUMENT    as mw_mesh_new; or options is misaligned, options->size is
+ *                                not sizeof(mw_mesh_options), options->hierarchy is not 0 or
+ *                                1, or options->patches_per_side does not divide n
+ *   MW_ERROR_NON_FINITE          a position, normal or uv is NaN or infinite
+ *   MW_ERROR_INDEX_OUT_OF_RANGE  an index is not below vertex_count
+ *   MW_ERROR_EMPTY_MESH          vertex_count or triangle_count is 0
+ *   MW_ERROR_ZERO_AREA_TRIANGLE  a triangle has (numerically) zero area
+ *   MW_ERROR_ZERO_NORMAL         a normal has (near) zero length
+ *   MW_ERROR_RESOLUTION          options->n is 0 or above 32768
+ *   MW_ERROR_INVALID_BOUNDS      the displacement's bounds over a triangle are not finite
+ *   MW_ERROR_SHELL_FOLDS         a triangle's shell folds (see MW_ERROR_SHELL_FOLDS)
+ * Last error: set on failure, cleared on success. */
+mw_status mw_mesh_new_with_options(const float *positions, const float *normals,
+                                   const float *uvs, size_t vertex_count,
+                                   const uint32_t *indices, size_t triangle_count,
+                                   const mw_mesh_options *options,
+                                   const mw_displacement *displacement, mw_mesh **out);
+
 /* Releases the handle. NULL is ignored. Safe at any time, even while scenes holding
  * geometries of the mesh are traced: each geometry keeps the mesh data alive itself.
  * Last error: unchanged. */
@@ -355,6 +396,73 @@ mw_status mw_mesh_hit(const mw_mesh *mesh, unsigned int prim, float u, float v,
  * Last error: set on failure, cleared on success. */
 mw_status mw_mesh_microtriangle(const mw_mesh *mesh, unsigned int prim, uint32_t index,
                                 float out_vertices[9]);
+
+/* ------------------------------------------------------------------------------------------
+ * Shading
+ *
+ * A shader computes what a renderer shades a hit with: the displaced surface's smooth normal
+ * (interpolated over the hit microtriangle from normals at its grid vertices, each summed over
+ * the microtriangles around it in every base triangle containing it, so it is continuous
+ * across base triangles), the hit microtriangle's own normal, the base mesh's normal and uv,
+ * and tangents. It holds its own reference to the mesh (the mesh handle may be freed first) and
+ * the mesh's adjacency (about 40 bytes a base triangle). One shader may be used by any number
+ * of threads at once; mw_shader_shade calls the height function (see mw_height_fn).
+ * ---------------------------------------------------------------------------------------- */
+
+typedef struct mw_shader mw_shader;
+
+/* mw_shading.tangents: dpdu and dpdv are the derivatives of the displaced surface (the hit
+ * microtriangle) along the mesh's u and v: neither unit length nor orthogonal to normal. */
+#define MW_TANGENTS_UV 0u
+/* mw_shading.tangents: the mesh has no uvs, or they are degenerate on the microtriangle; dpdu
+ * and dpdv are an orthonormal frame around normal. */
+#define MW_TANGENTS_FRAME 1u
+
+/* The shading data at a hit. Normals are unit length, in the mesh's object space, and face the
+ * side of the mesh's vertex normals (with instancing, transform them to world space yourself,
+ * as Embree's Ng). */
+typedef struct mw_shading {
+    /* The hit point on its microtriangle. */
+    float point[3];
+    /* The displaced surface's smooth shading normal. */
+    float normal[3];
+    /* The hit microtriangle's own (faceted) normal: Ng normalised. */
+    float geometric_normal[3];
+    /* The base mesh's interpolated vertex normal. */
+    float base_normal[3];
+    /* The base mesh's interpolated texture coordinate; (0, 0) when it has none. */
+    float uv[2];
+    /* Tangents along u and v: see tangents. */
+    float dpdu[3];
+    float dpdv[3];
+    /* MW_TANGENTS_UV or MW_TANGENTS_FRAME. */
+    uint32_t tangents;
+    /* The hit microtriangle, as in mw_hit_info. */
+    uint32_t i, j, k, upper, index;
+} mw_shading;
+
+/* A shader for the hits of mesh's geometries.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       mesh or out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   out is misaligned
+ * Last error: set on failure, cleared on success. */
+mw_status mw_shader_new(const mw_mesh *mesh, mw_shader **out);
+
+/* The shading data at a hit reported on a geometry of the shader's mesh, from the hit's
+ * primID, u and v (as for mw_mesh_hit). (u, v) outside the triangle is clamped into it. On
+ * failure *out is zeroed.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER        shader or out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT    out is misaligned
+ *   MW_ERROR_INDEX_OUT_OF_RANGE  the mesh has no triangle prim
+ *   MW_ERROR_NON_FINITE          u or v is NaN or infinite
+ * Last error: set on failure, cleared on success. */
+mw_status mw_shader_shade(const mw_shader *shader, unsigned int prim, float u, float v,
+                          mw_shading *out);
+
+/* Releases the handle. NULL is ignored. No other thread may be using the shader.
+ * Last error: unchanged. */
+void mw_shader_free(mw_shader *shader);
 
 #ifdef __cplusplus
 } /* extern "C" */

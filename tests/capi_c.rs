@@ -19,6 +19,7 @@ use microwalk::embree::{Device, Geometry, GeometryKind, Hit, INVALID_ID, Ray, Sc
 use microwalk::geometry::user_geometry;
 use microwalk::lab::compare::walk_cell;
 use microwalk::mesh::{DisplacedMesh, MeshData};
+use microwalk::shading::Shader;
 
 const MANIFEST: &str = env!("CARGO_MANIFEST_DIR");
 
@@ -229,6 +230,55 @@ fn check_header_program(exe: &Path) {
     );
     assert_eq!(value("offsetof mw_hit_info.uv"), offset_of!(MwHitInfo, uv));
     assert_eq!(value("sizeof mw_status"), size_of::<MwStatus>());
+    use microwalk::capi::{MW_TANGENTS_FRAME, MW_TANGENTS_UV, MwMeshOptions, MwShading};
+    macro_rules! fields {
+        ($ty:ident, $c:literal, $($f:ident),*) => {
+            assert_eq!(value(concat!("sizeof ", $c)), size_of::<$ty>());
+            $(assert_eq!(
+                value(concat!("offsetof ", $c, ".", stringify!($f))),
+                offset_of!($ty, $f),
+                concat!($c, ".", stringify!($f))
+            );)*
+        };
+    }
+    fields!(
+        MwShading,
+        "mw_shading",
+        point,
+        normal,
+        geometric_normal,
+        base_normal,
+        uv,
+        dpdu,
+        dpdv,
+        tangents,
+        i,
+        j,
+        k,
+        upper,
+        index
+    );
+    fields!(
+        MwMeshOptions,
+        "mw_mesh_options",
+        size,
+        n,
+        patches_per_side,
+        hierarchy
+    );
+    let constant = |key: &str| -> String {
+        out.lines()
+            .find_map(|l| l.strip_prefix(&format!("constant {key} ")))
+            .unwrap_or_else(|| panic!("no constant `{key}` in\n{out}"))
+            .to_string()
+    };
+    assert_eq!(constant("MW_TANGENTS_UV"), MW_TANGENTS_UV.to_string());
+    assert_eq!(constant("MW_TANGENTS_FRAME"), MW_TANGENTS_FRAME.to_string());
+    // The initialiser gives what mw_mesh_new uses: the default patches, the hierarchy on.
+    assert_eq!(
+        constant("MW_MESH_OPTIONS_INIT"),
+        format!("{} 64 0 1", size_of::<MwMeshOptions>())
+    );
     // Every code the library has, the header has, with the same value and name.
     for status in MwStatus::ALL {
         let line = format!(
@@ -271,7 +321,7 @@ fn declared_and_defined() -> (Vec<String>, Vec<String>) {
         v
     };
     let mut defined = Vec::new();
-    for file in ["mod.rs", "displacement.rs", "mesh.rs"] {
+    for file in ["mod.rs", "displacement.rs", "mesh.rs", "shading.rs"] {
         let src = std::fs::read_to_string(format!("{MANIFEST}/src/capi/{file}")).unwrap();
         defined.extend(names(&src, "extern \"C\" fn "));
     }
@@ -282,7 +332,7 @@ fn declared_and_defined() -> (Vec<String>, Vec<String>) {
 #[test]
 fn header_declares_exactly_the_library_functions() {
     let (declared, defined) = declared_and_defined();
-    assert!(defined.len() >= 18, "{defined:?}");
+    assert!(defined.len() >= 22, "{defined:?}");
     assert_eq!(declared, defined);
 }
 
@@ -356,7 +406,11 @@ mod reference {
             gain: 0.5,
             seed: 11,
         });
-        DisplacedMesh::new(data, RESOLUTION, noise).unwrap()
+        DisplacedMesh::builder(data, noise)
+            .resolution(RESOLUTION)
+            .patches(2)
+            .build()
+            .unwrap()
     }
 
     fn ground(device: &Device) -> Geometry {
@@ -372,15 +426,17 @@ mod reference {
         g
     }
 
+    /// The instance's transform's linear part, as render.c's `xfm`, column major.
+    const XFM: [f32; 9] = [0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+
     /// The grey level of one pixel, as `shade` in render.c computes it.
-    fn shade(hit: Option<&Hit>, mesh: &DisplacedMesh<Builtin>, ids: [u32; 3]) -> u8 {
+    fn shade(hit: Option<&Hit>, shader: &Shader<Builtin>, ids: [u32; 3]) -> u8 {
         let [ground_id, patch_id, instance_id] = ids;
         let Some(hit) = hit else {
             return (0.1f32 * 255.0 + 0.5) as u8;
         };
-        let ng = hit.ng;
-        let len = (ng.x * ng.x + ng.y * ng.y + ng.z * ng.z).sqrt();
-        let lambert = ((ng.x * 0.48 + ng.y * 0.6 + ng.z * 0.64) / len).abs();
+        let mesh = shader.mesh();
+        let mut n = hit.ng;
         let (mut base, displaced) = if hit.inst_id == instance_id {
             (0.8f32, true)
         } else if hit.geom_id == patch_id {
@@ -389,6 +445,19 @@ mod reference {
             assert_eq!(hit.geom_id, ground_id);
             (0.5, false)
         };
+        if displaced {
+            n = shader.shade(hit.prim_id, hit.u, hit.v).unwrap().normal;
+            if hit.inst_id == instance_id {
+                let x = XFM;
+                n = Vec3::new(
+                    (x[0] * n.x + x[3] * n.y) + x[6] * n.z,
+                    (x[1] * n.x + x[4] * n.y) + x[7] * n.z,
+                    (x[2] * n.x + x[5] * n.y) + x[8] * n.z,
+                );
+            }
+        }
+        let len = (n.x * n.x + n.y * n.y + n.z * n.z).sqrt();
+        let lambert = ((n.x * 0.48 + n.y * 0.6 + n.z * 0.64) / len).abs();
         if displaced {
             let (prim, cell) = walk_cell(mesh, hit);
             if cell.upper {
@@ -404,6 +473,7 @@ mod reference {
     pub fn render() -> (Vec<u8>, Vec<[u32; 6]>) {
         let device = Device::new().unwrap();
         let mesh = Arc::new(patch());
+        let shader = Shader::new(mesh.clone());
         let mut scene = Scene::new(&device).unwrap();
         let ground_id = scene.attach(ground(&device)).unwrap();
         let patch_id = scene
@@ -445,7 +515,7 @@ mod reference {
                 let hit = scene.intersect1(&Ray::new(eye, dir));
                 image.push(shade(
                     hit.as_ref(),
-                    &mesh,
+                    &shader,
                     [ground_id, patch_id, instance_id],
                 ));
                 hits.push(match hit {

@@ -920,6 +920,183 @@ fn hit_queries_reject_bad_arguments() {
     }
 }
 
+#[test]
+fn mesh_options_reject_bad_arguments() {
+    let d = constant(0.1);
+    let good = MwMeshOptions {
+        size: std::mem::size_of::<MwMeshOptions>(),
+        n: 12,
+        patches_per_side: 4,
+        hierarchy: 0,
+    };
+    let with = |o: *const MwMeshOptions| {
+        let mut mesh = std::ptr::dangling_mut::<MwMesh>();
+        // SAFETY: the arrays hold 3 vertices and 1 triangle; `o` is NULL or readable.
+        let status = unsafe {
+            mw_mesh_new_with_options(
+                POSITIONS.as_ptr(),
+                NORMALS.as_ptr(),
+                null(),
+                3,
+                INDICES.as_ptr(),
+                1,
+                o,
+                d,
+                &mut mesh,
+            )
+        };
+        (status, mesh)
+    };
+    let (status, mesh) = with(&good);
+    expect_ok(status);
+    // SAFETY: the mesh this call made.
+    unsafe { mw_mesh_free(mesh) };
+    let cases: [(MwMeshOptions, MwStatus, &str); 6] = [
+        (
+            MwMeshOptions { size: 8, ..good },
+            MwStatus::InvalidArgument,
+            "options->size is 8, not sizeof(mw_mesh_options)",
+        ),
+        (
+            MwMeshOptions {
+                size: usize::MAX,
+                ..good
+            },
+            MwStatus::InvalidArgument,
+            "options->size",
+        ),
+        (
+            MwMeshOptions {
+                hierarchy: 2,
+                ..good
+            },
+            MwStatus::InvalidArgument,
+            "options->hierarchy is 2, not 0 or 1",
+        ),
+        (
+            MwMeshOptions {
+                patches_per_side: 5,
+                ..good
+            },
+            MwStatus::InvalidArgument,
+            "5 patches a side do not divide the grid resolution N = 12",
+        ),
+        (
+            MwMeshOptions { n: 0, ..good },
+            MwStatus::Resolution,
+            "N = 0",
+        ),
+        (
+            MwMeshOptions { n: 40000, ..good },
+            MwStatus::Resolution,
+            "40000",
+        ),
+    ];
+    for (options, code, words) in cases {
+        let (status, mesh) = with(&options);
+        expect(status, code, &["mw_mesh_new_with_options: ", words]);
+        assert!(mesh.is_null(), "{options:?}");
+    }
+    let (status, mesh) = with(null());
+    expect(status, MwStatus::NullPointer, &["options is NULL"]);
+    assert!(mesh.is_null());
+    let mut buf = [0u64; 4];
+    let (status, mesh) = with(misaligned_out(buf.as_mut_ptr()));
+    expect(
+        status,
+        MwStatus::InvalidArgument,
+        &["options is not aligned"],
+    );
+    assert!(mesh.is_null());
+    // SAFETY: a live handle, freed once.
+    unsafe { mw_displacement_free(d) };
+}
+
+#[test]
+fn shading_rejects_bad_arguments() {
+    let mesh = good_mesh();
+    let mut shader = std::ptr::dangling_mut::<MwShader>();
+    let filled = MwShading {
+        point: [7.0; 3],
+        index: 9,
+        ..Default::default()
+    };
+    let mut out = filled;
+    unsafe {
+        expect(
+            mw_shader_new(null(), &mut shader),
+            MwStatus::NullPointer,
+            &["mw_shader_new: mesh is NULL"],
+        );
+        assert!(shader.is_null());
+        expect(
+            mw_shader_new(mesh, null_mut()),
+            MwStatus::NullPointer,
+            &["mw_shader_new: out is NULL"],
+        );
+        expect_ok(mw_shader_new(mesh, &mut shader));
+        // The shader keeps its own share of the mesh.
+        mw_mesh_free(mesh);
+        expect(
+            mw_shader_shade(null(), 0, 0.2, 0.2, &mut out),
+            MwStatus::NullPointer,
+            &["mw_shader_shade: shader is NULL"],
+        );
+        assert_eq!(out, MwShading::default(), "not zeroed on failure");
+        expect(
+            mw_shader_shade(shader, 0, 0.2, 0.2, null_mut()),
+            MwStatus::NullPointer,
+            &["out is NULL"],
+        );
+        for prim in [1, u32::MAX] {
+            out = filled;
+            expect(
+                mw_shader_shade(shader, prim, 0.2, 0.2, &mut out),
+                MwStatus::IndexOutOfRange,
+                &[&format!(
+                    "prim {prim} is out of range: the mesh has 1 triangles"
+                )],
+            );
+            assert_eq!(out, MwShading::default());
+        }
+        for (u, v) in [
+            (f32::NAN, 0.2),
+            (0.2, f32::INFINITY),
+            (f32::NEG_INFINITY, 0.0),
+        ] {
+            out = filled;
+            expect(
+                mw_shader_shade(shader, 0, u, v, &mut out),
+                MwStatus::NonFinite,
+                &["u and v are not both finite"],
+            );
+            assert_eq!(out, MwShading::default());
+        }
+        let mut buf = [0u64; 20];
+        expect(
+            mw_shader_shade(shader, 0, 0.2, 0.2, misaligned_out(buf.as_mut_ptr())),
+            MwStatus::InvalidArgument,
+            &["out is not aligned"],
+        );
+        // Outside the triangle (finite): clamped, not an error.
+        for (u, v) in [
+            (-1e-7, 1.0 + 1e-7),
+            (1e30, -1e30),
+            (f32::MAX, f32::MAX),
+            (-f32::MAX, 0.5),
+        ] {
+            expect_ok(mw_shader_shade(shader, 0, u, v, &mut out));
+            assert!(out.index < 16, "{u} {v}: {out:?}");
+            assert!(out.normal.iter().all(|c| c.is_finite()), "{out:?}");
+        }
+        // A flat triangle with normals +z, displaced by a constant: the normal is +z.
+        expect_ok(mw_shader_shade(shader, 0, 0.2, 0.3, &mut out));
+        assert_eq!(out.normal, [0.0, 0.0, 1.0]);
+        assert_eq!(out.tangents, MW_TANGENTS_FRAME, "the mesh has no uv");
+        mw_shader_free(shader);
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // The header's contract, function by function
 // ---------------------------------------------------------------------------------------------
@@ -1017,6 +1194,41 @@ fn every_documented_code_comes_back_and_the_last_error_follows_the_rule() {
         unsafe { mw_mesh_free(out) };
         r
     };
+    let with_options = |p: *const f32,
+                        n: *const f32,
+                        vc: usize,
+                        i: *const u32,
+                        tc: usize,
+                        o: *const MwMeshOptions,
+                        d: *const MwDisplacement| {
+        let mut out = null_mut();
+        // SAFETY: the arrays hold what the counts say (or the call rejects them unread).
+        let r = probe(|| unsafe {
+            mw_mesh_new_with_options(p, n, UVS.as_ptr(), vc, i, tc, o, d, &mut out)
+        });
+        // SAFETY: NULL or the mesh this call made.
+        unsafe { mw_mesh_free(out) };
+        r
+    };
+    let options = |n: u32, patches: u32, hierarchy: u32| MwMeshOptions {
+        size: std::mem::size_of::<MwMeshOptions>(),
+        n,
+        patches_per_side: patches,
+        hierarchy,
+    };
+    let (opt4, opt0, opt_bad_patches) = (options(4, 2, 0), options(0, 0, 1), options(4, 3, 1));
+    let (opt4, opt0, opt_bad_patches) =
+        (&raw const opt4, &raw const opt0, &raw const opt_bad_patches);
+    let mut opt_buf = [0u64; 4];
+    let opt_misaligned: *const MwMeshOptions = misaligned_out(opt_buf.as_mut_ptr());
+    let shader = {
+        let mut s = null_mut();
+        // SAFETY: a live mesh.
+        expect_ok(unsafe { mw_shader_new(mesh, &mut s) });
+        s
+    };
+    let mut shading = MwShading::default();
+    let shading = &raw mut shading;
     let attach = || {
         let mut id = 0;
         // SAFETY: live handles.
@@ -1494,6 +1706,118 @@ fn every_documented_code_comes_back_and_the_last_error_follows_the_rule() {
             Box::new(|| probe(|| unsafe { mw_mesh_hit(mesh, 0, f32::NAN, 0.3, info) })),
         ),
         (
+            "mw_mesh_new_with_options",
+            Ok,
+            Box::new(|| with_options(p, n, 3, i, 1, opt4, d)),
+        ),
+        (
+            "mw_mesh_new_with_options",
+            NullPointer,
+            Box::new(|| with_options(p, n, 3, i, 1, null(), d)),
+        ),
+        (
+            "mw_mesh_new_with_options",
+            InvalidArgument,
+            Box::new(|| with_options(p, n, 3, i, 1, opt_bad_patches, d)),
+        ),
+        (
+            "mw_mesh_new_with_options",
+            NonFinite,
+            Box::new(|| with_options(nan_position.as_ptr(), n, 3, i, 1, opt4, d)),
+        ),
+        (
+            "mw_mesh_new_with_options",
+            IndexOutOfRange,
+            Box::new(|| with_options(p, n, 3, bad_index.as_ptr(), 1, opt4, d)),
+        ),
+        (
+            "mw_mesh_new_with_options",
+            EmptyMesh,
+            Box::new(|| with_options(p, n, 3, i, 0, opt4, d)),
+        ),
+        (
+            "mw_mesh_new_with_options",
+            ZeroAreaTriangle,
+            Box::new(|| with_options(p, n, 3, flat_triangle.as_ptr(), 1, opt4, d)),
+        ),
+        (
+            "mw_mesh_new_with_options",
+            ZeroNormal,
+            Box::new(|| with_options(p, zero_normal.as_ptr(), 3, i, 1, opt4, d)),
+        ),
+        (
+            "mw_mesh_new_with_options",
+            Resolution,
+            Box::new(|| with_options(p, n, 3, i, 1, opt0, d)),
+        ),
+        (
+            "mw_mesh_new_with_options",
+            InvalidBounds,
+            Box::new(|| with_options(p, n, 3, i, 1, opt4, overflowing)),
+        ),
+        (
+            "mw_mesh_new_with_options",
+            ShellFolds,
+            Box::new(|| with_options(p, folded.as_ptr(), 3, i, 1, opt4, d)),
+        ),
+        (
+            "mw_mesh_new_with_options",
+            InvalidArgument,
+            Box::new(|| with_options(p, n, 3, i, 1, opt_misaligned, d)),
+        ),
+        (
+            "mw_shader_new",
+            Ok,
+            Box::new(|| {
+                let mut s = null_mut();
+                let r = probe(|| unsafe { mw_shader_new(mesh, &mut s) });
+                unsafe { mw_shader_free(s) };
+                r
+            }),
+        ),
+        (
+            "mw_shader_new",
+            NullPointer,
+            Box::new(|| {
+                let mut s = null_mut();
+                probe(|| unsafe { mw_shader_new(null(), &mut s) })
+            }),
+        ),
+        (
+            "mw_shader_new",
+            InvalidArgument,
+            Box::new(|| probe(|| unsafe { mw_shader_new(mesh, misaligned_out(buf)) })),
+        ),
+        (
+            "mw_shader_shade",
+            Ok,
+            Box::new(|| probe(|| unsafe { mw_shader_shade(shader, 0, 0.2, 0.3, shading) })),
+        ),
+        (
+            "mw_shader_shade",
+            NullPointer,
+            Box::new(|| probe(|| unsafe { mw_shader_shade(null(), 0, 0.2, 0.3, shading) })),
+        ),
+        (
+            "mw_shader_shade",
+            InvalidArgument,
+            Box::new(|| {
+                probe(|| unsafe { mw_shader_shade(shader, 0, 0.2, 0.3, misaligned_out(buf)) })
+            }),
+        ),
+        (
+            "mw_shader_shade",
+            IndexOutOfRange,
+            Box::new(|| probe(|| unsafe { mw_shader_shade(shader, 1, 0.2, 0.3, shading) })),
+        ),
+        (
+            "mw_shader_shade",
+            NonFinite,
+            Box::new(|| {
+                probe(|| unsafe { mw_shader_shade(shader, 0, 0.2, f32::INFINITY, shading) })
+            }),
+        ),
+        (
             "mw_mesh_microtriangle",
             Ok,
             Box::new(|| probe(|| unsafe { mw_mesh_microtriangle(mesh, 0, 15, vertices) })),
@@ -1580,6 +1904,13 @@ fn every_documented_code_comes_back_and_the_last_error_follows_the_rule() {
                 mw_mesh_free(mesh_quietly(d));
             }),
         ),
+        (
+            "mw_shader_free",
+            Box::new(|| unsafe {
+                mw_shader_free(null_mut());
+                mw_shader_free(shader_quietly(mesh));
+            }),
+        ),
     ];
     for (function, call) in &mut keepers {
         plant_error();
@@ -1596,10 +1927,11 @@ fn every_documented_code_comes_back_and_the_last_error_follows_the_rule() {
         .collect();
     let declared: BTreeSet<&str> = docs.keys().map(|k| k.as_str()).collect();
     assert_eq!(tested, declared);
-    assert_eq!(declared.len(), 18);
+    assert_eq!(declared.len(), 22);
 
     drop(cases);
     unsafe {
+        mw_shader_free(shader);
         mw_mesh_free(mesh);
         mw_displacement_free(d);
         mw_displacement_free(overflowing);
@@ -1631,4 +1963,17 @@ fn mesh_quietly(d: *mut MwDisplacement) -> *mut MwMesh {
     })
     .join()
     .unwrap() as *mut MwMesh
+}
+
+/// A shader made on another thread, so that this thread's error text stays as it is.
+fn shader_quietly(mesh: *mut MwMesh) -> *mut MwShader {
+    let mesh = mesh as usize;
+    std::thread::spawn(move || {
+        let mut s = null_mut();
+        // SAFETY: a live mesh; `s` is writable.
+        expect_ok(unsafe { mw_shader_new(mesh as *const MwMesh, &mut s) });
+        s as usize
+    })
+    .join()
+    .unwrap() as *mut MwShader
 }

@@ -2,8 +2,10 @@
  * A renderer's use of microwalk from C: the renderer's own Embree device and scene hold an
  * ordinary triangle mesh (the ground), a displaced mesh attached with mw_mesh_attach, and an
  * instance of a second scene holding a geometry of the same mesh made with
- * mw_mesh_new_geometry. It traces a small image with rtcIntersect1 and shades each hit by its
- * normal, its object and the microtriangle mw_mesh_hit reports.
+ * mw_mesh_new_geometry. The mesh is made with mw_mesh_new_with_options (two patches a side).
+ * It traces a small image with rtcIntersect1 and shades each hit by its normal (on the
+ * displaced mesh, the smooth normal mw_shader_shade gives, turned into world space for the
+ * instance), its object and the microtriangle mw_mesh_hit reports.
  *
  *   render OUT.pgm [HITS.bin]
  *
@@ -90,10 +92,13 @@ static mw_mesh *make_patch(void) {
     }
     mw_displacement *noise = NULL;
     check(mw_displacement_fbm(0.3f, 1.5f, 4, 2.0f, 0.5f, 11, &noise), "mw_displacement_fbm");
+    /* Two patches a side instead of the default three; the hits do not change. */
+    mw_mesh_options options = MW_MESH_OPTIONS_INIT(RESOLUTION);
+    options.patches_per_side = 2;
     mw_mesh *mesh = NULL;
-    check(mw_mesh_new(&positions[0][0], &normals[0][0], &uvs[0][0], VERTICES, &indices[0][0],
-                      TRIANGLES, RESOLUTION, noise, &mesh),
-          "mw_mesh_new");
+    check(mw_mesh_new_with_options(&positions[0][0], &normals[0][0], &uvs[0][0], VERTICES,
+                                   &indices[0][0], TRIANGLES, &options, noise, &mesh),
+          "mw_mesh_new_with_options");
     /* The mesh holds its own reference to the displacement. */
     mw_displacement_free(noise);
     return mesh;
@@ -103,16 +108,19 @@ struct ids {
     unsigned int ground, patch, instance;
 };
 
-/* One pixel's grey level: background, or the hit's object brightness times a Lambert term,
- * darker on upper microtriangles and a little brighter with the texture coordinate u. */
+/* The instance's transform, column major: a quarter turn about z, then a move. */
+static const float xfm[12] = {0.0f, 1.0f, 0.0f,  -1.0f, 0.0f, 0.0f,
+                              0.0f, 0.0f, 1.0f,  2.25f, 1.0f, 0.125f};
+
+/* One pixel's grey level: background, or the hit's object brightness times a Lambert term
+ * (of the smooth normal on the displaced mesh, of Ng on the ground), darker on upper
+ * microtriangles and a little brighter with the texture coordinate u. */
 static unsigned char shade(const struct RTCRayHit *rh, const mw_mesh *mesh,
-                           const struct ids *ids) {
+                           const mw_shader *shader, const struct ids *ids) {
     if (rh->hit.geomID == RTC_INVALID_GEOMETRY_ID) {
         return (unsigned char)(0.1f * 255.0f + 0.5f);
     }
     float nx = rh->hit.Ng_x, ny = rh->hit.Ng_y, nz = rh->hit.Ng_z;
-    float len = sqrtf(nx * nx + ny * ny + nz * nz);
-    float lambert = fabsf((nx * 0.48f + ny * 0.6f + nz * 0.64f) / len);
     float base;
     int displaced;
     if (rh->hit.instID[0] == ids->instance) {
@@ -122,6 +130,22 @@ static unsigned char shade(const struct RTCRayHit *rh, const mw_mesh *mesh,
     } else {
         base = 0.5f, displaced = 0;
     }
+    if (displaced) {
+        /* The smooth normal is in the mesh's object space: for the instance, turn it by the
+         * transform's linear part (a rotation, so no inverse transpose is needed). */
+        mw_shading s;
+        check(mw_shader_shade(shader, rh->hit.primID, rh->hit.u, rh->hit.v, &s),
+              "mw_shader_shade");
+        nx = s.normal[0], ny = s.normal[1], nz = s.normal[2];
+        if (rh->hit.instID[0] == ids->instance) {
+            float wx = (xfm[0] * nx + xfm[3] * ny) + xfm[6] * nz;
+            float wy = (xfm[1] * nx + xfm[4] * ny) + xfm[7] * nz;
+            float wz = (xfm[2] * nx + xfm[5] * ny) + xfm[8] * nz;
+            nx = wx, ny = wy, nz = wz;
+        }
+    }
+    float len = sqrtf(nx * nx + ny * ny + nz * nz);
+    float lambert = fabsf((nx * 0.48f + ny * 0.6f + nz * 0.64f) / len);
     if (displaced) {
         /* With instancing, geomID names the geometry in the instanced scene: here always a
          * geometry of the same mesh. */
@@ -158,6 +182,9 @@ int main(int argc, char **argv) {
     ids.ground = attach_ground(device, scene);
 
     mw_mesh *mesh = make_patch();
+    /* The shader holds its own reference to the mesh; one shader serves all threads. */
+    mw_shader *shader = NULL;
+    check(mw_shader_new(mesh, &shader), "mw_shader_new");
     /* Way 1: the scene holds the displaced geometry; mw_detach gives it back. */
     check(mw_mesh_attach(mesh, scene, &ids.patch), "mw_mesh_attach");
 
@@ -170,8 +197,6 @@ int main(int argc, char **argv) {
     rtcCommitScene(instanced);
     RTCGeometry instance = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_INSTANCE);
     rtcSetGeometryInstancedScene(instance, instanced);
-    static const float xfm[12] = {0.0f, 1.0f, 0.0f,  -1.0f, 0.0f, 0.0f,
-                                  0.0f, 0.0f, 1.0f,  2.25f, 1.0f, 0.125f};
     rtcSetGeometryTransform(instance, 0, RTC_FORMAT_FLOAT3X4_COLUMN_MAJOR, xfm);
     rtcCommitGeometry(instance);
     ids.instance = rtcAttachGeometry(scene, instance);
@@ -202,7 +227,7 @@ int main(int argc, char **argv) {
             rh.hit.primID = RTC_INVALID_GEOMETRY_ID;
             rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
             rtcIntersect1(scene, &rh, NULL);
-            image[y][x] = shade(&rh, mesh, &ids);
+            image[y][x] = shade(&rh, mesh, shader, &ids);
             uint32_t *h = hits[y][x];
             if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) {
                 h[0] = h[1] = h[2] = RTC_INVALID_GEOMETRY_ID;
@@ -236,6 +261,7 @@ int main(int argc, char **argv) {
     rtcReleaseScene(scene);
     rtcReleaseScene(instanced);
     check(mw_geometry_release(copy), "mw_geometry_release");
+    mw_shader_free(shader);
     mw_mesh_free(mesh);
     check_embree(device, "teardown");
     rtcReleaseDevice(device);

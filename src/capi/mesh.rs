@@ -13,6 +13,22 @@ use crate::ffi;
 use crate::grid::Cell;
 use crate::mesh::{DisplacedMesh, MeshData};
 
+/// `mw_mesh_options`: how `mw_mesh_new_with_options` builds a mesh. `size` is
+/// `sizeof(mw_mesh_options)` as the caller's header defines it, so that later fields can be
+/// added at the end.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MwMeshOptions {
+    /// `sizeof(mw_mesh_options)`.
+    pub size: usize,
+    /// The grid resolution `N`.
+    pub n: u32,
+    /// Patches per side (dividing `N`), or 0 for the default.
+    pub patches_per_side: u32,
+    /// 1: walks descend through the hierarchy inside large patches (the default); 0: off.
+    pub hierarchy: u32,
+}
+
 /// The opaque `mw_mesh`: one share of the mesh. Geometries made from it hold their own.
 pub struct MwMesh {
     pub(crate) mesh: Arc<DisplacedMesh<CDisplacement>>,
@@ -40,7 +56,7 @@ pub struct MwHitInfo {
 ///
 /// # Safety
 /// `mesh` is NULL or a live handle from `mw_mesh_new`.
-unsafe fn mesh_ref<'a>(
+pub(crate) unsafe fn mesh_ref<'a>(
     mesh: *const MwMesh,
 ) -> Result<&'a Arc<DisplacedMesh<CDisplacement>>, Failure> {
     if mesh.is_null() {
@@ -50,7 +66,7 @@ unsafe fn mesh_ref<'a>(
     Ok(unsafe { &(*mesh).mesh })
 }
 
-/// `mw_mesh_new`: validates the arrays and builds the mesh.
+/// `mw_mesh_new`: validates the arrays and builds the mesh with the default options.
 ///
 /// # Safety
 /// Each pointer is NULL or points to the number of readable items the header gives it
@@ -69,55 +85,170 @@ pub unsafe extern "C" fn mw_mesh_new(
     out: *mut *mut MwMesh,
 ) -> MwStatus {
     guard("mw_mesh_new", || {
-        // SAFETY: `out` is NULL or writable (the contract).
-        let out = unsafe { out_slot(out, "out") }?;
-        if displacement.is_null() {
-            return Err(Failure::null("displacement"));
+        let arrays = Arrays {
+            positions,
+            normals,
+            uvs,
+            vertex_count,
+            indices,
+            triangle_count,
+        };
+        // SAFETY: the function's contract.
+        unsafe { new_mesh(&arrays, n, None, true, displacement, out) }
+    })
+}
+
+/// `mw_mesh_new_with_options`: as `mw_mesh_new`, with the resolution, patches and hierarchy
+/// from `options`.
+///
+/// # Safety
+/// As `mw_mesh_new`; `options` is NULL or points to a readable `mw_mesh_options` of at least
+/// the `size` it gives.
+#[unsafe(no_mangle)]
+#[allow(clippy::too_many_arguments)]
+pub unsafe extern "C" fn mw_mesh_new_with_options(
+    positions: *const f32,
+    normals: *const f32,
+    uvs: *const f32,
+    vertex_count: usize,
+    indices: *const u32,
+    triangle_count: usize,
+    options: *const MwMeshOptions,
+    displacement: *const MwDisplacement,
+    out: *mut *mut MwMesh,
+) -> MwStatus {
+    guard("mw_mesh_new_with_options", || {
+        if options.is_null() {
+            // SAFETY: `out` is NULL or writable (the contract).
+            unsafe { out_slot(out, "out") }?;
+            return Err(Failure::null("options"));
         }
-        // SAFETY: a live handle per the contract.
-        let displacement = unsafe { &(*displacement).displacement };
-        let floats = |k: usize| {
-            vertex_count.checked_mul(k).ok_or_else(|| {
-                Failure::invalid(format!("vertex_count {vertex_count} is too large"))
-            })
-        };
-        // SAFETY: each array is NULL or holds the count of readable floats the header gives it
-        // (the contract); `array` checks NULL, alignment and size before making a slice.
-        let p = unsafe { array(positions, floats(3)?, "positions") }?;
-        // SAFETY: as above.
-        let nv = unsafe { array(normals, floats(3)?, "normals") }?;
-        let uv = if uvs.is_null() {
-            None
-        } else {
+        if !options.is_aligned() {
             // SAFETY: as above.
-            Some(unsafe { array(uvs, floats(2)?, "uvs") }?)
-        };
-        let index_count = triangle_count.checked_mul(3).ok_or_else(|| {
-            Failure::invalid(format!("triangle_count {triangle_count} is too large"))
-        })?;
-        // SAFETY: as above, `3 * triangle_count` indices.
-        let idx = unsafe { array(indices, index_count, "indices") }?;
-        if let Some(count) = displacement.bounds_count()
-            && count != triangle_count
-        {
+            unsafe { out_slot(out, "out") }?;
+            return Err(Failure::invalid("options is not aligned"));
+        }
+        // SAFETY: non-null and aligned; the caller's `size` is read first, the rest only once
+        // it says the struct is this one.
+        let size = unsafe { (*options).size };
+        if size != std::mem::size_of::<MwMeshOptions>() {
+            // SAFETY: as above.
+            unsafe { out_slot(out, "out") }?;
             return Err(Failure::invalid(format!(
-                "the callback displacement has bounds for {count} triangles but the mesh has \
-                 {triangle_count}"
+                "options->size is {size}, not sizeof(mw_mesh_options) = {}",
+                std::mem::size_of::<MwMeshOptions>()
             )));
         }
-        let vec3 = |a: &[f32]| a.chunks_exact(3).map(Vec3::from_slice).collect();
-        let data = MeshData {
-            positions: vec3(p),
-            normals: vec3(nv),
-            uvs: uv.map(|a| a.chunks_exact(2).map(Vec2::from_slice).collect()),
-            triangles: idx.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
+        // SAFETY: a whole readable struct per the contract and its size.
+        let o = unsafe { *options };
+        let hierarchy = match o.hierarchy {
+            0 => false,
+            1 => true,
+            h => {
+                // SAFETY: as above.
+                unsafe { out_slot(out, "out") }?;
+                return Err(Failure::invalid(format!(
+                    "options->hierarchy is {h}, not 0 or 1"
+                )));
+            }
         };
-        let mesh = DisplacedMesh::new(data, n, displacement.clone())?;
-        *out = Box::into_raw(Box::new(MwMesh {
-            mesh: Arc::new(mesh),
-        }));
-        Ok(())
+        let patches = (o.patches_per_side != 0).then_some(o.patches_per_side);
+        let arrays = Arrays {
+            positions,
+            normals,
+            uvs,
+            vertex_count,
+            indices,
+            triangle_count,
+        };
+        // SAFETY: the function's contract.
+        unsafe { new_mesh(&arrays, o.n, patches, hierarchy, displacement, out) }
     })
+}
+
+/// The caller's mesh arrays, as `mw_mesh_new` takes them.
+struct Arrays {
+    positions: *const f32,
+    normals: *const f32,
+    uvs: *const f32,
+    vertex_count: usize,
+    indices: *const u32,
+    triangle_count: usize,
+}
+
+/// Validates the arrays and builds the mesh with the given options into `out`.
+///
+/// # Safety
+/// As `mw_mesh_new`.
+unsafe fn new_mesh(
+    arrays: &Arrays,
+    n: u32,
+    patches: Option<u32>,
+    hierarchy: bool,
+    displacement: *const MwDisplacement,
+    out: *mut *mut MwMesh,
+) -> Result<(), Failure> {
+    let &Arrays {
+        positions,
+        normals,
+        uvs,
+        vertex_count,
+        indices,
+        triangle_count,
+    } = arrays;
+    // SAFETY: `out` is NULL or writable (the contract).
+    let out = unsafe { out_slot(out, "out") }?;
+    if displacement.is_null() {
+        return Err(Failure::null("displacement"));
+    }
+    // SAFETY: a live handle per the contract.
+    let displacement = unsafe { &(*displacement).displacement };
+    let floats = |k: usize| {
+        vertex_count
+            .checked_mul(k)
+            .ok_or_else(|| Failure::invalid(format!("vertex_count {vertex_count} is too large")))
+    };
+    // SAFETY: each array is NULL or holds the count of readable floats the header gives it
+    // (the contract); `array` checks NULL, alignment and size before making a slice.
+    let p = unsafe { array(positions, floats(3)?, "positions") }?;
+    // SAFETY: as above.
+    let nv = unsafe { array(normals, floats(3)?, "normals") }?;
+    let uv = if uvs.is_null() {
+        None
+    } else {
+        // SAFETY: as above.
+        Some(unsafe { array(uvs, floats(2)?, "uvs") }?)
+    };
+    let index_count = triangle_count
+        .checked_mul(3)
+        .ok_or_else(|| Failure::invalid(format!("triangle_count {triangle_count} is too large")))?;
+    // SAFETY: as above, `3 * triangle_count` indices.
+    let idx = unsafe { array(indices, index_count, "indices") }?;
+    if let Some(count) = displacement.bounds_count()
+        && count != triangle_count
+    {
+        return Err(Failure::invalid(format!(
+            "the callback displacement has bounds for {count} triangles but the mesh has \
+             {triangle_count}"
+        )));
+    }
+    let vec3 = |a: &[f32]| a.chunks_exact(3).map(Vec3::from_slice).collect();
+    let data = MeshData {
+        positions: vec3(p),
+        normals: vec3(nv),
+        uvs: uv.map(|a| a.chunks_exact(2).map(Vec2::from_slice).collect()),
+        triangles: idx.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
+    };
+    let mut builder = DisplacedMesh::builder(data, displacement.clone())
+        .resolution(n)
+        .hierarchy(hierarchy);
+    if let Some(p) = patches {
+        builder = builder.patches(p);
+    }
+    *out = Box::into_raw(Box::new(MwMesh {
+        mesh: Arc::new(builder.build()?),
+    }));
+    Ok(())
 }
 
 /// `mw_mesh_free`: releases the handle. Safe at any time: geometries made from the mesh keep
@@ -226,7 +357,7 @@ pub unsafe extern "C" fn mw_geometry_release(geometry: ffi::RTCGeometry) -> MwSt
 }
 
 /// Checks that `prim` is a triangle of `mesh`.
-fn check_prim(mesh: &DisplacedMesh<CDisplacement>, prim: c_uint) -> Result<(), Failure> {
+pub(crate) fn check_prim(mesh: &DisplacedMesh<CDisplacement>, prim: c_uint) -> Result<(), Failure> {
     if (prim as usize) < mesh.triangle_count() {
         Ok(())
     } else {

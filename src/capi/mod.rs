@@ -11,9 +11,11 @@
 
 mod displacement;
 mod mesh;
+mod shading;
 
 pub use displacement::*;
 pub use mesh::*;
+pub use shading::*;
 
 use std::cell::RefCell;
 use std::ffi::{CString, c_char, c_int};

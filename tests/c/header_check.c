@@ -4,7 +4,8 @@
  * and run. It takes the address of every declared function (a missing or misnamed symbol
  * fails the link), checks that every status code's name in the library matches its name in
  * the header and that the last error follows the header's rule, and prints the layout of
- * mw_hit_info for the Rust side to compare.
+ * mw_hit_info, mw_shading and mw_mesh_options and the header's constants for the Rust side
+ * to compare.
  */
 #include <stddef.h>
 #include <stdio.h>
@@ -64,6 +65,10 @@ int main(void) {
         FUNCTION(mw_geometry_release),
         FUNCTION(mw_mesh_hit),
         FUNCTION(mw_mesh_microtriangle),
+        FUNCTION(mw_mesh_new_with_options),
+        FUNCTION(mw_shader_new),
+        FUNCTION(mw_shader_shade),
+        FUNCTION(mw_shader_free),
     };
     int failures = 0;
     size_t count = sizeof functions / sizeof functions[0];
@@ -100,6 +105,7 @@ int main(void) {
     }
     mw_displacement_free(NULL);
     mw_mesh_free(NULL);
+    mw_shader_free(NULL);
     (void)mw_status_name(MW_OK);
     if (strcmp(mw_last_error(), "mw_displacement_constant: out is NULL") != 0) {
         printf("mismatch: the last error was not kept: %s\n", mw_last_error());
@@ -117,6 +123,36 @@ int main(void) {
     printf("layout offsetof mw_hit_info.upper %u\n", (unsigned)offsetof(mw_hit_info, upper));
     printf("layout offsetof mw_hit_info.index %u\n", (unsigned)offsetof(mw_hit_info, index));
     printf("layout offsetof mw_hit_info.uv %u\n", (unsigned)offsetof(mw_hit_info, uv));
+#define SHADING(field) \
+    printf("layout offsetof mw_shading.%s %u\n", #field, (unsigned)offsetof(mw_shading, field))
+    printf("layout sizeof mw_shading %u\n", (unsigned)sizeof(mw_shading));
+    SHADING(point);
+    SHADING(normal);
+    SHADING(geometric_normal);
+    SHADING(base_normal);
+    SHADING(uv);
+    SHADING(dpdu);
+    SHADING(dpdv);
+    SHADING(tangents);
+    SHADING(i);
+    SHADING(j);
+    SHADING(k);
+    SHADING(upper);
+    SHADING(index);
+#define OPTIONS(field)                                                                        \
+    printf("layout offsetof mw_mesh_options.%s %u\n", #field,                                 \
+           (unsigned)offsetof(mw_mesh_options, field))
+    printf("layout sizeof mw_mesh_options %u\n", (unsigned)sizeof(mw_mesh_options));
+    OPTIONS(size);
+    OPTIONS(n);
+    OPTIONS(patches_per_side);
+    OPTIONS(hierarchy);
+    const mw_mesh_options defaults = MW_MESH_OPTIONS_INIT(64);
+    printf("constant MW_MESH_OPTIONS_INIT %u %u %u %u\n", (unsigned)defaults.size,
+           (unsigned)defaults.n, (unsigned)defaults.patches_per_side,
+           (unsigned)defaults.hierarchy);
+    printf("constant MW_TANGENTS_UV %u\n", (unsigned)MW_TANGENTS_UV);
+    printf("constant MW_TANGENTS_FRAME %u\n", (unsigned)MW_TANGENTS_FRAME);
     printf("layout sizeof mw_status %u\n", (unsigned)sizeof(mw_status));
     printf("%s\n", failures ? "FAILED" : "OK");
     return failures ? 1 : 0;
