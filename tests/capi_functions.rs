@@ -420,3 +420,225 @@ fn embed_attaches_to_raw_handles_and_gives_all_state_back() {
         "every geometry's state was freed"
     );
 }
+
+// ---------------------------------------------------------------------------------------------
+// Shading
+// ---------------------------------------------------------------------------------------------
+
+/// The Rust [`Shading`](microwalk::Shading) as the C struct, field for field.
+fn as_c(s: &microwalk::Shading, n: u32) -> MwShading {
+    MwShading {
+        point: s.point.to_array(),
+        normal: s.normal.to_array(),
+        geometric_normal: s.geometric_normal.to_array(),
+        base_normal: s.base_normal.to_array(),
+        uv: s.uv.to_array(),
+        dpdu: s.dpdu.to_array(),
+        dpdv: s.dpdv.to_array(),
+        tangents: match s.tangents {
+            microwalk::Tangents::Uv => MW_TANGENTS_UV,
+            microwalk::Tangents::Frame => MW_TANGENTS_FRAME,
+        },
+        i: s.cell.i,
+        j: s.cell.j,
+        k: s.cell.k,
+        upper: s.cell.upper as u32,
+        index: s.cell.index(n),
+    }
+}
+
+/// Every float of a shading as bits (so that -0.0 and 0.0 differ and NaN equals itself).
+fn bits(s: &MwShading) -> Vec<u32> {
+    let floats = [
+        &s.point[..],
+        &s.normal,
+        &s.geometric_normal,
+        &s.base_normal,
+        &s.uv,
+        &s.dpdu,
+        &s.dpdv,
+    ];
+    let mut v: Vec<u32> = floats
+        .iter()
+        .flat_map(|f| f.iter().map(|x| x.to_bits()))
+        .collect();
+    v.extend([s.tangents, s.i, s.j, s.k, s.upper, s.index]);
+    v
+}
+
+#[test]
+fn c_shading_is_the_rust_shading_bit_for_bit_from_many_threads() {
+    use rand::{Rng, SeedableRng};
+    let _serial = serial();
+    let fbm = Fbm {
+        amplitude: 0.08,
+        frequency: 2.0,
+        octaves: 4,
+        lacunarity: 2.0,
+        gain: 0.5,
+        seed: 3,
+    };
+    // A terrain with uvs (uv tangents) and a sphere without (frames), both with shared edges
+    // and vertices whose normals the shader sums over several base triangles.
+    let terrain = scenes::terrain(4).mesh;
+    let mut sphere = scenes::sphere(1).mesh;
+    sphere.uvs = None;
+    let mut uv_tangents = 0;
+    for (data, n) in [(terrain, 7), (sphere, 5)] {
+        let mut d = null_mut();
+        ok(unsafe { mw_displacement_fbm(0.08, 2.0, 4, 2.0, 0.5, 3, &mut d) });
+        let mesh = c_mesh(&data, n, d);
+        unsafe { mw_displacement_free(d) };
+        let mut shader = null_mut();
+        ok(unsafe { mw_shader_new(mesh, &mut shader) });
+        // The shader keeps the mesh alive.
+        unsafe { mw_mesh_free(mesh) };
+        let rust_mesh = Arc::new(DisplacedMesh::new(data.clone(), n, fbm).unwrap());
+        let rust = microwalk::Shader::new(rust_mesh.clone());
+
+        // Hits traced through a C geometry of the same mesh, and random (prim, u, v), some
+        // outside the triangle (clamped), on base edges and vertices.
+        let device = Device::new().unwrap();
+        let mut scene = Scene::new(&device).unwrap();
+        let mut id = 0;
+        let traced_mesh = c_mesh(&data, n, {
+            let mut d = null_mut();
+            ok(unsafe { mw_displacement_fbm(0.08, 2.0, 4, 2.0, 0.5, 3, &mut d) });
+            d
+        });
+        ok(unsafe { mw_mesh_attach(traced_mesh, scene.as_raw(), &mut id) });
+        scene.commit().unwrap();
+        let mut queries: Vec<(u32, f32, f32)> = rays::random_rays(&rust_mesh, 3000, 9)
+            .iter()
+            .filter_map(|r| scene.intersect1(r))
+            .map(|h| (h.prim_id, h.u, h.v))
+            .collect();
+        let traced = queries.len();
+        assert!(traced > 1000, "only {traced} hits");
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(17);
+        let triangles = data.triangles.len() as u32;
+        for _ in 0..3000 {
+            let prim = rng.random_range(0..triangles);
+            let (u, v) = match rng.random_range(0..4) {
+                0 => (rng.random_range(-0.2..1.2), rng.random_range(-0.2..1.2)),
+                1 => {
+                    let t = rng.random_range(0..=n) as f32 / n as f32;
+                    [(t, 0.0), (0.0, t), (t, 1.0 - t)][rng.random_range(0..3)]
+                }
+                _ => {
+                    let u: f32 = rng.random_range(0.0..1.0);
+                    (u, rng.random_range(0.0..=1.0 - u))
+                }
+            };
+            queries.push((prim, u, v));
+        }
+        let c_shader = shader as usize;
+        let c: Vec<MwShading> = queries
+            .par_iter()
+            .map(|&(prim, u, v)| {
+                let mut s = MwShading::default();
+                ok(unsafe { mw_shader_shade(c_shader as *const MwShader, prim, u, v, &mut s) });
+                s
+            })
+            .collect();
+        for (k, &(prim, u, v)) in queries.iter().enumerate() {
+            let want = as_c(&rust.shade(prim, u, v).unwrap(), n);
+            assert_eq!(
+                bits(&c[k]),
+                bits(&want),
+                "prim {prim} ({u}, {v}): C {:?}, Rust {want:?}",
+                c[k]
+            );
+            assert!((Vec3::from(c[k].normal).length() - 1.0).abs() < 1e-5);
+            if data.uvs.is_none() {
+                assert_eq!(c[k].tangents, MW_TANGENTS_FRAME);
+            } else {
+                uv_tangents += (c[k].tangents == MW_TANGENTS_UV) as usize;
+            }
+        }
+        ok(unsafe { mw_detach(scene.as_raw(), id) });
+        unsafe {
+            mw_mesh_free(traced_mesh);
+            mw_shader_free(shader);
+        }
+    }
+    // The terrain's uvs give uv tangents (all but degenerate spots).
+    assert!(uv_tangents > 3500, "{uv_tangents} uv tangents");
+}
+
+#[test]
+fn mesh_options_keep_the_hits() {
+    let _serial = serial();
+    let data = scenes::terrain(3).mesh;
+    let n = 48;
+    let mut d = null_mut();
+    ok(unsafe { mw_displacement_fbm(0.08, 2.0, 4, 2.0, 0.5, 3, &mut d) });
+    let flat = |v: &[Vec3]| v.iter().flat_map(|p| p.to_array()).collect::<Vec<f32>>();
+    let (p, nv) = (flat(&data.positions), flat(&data.normals));
+    let idx: Vec<u32> = data.triangles.iter().flatten().copied().collect();
+    let rust_mesh = DisplacedMesh::new(
+        data.clone(),
+        n,
+        Fbm {
+            amplitude: 0.08,
+            frequency: 2.0,
+            octaves: 4,
+            lacunarity: 2.0,
+            gain: 0.5,
+            seed: 3,
+        },
+    )
+    .unwrap();
+    let rays = rays::random_rays(&rust_mesh, 3000, 21);
+    let device = Device::new().unwrap();
+    let mut images = Vec::new();
+    for (patches, hierarchy) in [(0, 1), (1, 0), (1, 1), (4, 0), (48, 1)] {
+        let options = MwMeshOptions {
+            size: std::mem::size_of::<MwMeshOptions>(),
+            n,
+            patches_per_side: patches,
+            hierarchy,
+        };
+        let mut mesh = null_mut();
+        ok(unsafe {
+            mw_mesh_new_with_options(
+                p.as_ptr(),
+                nv.as_ptr(),
+                null(),
+                data.positions.len(),
+                idx.as_ptr(),
+                data.triangles.len(),
+                &options,
+                d,
+                &mut mesh,
+            )
+        });
+        let mut scene = Scene::new(&device).unwrap();
+        let mut id = 0;
+        ok(unsafe { mw_mesh_attach(mesh, scene.as_raw(), &mut id) });
+        scene.commit().unwrap();
+        let hits: Vec<Option<[u32; 4]>> = rays
+            .iter()
+            .map(|r| {
+                scene
+                    .intersect1(r)
+                    .map(|h| [h.prim_id, h.t.to_bits(), h.u.to_bits(), h.v.to_bits()])
+            })
+            .collect();
+        ok(unsafe { mw_detach(scene.as_raw(), id) });
+        unsafe { mw_mesh_free(mesh) };
+        images.push(hits);
+    }
+    let hit = images[0].iter().filter(|h| h.is_some()).count();
+    assert!(hit > 1000, "only {hit} hits");
+    for (k, hits) in images.iter().enumerate().skip(1) {
+        let differ = (0..rays.len()).filter(|&i| hits[i] != images[0][i]).count();
+        assert_eq!(
+            differ,
+            0,
+            "options {k}: {differ} of {} hits differ",
+            rays.len()
+        );
+    }
+    unsafe { mw_displacement_free(d) };
+}

@@ -461,3 +461,64 @@ pub unsafe extern "C" fn mw_mesh_microtriangle(
         Ok(())
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use std::ptr::{null, null_mut};
+
+    use super::*;
+    use crate::capi::mw_displacement_constant;
+
+    /// A mesh of one triangle through `mw_mesh_new_with_options`.
+    fn with_options(n: u32, patches_per_side: u32, hierarchy: u32) -> *mut MwMesh {
+        let positions = [0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        let normals = [0.0f32, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0];
+        let indices = [0u32, 1, 2];
+        let options = MwMeshOptions {
+            size: std::mem::size_of::<MwMeshOptions>(),
+            n,
+            patches_per_side,
+            hierarchy,
+        };
+        let (mut d, mut mesh) = (null_mut(), null_mut());
+        // SAFETY: `d` is writable; the arrays hold 3 vertices and 1 triangle.
+        unsafe {
+            assert_eq!(mw_displacement_constant(0.1, &mut d), MwStatus::Ok);
+            let status = mw_mesh_new_with_options(
+                positions.as_ptr(),
+                normals.as_ptr(),
+                null(),
+                3,
+                indices.as_ptr(),
+                1,
+                &options,
+                d,
+                &mut mesh,
+            );
+            crate::capi::mw_displacement_free(d);
+            assert_eq!(status, MwStatus::Ok);
+        }
+        mesh
+    }
+
+    #[test]
+    fn options_reach_the_mesh() {
+        for (n, patches, hierarchy, want_patches, splits) in [
+            (1024, 0, 1, crate::patch::default_per_side(1024), true),
+            (1024, 1, 1, 1, true),
+            (1024, 1, 0, 1, false),
+            (48, 3, 1, 3, false),
+        ] {
+            let handle = with_options(n, patches, hierarchy);
+            // SAFETY: a live handle from `with_options`.
+            let mesh = unsafe { &(*handle).mesh };
+            assert_eq!(mesh.n(), n);
+            assert_eq!(mesh.patches_per_side(), want_patches);
+            if patches == 1 {
+                assert_eq!(mesh.splits(&mesh.patch(0)), splits, "{hierarchy}");
+            }
+            // SAFETY: freed once.
+            unsafe { mw_mesh_free(handle) };
+        }
+    }
+}
