@@ -33,7 +33,8 @@
  *   triangle's displacement bounds; a NaN height becomes the lower bound.
  * - Each base triangle is cut into N x N microtriangles. A hit on a displaced geometry reports
  *   primID = the base triangle and (u, v) = the base barycentrics of the hit point; Ng is the
- *   hit microtriangle's (unnormalised) normal. mw_mesh_hit() tells which microtriangle.
+ *   hit microtriangle's (unnormalised) normal. mw_mesh_hit() tells which microtriangle;
+ *   mw_shader_shade() gives the smooth shading normal, uv and tangents there.
  * - All functions may be called from any thread. mw_last_error() is per thread.
  */
 #ifndef MICROWALK_H
@@ -405,8 +406,9 @@ mw_status mw_mesh_microtriangle(const mw_mesh *mesh, unsigned int prim, uint32_t
  * the microtriangles around it in every base triangle containing it, so it is continuous
  * across base triangles), the hit microtriangle's own normal, the base mesh's normal and uv,
  * and tangents. It holds its own reference to the mesh (the mesh handle may be freed first) and
- * the mesh's adjacency (about 40 bytes a base triangle). One shader may be used by any number
- * of threads at once; mw_shader_shade calls the height function (see mw_height_fn).
+ * the mesh's adjacency. One shader may be used by any number of threads at once (only
+ * mw_shader_free must wait until none uses it); mw_shader_shade calls the height function (see
+ * mw_height_fn).
  * ---------------------------------------------------------------------------------------- */
 
 typedef struct mw_shader mw_shader;
