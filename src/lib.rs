@@ -10,6 +10,7 @@
 // `!(x > y)` is how this crate rejects NaN along with small values; keep it readable as is.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod cache;
 pub mod capi;
 pub mod displacement;
 pub mod embed;

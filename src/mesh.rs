@@ -11,6 +11,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use glam::{DVec3, Vec2, Vec3};
 use rayon::prelude::*;
 
+use crate::cache::{CacheStats, DEFAULT_CACHE_BYTES, Lookup, TileCache};
 use crate::displacement::{BasePoint, BaseTriangle, Displacement};
 use crate::error::{Error, Result};
 use crate::grid::{Cell, GridVertex};
@@ -89,7 +90,22 @@ pub struct DisplacedMesh<D: Displacement> {
     cached_levels: u32,
     /// Whether walks descend into sub-triangles of large patches (see [`Self::splits`]).
     hierarchy: bool,
+    /// Heights of the regions walks step through, by tile (see [`Self::tile`]); `None` when
+    /// disabled or when those regions are larger than [`MAX_TILE_CELLS`].
+    cache: Option<TileCache>,
+    /// The cache's byte limit.
+    cache_limit: usize,
+    /// The depth below its patch of a walked region of a patch that splits: every such
+    /// patch splits as often (see [`Self::splits`]).
+    leaf_depth: u32,
 }
+
+/// Cells a side of the largest region whose heights are cached; walks over larger ones (the
+/// patches of triangles that do not split, at large `N`) compute their heights as they go.
+pub const MAX_TILE_CELLS: i32 = patch::LEAF_CELLS;
+
+/// Grid vertices of a tile of [`MAX_TILE_CELLS`] cells a side.
+pub const MAX_TILE_VERTICES: usize = ((MAX_TILE_CELLS + 1) * (MAX_TILE_CELLS + 2) / 2) as usize;
 
 /// Microtriangles poking out of their cells' columns by less than this fraction of a cell
 /// (twisted walls, see [`TriangleInfo::reach`]) are left to the plain walk, which can then miss
@@ -346,6 +362,9 @@ impl<D: Displacement> DisplacedMesh<D> {
             sub_bounds: Vec::new(),
             cached_levels: 0,
             hierarchy: true,
+            cache: None,
+            cache_limit: DEFAULT_CACHE_BYTES,
+            leaf_depth: 0,
         };
         mesh.info = (0..mesh.triangles.len())
             .map(|t| mesh.triangle_info(t))
@@ -387,7 +406,135 @@ impl<D: Displacement> DisplacedMesh<D> {
         };
         let entries = count as usize * patch::cached_per_patch(self.cached_levels);
         self.sub_bounds = (0..entries).map(|_| AtomicU32::new(NO_BOUNDS)).collect();
+        self.make_cache();
         Ok(())
+    }
+
+    /// Caches the heights of the regions walks step through in at most `limit` bytes (0: no
+    /// cache); the default is [`DEFAULT_CACHE_BYTES`]. The cache holds exactly the heights a
+    /// walk computes, so the hits do not change; only what they cost. Replaces the current
+    /// cache with an empty one.
+    pub fn with_cache_bytes(mut self, limit: usize) -> Self {
+        self.cache_limit = limit;
+        self.make_cache();
+        self
+    }
+
+    /// The height cache's footprint, hits and misses (all zero without a cache).
+    pub fn cache_stats(&self) -> CacheStats {
+        self.cache
+            .as_ref()
+            .map_or_else(CacheStats::default, |c| c.stats())
+    }
+
+    /// Forgets the height cache's hit and miss counts (its contents stay).
+    pub fn reset_cache_counts(&self) {
+        if let Some(c) = &self.cache {
+            c.reset_counts();
+        }
+    }
+
+    /// A new, empty height cache for the current patches and hierarchy.
+    fn make_cache(&mut self) {
+        let m = (self.n / self.per_side) as i32;
+        self.leaf_depth = if self.hierarchy {
+            patch::split_levels(m)
+        } else {
+            0
+        };
+        let leaf = m >> self.leaf_depth;
+        let tiles = self.patch_count() as u64 * 4u64.pow(self.leaf_depth);
+        let values = ((leaf + 1) * (leaf + 2) / 2) as usize;
+        self.cache = (leaf <= MAX_TILE_CELLS)
+            .then(|| TileCache::new(self.cache_limit, tiles, values))
+            .flatten();
+    }
+
+    /// The cache's tile of `region`, at `depth` below patch `top`, number `index` of its level,
+    /// if the walk steps through it (it does not split) and it is cached: the walked regions
+    /// of a patch are all at one depth, or the patch itself, so tile `top · 4^depth + index`
+    /// names one region.
+    #[inline]
+    pub fn tile(&self, top: u32, depth: u32, index: usize, region: &Patch) -> Option<u64> {
+        self.cache.as_ref()?;
+        if region.m > MAX_TILE_CELLS || (depth != 0 && depth != self.leaf_depth) {
+            return None;
+        }
+        Some(top as u64 * 4u64.pow(self.leaf_depth) + index as u64)
+    }
+
+    /// The clamped heights of `region`'s grid vertices (of the triangle with corners `c`), by
+    /// [`Patch::vertex_number`], into `out` (of [`Patch::vertex_count`] values): from tile
+    /// `tile` of the cache (see [`Self::tile`]), or computed and cached. Nothing is written
+    /// when another thread is filling the tile ([`Lookup::Busy`]). Bit-identical to
+    /// [`displaced`](Self::displaced)'s heights.
+    pub fn tile_heights(
+        &self,
+        c: &BaseCorners,
+        region: &Patch,
+        tile: u64,
+        out: &mut [f32],
+    ) -> Lookup {
+        debug_assert_eq!(out.len(), region.vertex_count());
+        let Some(cache) = &self.cache else {
+            self.region_heights(c, region, out);
+            return Lookup::Filled;
+        };
+        cache.get_or_fill(tile, out, |out| self.region_heights(c, region, out))
+    }
+
+    /// The clamped heights of `region`'s grid vertices, computed (a few at a time, which the
+    /// displacement may evaluate side by side).
+    fn region_heights(&self, c: &BaseCorners, region: &Patch, out: &mut [f32]) {
+        const BATCH: usize = 8;
+        let nf = self.n as f32;
+        let blank = BasePoint {
+            prim: c.prim,
+            bary: [0.0; 3],
+            position: Vec3::ZERO,
+            uv: Vec2::ZERO,
+        };
+        let mut batch = [blank; BATCH];
+        let mut filled = 0;
+        region.for_each_vertex(|i, g| {
+            let (position, _, uv) = c.interpolate(&g);
+            batch[i % BATCH] = BasePoint {
+                prim: c.prim,
+                bary: g.map(|x| x as f32 / nf),
+                position,
+                uv,
+            };
+            if i % BATCH == BATCH - 1 {
+                self.displacement
+                    .heights(&batch, &mut out[i + 1 - BATCH..=i]);
+                filled = i + 1;
+            }
+        });
+        let count = region.vertex_count();
+        self.displacement
+            .heights(&batch[..count - filled], &mut out[filled..count]);
+        let [lo, hi] = self.info[c.prim as usize].bounds;
+        for h in &mut out[..count] {
+            // As in `height`: NaN becomes the lower bound, all else is clamped.
+            *h = if *h >= lo { h.min(hi) } else { lo };
+        }
+    }
+
+    /// The height at grid vertex `g` of triangle `prim`, whose base point and uv are `base`
+    /// and `uv`, clamped into the triangle's bounds.
+    #[inline]
+    fn height(&self, prim: u32, g: &GridVertex, base: Vec3, uv: Vec2) -> f32 {
+        let nf = self.n as f32;
+        let at = BasePoint {
+            prim,
+            bary: g.map(|x| x as f32 / nf),
+            position: base,
+            uv,
+        };
+        let [lo, hi] = self.info[prim as usize].bounds;
+        let h = self.displacement.height(&at);
+        // NaN heights become the lower bound; all others are clamped into the bounds.
+        if h >= lo { h.min(hi) } else { lo }
     }
 
     /// The paper's walk: every patch walked whole, with no hierarchy inside (for measuring
@@ -396,6 +543,7 @@ impl<D: Displacement> DisplacedMesh<D> {
         self.hierarchy = false;
         self.sub_bounds = Vec::new();
         self.cached_levels = 0;
+        self.make_cache();
         self
     }
 
@@ -800,17 +948,7 @@ impl<D: Displacement> DisplacedMesh<D> {
     #[inline]
     pub fn displaced(&self, c: &BaseCorners, g: &GridVertex) -> SurfaceVertex {
         let (base, normal, uv) = c.interpolate(g);
-        let nf = self.n as f32;
-        let at = BasePoint {
-            prim: c.prim,
-            bary: g.map(|x| x as f32 / nf),
-            position: base,
-            uv,
-        };
-        let [lo, hi] = self.info[c.prim as usize].bounds;
-        let h = self.displacement.height(&at);
-        // NaN heights become the lower bound; all others are clamped into the bounds.
-        let height = if h >= lo { h.min(hi) } else { lo };
+        let height = self.height(c.prim, g, base, uv);
         SurfaceVertex {
             base,
             normal,

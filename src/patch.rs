@@ -127,6 +127,39 @@ impl Patch {
         }
     }
 
+    /// Its grid vertices: `(m + 1)(m + 2) / 2`.
+    #[inline]
+    pub fn vertex_count(&self) -> usize {
+        let m = self.m as usize;
+        (m + 1) * (m + 2) / 2
+    }
+
+    /// The number in `0..vertex_count()` of grid vertex `g`, which it contains: rows of its
+    /// first coordinate's distance from the limit, then the second's.
+    #[inline]
+    pub fn vertex_number(&self, g: &GridVertex) -> usize {
+        let d = |k: usize| (g[k] - self.limit[k]).unsigned_abs() as usize;
+        let (a, b) = (d(0), d(1));
+        let m = self.m as usize;
+        // Rows 0..a hold m + 1, m, ..., m + 2 - a vertices.
+        a * (2 * m + 3 - a) / 2 + b
+    }
+
+    /// The grid vertex numbered `index` (the inverse of [`Patch::vertex_number`]), in order:
+    /// calls `f(number, vertex)` for every grid vertex of the patch.
+    pub fn for_each_vertex(&self, mut f: impl FnMut(usize, GridVertex)) {
+        let s = if self.upper { -1 } else { 1 };
+        let l = self.limit;
+        let mut number = 0;
+        for a in 0..=self.m {
+            for b in 0..=self.m - a {
+                let c = self.m - a - b;
+                f(number, [l[0] + s * a, l[1] + s * b, l[2] + s * c]);
+                number += 1;
+            }
+        }
+    }
+
     /// The grid position (in base-triangle barycentrics) of patch-local barycentrics `l`.
     pub fn to_base(&self, l: [f64; 3], n: u32) -> [f64; 3] {
         let c = &self.corners;
@@ -218,6 +251,33 @@ mod tests {
                 let [a, b, c] = p.corners;
                 let cross = (b[1] - a[1]) * (c[2] - a[2]) - (b[2] - a[2]) * (c[1] - a[1]);
                 assert!(cross > 0, "{p:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn vertex_numbers_enumerate_each_patch_vertex_once() {
+        let n = 64u32;
+        for id in 0..16 {
+            let top = Patch::from_id(id, 4, n);
+            for region in std::iter::once(top).chain(top.children()) {
+                let mut seen = vec![false; region.vertex_count()];
+                let mut count = 0;
+                region.for_each_vertex(|i, g| {
+                    assert!(region.contains(&g), "{g:?} of {region:?}");
+                    assert_eq!(g.iter().sum::<i32>(), n as i32);
+                    assert_eq!(region.vertex_number(&g), i);
+                    assert!(!seen[i]);
+                    seen[i] = true;
+                    count += 1;
+                });
+                assert_eq!(count, region.vertex_count());
+                // Every grid vertex of the triangle it contains is among them.
+                let inside = (0..=n as i32)
+                    .flat_map(|p| (0..=n as i32 - p).map(move |q| [p, q, n as i32 - p - q]))
+                    .filter(|g| region.contains(g))
+                    .count();
+                assert_eq!(inside, count);
             }
         }
     }

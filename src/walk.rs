@@ -14,9 +14,10 @@
 
 use glam::Vec3;
 
+use crate::cache::Lookup;
 use crate::displacement::Displacement;
 use crate::grid::{Cell, GridVertex, across};
-use crate::mesh::{BaseCorners, DisplacedMesh};
+use crate::mesh::{BaseCorners, DisplacedMesh, MAX_TILE_VERTICES};
 use crate::microtriangle::{WatertightRay, normal, plane_hit, refine};
 use crate::patch::Patch;
 use crate::shell::{Crossing, Crossings, Line, intervals};
@@ -130,9 +131,26 @@ struct Vertex {
     point: Vec3,
 }
 
+/// Where the walk takes the heights of the region it steps through.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Heights {
+    /// From the cache's tile of this id, not looked up yet.
+    Tile(u64),
+    /// In [`Walker::heights`].
+    Ready,
+    /// Computed vertex by vertex (the region is not a tile, or another thread is filling it).
+    Computed,
+}
+
 struct Walker<'a, D: Displacement> {
     mesh: &'a DisplacedMesh<D>,
     prim: u32,
+    /// The patch walked (or descended into).
+    top: u32,
+    /// Where the current region's heights come from.
+    source: Heights,
+    /// The current region's heights by [`Patch::vertex_number`], when `source` is `Ready`.
+    heights: [f32; MAX_TILE_VERTICES],
     /// The base triangle's corners, read once for all the walk's vertices.
     corners: BaseCorners,
     patch: Patch,
@@ -179,6 +197,11 @@ pub fn walk<D: Displacement>(
     let mut w = Walker {
         mesh,
         prim: patch.prim,
+        top: patch_id,
+        source: mesh
+            .tile(patch_id, 0, 0, &patch)
+            .map_or(Heights::Computed, Heights::Tile),
+        heights: [0.0; MAX_TILE_VERTICES],
         corners: mesh.base_corners(patch.prim),
         patch,
         ray,
@@ -306,38 +329,79 @@ impl<D: Displacement> Walker<'_, D> {
                 return;
             }
             let child = children[c];
+            let (depth, index) = (depth + 1, 4 * index + c);
             if b[0] == b[1] {
-                self.enter(child);
+                self.enter(child, depth, index);
                 self.flat();
             } else if let Some(crossings) = crossings {
                 if self.mesh.splits(&child) {
-                    self.descend(child, b, top, depth + 1, 4 * index + c);
+                    self.descend(child, b, top, depth, index);
                 } else {
-                    self.enter(child);
+                    self.enter(child, depth, index);
                     self.intervals(&crossings);
                 }
             }
         }
     }
 
-    /// Makes `region` the patch the walk steps through.
-    fn enter(&mut self, region: Patch) {
+    /// Makes `region`, at `depth` below the walk's patch and number `index` of its level, the
+    /// patch the walk steps through.
+    fn enter(&mut self, region: Patch, depth: u32, index: usize) {
         self.patch = region;
         self.m = region.m;
+        self.source = self
+            .mesh
+            .tile(self.top, depth, index, &region)
+            .map_or(Heights::Computed, Heights::Tile);
+    }
+
+    /// Base point, blended normal and displaced point of grid vertex `g` of the current
+    /// region: bit-identical to [`DisplacedMesh::displaced`], with the height from the
+    /// region's tile when it is cached.
+    #[inline]
+    fn displaced(&mut self, g: &GridVertex) -> (Vec3, Vec3, Vec3) {
+        if let Heights::Tile(tile) = self.source {
+            self.source = self.load_tile(tile);
+        }
+        if self.source == Heights::Ready && self.patch.contains(g) {
+            let h = self.heights[self.patch.vertex_number(g)];
+            let (base, normal, _) = self.corners.interpolate(g);
+            return (base, normal, base + normal * h);
+        }
+        self.stats.heights += 1;
+        let sv = self.mesh.displaced(&self.corners, g);
+        (sv.base, sv.normal, sv.point)
+    }
+
+    /// The current region's heights from tile `tile`, or filled into it.
+    #[cold]
+    fn load_tile(&mut self, tile: u64) -> Heights {
+        let count = self.patch.vertex_count();
+        let out = &mut self.heights[..count];
+        match self
+            .mesh
+            .tile_heights(&self.corners, &self.patch, tile, out)
+        {
+            Lookup::Hit => Heights::Ready,
+            Lookup::Filled => {
+                self.stats.heights += count as u64;
+                Heights::Ready
+            }
+            Lookup::Busy => Heights::Computed,
+        }
     }
 
     /// The grid vertex `g`, displaced, with the side of the ray its line lies on.
     fn vertex(&mut self, g: GridVertex) -> Vertex {
-        let sv = self.mesh.displaced(&self.corners, &g);
-        self.stats.heights += 1;
-        let side = self.side(sv.base, sv.normal);
+        let (base, normal, point) = self.displaced(&g);
+        let side = self.side(base, normal);
         if side.abs() <= self.tie {
             self.tied(g);
         }
         Vertex {
             g,
             positive: side >= 0.0,
-            point: sv.point,
+            point,
         }
     }
 
@@ -648,7 +712,7 @@ impl<D: Displacement> Walker<'_, D> {
         let verts = g.map(|v| v.map(|x| x as f64 / n as f64));
         let local = barycentric_in(&verts, w);
         let [u, v] = cell_barycentrics(local, [&g[0], &g[1], &g[2]], cell, n);
-        let points = g.map(|v| self.mesh.displaced(&self.corners, &v).point);
+        let points = g.map(|v| self.displaced(&v).2);
         // The hit's t on its own microtriangle, whose vertices are rounded apart from the
         // patch's corners (at grazing incidence the two planes' t differ visibly).
         let t = self.refined(points, tmax).map_or(t, |(own, _)| own);

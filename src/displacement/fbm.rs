@@ -334,17 +334,78 @@ fn scale_range(a: f64, [lo, hi]: [f64; 2]) -> [f64; 2] {
     }
 }
 
-impl Displacement for Fbm {
-    #[inline]
-    fn height(&self, at: &BasePoint) -> f32 {
-        let (mut a, mut f, mut sum) = (self.amplitude, self.frequency, 0.0);
+/// Points evaluated together by [`Fbm::heights`].
+const LANES: usize = 8;
+
+impl Fbm {
+    /// [`Displacement::height`] at `LANES` positions (by coordinate), lane by lane the same
+    /// operations in the same order, so bit-identical to it; written as loops over lanes so
+    /// that the compiler evaluates them side by side in vector registers.
+    #[inline(always)]
+    fn lanes(&self, p: &[[f32; LANES]; 3]) -> [f32; LANES] {
+        let (mut a, mut f) = (self.amplitude, self.frequency);
+        let mut sum = [0.0f32; LANES];
         for i in 0..self.octaves {
             let (seed, off) = self.octave(i);
-            sum += a * perlin(at.position * f + off, seed);
+            for l in 0..LANES {
+                let q = Vec3::new(
+                    p[0][l] * f + off.x,
+                    p[1][l] * f + off.y,
+                    p[2][l] * f + off.z,
+                );
+                sum[l] += a * perlin(q, seed);
+            }
             a *= self.gain;
             f *= self.lacunarity;
         }
         sum
+    }
+
+    /// [`Fbm::lanes`] compiled for AVX2 (8 lanes in one register).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn lanes_avx2(&self, p: &[[f32; LANES]; 3]) -> [f32; LANES] {
+        self.lanes(p)
+    }
+
+    /// [`Fbm::lanes`] with the widest vectors the processor has, chosen at run time.
+    #[inline]
+    fn lanes_best(&self, p: &[[f32; LANES]; 3]) -> [f32; LANES] {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor supports AVX2, the only feature `lanes_avx2` enables.
+            return unsafe { self.lanes_avx2(p) };
+        }
+        self.lanes(p)
+    }
+
+    /// [`Displacement::height`] at a base position.
+    #[inline]
+    fn height_at(&self, position: Vec3) -> f32 {
+        let (mut a, mut f, mut sum) = (self.amplitude, self.frequency, 0.0);
+        for i in 0..self.octaves {
+            let (seed, off) = self.octave(i);
+            sum += a * perlin(position * f + off, seed);
+            a *= self.gain;
+            f *= self.lacunarity;
+        }
+        sum
+    }
+}
+
+impl Displacement for Fbm {
+    #[inline]
+    fn height(&self, at: &BasePoint) -> f32 {
+        self.height_at(at.position)
+    }
+
+    fn heights(&self, at: &[BasePoint], out: &mut [f32]) {
+        let mut chunks = at.chunks(LANES);
+        for (c, o) in (&mut chunks).zip(out.chunks_mut(LANES)) {
+            // A short last chunk repeats its last point in the spare lanes.
+            let p = [0, 1, 2].map(|k| std::array::from_fn(|l| c[l.min(c.len() - 1)].position[k]));
+            o.copy_from_slice(&self.lanes_best(&p)[..c.len()]);
+        }
     }
 
     fn bounds(&self, t: &BaseTriangle) -> [f32; 2] {
@@ -476,3 +537,117 @@ impl Displacement for Fbm {
 }
 
 // ---------------------------------------------------------------------------------------------
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Positions of every kind: ordinary, on lattice lines, negative zero, far out (beyond
+    /// 2^23 and 2^31 in noise space), and not finite.
+    fn positions(count: usize) -> Vec<Vec3> {
+        let mut x = 0x853c_49e6_748f_ea9b_u64;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        let special = [
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            0.5,
+            -2.5,
+            8_388_607.5,
+            8_388_608.0,
+            -8_388_609.0,
+            3.0e9,
+            -3.0e9,
+            f32::MAX,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            1e-40,
+        ];
+        (0..count)
+            .map(|_| {
+                let mut c = || {
+                    let r = next();
+                    match r % 8 {
+                        0 => special[(r >> 8) as usize % special.len()],
+                        1 => ((r >> 8) % 64) as f32 / 16.0 - 2.0,
+                        2 => f32::from_bits((r >> 16) as u32),
+                        _ => ((r >> 11) as f64 / (1u64 << 53) as f64 * 20.0 - 10.0) as f32,
+                    }
+                };
+                Vec3::new(c(), c(), c())
+            })
+            .collect()
+    }
+
+    /// The same bits, or both NaN (whose sign and payload vector units may set otherwise; the
+    /// mesh clamps every NaN height to one value).
+    fn same(a: f32, b: f32) -> bool {
+        a.to_bits() == b.to_bits() || a.is_nan() && b.is_nan()
+    }
+
+    #[test]
+    fn heights_in_lanes_are_the_scalar_heights_bit_for_bit() {
+        let fbms = [
+            Fbm {
+                amplitude: 0.2,
+                frequency: 3.0,
+                octaves: 5,
+                lacunarity: 2.0,
+                gain: 0.5,
+                seed: 7,
+            },
+            Fbm {
+                amplitude: -1.5,
+                frequency: 0.37,
+                octaves: 9,
+                lacunarity: 2.17,
+                gain: 0.61,
+                seed: 0xdead_beef,
+            },
+        ];
+        let p = positions(200_003);
+        let points: Vec<BasePoint> = p
+            .iter()
+            .map(|&position| BasePoint {
+                prim: 0,
+                bary: [1.0, 0.0, 0.0],
+                position,
+                uv: glam::Vec2::ZERO,
+            })
+            .collect();
+        for fbm in &fbms {
+            // In runs of every length from 1 to 20, as callers ask (the last chunk short).
+            let mut lanes = vec![0.0; p.len()];
+            let (mut at, mut len) = (0, 1);
+            while at < p.len() {
+                let end = (at + len).min(p.len());
+                fbm.heights(&points[at..end], &mut lanes[at..end]);
+                (at, len) = (end, len % 20 + 1);
+            }
+            for (i, a) in lanes.iter().enumerate() {
+                let want = fbm.height(&points[i]);
+                assert!(same(*a, want), "{fbm:?} at {:?}: {a} {want}", p[i]);
+            }
+            // Both vector paths, whichever the processor picks at run time.
+            for c in p.chunks_exact(LANES).take(20_000) {
+                let q = [0, 1, 2].map(|k| std::array::from_fn(|l| c[l][k]));
+                let want: [f32; LANES] = std::array::from_fn(|l| fbm.height_at(c[l]));
+                let lanes = fbm.lanes(&q);
+                assert!((0..LANES).all(|l| same(lanes[l], want[l])));
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the processor supports AVX2.
+                    let avx = unsafe { fbm.lanes_avx2(&q) };
+                    assert!((0..LANES).all(|l| same(avx[l], want[l])));
+                }
+            }
+        }
+    }
+}

@@ -54,6 +54,15 @@ pub trait Displacement: Send + Sync + 'static {
     /// is. Heights outside a base triangle's bounds are clamped to them, so the surface always
     /// lies inside its shell.
     fn bounds(&self, triangle: &BaseTriangle) -> [f32; 2];
+
+    /// The heights at many points: `out[i]` is bit for bit `height(&at[i])`, or NaN where it
+    /// is NaN (the slices have one length). Implementations may evaluate several points at once (SIMD); the walk asks
+    /// for a tile of grid vertices at a time.
+    fn heights(&self, at: &[BasePoint], out: &mut [f32]) {
+        for (o, a) in out.iter_mut().zip(at) {
+            *o = self.height(a);
+        }
+    }
 }
 
 /// `f32::EPSILON` as a shorthand in the rounding margins below.
@@ -212,6 +221,15 @@ impl Displacement for Builtin {
             Builtin::Sine(d) => d.bounds(triangle),
             Builtin::Fbm(d) => d.bounds(triangle),
             Builtin::HeightMap(d) => d.bounds(triangle),
+        }
+    }
+
+    fn heights(&self, at: &[BasePoint], out: &mut [f32]) {
+        match self {
+            Builtin::Constant(d) => d.heights(at, out),
+            Builtin::Sine(d) => d.heights(at, out),
+            Builtin::Fbm(d) => d.heights(at, out),
+            Builtin::HeightMap(d) => d.heights(at, out),
         }
     }
 }

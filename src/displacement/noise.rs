@@ -4,7 +4,7 @@
 use glam::{DVec3, Vec3};
 
 /// finaliser). Pure, so noise needs no tables or global state.
-#[inline]
+#[inline(always)]
 pub(super) fn hash(x: i32, y: i32, z: i32, seed: u32) -> u32 {
     let mut h = seed
         .wrapping_add((x as u32).wrapping_mul(0x8da6_b343))
@@ -19,7 +19,7 @@ pub(super) fn hash(x: i32, y: i32, z: i32, seed: u32) -> u32 {
 
 /// Perlin's gradient selection: one of the 12 cube-edge vectors `(±1, ±1, 0)` and
 /// permutations (16 cases, 4 of them repeated), dotted with `(x, y, z)`.
-#[inline]
+#[inline(always)]
 fn grad(h: u32, x: f32, y: f32, z: f32) -> f32 {
     let h = h >> 28;
     let u = if h < 8 { x } else { y };
@@ -36,7 +36,7 @@ fn grad(h: u32, x: f32, y: f32, z: f32) -> f32 {
 /// `x.floor()`, inline: without SSE4.1 the standard one is a call into libm, three per octave.
 /// Equal to it for every `f32` (below 2^23 in magnitude through the integer conversion; above,
 /// every float is already an integer; NaN gives NaN).
-#[inline]
+#[inline(always)]
 fn floor(x: f32) -> f32 {
     if !(x.abs() < 8_388_608.0) {
         return x;
@@ -51,12 +51,12 @@ fn floor(x: f32) -> f32 {
 }
 
 /// The quintic fade `6t⁵ − 15t⁴ + 10t³` (`fade(1 − t) = 1 − fade(t)`).
-#[inline]
+#[inline(always)]
 fn fade(t: f32) -> f32 {
     t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
 }
 
-#[inline]
+#[inline(always)]
 pub(super) fn lerp(a: f32, b: f32, t: f32) -> f32 {
     a + t * (b - a)
 }
@@ -68,7 +68,7 @@ pub(super) fn lerp(a: f32, b: f32, t: f32) -> f32 {
 /// `|perlin(p, seed)| ≤` [`PERLIN_BOUND`], `|∇perlin| ≤` [`PERLIN_LIPSCHITZ`], the Hessian's
 /// norm `≤` [`PERLIN_HESSIAN`] and third directional derivatives `≤` [`PERLIN_THIRD`] for every
 /// `p` and `seed` ([`perlin_jet`] gives the derivatives).
-#[inline]
+#[inline(always)]
 pub fn perlin(p: Vec3, seed: u32) -> f32 {
     let f = Vec3::new(floor(p.x), floor(p.y), floor(p.z));
     let (x, y, z) = (p.x - f.x, p.y - f.y, p.z - f.z);

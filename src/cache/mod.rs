@@ -1,0 +1,410 @@
+//! The tile cache: grid-vertex heights of tiles of cells (the regions the walk steps through),
+//! filled on first use and kept within a byte limit, shared by every thread tracing the mesh.
+//!
+//! After Embree's tessellation cache (Benthin, Woop, Nießner, Selgrad & Wald, "Efficient Ray
+//! Tracing of Subdivision Surfaces using Tessellation Caching", HPG 2015):
+//! - one arena of `limit` bytes, cut into a ring of segments allocated on first use, in which
+//!   tiles are bump-allocated one after another; when the ring is full, allocation wraps around
+//!   and overwrites the oldest segment's tiles;
+//! - a table of 64-bit atomic tags, one per tile (or per hash of tiles, when the mesh has more
+//!   tiles than the table has room for), each the *virtual* offset of the tile's block: a count
+//!   of words allocated since the cache was made, which serves as the epoch (a block at virtual
+//!   offset `v` is still intact as long as allocation has not gone past `v + arena`);
+//! - lookups take no lock: read the tag, copy the block, then check that allocation has not
+//!   lapped it and that the block's header names the tile asked for (so a lookup never returns
+//!   another tile's data, or data being overwritten);
+//! - one thread fills a missing tile, under a try-lock in its tag; others asking meanwhile
+//!   compute what they need themselves rather than wait;
+//! - a filler writes its block only if no thread of the segment's previous lap is still
+//!   writing there and no one has begun its next lap (counted per segment and lap parity); if
+//!   one may be, it keeps its values to itself, so a slow writer never overwrites a newer block.
+//!
+//! The values are the walk's own (the caller fills a tile with exactly what it would compute),
+//! so what the cache holds never changes a result, only what it costs.
+
+pub mod shards;
+
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering, fence};
+
+use shards::Shards;
+
+/// The cache's footprint and its lookups since it was made (or last reset).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CacheStats {
+    /// Bytes the cache holds: its tag table, the segments allocated so far, its counters.
+    pub bytes: u64,
+    /// Lookups that found their tile.
+    pub hits: u64,
+    /// Lookups that did not (the tile was then filled, or computed where it was needed).
+    pub misses: u64,
+}
+
+/// The default byte limit of a mesh's cache: 256 MiB. Segments are allocated only as tiles
+/// fill them, so a mesh holds no more than it uses: the built-in 2,048-triangle terrain at
+/// N = 64 uses about 25 MB (every height of it), a small share of a desktop's memory; at
+/// N = 1024 (5 GB of heights) the limit keeps the most recently filled twentieth.
+pub const DEFAULT_CACHE_BYTES: usize = 256 << 20;
+
+/// Segments in the ring (fewer when the limit leaves no room for them).
+const MAX_SEGMENTS: usize = 64;
+
+/// A tag with no tile.
+const EMPTY: u64 = u64::MAX;
+
+/// A tag whose tile a thread is filling: the try-lock.
+const BUSY: u64 = u64::MAX - 1;
+
+/// Words of a block's header: the tile's id, as two words.
+const HEADER: u64 = 2;
+
+/// What a lookup gave.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lookup {
+    /// The tile was cached: its values are in the buffer.
+    Hit,
+    /// It was not, and this thread filled it: its values are in the buffer, now cached too
+    /// (unless the limit has no room for a block of its size).
+    Filled,
+    /// It was not, and another thread is filling it: nothing was written to the buffer.
+    Busy,
+}
+
+/// A bounded, thread-safe cache of `f32` values per tile (see the module docs).
+#[derive(Debug)]
+pub struct TileCache {
+    /// Tags by slot: a block's virtual offset, [`EMPTY`] or [`BUSY`].
+    tags: Box<[AtomicU64]>,
+    /// Whether a tile's slot is its id (the table has one slot per tile), else a hash of it.
+    direct: bool,
+    segments: Box<[Segment]>,
+    segment_words: u64,
+    /// The allocation frontier, in virtual words.
+    next: AtomicU64,
+    /// Bytes of segments allocated so far.
+    allocated: AtomicU64,
+    /// Hits and misses, per thread.
+    counts: Shards<2>,
+}
+
+impl TileCache {
+    /// A cache of at most `limit` bytes for `tiles` tiles of usually `tile_values` values each;
+    /// `None` if `limit` leaves no room for one such tile (0 disables the cache).
+    pub fn new(limit: usize, tiles: u64, tile_values: usize) -> Option<TileCache> {
+        let counts = Shards::<2>::default();
+        let fixed = std::mem::size_of::<TileCache>()
+            + counts.bytes()
+            + MAX_SEGMENTS * std::mem::size_of::<Segment>();
+        let block_bytes = (tile_values as u64 + HEADER) * 4;
+        let limit = (limit as u64).checked_sub(fixed as u64)?;
+        if tiles == 0 || limit < block_bytes + 8 {
+            return None;
+        }
+        // A tag costs 8 bytes against a block's `block_bytes`: with one tag per tile where that
+        // takes at most an eighth of the limit, lookups never conflict; else twice as many
+        // hashed slots as blocks fit.
+        let fit = limit / (block_bytes + 16);
+        let (slots, direct) = if tiles * 8 <= limit / 8 {
+            (tiles, true)
+        } else {
+            (
+                (2 * fit).max(1).next_power_of_two().min(limit / 64).max(1),
+                false,
+            )
+        };
+        let slots = if direct {
+            slots
+        } else {
+            // A power of two no larger than asked, so that the hash masks.
+            1u64 << (63 - slots.leading_zeros())
+        };
+        let arena_words = (limit - slots * 8) / 4;
+        let block_words = block_bytes / 4;
+        let count = (arena_words / block_words).min(MAX_SEGMENTS as u64);
+        if count == 0 {
+            return None;
+        }
+        Some(TileCache {
+            tags: (0..slots).map(|_| AtomicU64::new(EMPTY)).collect(),
+            direct,
+            segments: (0..count).map(|_| Segment::default()).collect(),
+            segment_words: arena_words / count,
+            next: AtomicU64::new(0),
+            allocated: AtomicU64::new(0),
+            counts,
+        })
+    }
+
+    fn arena_words(&self) -> u64 {
+        self.segment_words * self.segments.len() as u64
+    }
+
+    #[inline]
+    fn slot(&self, tile: u64) -> &AtomicU64 {
+        let i = if self.direct {
+            tile
+        } else {
+            // A multiplicative hash (Fibonacci), masked to the table.
+            tile.wrapping_mul(0x9e37_79b9_7f4a_7c15).rotate_left(29) & (self.tags.len() as u64 - 1)
+        };
+        &self.tags[i as usize]
+    }
+
+    /// The words at virtual offset `v` (`len` of them, within one segment), if allocated.
+    #[inline]
+    fn block(&self, v: u64, len: u64) -> Option<&[AtomicU32]> {
+        let seg = (v / self.segment_words) as usize % self.segments.len();
+        let at = (v % self.segment_words) as usize;
+        self.segments[seg].words.get()?.get(at..at + len as usize)
+    }
+
+    /// Tile `tile`'s values into `out` (`out.len()` of them): from the cache if it holds them,
+    /// else computed by `fill` (which must write every value of the tile, the same ones every
+    /// time) and cached, unless another thread is filling the tile at the moment.
+    pub fn get_or_fill(&self, tile: u64, out: &mut [f32], fill: impl FnOnce(&mut [f32])) -> Lookup {
+        let len = out.len() as u64;
+        let slot = self.slot(tile);
+        let tag = slot.load(Ordering::Acquire);
+        if tag != BUSY && tag != EMPTY && self.read(tag, tile, out) {
+            self.counts.add([1, 0]);
+            return Lookup::Hit;
+        }
+        self.counts.add([0, 1]);
+        if tag == BUSY
+            || slot
+                .compare_exchange(tag, BUSY, Ordering::Acquire, Ordering::Relaxed)
+                .is_err()
+        {
+            return Lookup::Busy;
+        }
+        // The try-lock is ours: the slot is released on every path, a panic in `fill` included.
+        let mut lock = Release { slot, tag: EMPTY };
+        fill(out);
+        if let Some((v, _writing)) = self.allocate(HEADER + len)
+            && let Some(block) = self.block(v, HEADER + len)
+        {
+            // Anyone reading this block's old contents sees the allocation above (the fence
+            // orders it before these stores), so discards what it read.
+            fence(Ordering::Release);
+            block[0].store(tile as u32, Ordering::Relaxed);
+            block[1].store((tile >> 32) as u32, Ordering::Relaxed);
+            for (w, x) in block[HEADER as usize..].iter().zip(out.iter()) {
+                w.store(x.to_bits(), Ordering::Relaxed);
+            }
+            lock.tag = v;
+        }
+        Lookup::Filled
+    }
+
+    /// Copies the block at virtual offset `v` into `out` if it is intact and holds `tile`.
+    #[inline]
+    fn read(&self, v: u64, tile: u64, out: &mut [f32]) -> bool {
+        let len = out.len() as u64;
+        let Some(block) = self.block(v, HEADER + len) else {
+            return false;
+        };
+        let id = block[0].load(Ordering::Relaxed) as u64
+            | (block[1].load(Ordering::Relaxed) as u64) << 32;
+        for (x, w) in out.iter_mut().zip(&block[HEADER as usize..]) {
+            *x = f32::from_bits(w.load(Ordering::Relaxed));
+        }
+        // If any word read was written by a later allocation's filler, its release fence
+        // synchronises with this fence, so the load below sees that allocation.
+        fence(Ordering::Acquire);
+        let frontier = self.next.load(Ordering::Relaxed);
+        id == tile && frontier <= v + self.arena_words()
+    }
+
+    /// Bump-allocates `words` within one segment, for writing now: `None` if a block that
+    /// large cannot fit, or if writing it could meet another lap's writer over the same words
+    /// (a thread still filling a block of the segment's previous lap, or one that has already
+    /// begun its next lap). Then the tile is not cached, and no one waits.
+    fn allocate(&self, words: u64) -> Option<(u64, Writing<'_>)> {
+        let sw = self.segment_words;
+        if words > sw {
+            return None;
+        }
+        let mut cur = self.next.load(Ordering::Relaxed);
+        let start = loop {
+            let within = cur % sw;
+            let start = if within + words > sw {
+                cur - within + sw
+            } else {
+                cur
+            };
+            match self.next.compare_exchange_weak(
+                cur,
+                start + words,
+                Ordering::SeqCst,
+                Ordering::Relaxed,
+            ) {
+                Ok(_) => break start,
+                Err(now) => cur = now,
+            }
+        };
+        let segment = &self.segments[(start / sw) as usize % self.segments.len()];
+        let lap = (start / self.arena_words()) as usize;
+        // Each writer announces itself, then checks: with sequentially consistent counters and
+        // frontier, of two writers of consecutive laps over one segment at least one sees the
+        // other, and that one does not write.
+        segment.writers[lap % 2].fetch_add(1, Ordering::SeqCst);
+        let writing = Writing {
+            counter: &segment.writers[lap % 2],
+        };
+        let next_lap = start - start % sw + self.arena_words();
+        if self.next.load(Ordering::SeqCst) > next_lap
+            || segment.writers[(lap + 1) % 2].load(Ordering::SeqCst) != 0
+        {
+            return None;
+        }
+        segment.words.get_or_init(|| {
+            self.allocated.fetch_add(sw * 4, Ordering::Relaxed);
+            (0..sw).map(|_| AtomicU32::new(0)).collect()
+        });
+        Some((start, writing))
+    }
+
+    /// The cache's footprint and lookups.
+    pub fn stats(&self) -> CacheStats {
+        let [hits, misses] = self.counts.sum();
+        CacheStats {
+            bytes: (std::mem::size_of::<TileCache>()
+                + self.counts.bytes()
+                + std::mem::size_of_val(&*self.tags)
+                + std::mem::size_of_val(&*self.segments)) as u64
+                + self.allocated.load(Ordering::Relaxed),
+            hits,
+            misses,
+        }
+    }
+
+    /// Forgets the hit and miss counts.
+    pub fn reset_counts(&self) {
+        self.counts.reset();
+    }
+}
+
+/// One segment of the ring.
+#[derive(Debug, Default)]
+struct Segment {
+    /// Allocated on first use.
+    words: OnceLock<Box<[AtomicU32]>>,
+    /// Threads writing blocks of the segment, for even and odd laps of the ring.
+    writers: [AtomicU64; 2],
+}
+
+/// A writer of a segment's lap, announced until dropped.
+struct Writing<'a> {
+    counter: &'a AtomicU64,
+}
+
+impl Drop for Writing<'_> {
+    fn drop(&mut self) {
+        self.counter.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+/// Releases a tag's try-lock when dropped, setting it to `tag`.
+struct Release<'a> {
+    slot: &'a AtomicU64,
+    tag: u64,
+}
+
+impl Drop for Release<'_> {
+    fn drop(&mut self) {
+        self.slot.store(self.tag, Ordering::Release);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Tile `t`'s values: distinct per tile and position.
+    fn values(t: u64, out: &mut [f32]) {
+        for (i, x) in out.iter_mut().enumerate() {
+            *x = (t * 1000 + i as u64) as f32;
+        }
+    }
+
+    #[test]
+    fn holds_what_fits_and_never_more() {
+        let c = TileCache::new(1 << 20, 100, 45).unwrap();
+        let mut out = [0.0; 45];
+        for t in 0..100 {
+            assert_eq!(c.get_or_fill(t, &mut out, |o| values(t, o)), Lookup::Filled);
+        }
+        for t in 0..100 {
+            let mut want = [0.0; 45];
+            values(t, &mut want);
+            assert_eq!(
+                c.get_or_fill(t, &mut out, |_| panic!("cached")),
+                Lookup::Hit
+            );
+            assert_eq!(out, want);
+        }
+        let s = c.stats();
+        assert_eq!((s.hits, s.misses), (100, 100));
+        assert!(s.bytes <= 1 << 20, "{s:?}");
+        assert!(TileCache::new(0, 100, 45).is_none());
+        assert!(TileCache::new(100, 100, 45).is_none());
+    }
+
+    #[test]
+    fn a_panicking_fill_releases_the_lock() {
+        let c = TileCache::new(1 << 16, 10, 8).unwrap();
+        let mut out = [0.0; 8];
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            c.get_or_fill(3, &mut out, |_| panic!("fill"))
+        }));
+        assert!(r.is_err());
+        assert_eq!(c.get_or_fill(3, &mut out, |o| values(3, o)), Lookup::Filled);
+        assert_eq!(c.get_or_fill(3, &mut out, |o| values(3, o)), Lookup::Hit);
+    }
+
+    #[test]
+    fn many_threads_a_tiny_limit_and_random_tiles_never_see_wrong_values() {
+        for limit in [8_000, 16_000, 64_000] {
+            let c = TileCache::new(limit, 5000, 45).unwrap();
+            let total = std::thread::scope(|scope| {
+                let handles: Vec<_> = (0..8u64)
+                    .map(|th| {
+                        let c = &c;
+                        scope.spawn(move || {
+                            let mut x = 0x9e37_79b9_u64 + th;
+                            let mut out = [0.0; 45];
+                            let mut want = [0.0; 45];
+                            let mut served = 0;
+                            for _ in 0..20_000 {
+                                x ^= x << 13;
+                                x ^= x >> 7;
+                                x ^= x << 17;
+                                // Mostly a few hot tiles, sometimes any of them.
+                                let t = if x.is_multiple_of(4) {
+                                    x % 5000
+                                } else {
+                                    x % 16
+                                };
+                                values(t, &mut want);
+                                match c.get_or_fill(t, &mut out, |o| values(t, o)) {
+                                    Lookup::Hit | Lookup::Filled => {
+                                        assert_eq!(out, want, "tile {t}");
+                                        served += 1;
+                                    }
+                                    Lookup::Busy => {}
+                                }
+                            }
+                            served
+                        })
+                    })
+                    .collect();
+                handles.into_iter().map(|h| h.join().unwrap()).sum::<u64>()
+            });
+            let s = c.stats();
+            assert!(s.bytes <= limit as u64, "{limit}: {s:?}");
+            assert_eq!(s.hits + s.misses, 8 * 20_000);
+            assert!(total > 8 * 10_000, "{limit}: only {total} served");
+            assert!(s.hits > 0, "{limit}: {s:?}");
+        }
+    }
+}
