@@ -10,10 +10,10 @@
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::Arc;
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use glam::Vec3;
 
+use crate::cache::shards::Shards;
 use crate::displacement::Displacement;
 use crate::embree::{Device, Geometry, GeometryKind};
 use crate::error::{Error, Result};
@@ -22,14 +22,13 @@ use crate::ffi::packet::{Soa, hit, ray};
 use crate::mesh::DisplacedMesh;
 use crate::walk::{MicroHit, WalkRay, WalkStats, walk};
 
-/// What the callbacks of one displaced geometry did: panics caught and work counted.
+/// What the callbacks of one displaced geometry did: panics caught and work counted (per
+/// thread, so that counting never makes the threads tracing it contend).
 #[derive(Debug, Default)]
 pub struct CallbackLog {
     panic: Mutex<Option<String>>,
-    rays: AtomicU64,
-    cells: AtomicU64,
-    heights: AtomicU64,
-    bounds: AtomicU64,
+    /// Walks, cells, heights, bounds.
+    counts: Shards<4>,
 }
 
 /// Work the walks of one geometry did since the counters were last reset.
@@ -54,19 +53,17 @@ impl CallbackLog {
 
     /// The walks' work since the last reset.
     pub fn counters(&self) -> Counters {
+        let [walks, cells, heights, bounds] = self.counts.sum();
         Counters {
-            walks: self.rays.load(Ordering::Relaxed),
-            cells: self.cells.load(Ordering::Relaxed),
-            heights: self.heights.load(Ordering::Relaxed),
-            bounds: self.bounds.load(Ordering::Relaxed),
+            walks,
+            cells,
+            heights,
+            bounds,
         }
     }
 
     pub fn reset_counters(&self) {
-        self.rays.store(0, Ordering::Relaxed);
-        self.cells.store(0, Ordering::Relaxed);
-        self.heights.store(0, Ordering::Relaxed);
-        self.bounds.store(0, Ordering::Relaxed);
+        self.counts.reset();
     }
 
     fn record_panic(&self, payload: Box<dyn std::any::Any + Send>) {
@@ -74,10 +71,8 @@ impl CallbackLog {
     }
 
     fn count(&self, stats: &WalkStats, rays: u64) {
-        self.rays.fetch_add(rays, Ordering::Relaxed);
-        self.cells.fetch_add(stats.cells, Ordering::Relaxed);
-        self.heights.fetch_add(stats.heights, Ordering::Relaxed);
-        self.bounds.fetch_add(stats.bounds, Ordering::Relaxed);
+        self.counts
+            .add([rays, stats.cells, stats.heights, stats.bounds]);
     }
 }
 
