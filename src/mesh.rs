@@ -77,6 +77,10 @@ pub struct DisplacedMesh<D: Displacement> {
     displacement: D,
     /// Patches per side `P` (see [`crate::patch`]).
     per_side: u32,
+    /// The `P²` patches of a triangle, by number (their `prim` is 0).
+    patch_table: Vec<Patch>,
+    /// Per triangle, which end each edge is interpolated from (see [`BaseCorners`]).
+    edge_ends: Vec<[bool; 3]>,
     /// The displacement's bounds over each patch (clamped into its triangle's), by patch id:
     /// `P²` pairs of floats per base triangle, the only per-triangle cache.
     patch_bounds: Vec<[f32; 2]>,
@@ -358,6 +362,8 @@ impl<D: Displacement> DisplacedMesh<D> {
             n,
             displacement,
             per_side: 1,
+            patch_table: Vec::new(),
+            edge_ends: Vec::new(),
             patch_bounds: Vec::new(),
             sub_bounds: Vec::new(),
             cached_levels: 0,
@@ -366,6 +372,9 @@ impl<D: Displacement> DisplacedMesh<D> {
             cache_limit: DEFAULT_CACHE_BYTES,
             leaf_depth: 0,
         };
+        mesh.edge_ends = (0..mesh.triangles.len() as u32)
+            .map(|t| mesh.compute_edge_ends(t))
+            .collect();
         mesh.info = (0..mesh.triangles.len())
             .map(|t| mesh.triangle_info(t))
             .collect::<Result<_>>()?;
@@ -394,6 +403,9 @@ impl<D: Displacement> DisplacedMesh<D> {
             )));
         }
         self.per_side = per_side;
+        self.patch_table = (0..per_side * per_side)
+            .map(|i| Patch::from_id(i, per_side, self.n))
+            .collect();
         let bounds: Vec<[f32; 2]> = (0..count as u32)
             .into_par_iter()
             .map(|id| self.compute_patch_bounds(id))
@@ -644,7 +656,8 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// Patch `id` (`prim * P² + index`).
     #[inline]
     pub fn patch(&self, id: u32) -> Patch {
-        Patch::from_id(id, self.per_side, self.n)
+        let per = self.patch_table.len() as u32;
+        self.patch_table[(id % per) as usize].of(id / per)
     }
 
     /// The displacement's bounds over patch `id`, clamped into its triangle's.
@@ -657,6 +670,11 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// range, and its triangle's orientation.
     pub fn patch_shell(&self, id: u32) -> Shell {
         let patch = self.patch(id);
+        self.patch_shell_of(id, &patch, &self.base_corners(patch.prim))
+    }
+
+    /// [`Self::patch_shell`] of patch `id`, which is `patch`, of the triangle with corners `c`.
+    pub fn patch_shell_of(&self, id: u32, patch: &Patch, c: &BaseCorners) -> Shell {
         let info = &self.info[patch.prim as usize];
         let (p, n) = if info.reach > 0.0 {
             // Widened by `reach` (in triangle barycentrics) around the patch's centre.
@@ -672,8 +690,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             };
             (w.map(|w| at(&w, |c| c.0)), w.map(|w| at(&w, |c| c.1)))
         } else {
-            let corners = self.base_corners(patch.prim);
-            return self.region_shell(&corners, &patch, self.patch_bounds(id));
+            return self.region_shell(c, patch, self.patch_bounds(id));
         };
         let diameter = (p[1] - p[0])
             .length()
@@ -918,18 +935,22 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// [`BaseCorners`]). A walk takes them once and reuses them for every vertex.
     #[inline]
     pub fn base_corners(&self, prim: u32) -> BaseCorners {
-        let c = [0, 1, 2].map(|l| self.corner(prim, l));
-        // Edge z (opposite corner z) is interpolated from its lower end in `vertex_key` order.
-        let from_second = [0, 1, 2].map(|z| {
-            let (a, b) = ((z + 1) % 3, (z + 2) % 3);
-            vertex_key(c[a].0, c[a].1, c[a].2) > vertex_key(c[b].0, c[b].1, c[b].2)
-        });
         BaseCorners {
             prim,
             n: self.n,
-            c,
-            from_second,
+            c: [0, 1, 2].map(|l| self.corner(prim, l)),
+            from_second: self.edge_ends[prim as usize],
         }
+    }
+
+    /// For each edge `z` of triangle `prim` (opposite corner `z`), whether it is interpolated
+    /// from its second end: from its lower end in [`vertex_key`] order.
+    fn compute_edge_ends(&self, prim: u32) -> [bool; 3] {
+        let c = [0, 1, 2].map(|l| self.corner(prim, l));
+        [0, 1, 2].map(|z| {
+            let (a, b) = ((z + 1) % 3, (z + 2) % 3);
+            vertex_key(c[a].0, c[a].1, c[a].2) > vertex_key(c[b].0, c[b].1, c[b].2)
+        })
     }
 
     /// Grid vertex `g` of triangle `prim`, displaced.

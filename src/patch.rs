@@ -80,6 +80,12 @@ impl Patch {
         Patch::new(id / per, m, cell.upper, corners)
     }
 
+    /// The same patch of base triangle `prim`.
+    #[inline]
+    pub fn of(self, prim: u32) -> Patch {
+        Patch { prim, ..self }
+    }
+
     fn new(prim: u32, m: i32, upper: bool, corners: [GridVertex; 3]) -> Patch {
         let pick = |k: usize| {
             let (a, b, c) = (corners[0][k], corners[1][k], corners[2][k]);

@@ -194,6 +194,7 @@ pub fn walk<D: Displacement>(
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
     let patch = mesh.patch(patch_id);
+    let corners = mesh.base_corners(patch.prim);
     let mut w = Walker {
         mesh,
         prim: patch.prim,
@@ -202,7 +203,7 @@ pub fn walk<D: Displacement>(
             .tile(patch_id, 0, 0, &patch)
             .map_or(Heights::Computed, Heights::Tile),
         heights: [0.0; MAX_TILE_VERTICES],
-        corners: mesh.base_corners(patch.prim),
+        corners,
         patch,
         ray,
         sigma: mesh.info(patch.prim).sigma as f64,
@@ -232,7 +233,9 @@ pub fn walk<D: Displacement>(
         w.flat();
         return w.best;
     }
-    let crossings = mesh.patch_shell(patch_id).crossings(&ray.line);
+    let crossings = mesh
+        .patch_shell_of(patch_id, &patch, &corners)
+        .crossings(&ray.line);
     if mesh.splits(&patch) {
         if w.entry(&crossings).is_some() {
             w.descend(patch, bounds, patch_id, 0, 0);

@@ -1,11 +1,13 @@
 //! Traces seeded random rays with the walk only (for profiling with callgrind), `passes` times
 //! over the same rays (the later passes find the heights the first one cached).
 //! `cargo run --release --example trace_only -- terrain 16 20000 [passes] [cache-bytes] [patches-per-side]`
+//! (`CAMERA=1`: the scene camera's rays instead, an image `count` pixels wide at 4:3, as the
+//! bench traces; `PRETESS=1`: trace the same microtriangles pre-tessellated, for comparison)
 
 use std::sync::Arc;
 
 use microwalk::embree::Device;
-use microwalk::lab::compare::walk_scene;
+use microwalk::lab::compare::{pretess_scene, walk_scene};
 use microwalk::mesh::DisplacedMesh;
 
 fn main() -> microwalk::Result<()> {
@@ -15,6 +17,7 @@ fn main() -> microwalk::Result<()> {
     let count: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(20_000);
     let passes: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(1);
     let spec = microwalk::lab::scenes::builtin(name)?;
+    let camera = spec.camera;
     let device = Device::with_config("threads=1")?;
     let mut mesh = DisplacedMesh::new(spec.mesh, n, spec.displacement)?;
     if let Some(p) = args.get(6).and_then(|s| s.parse().ok()) {
@@ -24,8 +27,17 @@ fn main() -> microwalk::Result<()> {
         mesh = mesh.with_cache_bytes(bytes);
     }
     let mesh = Arc::new(mesh);
-    let rays = microwalk::lab::rays::random_rays(&mesh, count, 1);
-    let scene = walk_scene(&device, &mesh)?;
+    let rays = if std::env::var("CAMERA").is_ok() {
+        microwalk::lab::metrics::camera_rays(&camera, count as u32, count as u32 * 3 / 4)
+    } else {
+        microwalk::lab::rays::random_rays(&mesh, count, 1)
+    };
+    let count = rays.len();
+    let scene = if std::env::var("PRETESS").is_ok() {
+        pretess_scene(&device, &mesh, 4 << 30)?
+    } else {
+        walk_scene(&device, &mesh)?
+    };
     for _ in 0..passes {
         let hits = rays
             .iter()
