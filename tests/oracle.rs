@@ -311,12 +311,13 @@ fn bench_reports_every_row_with_the_issues_json_keys() {
             assert!(row.get(key).is_some(), "row lacks {key}: {row}");
         }
         assert!(row["memory_bytes"].as_i64().unwrap() > 0, "{row}");
-        // The walk's work counters: every traced ray tests at least one microtriangle on
-        // average in this scene, and each test needs at least one height.
+        // The walk's work counters: the traced rays test microtriangles in this scene, and
+        // the heights they need are evaluated at least once (later traces of the same rays
+        // find them in the height cache).
         if row["method"] == "walk" || row["method"] == "walk-flat" {
             let cells = row["cells_per_ray"].as_f64().unwrap();
             let heights = row["height_evals_per_ray"].as_f64().unwrap();
-            assert!(cells > 0.0 && heights >= cells, "{row}");
+            assert!(cells > 0.0 && heights > 0.0, "{row}");
         } else {
             assert!(row["cells_per_ray"].is_null(), "{row}");
         }
