@@ -22,6 +22,7 @@
 #![deny(missing_docs)]
 
 pub mod builder;
+pub mod cache;
 pub mod capi;
 pub mod displacement;
 pub mod embed;
