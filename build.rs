@@ -138,6 +138,10 @@ fn link(embree: &Embree) {
             "cargo:rustc-env=MICROWALK_EMBREE_LOCAL_RUNTIME={}",
             embree.lib.display()
         );
+        // Link args reach only this package's targets. A dependent's build script gets this
+        // as DEP_EMBREE4_RUNTIME_LIB_DIR (`links = "embree4"`) and passes the same three
+        // flags for its own binaries (README, "Using it from Rust").
+        println!("cargo:runtime_lib_dir={}", embree.lib.display());
     }
 }
 
