@@ -14,6 +14,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use glam::Vec3;
 
+use crate::descent;
 use crate::displacement::Displacement;
 use crate::embree::{Device, Geometry, GeometryKind};
 use crate::error::{Error, Result};
@@ -30,6 +31,8 @@ pub struct CallbackLog {
     cells: AtomicU64,
     heights: AtomicU64,
     bounds: AtomicU64,
+    general: AtomicU64,
+    boxes: AtomicU64,
 }
 
 /// Work the walks of one geometry did since the counters were last reset.
@@ -43,6 +46,10 @@ pub struct Counters {
     pub heights: u64,
     /// Sub-triangle bounds computed (the hierarchy below the patches).
     pub bounds: u64,
+    /// Of the walks, those by the general route ([`crate::descent`]).
+    pub general: u64,
+    /// Boxes the general route tested.
+    pub boxes: u64,
 }
 
 impl CallbackLog {
@@ -59,6 +66,8 @@ impl CallbackLog {
             cells: self.cells.load(Ordering::Relaxed),
             heights: self.heights.load(Ordering::Relaxed),
             bounds: self.bounds.load(Ordering::Relaxed),
+            general: self.general.load(Ordering::Relaxed),
+            boxes: self.boxes.load(Ordering::Relaxed),
         }
     }
 
@@ -67,14 +76,20 @@ impl CallbackLog {
         self.cells.store(0, Ordering::Relaxed);
         self.heights.store(0, Ordering::Relaxed);
         self.bounds.store(0, Ordering::Relaxed);
+        self.general.store(0, Ordering::Relaxed);
+        self.boxes.store(0, Ordering::Relaxed);
     }
 
     fn record_panic(&self, payload: Box<dyn std::any::Any + Send>) {
         record_first_panic(&self.panic, payload);
     }
 
-    fn count(&self, stats: &WalkStats, rays: u64) {
+    fn count(&self, stats: &WalkStats, rays: u64, general: bool) {
         self.rays.fetch_add(rays, Ordering::Relaxed);
+        if general {
+            self.general.fetch_add(rays, Ordering::Relaxed);
+        }
+        self.boxes.fetch_add(stats.boxes, Ordering::Relaxed);
         self.cells.fetch_add(stats.cells, Ordering::Relaxed);
         self.heights.fetch_add(stats.heights, Ordering::Relaxed);
         self.bounds.fetch_add(stats.bounds, Ordering::Relaxed);
@@ -202,9 +217,10 @@ fn first_accepted<D: Displacement>(
     let mut stats = WalkStats::default();
     let mut tmin = lane.tnear;
     let mut found = None;
+    let general = !state.mesh.walks(prim);
     // Each rejected hit moves tmin strictly forward, so this ends; bound it all the same.
     for _ in 0..1024 {
-        let Some(h) = walk(
+        let Some(h) = trace_patch(
             &state.mesh,
             prim,
             &walk_ray,
@@ -221,8 +237,44 @@ fn first_accepted<D: Displacement>(
         }
         tmin = h.t.next_up();
     }
-    state.log.count(&stats, 1);
+    state.log.count(&stats, 1, general);
     found
+}
+
+/// Origins farther than this from 0 on some axis are checked against [`collapses`].
+const FAR: f64 = 1e15;
+
+/// Whether every point of the box `b` is, in double precision, where the origin `o` is: `p - o`
+/// rounds to `-o` on every axis (it does for the box's corners, and is monotone in `p`). Then
+/// the watertight test sees every microtriangle in it as a point and finds no hit: such rays
+/// (origins around 1e30) are answered without visiting a cell.
+fn collapses(o: glam::DVec3, b: (Vec3, Vec3)) -> bool {
+    (0..3).all(|k| {
+        let (lo, hi) = (b.0[k] as f64, b.1[k] as f64);
+        lo - o[k] == -o[k] && hi - o[k] == -o[k]
+    })
+}
+
+/// The nearest microtriangle of patch `id` hit by `ray` with `t` in `[tmin, tmax]` (with `any`,
+/// the first one found): by the walk where the patch's triangle allows it, else by the general
+/// route ([`crate::mesh::Route`]).
+pub fn trace_patch<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    id: u32,
+    ray: &WalkRay,
+    tmin: f32,
+    tmax: f32,
+    any: bool,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
+    if ray.line.o.abs().max_element() > FAR && collapses(ray.line.o, mesh.patch_box(id)) {
+        return None;
+    }
+    if mesh.walks(id) {
+        walk(mesh, id, ray, tmin, tmax, any, stats)
+    } else {
+        descent::trace(mesh, id, ray, tmin, tmax, any, stats)
+    }
 }
 
 unsafe extern "C" fn intersect_callback<D: Displacement>(

@@ -11,6 +11,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod capi;
+pub mod descent;
 pub mod displacement;
 pub mod embed;
 pub mod embree;

@@ -63,6 +63,51 @@ pub struct TriangleInfo {
     /// (patches are similar to their triangle). Zero where `reach` is not: the widened shell
     /// reaches past the patch by at least `2 x rounding` (`reach` includes `rounding`).
     pub slack: f32,
+    /// How rays are traced through the triangle: by the walk, or where its assumptions about
+    /// the shell do not hold, by the general route ([`crate::descent`]), and why.
+    pub route: Route,
+}
+
+/// How rays are traced through a base triangle (see [`TriangleInfo::route`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Route {
+    /// The walk: the shell does not fold, its walls are planar (up to rounding), rounding is
+    /// a small part of a cell.
+    Walk,
+    /// General route: the vertex normals lie on both sides of the face (a normal in the face's
+    /// plane, past 90 degrees from it, or pointing inwards).
+    NormalsAcrossFace,
+    /// General route: the columns along the normals cross within the height range (the shell
+    /// folds through itself).
+    ColumnsCross,
+    /// General route: the walls between cells twist, so microtriangles reach out of their
+    /// cells' columns by more than rounding.
+    TwistedWalls,
+    /// General route: single-precision rounding of displaced points spans a good part of a
+    /// cell (far from the origin, or at a resolution near the float spacing).
+    Rounding,
+}
+
+impl Route {
+    /// Whether the walk traces the triangle.
+    pub fn walks(self) -> bool {
+        self == Route::Walk
+    }
+}
+
+/// How many base triangles take each route ([`DisplacedMesh::stats`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "lab", derive(serde::Serialize))]
+pub struct MeshStats {
+    pub triangles: u64,
+    /// Traced by the walk.
+    pub walk: u64,
+    /// Traced by the general route, for any of the reasons below.
+    pub general: u64,
+    pub normals_across_face: u64,
+    pub columns_cross: u64,
+    pub twisted_walls: u64,
+    pub rounding: u64,
 }
 
 /// A displaced triangle mesh: what the walk traces and `pretess` tessellates.
@@ -91,12 +136,9 @@ pub struct DisplacedMesh<D: Displacement> {
     hierarchy: bool,
 }
 
-/// Microtriangles poking out of their cells' columns by less than this fraction of a cell
-/// (twisted walls, see [`TriangleInfo::reach`]) are left to the plain walk, which can then miss
-/// a ray running that close along a wall: 8 in 916,668 rays of the stress suite's normals
-/// tilted up to 80°. A tenth of it (0.05%) guards 1,586 of the terrain's 2,048 triangles and
-/// doubles their cost.
-const TWIST_THRESHOLD: f64 = 0.005;
+/// Walls twisting by more than this many times the rounding of displaced points (how far
+/// microtriangles reach out of their cells' columns) send a triangle to the general route.
+const TWIST_THRESHOLD: f64 = 1.0;
 
 /// An empty [`DisplacedMesh::sub_bounds`] entry ([`quantize`] never gives it).
 const NO_BOUNDS: u32 = u32::MAX;
@@ -166,6 +208,22 @@ pub struct BaseCorners {
 }
 
 impl BaseCorners {
+    /// The exact line of grid point `g` (any integer triple summing to `N`, also outside the
+    /// triangle): base point and blended normal as affine combinations of the corners, in
+    /// double precision. [`Self::interpolate`]'s single-precision values are within a few units
+    /// in the last place of it.
+    pub fn exact_line(&self, g: &GridVertex) -> (DVec3, DVec3) {
+        let nf = self.n as f64;
+        let mut p = DVec3::ZERO;
+        let mut n = DVec3::ZERO;
+        for (l, c) in self.c.iter().enumerate() {
+            let w = g[l] as f64 / nf;
+            p += w * c.0.as_dvec3();
+            n += w * c.1.as_dvec3();
+        }
+        (p, n)
+    }
+
     /// Base point, blended normal and uv at grid vertex `g`: corners are copied, edge points
     /// are interpolated from the edge's lower end in [`vertex_key`] order (so both triangles
     /// sharing the edge compute the same bits), interior points from all three corners.
@@ -256,8 +314,9 @@ impl<D: Displacement> DisplacedMesh<D> {
     ///
     /// Errors name the first problem found: an empty mesh, arrays of different lengths, a
     /// NaN or infinite coordinate, an index out of range, a zero-area triangle, a zero-length
-    /// normal, an `N` out of `1..=MAX_N`, invalid displacement bounds, or vertex normals and
-    /// bounds that fold the shell.
+    /// normal, an `N` out of `1..=MAX_N`, or invalid displacement bounds. Any finite normals
+    /// and displacement are traced: triangles whose shell folds, whose walls twist or whose
+    /// rounding spans cells take the general route ([`Self::stats`] counts them).
     pub fn new(data: MeshData, n: u32, displacement: D) -> Result<Self> {
         let MeshData {
             positions,
@@ -459,9 +518,21 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// `within`, bounds known to contain its heights; `within` itself if the displacement's
     /// are not a range.
     fn bounds_within(&self, c: &BaseCorners, region: &Patch, within: [f32; 2]) -> [f32; 2] {
-        let corners = region.corners.map(|g| c.interpolate(&g));
+        self.corner_bounds(c, &region.corners, within)
+    }
+
+    /// The displacement's bounds over the sub-triangle of the grid with corners `corners` (grid
+    /// vertices inside the triangle whose corners are `c`), clamped into `within`, bounds known
+    /// to contain its heights; `within` itself if the displacement's are not a range.
+    pub fn corner_bounds(
+        &self,
+        c: &BaseCorners,
+        corners: &[GridVertex; 3],
+        within: [f32; 2],
+    ) -> [f32; 2] {
+        let corners = corners.map(|g| c.interpolate(&g));
         let sub = BaseTriangle {
-            prim: region.prim,
+            prim: c.prim,
             positions: corners.map(|c| c.0),
             uvs: corners.map(|c| c.2),
         };
@@ -563,8 +634,12 @@ impl<D: Displacement> DisplacedMesh<D> {
         }
     }
 
-    /// The axis-aligned box of patch `id`'s shell (which contains its microtriangles).
+    /// The axis-aligned box of patch `id`'s shell (which contains its microtriangles); for the
+    /// general route, of its corner lines over its bounds.
     pub fn patch_box(&self, id: u32) -> (Vec3, Vec3) {
+        if !self.walks(id) {
+            return crate::descent::patch_box(self, id);
+        }
         let s = self.patch_shell(id);
         let (lo, hi) = patch::outward_box(
             [s.lo, s.hi]
@@ -576,9 +651,10 @@ impl<D: Displacement> DisplacedMesh<D> {
         patch::outward_box([lo.as_dvec3() - reach, hi.as_dvec3() + reach])
     }
 
-    /// Bounds, shell range and orientation of triangle `t`, checking that the shell does not
-    /// fold: the Jacobian of `(w, s) -> P(w) + s n(w)` must keep one sign over the triangle and
-    /// the shell's height range.
+    /// Bounds, shell range, orientation and route of triangle `t`: the walk where the shell
+    /// does not fold (the Jacobian of `(w, s) -> P(w) + s n(w)` keeps one sign over the
+    /// triangle and the shell's height range), its walls are planar up to rounding, and
+    /// rounding is a small part of a cell; else the general route.
     fn triangle_info(&self, t: usize) -> Result<TriangleInfo> {
         let tri = self.base_triangle(t as u32);
         let bounds = self.displacement.bounds(&tri);
@@ -595,20 +671,6 @@ impl<D: Displacement> DisplacedMesh<D> {
         let idx = self.triangles[t];
         let nv = idx.map(|i| self.normals[i as usize].as_dvec3());
         let dots = nv.map(|n| n.dot(ng.normalize()));
-        let sigma = if dots.iter().all(|&d| d > 0.0) {
-            1.0
-        } else if dots.iter().all(|&d| d < 0.0) {
-            -1.0
-        } else {
-            return Err(Error::ShellFolds {
-                triangle: t,
-                reason: format!(
-                    "its vertex normals lie on both sides of the face (cosines to Ng {:.3}, \
-                     {:.3}, {:.3})",
-                    dots[0], dots[1], dots[2]
-                ),
-            });
-        };
         let diameter = (p1 - p0)
             .length()
             .max((p2 - p1).length())
@@ -622,13 +684,35 @@ impl<D: Displacement> DisplacedMesh<D> {
             + (lo.abs().max(hi.abs()) as f64);
         let rounding = 4.0 * 2f64.powi(-24) * scale;
         let shell = patch::padded(bounds, diameter, rounding);
+        let shortest = (p1 - p0)
+            .length()
+            .min((p2 - p1).length())
+            .min((p0 - p2).length());
+        let cell = shortest / self.n as f64;
+        let general = |route| TriangleInfo {
+            bounds,
+            shell,
+            sigma: 1.0,
+            reach: 0.0,
+            rounding: rounding as f32,
+            rounding_cells: 0,
+            slack: 0.0,
+            route,
+        };
+        let sigma = if dots.iter().all(|&d| d > 0.0) {
+            1.0
+        } else if dots.iter().all(|&d| d < 0.0) {
+            -1.0
+        } else {
+            return Ok(general(Route::NormalsAcrossFace));
+        };
         // det J(w, s) = n(w) . ((E1 + s N1) x (E2 + s N2)): linear in w, quadratic in s. It keeps
         // the sign of sigma over the triangle iff it does at each vertex normal, for all s.
         let (e1, e2) = (p1 - p0, p2 - p0);
         let (m1, m2) = (nv[1] - nv[0], nv[2] - nv[0]);
         let (c0, c1, c2) = (e1.cross(e2), e1.cross(m2) + m1.cross(e2), m1.cross(m2));
         let (s0, s1) = (shell[0] as f64, shell[1] as f64);
-        for (k, n) in nv.iter().enumerate() {
+        for n in &nv {
             let q = |s: f64| sigma * n.dot(c0 + s * c1 + s * s * c2);
             let (a, b) = (n.dot(c2) * sigma, n.dot(c1) * sigma);
             let mut worst = q(s0).min(q(s1));
@@ -639,14 +723,9 @@ impl<D: Displacement> DisplacedMesh<D> {
                 }
             }
             if !(worst > 1e-6 * c0.length() * n.length()) {
-                return Err(Error::ShellFolds {
-                    triangle: t,
-                    reason: format!(
-                        "along vertex normal {} (of vertex {}) the columns over the triangle cross \
-                         within the height range [{lo}, {hi}]: use smoother normals, a finer base \
-                         mesh or a smaller displacement",
-                        k, idx[k]
-                    ),
+                return Ok(TriangleInfo {
+                    sigma: sigma as f32,
+                    ..general(Route::ColumnsCross)
                 });
             }
         }
@@ -663,56 +742,62 @@ impl<D: Displacement> DisplacedMesh<D> {
                 twist = twist.max(dn.dot(across).abs());
             }
         }
-        // With rounding, how far a microtriangle can poke out of its cell's column. Below 0.5% of
-        // a cell it is left alone. Measured: on the built-in terrain (0.02% to 1% of a cell)
-        // guarding every triangle doubled the cost and changed no hit in 100,000 rays; on a cube
-        // with shared corner normals (1% at amplitude 0.05, 4% at 0.2) it removed every miss.
-        let deviation = (shell[1] - shell[0]) as f64 * twist / (4.0 * self.n as f64) + rounding;
-        let inradius = ng.length() / ((p1 - p0).length() + (p2 - p1).length() + (p0 - p2).length());
-        let reach = if deviation > TWIST_THRESHOLD * diameter / self.n as f64 {
-            (2.0 * deviation / inradius) as f32
-        } else {
-            0.0
-        };
+        // How far a microtriangle can poke out of its cell's column. Up to rounding, ties and
+        // slack cover it; past that, the walk's side tests cannot follow a ray along a wall.
+        let deviation = (shell[1] - shell[0]) as f64 * twist / (4.0 * self.n as f64);
+        if deviation > TWIST_THRESHOLD * rounding {
+            return Ok(TriangleInfo {
+                sigma: sigma as f32,
+                ..general(Route::TwistedWalls)
+            });
+        }
+        // Rounding spanning a good part of a cell: the side tests cannot follow the ray.
+        if rounding > 0.1 * cell {
+            return Ok(TriangleInfo {
+                sigma: sigma as f32,
+                ..general(Route::Rounding)
+            });
+        }
         let angle = |a: DVec3, b: DVec3| a.angle_between(b);
         let smallest = angle(p1 - p0, p2 - p0)
             .min(angle(p2 - p1, p0 - p1))
             .min(angle(p0 - p2, p1 - p2));
-        let slack = if reach > 0.0 {
-            0.0
-        } else {
-            (3.0 * rounding / (0.5 * smallest).sin()) as f32
-        };
-        let rounding = rounding as f32;
-        let shortest = (p1 - p0)
-            .length()
-            .min((p2 - p1).length())
-            .min((p0 - p2).length());
-        let cell = shortest / self.n as f64;
-        // Likewise where microtriangles reach more than half a cell outside their columns
-        // (strongly tilted normals under a large displacement): the cells beside the path and
-        // one cell of look-ahead do not cover them (a ray was lost at 0.93 of a cell; the
-        // built-in scenes reach at most 0.23).
-        let reach_cells = reach as f64 * self.n as f64;
-        let rounding_cells = if rounding as f64 > 0.1 * cell {
-            (rounding as f64 / cell).ceil() as u32 + 1
-        } else {
-            0
-        }
-        .max(if reach_cells > 0.5 {
-            reach_cells.ceil() as u32 + 1
-        } else {
-            0
-        });
+        let slack = (3.0 * rounding / (0.5 * smallest).sin()) as f32;
         Ok(TriangleInfo {
             bounds,
             shell,
             sigma: sigma as f32,
-            reach,
-            rounding,
-            rounding_cells,
+            reach: 0.0,
+            rounding: rounding as f32,
+            rounding_cells: 0,
             slack,
+            route: Route::Walk,
         })
+    }
+
+    /// How many base triangles take each route (see [`Route`]).
+    pub fn stats(&self) -> MeshStats {
+        let mut s = MeshStats {
+            triangles: self.info.len() as u64,
+            ..Default::default()
+        };
+        for info in &self.info {
+            match info.route {
+                Route::Walk => s.walk += 1,
+                Route::NormalsAcrossFace => s.normals_across_face += 1,
+                Route::ColumnsCross => s.columns_cross += 1,
+                Route::TwistedWalls => s.twisted_walls += 1,
+                Route::Rounding => s.rounding += 1,
+            }
+        }
+        s.general = s.triangles - s.walk;
+        s
+    }
+
+    /// Whether the walk traces patch `id` (else the general route does).
+    #[inline]
+    pub fn walks(&self, id: u32) -> bool {
+        self.info[self.patch(id).prim as usize].route.walks()
     }
 
     pub fn n(&self) -> u32 {

@@ -119,6 +119,8 @@ pub struct WalkStats {
     pub fallbacks: u64,
     /// Sub-triangle bounds computed during walks (the hierarchy below the patches).
     pub bounds: u64,
+    /// Boxes the general route ([`crate::descent`]) tested the ray against.
+    pub boxes: u64,
 }
 
 /// A grid vertex during a walk: where it is, which side of the ray its line lies on, and its
@@ -686,25 +688,31 @@ impl<D: Displacement> Walker<'_, D> {
     }
 
     /// When the side tests give no start or lose the ray (a ray nearly along the normals, or
-    /// through a grid line within rounding), test every cell of the patch between the
-    /// interval's ends, one cell around.
-    fn fallback(&mut self, entry: &Crossing, exit: Option<&Crossing>) {
+    /// through a grid line within rounding), the current patch or sub-triangle is traced by the
+    /// general route ([`crate::descent`]), which tests exactly its microtriangles nearer than
+    /// the best hit so far.
+    fn fallback(&mut self, _entry: &Crossing, _exit: Option<&Crossing>) {
         self.stats.fallbacks += 1;
-        let n = self.n as u32;
-        let ends = [Some(entry), exit];
-        let mut lo = [u32::MAX; 2];
-        let mut hi = [0u32; 2];
-        for x in ends.iter().flatten() {
-            let c = self.cell_in_patch(self.to_base(x.w));
-            for (k, v) in [c.i, c.j].into_iter().enumerate() {
-                lo[k] = lo[k].min(v);
-                hi[k] = hi[k].max(v);
-            }
+        let bounds = self.mesh.corner_bounds(
+            &self.corners,
+            &self.patch.corners,
+            self.mesh.info(self.prim).bounds,
+        );
+        let tmax = self.best.map_or(self.tmax, |h| h.t);
+        if let Some(h) = crate::descent::trace_region(
+            self.mesh,
+            &self.corners,
+            &self.patch,
+            bounds,
+            self.ray,
+            self.tmin,
+            tmax,
+            self.any,
+            self.stats,
+        ) && self.best.is_none_or(|b| h.t < b.t)
+        {
+            self.best = Some(h);
         }
-        let margin = 1 + self.rounding_cells;
-        let span = |k: usize| (lo[k].saturating_sub(margin), (hi[k] + margin).min(n - 1));
-        let ((i0, i1), (j0, j1)) = (span(0), span(1));
-        self.test_box(i0, i1, j0, j1);
     }
 
     /// Tests every cell of the patch with `i` in `i0..=i1` and `j` in `j0..=j1`.

@@ -561,14 +561,12 @@ fn mesh_new_rejects_bad_arguments() {
                 &["out of range (1 to 32768)"],
             );
         }
-        let mut bad = NORMALS;
-        bad[8] = -1.0;
-        expect(
-            call(p, bad.as_ptr(), null(), 3, i, 1, 4, d, &mut mesh),
-            MwStatus::ShellFolds,
-            &["triangle 0", "both sides"],
-        );
-        assert!(mesh.is_null());
+        // A normal pointing inwards is traced (by the general route), not refused.
+        let mut inwards = NORMALS;
+        inwards[8] = -1.0;
+        expect_ok(call(p, inwards.as_ptr(), null(), 3, i, 1, 4, d, &mut mesh));
+        mw_mesh_free(mesh);
+        mesh = null_mut();
 
         expect_ok(call(p, n, UVS.as_ptr(), 3, i, 1, 32768, d, &mut mesh));
         mw_mesh_free(mesh);

@@ -118,11 +118,6 @@ fn each_bad_input_is_its_own_readable_error() {
             Box::new(|m, _| m.positions[2] = Vec3::new(2.0, 0.0, 0.0)),
             "triangle 0 has zero area",
         ),
-        (
-            "normals on both sides",
-            Box::new(|m, _| m.normals[1] = -Vec3::Z),
-            "triangle 0: the displacement shell folds: its vertex normals lie on both sides",
-        ),
     ];
     let mut seen = std::collections::HashSet::new();
     for (name, mutate, expected) in cases {
@@ -156,13 +151,33 @@ fn invalid_displacement_bounds_are_an_error() {
     );
 }
 
+/// Unusual but valid input is traced, not refused: normals on both sides of the face, pointing
+/// inwards, in the face's plane, and columns that cross take the general route, counted in the
+/// mesh's statistics.
 #[test]
-fn a_displacement_that_folds_the_shell_is_rejected() {
+fn folding_shells_are_accepted_and_counted() {
+    let mesh = |normals: Vec<Vec3>, d: Builtin| {
+        let mut data = good();
+        data.normals = normals;
+        DisplacedMesh::new(data, 8, d).expect("a folding shell is traced, not refused")
+    };
+    let small = || Builtin::Constant(Constant(0.01));
+    let mut inwards = vec![Vec3::Z; 4];
+    inwards[1] = -Vec3::Z;
+    let s = mesh(inwards, small()).stats();
+    assert_eq!(
+        (s.triangles, s.walk, s.normals_across_face),
+        (2, 0, 2),
+        "{s:?}"
+    );
+    let mut in_face = vec![Vec3::Z; 4];
+    in_face[0] = Vec3::X;
+    let s = mesh(in_face, small()).stats();
+    assert_eq!((s.walk, s.normals_across_face), (1, 1), "{s:?}");
     // Normals tilted 80 degrees towards each other: with heights ranging over the size of the
     // triangle the columns along the normals cross (at a height of about 0.7).
-    let mut data = good();
     let tilt = |x: f32, y: f32| Vec3::new(x, y, 0.18).normalize();
-    data.normals = vec![
+    let tilted = vec![
         tilt(1.0, 1.0),
         tilt(-1.0, 1.0),
         tilt(1.0, -1.0),
@@ -173,19 +188,15 @@ fn a_displacement_that_folds_the_shell_is_rejected() {
         frequency: 1.0,
         axis: Vec3::X,
     });
-    let err = DisplacedMesh::new(data.clone(), 8, sine)
-        .map(|_| ())
-        .unwrap_err();
-    let text = err.to_string();
-    assert!(matches!(err, Error::ShellFolds { .. }), "{text}");
-    assert!(
-        text.contains("the columns over the triangle cross"),
-        "{text}"
-    );
-    // The same normals with a small displacement, or a large constant one (a thin shell above
-    // the crossing), are fine.
-    DisplacedMesh::new(data.clone(), 8, Builtin::Constant(Constant(0.01))).unwrap();
-    DisplacedMesh::new(data, 8, Builtin::Constant(Constant(1.0))).unwrap();
+    let s = mesh(tilted.clone(), sine).stats();
+    assert_eq!((s.walk, s.columns_cross), (0, 2), "{s:?}");
+    assert_eq!(s.general, 2);
+    // The same normals under a constant displacement: a thin shell above the crossing, whose
+    // walls do not twist (heights do not change across a cell).
+    let s = mesh(tilted, Builtin::Constant(Constant(1.0))).stats();
+    assert_eq!(s.walk, 2, "{s:?}");
+    // Flat normals: the walk.
+    assert_eq!(mesh(vec![Vec3::Z; 4], small()).stats().walk, 2);
 }
 
 /// The stress suite's table of bad constructions (`microwalk::lab::stress::bad_inputs`, which adds

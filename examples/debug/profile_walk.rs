@@ -23,13 +23,10 @@ fn main() -> microwalk::Result<()> {
         mesh = mesh.with_patches(p)?;
     }
     println!("mesh build {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
-    let twisted = (0..mesh.triangle_count() as u32)
-        .filter(|&p| mesh.info(p).reach > 0.0)
-        .count();
     println!(
-        "{} patches a side, {twisted} of {} triangles with twisted walls",
+        "{} patches a side; routes: {:?}",
         mesh.patches_per_side(),
-        mesh.triangle_count()
+        mesh.stats()
     );
     let mesh = Arc::new(mesh);
     let rays = microwalk::lab::rays::random_rays(&mesh, count, 1);
@@ -53,13 +50,15 @@ fn main() -> microwalk::Result<()> {
     let c = log.counters();
     let per_ray = |x: u64| x as f64 / count as f64;
     println!(
-        "walk: {hits} hits, {:.2} us/ray, {:.2} callbacks/ray, {:.2} cells/ray, {:.2} heights/ray, \
-         {:.2} bounds/ray",
+        "walk: {hits} hits, {:.2} us/ray, {:.2} callbacks/ray ({:.2} general), {:.2} cells/ray, \
+         {:.2} heights/ray, {:.2} bounds/ray, {:.2} boxes/ray",
         dt * 1e6 / count as f64,
         per_ray(c.walks),
+        per_ray(c.general),
         per_ray(c.cells),
         per_ray(c.heights),
-        per_ray(c.bounds)
+        per_ray(c.bounds),
+        per_ray(c.boxes)
     );
     // Again, with the bounds the first pass cached (as the later rays of a render see them).
     log.reset_counters();

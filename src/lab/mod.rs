@@ -11,5 +11,6 @@ pub mod oracle;
 pub mod plot;
 pub mod rays;
 pub mod render;
+pub mod scan;
 pub mod scenes;
 pub mod stress;

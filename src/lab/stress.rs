@@ -14,8 +14,11 @@
 //!   `brute force`), where it is asked for every ray;
 //! - **errors**: panics caught in callbacks, hits outside `[tnear, tfar]`, hits of rays that must
 //!   not hit (bad rays), and constructions that did not fail as they should;
-//! - **rejected**: meshes the constructor refused with [`Error::ShellFolds`] (case
-//!   `tilted-normals`), counted apart from failures.
+//! - **general**: base triangles of the case's meshes traced by the general route
+//!   ([`crate::descent`]: folding or twisted shells, rounding spanning cells), not failures;
+//! - **median / slowest** time a ray takes through the walk's scene (`intersect1`, or
+//!   `occluded1` for `occluded`), the slowest few timed again alone (best of three) so that a
+//!   thread switch does not count.
 //!
 //! `pretess_leaks`, `pretess_mismatches` and `pretess_errors` count the same for `pretess`
 //! (Embree's triangles, single precision) on the same rays.
@@ -65,8 +68,14 @@ pub struct CaseResult {
     pub leaks: u64,
     pub mismatches: u64,
     pub errors: u64,
-    /// Meshes rejected with `ShellFolds` (not failures).
-    pub rejected: u64,
+    /// Base triangles traced by the general route, over the case's meshes.
+    pub general: u64,
+    /// Median and slowest time of one ray through the walk's scene, in microseconds.
+    pub median_ray_us: f64,
+    pub slowest_ray_us: f64,
+    /// Each ray's time (microseconds), until [`run`] sums them up.
+    #[serde(skip)]
+    pub ray_us: Vec<f32>,
     /// What mismatches are counted against: `pretess`, `brute force` or `none`.
     pub reference: String,
     /// The same counts for `pretess` on the same rays, where it applies.
@@ -93,7 +102,7 @@ pub struct Report {
     pub total_leaks: u64,
     pub total_mismatches: u64,
     pub total_errors: u64,
-    pub total_rejected: u64,
+    pub total_general: u64,
     pub total_pretess_leaks: u64,
     pub total_pretess_mismatches: u64,
     pub total_pretess_errors: u64,
@@ -101,7 +110,7 @@ pub struct Report {
 }
 
 /// The cases, in order: name and what it does.
-pub const CASES: [(&str, &str); 22] = [
+pub const CASES: [(&str, &str); 25] = [
     (
         "sphere-inside",
         "closed fbm icosphere (1,280 triangles), N = 16: rays from inside outwards",
@@ -176,7 +185,23 @@ pub const CASES: [(&str, &str); 22] = [
     (
         "tilted-normals",
         "random quads, vertex normals tilted up to 80 degrees, sine amplitude up to 2x the \
-         size: equal to pretess or rejected with ShellFolds",
+         size (folding shells among them): equal to pretess",
+    ),
+    (
+        "folded-shell",
+        "quads whose shells fold: normals tilted 80 degrees towards each other under sines of \
+         amplitude 0.3 to 1 (columns cross), one normal pointing inwards, one in the face's \
+         plane; N = 8, 16, 32",
+    ),
+    (
+        "normals-past-90",
+        "random quads with vertex normals tilted 60 to 150 degrees from the face (past 90: on \
+         the other side), sine amplitude up to the quad's size",
+    ),
+    (
+        "scan-displaced",
+        "the Stanford bunny (a real scan, fetched with npm; area-weighted vertex normals), fbm \
+         at 3% of its height, N = 16",
     ),
     (
         "thin-shell-tilted",
@@ -221,13 +246,19 @@ pub fn run(config: &Config) -> Result<Report> {
             .wrapping_mul(0x9e37_79b9_7f4a_7c15)
             .wrapping_add(k as u64);
         let mut r = run_case(&device, name, config.rays, seed)?;
+        let mut times = std::mem::take(&mut r.ray_us);
+        times.sort_unstable_by(f32::total_cmp);
+        if !times.is_empty() {
+            r.median_ray_us = times[times.len() / 2] as f64;
+            r.slowest_ray_us = times[times.len() - 1] as f64;
+        }
         r.name = name.to_string();
         r.what = what.to_string();
         report.total_rays += r.rays;
         report.total_leaks += r.leaks;
         report.total_mismatches += r.mismatches;
         report.total_errors += r.errors;
-        report.total_rejected += r.rejected;
+        report.total_general += r.general;
         report.total_pretess_leaks += r.pretess_leaks.unwrap_or(0);
         report.total_pretess_mismatches += r.pretess_mismatches.unwrap_or(0);
         report.total_pretess_errors += r.pretess_errors.unwrap_or(0);
@@ -340,6 +371,15 @@ pub fn run_case(device: &Device, name: &str, rays: usize, seed: u64) -> Result<C
             total
         }
         "tilted-normals" => tilted_normals(device, &mut rng, rays)?,
+        "folded-shell" => folded_shell(device, &mut rng, rays)?,
+        "normals-past-90" => normals_past_90(device, &mut rng, rays)?,
+        "scan-displaced" => {
+            let data = crate::lab::scan::bunny(crate::lab::scan::Normals::Area)?;
+            let size = crate::lab::scan::bunny_size(&data);
+            let d = crate::lab::scan::fbm(0.03 * size, size);
+            let b = Bench::new(device, build(data, 16, d)?, true)?;
+            b.shoot(&random(&b.mesh, rays, rng.random()))
+        }
         "thin-shell-tilted" => {
             let tilt = |x: f32, y: f32| Vec3::new(x, y, 0.18).normalize();
             let normals = [
@@ -394,7 +434,8 @@ impl CaseResult {
         self.leaks += o.leaks;
         self.mismatches += o.mismatches;
         self.errors += o.errors;
-        self.rejected += o.rejected;
+        self.general += o.general;
+        self.ray_us.extend_from_slice(&o.ray_us);
         if self.reference.is_empty() || self.reference == "none" {
             self.reference = o.reference.clone();
         }
@@ -570,7 +611,9 @@ impl Bench {
                 rays: 1,
                 ..Default::default()
             };
+            let start = std::time::Instant::now();
             let w = self.walk.intersect1(&s.ray);
+            r.ray_us.push(start.elapsed().as_secs_f32() * 1e6);
             if let Some(h) = &w
                 && !hit_in_range(&s.ray, h)
             {
@@ -590,15 +633,13 @@ impl Bench {
             r.max_rel_t_err = v.err;
             r
         };
-        let mut total = shots
-            .par_iter()
-            .map(one)
-            .reduce(CaseResult::default, |mut a, b| {
-                a.merge(&b);
-                a
-            });
+        let mut total = tally(shots, one);
+        retime(&mut total.ray_us, shots, |r| {
+            self.walk.intersect1(r);
+        });
         total.errors += self.panics();
         total.n = self.mesh.n();
+        total.general = self.mesh.stats().general;
         total.reference = self.reference_name().into();
         if self.pretess.is_some() && total.pretess_leaks.is_none() {
             total.pretess_leaks = Some(0);
@@ -634,7 +675,10 @@ impl Bench {
                 rays: 1,
                 ..Default::default()
             };
-            if s.must_hit && !self.walk.occluded1(&s.ray) {
+            let start = std::time::Instant::now();
+            let occluded = self.walk.occluded1(&s.ray);
+            r.ray_us.push(start.elapsed().as_secs_f32() * 1e6);
+            if s.must_hit && !occluded {
                 r.leaks += 1;
             }
             if let Some(p) = &self.pretess {
@@ -642,7 +686,6 @@ impl Bench {
                 r.pretess_errors = Some(0);
                 // Occlusion must agree with whether the nearest-hit query hits: pretess's, or
                 // where they differ, the brute force's.
-                let occluded = self.walk.occluded1(&s.ray);
                 let hit = p.intersect1(&s.ray).is_some();
                 let (walk_ok, pretess_ok) = if occluded == hit {
                     (true, true)
@@ -655,15 +698,13 @@ impl Bench {
             }
             r
         };
-        let mut total = shots
-            .par_iter()
-            .map(one)
-            .reduce(CaseResult::default, |mut a, b| {
-                a.merge(&b);
-                a
-            });
+        let mut total = tally(shots, one);
+        retime(&mut total.ray_us, shots, |r| {
+            self.walk.occluded1(r);
+        });
         total.errors += self.panics();
         total.n = self.mesh.n();
+        total.general = self.mesh.stats().general;
         total.reference = self.reference_name().into();
         total
     }
@@ -700,6 +741,45 @@ impl Bench {
                 (err <= 1e-6 / cos, 0.0)
             }
         }
+    }
+}
+
+/// `one` for every shot, in parallel, tallied; the rays' times kept in the shots' order.
+fn tally(shots: &[Shot], one: impl Fn(&Shot) -> CaseResult + Sync) -> CaseResult {
+    shots
+        .par_chunks(1024)
+        .map(|chunk| {
+            chunk.iter().fold(CaseResult::default(), |mut a, s| {
+                a.merge(&one(s));
+                a
+            })
+        })
+        .reduce(CaseResult::default, |mut a, b| {
+            a.merge(&b);
+            a
+        })
+}
+
+/// How many of the slowest rays are timed again alone.
+const RETIMED: usize = 16;
+
+/// Times the slowest rays of `times` (one per shot, in order) again with `run`, alone, best
+/// of three: a ray timed among parallel ones may have waited for the processor.
+fn retime(times: &mut [f32], shots: &[Shot], run: impl Fn(&Ray)) {
+    if times.len() != shots.len() {
+        return;
+    }
+    let mut order: Vec<usize> = (0..times.len()).collect();
+    order.sort_unstable_by(|&a, &b| times[b].total_cmp(&times[a]));
+    for &k in order.iter().take(RETIMED) {
+        let best = (0..3)
+            .map(|_| {
+                let start = std::time::Instant::now();
+                run(&shots[k].ray);
+                start.elapsed().as_secs_f32() * 1e6
+            })
+            .fold(f32::INFINITY, f32::min);
+        times[k] = times[k].min(best);
     }
 }
 
@@ -1027,9 +1107,8 @@ pub fn octahedron(n: u32) -> Result<DisplacedMesh<Builtin>> {
     )
 }
 
-/// Random quads with vertex normals tilted up to 80 degrees and sine displacements up to twice
-/// the quad's size: each is rejected with `ShellFolds` or compared with `pretess`.
-/// Configurations of the tilted-normals case.
+/// Configurations of the tilted-normals case: random quads with vertex normals tilted up to 80
+/// degrees and sine displacements up to twice the quad's size, each compared with `pretess`.
 pub const TILTED_CONFIGS: usize = 24;
 
 /// One configuration of the tilted-normals case: a quad's four vertex normals, a sine
@@ -1075,13 +1154,79 @@ fn tilted_normals(device: &Device, rng: &mut Pcg64Mcg, rays: usize) -> Result<Ca
     for k in 0..TILTED_CONFIGS {
         let c = tilted_config(rng, k, rays);
         match DisplacedMesh::new(quad(&c.normals), c.n, c.displacement) {
-            Err(Error::ShellFolds { .. }) => total.rejected += 1,
             Err(_) => total.errors += 1,
             Ok(mesh) => {
                 let b = Bench::new(device, mesh, true)?;
                 total.merge(&b.shoot(&random(&b.mesh, c.rays, rng.random())));
             }
         }
+    }
+    Ok(total)
+}
+
+/// Quads whose shells fold, each against `pretess` on its share of the rays.
+fn folded_shell(device: &Device, rng: &mut Pcg64Mcg, rays: usize) -> Result<CaseResult> {
+    let tilt = |x: f32, y: f32| Vec3::new(x, y, 0.18).normalize();
+    let towards = [
+        tilt(1.0, 1.0),
+        tilt(-1.0, 1.0),
+        tilt(1.0, -1.0),
+        tilt(-1.0, -1.0),
+    ];
+    let inwards = [
+        Vec3::Z,
+        -Vec3::Z,
+        Vec3::Z,
+        Vec3::new(0.3, 0.2, 1.0).normalize(),
+    ];
+    let in_face = [
+        Vec3::X,
+        Vec3::Z,
+        Vec3::new(0.2, 0.3, 1.0).normalize(),
+        Vec3::Z,
+    ];
+    let sine = |amplitude: f32| {
+        Builtin::Sine(Sine {
+            amplitude,
+            frequency: 1.0,
+            axis: Vec3::new(1.0, 0.4, 0.0).normalize(),
+        })
+    };
+    let configs = [
+        (towards, sine(1.0), 8),
+        (towards, sine(0.3), 16),
+        (towards, sine(0.6), 32),
+        (inwards, sine(0.2), 16),
+        (in_face, sine(0.2), 16),
+        (inwards, Builtin::Constant(Constant(0.1)), 32),
+    ];
+    let mut total = CaseResult::default();
+    let shares = configs.len();
+    for (k, (normals, d, n)) in configs.into_iter().enumerate() {
+        let b = Bench::new(device, build(quad(&normals), n, d)?, true)?;
+        let count = rays / shares + (k < rays % shares) as usize;
+        total.merge(&b.shoot(&random(&b.mesh, count, rng.random())));
+    }
+    Ok(total)
+}
+
+/// Random quads with normals tilted 60 to 150 degrees from the face, against `pretess`.
+fn normals_past_90(device: &Device, rng: &mut Pcg64Mcg, rays: usize) -> Result<CaseResult> {
+    let mut total = CaseResult::default();
+    for k in 0..TILTED_CONFIGS {
+        let normals = [0; 4].map(|_| {
+            let tilt = rng.random_range(60f32.to_radians()..150f32.to_radians());
+            let az = rng.random_range(0.0..std::f32::consts::TAU);
+            Vec3::new(tilt.sin() * az.cos(), tilt.sin() * az.sin(), tilt.cos())
+        });
+        let d = Builtin::Sine(Sine {
+            amplitude: 0.003 * (1.0f32 / 0.003).powf(rng.random()),
+            frequency: rng.random_range(0.3..3.0),
+            axis: random_unit(rng),
+        });
+        let b = Bench::new(device, build(quad(&normals), [4, 8, 16][k % 3], d)?, true)?;
+        let count = rays / TILTED_CONFIGS + (k < rays % TILTED_CONFIGS) as usize;
+        total.merge(&b.shoot(&random(&b.mesh, count, rng.random())));
     }
     Ok(total)
 }
@@ -1173,24 +1318,32 @@ fn extreme_rays(device: &Device, rng: &mut Pcg64Mcg, rays: usize) -> Result<Case
             }
         })
         .collect();
-    let errors: u64 = list
-        .par_iter()
-        .map(|ray| {
-            let bad = b
-                .walk
-                .intersect1(ray)
-                .is_some_and(|h| !hit_in_range(ray, &h));
-            let _ = b.walk.occluded1(ray);
-            bad as u64
+    let shots: Vec<Shot> = list
+        .iter()
+        .map(|&ray| Shot {
+            ray,
+            must_hit: false,
         })
-        .sum();
-    Ok(CaseResult {
-        n: 16,
-        rays: rays as u64,
-        errors: errors + b.panics(),
-        reference: "none".into(),
-        ..Default::default()
-    })
+        .collect();
+    let mut r = tally(&shots, |s| {
+        let start = std::time::Instant::now();
+        let hit = b.walk.intersect1(&s.ray);
+        let us = start.elapsed().as_secs_f32() * 1e6;
+        let _ = b.walk.occluded1(&s.ray);
+        CaseResult {
+            rays: 1,
+            errors: hit.is_some_and(|h| !hit_in_range(&s.ray, &h)) as u64,
+            ray_us: vec![us],
+            ..Default::default()
+        }
+    });
+    retime(&mut r.ray_us, &shots, |ray| {
+        b.walk.intersect1(ray);
+    });
+    r.n = 16;
+    r.errors += b.panics();
+    r.reference = "none".into();
+    Ok(r)
 }
 
 /// One bad construction input and (part of) the text its error must have.
@@ -1298,30 +1451,7 @@ pub fn bad_inputs() -> Vec<BadInput> {
             8,
             "normals has 3 entries",
         ),
-        case(
-            "normal in the face",
-            &|m| m.normals[0] = Vec3::X,
-            8,
-            "the displacement shell folds: its vertex normals lie on both sides",
-        ),
     ];
-    let tilt = |x: f32, y: f32| Vec3::new(x, y, 0.18).normalize();
-    list.push(BadInput {
-        name: "columns cross",
-        data: quad(&[
-            tilt(1.0, 1.0),
-            tilt(-1.0, 1.0),
-            tilt(1.0, -1.0),
-            tilt(-1.0, -1.0),
-        ]),
-        n: 8,
-        displacement: Builtin::Sine(Sine {
-            amplitude: 1.0,
-            frequency: 1.0,
-            axis: Vec3::X,
-        }),
-        expected: "the columns over the triangle cross",
-    });
     list.push(BadInput {
         name: "infinite displacement",
         data: good(),
@@ -1531,45 +1661,49 @@ fn ray_box(o: DVec3, d: DVec3, lo: DVec3, hi: DVec3, t0: f64, t1: f64) -> bool {
 pub fn table(report: &Report) -> String {
     let opt = |x: Option<u64>| x.map_or("-".to_string(), |v| v.to_string());
     let mut s = format!(
-        "{:<22} {:>5} {:>9} {:>6} {:>10} {:>6} {:>8} {:>12} {:>8} {:>8} {:>9} {}\n",
+        "{:<22} {:>5} {:>9} {:>6} {:>10} {:>6} {:>8} {:>12} {:>8} {:>8} {:>9} {:>13} {:>9} {:>10}\n",
         "case",
         "N",
         "rays",
         "leaks",
         "mismatches",
         "errors",
-        "rejected",
+        "general",
         "reference",
         "pt leaks",
         "pt mism",
         "pt errors",
-        "max rel t err"
+        "max rel t err",
+        "median us",
+        "slowest us"
     );
     for c in &report.cases {
         s += &format!(
-            "{:<22} {:>5} {:>9} {:>6} {:>10} {:>6} {:>8} {:>12} {:>8} {:>8} {:>9} {:.1e}\n",
+            "{:<22} {:>5} {:>9} {:>6} {:>10} {:>6} {:>8} {:>12} {:>8} {:>8} {:>9} {:>13.1e} {:>9.1} {:>10.1}\n",
             c.name,
             c.n,
             c.rays,
             c.leaks,
             c.mismatches,
             c.errors,
-            c.rejected,
+            c.general,
             c.reference,
             opt(c.pretess_leaks),
             opt(c.pretess_mismatches),
             opt(c.pretess_errors),
-            c.max_rel_t_err
+            c.max_rel_t_err,
+            c.median_ray_us,
+            c.slowest_ray_us
         );
     }
     s += &format!(
-        "total: {} rays, {} leaks, {} mismatches, {} errors, {} rejected; pretess {} leaks, {} \
+        "total: {} rays, {} leaks, {} mismatches, {} errors, {} general triangles; pretess {} leaks, {} \
          mismatches, {} errors; {:.1} s\n",
         report.total_rays,
         report.total_leaks,
         report.total_mismatches,
         report.total_errors,
-        report.total_rejected,
+        report.total_general,
         report.total_pretess_leaks,
         report.total_pretess_mismatches,
         report.total_pretess_errors,

@@ -1,0 +1,433 @@
+//! The general route: a ray traced through a patch by a hierarchy of boxes over sub-triangles
+//! of its grid, where the walk's assumptions about the shell do not hold (normals on both sides
+//! of the face, columns that cross, walls that twist, rounding that spans cells).
+//!
+//! With the unnormalised normal blend, a point `P(w) + h n(w)` of a sub-triangle is the convex
+//! combination, with the weights of `w` in the sub-triangle, of the points `Pᵢ + h nᵢ` on its
+//! corner lines. So the box of the six points where the corner lines meet the displacement's
+//! bounds over the sub-triangle contains every displaced point inside it, whatever the normals
+//! do: no assumption about the shell is needed. Sub-triangles are visited nearest box first,
+//! skipping those behind the best hit so far, down to a few cells a side, where every
+//! microtriangle is tested with the walk's own watertight test and refinement, on vertices
+//! from [`DisplacedMesh::displaced`]: the same microtriangles as `pretess`, exact by
+//! construction.
+
+use glam::{DVec3, Vec3};
+
+use crate::displacement::Displacement;
+use crate::grid::{Cell, GridVertex};
+use crate::mesh::{BaseCorners, DisplacedMesh};
+use crate::microtriangle::refine;
+use crate::patch::{self, Patch};
+use crate::walk::{MicroHit, WalkRay, WalkStats, cell_barycentrics};
+
+/// Sub-triangles of at most this many cells a side are leaves: each of their microtriangles
+/// is tested.
+pub const LEAF_SIDE: i32 = 4;
+
+/// The most grid vertices of a leaf's vertex table: `(LEAF_SIDE + 1)²` plus a margin.
+const LEAF_VERTICES: usize = ((LEAF_SIDE + 2) * (LEAF_SIDE + 2)) as usize;
+
+/// A sub-triangle of the grid during the descent: its corners (grid vertices, counter-clockwise,
+/// some possibly outside the patch it is cut from, see [`Region::children`]), cells a side,
+/// orientation.
+#[derive(Debug, Clone, Copy)]
+struct Region {
+    corners: [GridVertex; 3],
+    m: i32,
+    upper: bool,
+    /// Limits `lo <= g <= hi` on grid vertices of its cells: the region's own and all its
+    /// ancestors' (the patch's included), so that cells a region reaches past its parent are
+    /// left to the siblings they belong to.
+    lo: GridVertex,
+    hi: GridVertex,
+}
+
+impl Region {
+    fn of(p: &Patch) -> Region {
+        Region::new(p.corners, p.m, p.upper, [i32::MIN; 3], [i32::MAX; 3])
+    }
+
+    fn new(
+        corners: [GridVertex; 3],
+        m: i32,
+        upper: bool,
+        lo: GridVertex,
+        hi: GridVertex,
+    ) -> Region {
+        let [a, b, c] = corners;
+        let (mut lo, mut hi) = (lo, hi);
+        for k in 0..3 {
+            if upper {
+                hi[k] = hi[k].min(a[k].max(b[k]).max(c[k]));
+            } else {
+                lo[k] = lo[k].max(a[k].min(b[k]).min(c[k]));
+            }
+        }
+        Region {
+            corners,
+            m,
+            upper,
+            lo,
+            hi,
+        }
+    }
+
+    /// Four sub-triangles covering the region's cells exactly once: the three at its corners,
+    /// `⌊m/2⌋` cells a side, and the middle one, pointing the other way. For even `m` these are
+    /// [`Patch::children`]; for odd `m = 2s + 1` the middle one has `s + 2` cells a side and
+    /// reaches one cell past each corner of the region (those cells are not the region's:
+    /// [`Region::lo`] and [`Region::hi`] leave them out, and regions reaching out keep their
+    /// parent's bounds).
+    fn children(&self) -> [Region; 4] {
+        let [a, b, c] = self.corners;
+        let m = self.m;
+        let step = |from: GridVertex, to: GridVertex| [0, 1, 2].map(|k| (to[k] - from[k]) / m);
+        let at = |from: GridVertex, e: GridVertex, f: GridVertex, x: i32, y: i32| {
+            [0, 1, 2].map(|k| from[k] + x * e[k] + y * f[k])
+        };
+        let (ab, ac, bc) = (step(a, b), step(a, c), step(b, c));
+        let neg = |e: GridVertex| e.map(|x| -x);
+        let (ba, ca, cb) = (neg(ab), neg(ac), neg(bc));
+        let s = m / 2;
+        let q = (m + 1) / 2;
+        let side = |corners| Region::new(corners, s, self.upper, self.lo, self.hi);
+        [
+            side([a, at(a, ab, ac, s, 0), at(a, ab, ac, 0, s)]),
+            side([at(b, ba, bc, s, 0), b, at(b, ba, bc, 0, s)]),
+            side([at(c, ca, cb, s, 0), at(c, ca, cb, 0, s), c]),
+            Region::new(
+                [
+                    at(a, ab, ac, q, q),
+                    at(b, ba, bc, q, q),
+                    at(c, ca, cb, q, q),
+                ],
+                3 * q - m,
+                !self.upper,
+                self.lo,
+                self.hi,
+            ),
+        ]
+    }
+
+    /// Whether grid vertex `g` lies in the region and all its ancestors.
+    #[inline]
+    fn contains(&self, g: &GridVertex) -> bool {
+        (0..3).all(|k| g[k] >= self.lo[k] && g[k] <= self.hi[k])
+    }
+}
+
+/// The box of a region: the corner lines over the height range `bounds`, padded for rounding.
+fn region_box(c: &BaseCorners, region: &Region, bounds: [f32; 2], rounding: f64) -> (DVec3, DVec3) {
+    let lines = region.corners.map(|g| c.exact_line(&g));
+    let (mut lo, mut hi) = (DVec3::INFINITY, DVec3::NEG_INFINITY);
+    for (p, n) in &lines {
+        for h in bounds {
+            let x = *p + h as f64 * *n;
+            lo = lo.min(x);
+            hi = hi.max(x);
+        }
+    }
+    // A displaced point is computed in single precision: its base point and normal are
+    // interpolated (within 4 units of 2^-24 of the coordinates' and the height's scale, i.e.
+    // `rounding`, of the exact line), then moved along the normal (two more roundings). Twice
+    // `rounding` covers it.
+    let pad = 2.0 * rounding + 1e-9 * (hi - lo).max_element();
+    (lo - pad, hi + pad)
+}
+
+/// Where the line enters the box, if it meets it within `[t0, t1]`: slabs in double precision,
+/// widened by more than their rounding.
+fn box_entry(o: DVec3, d: DVec3, lo: DVec3, hi: DVec3, t0: f64, t1: f64) -> Option<f64> {
+    let (mut a, mut b) = (f64::NEG_INFINITY, f64::INFINITY);
+    for k in 0..3 {
+        // `lo - o` loses the last bits of the larger of the two: widen by as much.
+        let pad = 1e-14 * (o[k].abs() + lo[k].abs().max(hi[k].abs()));
+        let (l, h) = (lo[k] - pad, hi[k] + pad);
+        if d[k] == 0.0 {
+            if o[k] < l || o[k] > h {
+                return None;
+            }
+            continue;
+        }
+        let (x, y) = ((l - o[k]) / d[k], (h - o[k]) / d[k]);
+        a = a.max(x.min(y));
+        b = b.min(x.max(y));
+    }
+    let slack = 1e-12 * (a.abs().max(b.abs()));
+    let (a, b) = (a - slack, b + slack);
+    let t0p = t0 - 1e-9 * t0.abs();
+    let t1p = t1 + 1e-9 * t1.abs();
+    (a <= b && b >= t0p && a <= t1p).then_some(a.max(t0))
+}
+
+struct Descent<'a, D: Displacement> {
+    mesh: &'a DisplacedMesh<D>,
+    corners: BaseCorners,
+    /// The patch whose cells are traced: leaves test only cells inside it.
+    patch: Patch,
+    ray: &'a WalkRay,
+    n: u32,
+    rounding: f64,
+    tmin: f32,
+    tmax: f32,
+    any: bool,
+    best: Option<MicroHit>,
+    stats: &'a mut WalkStats,
+}
+
+/// The nearest microtriangle of patch `patch_id` hit by `ray` with `t` in `[tmin, tmax]` (with
+/// `any`, the first one found), by the general route.
+pub fn trace<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    patch_id: u32,
+    ray: &WalkRay,
+    tmin: f32,
+    tmax: f32,
+    any: bool,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
+    let patch = mesh.patch(patch_id);
+    let corners = mesh.base_corners(patch.prim);
+    trace_region(
+        mesh,
+        &corners,
+        &patch,
+        mesh.patch_bounds(patch_id),
+        ray,
+        tmin,
+        tmax,
+        any,
+        stats,
+    )
+}
+
+/// As [`trace`], for `region`, a patch or a sub-triangle of one ([`Patch::children`]) of the
+/// triangle with corners `corners`, whose heights lie in `bounds`.
+#[allow(clippy::too_many_arguments)]
+pub fn trace_region<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    corners: &BaseCorners,
+    region: &Patch,
+    bounds: [f32; 2],
+    ray: &WalkRay,
+    tmin: f32,
+    tmax: f32,
+    any: bool,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
+    if !(tmin <= tmax) {
+        return None;
+    }
+    let mut d = Descent {
+        mesh,
+        corners: *corners,
+        patch: *region,
+        ray,
+        n: mesh.n(),
+        rounding: mesh.info(region.prim).rounding as f64,
+        tmin,
+        tmax,
+        any,
+        best: None,
+        stats,
+    };
+    let root = Region::of(region);
+    let (lo, hi) = region_box(&d.corners, &root, bounds, d.rounding);
+    if d.entry(lo, hi).is_some() {
+        d.visit(root, bounds);
+    }
+    d.best
+}
+
+/// The box of patch `id` as the general route bounds it (its Embree primitive's box).
+pub fn patch_box<D: Displacement>(mesh: &DisplacedMesh<D>, id: u32) -> (Vec3, Vec3) {
+    let p = mesh.patch(id);
+    let (lo, hi) = region_box(
+        &mesh.base_corners(p.prim),
+        &Region::of(&p),
+        mesh.patch_bounds(id),
+        mesh.info(p.prim).rounding as f64,
+    );
+    patch::outward_box([lo, hi])
+}
+
+impl<D: Displacement> Descent<'_, D> {
+    /// The far end of the `t` range still worth searching.
+    fn t_hi(&self) -> f32 {
+        self.best.map_or(self.tmax, |b| b.t)
+    }
+
+    fn entry(&mut self, lo: DVec3, hi: DVec3) -> Option<f64> {
+        self.stats.boxes += 1;
+        let l = &self.ray.line;
+        box_entry(l.o, l.d, lo, hi, self.tmin as f64, self.t_hi() as f64)
+    }
+
+    /// Visits `region` (whose box the ray enters; heights in `bounds`): its leaves' cells, or
+    /// its children nearest first.
+    fn visit(&mut self, region: Region, bounds: [f32; 2]) {
+        if region.m <= LEAF_SIDE {
+            self.leaf(&region);
+            return;
+        }
+        let mut order = [(f64::INFINITY, 0usize, bounds); 4];
+        let children = region.children();
+        for (k, child) in children.iter().enumerate() {
+            order[k].1 = k;
+            // Bounds are the displacement's over the child where it lies in the patch, else
+            // (reaching past it) the parent's.
+            let b = if child.corners.iter().all(|g| region.contains(g)) {
+                self.stats.bounds += 1;
+                self.mesh
+                    .corner_bounds(&self.corners, &child.corners, bounds)
+            } else {
+                bounds
+            };
+            order[k].2 = b;
+            let (lo, hi) = region_box(&self.corners, child, b, self.rounding);
+            if let Some(t) = self.entry(lo, hi) {
+                order[k].0 = t;
+            }
+        }
+        order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        for (t, k, b) in order {
+            if t == f64::INFINITY
+                || t > self.t_hi() as f64 * (1.0 + 1e-9)
+                || (self.any && self.best.is_some())
+            {
+                return;
+            }
+            self.visit(children[k], b);
+        }
+    }
+
+    /// Tests every microtriangle of the leaf `region` inside the patch.
+    fn leaf(&mut self, region: &Region) {
+        let n = self.n as i32;
+        let [a, b, c] = region.corners;
+        let lo = [0, 1, 2].map(|k| a[k].min(b[k]).min(c[k]));
+        let hi = [0, 1, 2].map(|k| a[k].max(b[k]).max(c[k]));
+        let width = (hi[0] - lo[0] + 1) as usize;
+        let mut points = [None::<Vec3>; LEAF_VERTICES];
+        let slot = |g: &GridVertex| (g[0] - lo[0]) as usize * width + (g[1] - lo[1]) as usize;
+        for i in lo[0].max(0)..hi[0] {
+            for j in lo[1].max(0)..hi[1] {
+                for upper in [false, true] {
+                    let k = n - 1 - i - j - upper as i32;
+                    if k < 0 {
+                        continue;
+                    }
+                    let cell = Cell {
+                        i: i as u32,
+                        j: j as u32,
+                        k: k as u32,
+                        upper,
+                    };
+                    let g = cell.vertices();
+                    if !g.iter().all(|g| region.contains(g)) {
+                        continue;
+                    }
+                    let p = g.map(|g| {
+                        let s = slot(&g);
+                        *points[s].get_or_insert_with(|| {
+                            self.stats.heights += 1;
+                            self.mesh.displaced(&self.corners, &g).point
+                        })
+                    });
+                    self.test(cell, &g, p);
+                    if self.any && self.best.is_some() {
+                        return;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Tests the microtriangle of `cell` (grid vertices `g`, displaced points `p`), as the walk
+    /// does: the watertight test decides whether, `refine` says where.
+    fn test(&mut self, cell: Cell, g: &[GridVertex; 3], p: [Vec3; 3]) {
+        self.stats.cells += 1;
+        let tmax = self.t_hi();
+        let line = &self.ray.line;
+        if self
+            .ray
+            .watertight
+            .intersect(p[0], p[1], p[2], self.tmin, tmax)
+            .is_none()
+        {
+            return;
+        }
+        let Some((t, lambda)) = refine(line.o.as_vec3(), line.d.as_vec3(), p[0], p[1], p[2]) else {
+            return;
+        };
+        let t = t as f32;
+        if !(t >= self.tmin && t <= tmax) {
+            return;
+        }
+        let [u, v] = cell_barycentrics(lambda, [&g[0], &g[1], &g[2]], cell, self.n);
+        self.best = Some(MicroHit {
+            prim: self.patch.prim,
+            t,
+            u,
+            v,
+            cell,
+            points: p,
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every cell of a patch in exactly one leaf, for even and odd sides.
+    #[test]
+    fn leaves_tile_the_patch_exactly_once() {
+        for (n, per_side) in [(48u32, 1u32), (45, 1), (35, 5), (27, 3), (13, 1), (64, 8)] {
+            for id in 0..per_side * per_side {
+                let patch = Patch::from_id(id, per_side, n);
+                let mut count = vec![0u32; (n * n) as usize];
+                let mut stack = vec![Region::of(&patch)];
+                while let Some(r) = stack.pop() {
+                    if r.m <= LEAF_SIDE {
+                        for idx in 0..n * n {
+                            let cell = Cell::from_index(idx, n);
+                            let g = cell.vertices();
+                            if g.iter().all(|g| r.contains(g)) {
+                                count[idx as usize] += 1;
+                            }
+                        }
+                    } else {
+                        stack.extend(r.children());
+                    }
+                }
+                for idx in 0..n * n {
+                    let cell = Cell::from_index(idx, n);
+                    let inside = cell.vertices().iter().all(|g| patch.contains(g));
+                    assert_eq!(
+                        count[idx as usize], inside as u32,
+                        "N={n} P={per_side} patch {id} cell {cell:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn children_are_counter_clockwise_grid_triangles() {
+        let patch = Patch::from_id(0, 1, 45);
+        let mut stack = vec![Region::of(&patch)];
+        while let Some(r) = stack.pop() {
+            let [a, b, c] = r.corners;
+            for g in r.corners {
+                assert_eq!(g[0] + g[1] + g[2], 45);
+            }
+            let cross = (b[1] - a[1]) * (c[2] - a[2]) - (b[2] - a[2]) * (c[1] - a[1]);
+            assert_eq!(cross, r.m * r.m, "{r:?}");
+            if r.m > LEAF_SIDE {
+                stack.extend(r.children());
+            }
+        }
+    }
+}
