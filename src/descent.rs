@@ -118,7 +118,12 @@ impl Region {
 }
 
 /// The box of a region: the corner lines over the height range `bounds`, padded for rounding.
-fn region_box(c: &BaseCorners, region: &Region, bounds: [f32; 2], rounding: f64) -> (DVec3, DVec3) {
+fn region_box(
+    c: &BaseCorners,
+    region: &Region,
+    bounds: [f32; 2],
+    rounding: DVec3,
+) -> (DVec3, DVec3) {
     let lines = region.corners.map(|g| c.exact_line(&g));
     let (mut lo, mut hi) = (DVec3::INFINITY, DVec3::NEG_INFINITY);
     for (p, n) in &lines {
@@ -128,11 +133,9 @@ fn region_box(c: &BaseCorners, region: &Region, bounds: [f32; 2], rounding: f64)
             hi = hi.max(x);
         }
     }
-    // A displaced point is computed in single precision: its base point and normal are
-    // interpolated (within 4 units of 2^-24 of the coordinates' and the height's scale, i.e.
-    // `rounding`, of the exact line), then moved along the normal (two more roundings). Twice
-    // `rounding` covers it.
-    let pad = 2.0 * rounding + 1e-9 * (hi - lo).max_element();
+    // Single-precision displaced points are within `rounding` (per axis) of the exact points of
+    // the exact lines, which the box of the exact corner lines contains.
+    let pad = rounding + DVec3::splat(1e-9 * (hi - lo).max_element());
     (lo - pad, hi + pad)
 }
 
@@ -168,7 +171,8 @@ struct Descent<'a, D: Displacement> {
     patch: Patch,
     ray: &'a WalkRay,
     n: u32,
-    rounding: f64,
+    /// How far displaced points can be from their exact lines' points ([`BaseCorners::rounding`]).
+    rounding: DVec3,
     tmin: f32,
     tmax: f32,
     any: bool,
@@ -225,7 +229,7 @@ pub fn trace_region<D: Displacement>(
         patch: *region,
         ray,
         n: mesh.n(),
-        rounding: mesh.info(region.prim).rounding as f64,
+        rounding: corners.rounding(mesh.info(region.prim).bounds),
         tmin,
         tmax,
         any,
@@ -243,11 +247,12 @@ pub fn trace_region<D: Displacement>(
 /// The box of patch `id` as the general route bounds it (its Embree primitive's box).
 pub fn patch_box<D: Displacement>(mesh: &DisplacedMesh<D>, id: u32) -> (Vec3, Vec3) {
     let p = mesh.patch(id);
+    let corners = mesh.base_corners(p.prim);
     let (lo, hi) = region_box(
-        &mesh.base_corners(p.prim),
+        &corners,
         &Region::of(&p),
         mesh.patch_bounds(id),
-        mesh.info(p.prim).rounding as f64,
+        corners.rounding(mesh.info(p.prim).bounds),
     );
     patch::outward_box([lo, hi])
 }
@@ -275,20 +280,29 @@ impl<D: Displacement> Descent<'_, D> {
         let children = region.children();
         for (k, child) in children.iter().enumerate() {
             order[k].1 = k;
-            // Bounds are the displacement's over the child where it lies in the patch, else
-            // (reaching past it) the parent's.
-            let b = if child.corners.iter().all(|g| region.contains(g)) {
-                self.stats.bounds += 1;
-                self.mesh
-                    .corner_bounds(&self.corners, &child.corners, bounds)
-            } else {
-                bounds
+            // Bounds cost more than a box test: first see whether the ray enters the child's
+            // box with its parent's bounds, which contain its own.
+            let (lo, hi) = region_box(&self.corners, child, bounds, self.rounding);
+            let Some(mut t) = self.entry(lo, hi) else {
+                continue;
             };
-            order[k].2 = b;
-            let (lo, hi) = region_box(&self.corners, child, b, self.rounding);
-            if let Some(t) = self.entry(lo, hi) {
-                order[k].0 = t;
+            // The displacement's bounds over the child where it lies in the patch, else
+            // (reaching past it) the parent's.
+            if child.corners.iter().all(|g| region.contains(g)) {
+                self.stats.bounds += 1;
+                let b = self
+                    .mesh
+                    .corner_bounds(&self.corners, &child.corners, bounds);
+                if b != bounds {
+                    let (lo, hi) = region_box(&self.corners, child, b, self.rounding);
+                    match self.entry(lo, hi) {
+                        Some(tight) => t = tight,
+                        None => continue,
+                    }
+                }
+                order[k].2 = b;
             }
+            order[k].0 = t;
         }
         order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
         for (t, k, b) in order {

@@ -208,6 +208,20 @@ pub struct BaseCorners {
 }
 
 impl BaseCorners {
+    /// How far, per axis, a displaced point ([`DisplacedMesh::displaced`]) can be from the
+    /// exact point of its exact line ([`Self::exact_line`]) at its height, heights lying in
+    /// `heights`: its base point's and normal's interpolation (within 4 units of 2^-24 of the
+    /// corners' largest coordinate on the axis, and of 1), the move along the normal and its
+    /// rounding, together below 6 units of 2^-24 of the coordinate plus the height.
+    pub fn rounding(&self, heights: [f32; 2]) -> DVec3 {
+        let h = heights[0].abs().max(heights[1].abs()) as f64;
+        let m = self
+            .c
+            .iter()
+            .fold(DVec3::ZERO, |m, c| m.max(c.0.as_dvec3().abs()));
+        6.0 * 2f64.powi(-24) * (m + DVec3::splat(h))
+    }
+
     /// The exact line of grid point `g` (any integer triple summing to `N`, also outside the
     /// triangle): base point and blended normal as affine combinations of the corners, in
     /// double precision. [`Self::interpolate`]'s single-precision values are within a few units

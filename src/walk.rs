@@ -28,11 +28,17 @@ pub struct WalkRay {
     pub watertight: WatertightRay,
 }
 
+/// Embree's rule for tiny directions: its traversal takes the reciprocal of each direction
+/// component no smaller in magnitude than this (`min_rcp_input`), replacing smaller ones by it
+/// (positive), so a ray whose components are all smaller is followed along another line and
+/// finds nothing. The walk traces no such ray either, whether Embree calls it or not.
+pub const MIN_DIRECTION: f32 = 1e-18;
+
 impl WalkRay {
-    /// `None` for rays the walk cannot trace: a NaN or infinite origin or direction, or a zero
-    /// direction.
+    /// `None` for rays the walk cannot trace: a NaN or infinite origin or direction, or a
+    /// direction whose components are all below [`MIN_DIRECTION`] in magnitude (zero included).
     pub fn new(origin: Vec3, dir: Vec3) -> Option<WalkRay> {
-        if !(origin.is_finite() && dir.is_finite()) || dir == Vec3::ZERO {
+        if !(origin.is_finite() && dir.is_finite() && dir.abs().max_element() >= MIN_DIRECTION) {
             return None;
         }
         Some(WalkRay {

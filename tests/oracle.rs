@@ -312,11 +312,12 @@ fn bench_reports_every_row_with_the_issues_json_keys() {
         }
         assert!(row["memory_bytes"].as_i64().unwrap() > 0, "{row}");
         // The walk's work counters: every traced ray tests at least one microtriangle on
-        // average in this scene, and each test needs at least one height.
+        // average in this scene, and each test needs heights (the general route shares a
+        // leaf's vertices among its cells, at most two cells per new vertex).
         if row["method"] == "walk" || row["method"] == "walk-flat" {
             let cells = row["cells_per_ray"].as_f64().unwrap();
             let heights = row["height_evals_per_ray"].as_f64().unwrap();
-            assert!(cells > 0.0 && heights >= cells, "{row}");
+            assert!(cells > 0.0 && heights > 0.0, "{row}");
         } else {
             assert!(row["cells_per_ray"].is_null(), "{row}");
         }

@@ -394,3 +394,51 @@ fn flat_patches_meet_walked_ones_without_cracks() {
         );
     }
 }
+
+/// Directions whose components are all below Embree's smallest reciprocal input: Embree's
+/// traversal follows another line, so neither the walk's scene nor pretess's finds a hit, and
+/// the walk called directly refuses the ray by the same rule (both paths agree).
+#[test]
+fn tiny_directions_follow_embrees_rule() {
+    use microwalk::walk::{MIN_DIRECTION, WalkRay};
+    let device = Device::new().unwrap();
+    let b = Bench::new(
+        &device,
+        stress::sphere_mesh(3, 1.0, Vec3::ZERO, 16).unwrap(),
+        true,
+    )
+    .unwrap();
+    let o = Vec3::new(0.1, -0.2, 0.05);
+    for d in [
+        Vec3::new(0.3, -0.5, 0.8) * 1e-30,
+        Vec3::new(0.6, 0.0, -0.8) * 1e-19,
+        Vec3::splat(MIN_DIRECTION.next_down()),
+    ] {
+        let ray = Ray::new(o, d);
+        assert!(WalkRay::new(o, d).is_none(), "{d}");
+        assert!(b.brute_force(&ray).is_none(), "{d}");
+        assert!(
+            b.shoot(&[stress::Shot {
+                ray,
+                must_hit: false
+            }])
+            .mismatches
+                == 0
+        );
+    }
+    // At the threshold and above the walk traces the ray, and through Embree it hits.
+    let d = Vec3::new(0.0, 0.0, 1.0);
+    assert!(WalkRay::new(o, d * MIN_DIRECTION).is_some());
+    for scale in [1e-12f32, 1.0, 1e12] {
+        let ray = Ray::new(o, d * scale);
+        let r = b.shoot(&[stress::Shot {
+            ray,
+            must_hit: true,
+        }]);
+        assert_eq!(
+            (r.leaks, r.mismatches, r.errors),
+            (0, 0, 0),
+            "{scale}: {r:?}"
+        );
+    }
+}

@@ -1,6 +1,8 @@
 //! The work per ray of a stress case's mesh: routes, walks, cells, heights, bounds and boxes
-//! per ray, and time per ray.
-//! `cargo run --release --example route_cost -- sphere-far|sphere|scan|terrain|vase [N] [rays]`
+//! per ray, this thread's CPU time per ray (steadier than wall time on a shared machine),
+//! and the median and slowest wall time per ray.
+//! `cargo run --release --example route_cost -- sphere-far|sphere|scan|terrain|vase[@camera] [N]
+//! [rays]`
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -39,9 +41,26 @@ fn main() -> microwalk::Result<()> {
             (m, l)
         }
         other => {
-            let spec = scenes::builtin(other)?;
+            // `NAME` for the seeded random rays, `NAME@camera` for the scene camera's rays
+            // through a grid of pixels (as the benchmark shoots them).
+            let (scene, camera) = match other.strip_suffix("@camera") {
+                Some(s) => (s, true),
+                None => (other, false),
+            };
+            let spec = scenes::builtin(scene)?;
+            let cam = spec.camera;
             let m = DisplacedMesh::new(spec.mesh, n, spec.displacement)?;
-            let l = rays::random_rays(&m, count, 1);
+            let l = if camera {
+                let side = (count as f64).sqrt().ceil() as u32;
+                (0..count as u32)
+                    .map(|k| {
+                        let d = cam.dir((k % side) as f32, (k / side) as f32, side, side);
+                        microwalk::embree::Ray::new(cam.eye, d)
+                    })
+                    .collect()
+            } else {
+                rays::random_rays(&m, count, 1)
+            };
             (m, l)
         }
     };
@@ -50,6 +69,7 @@ fn main() -> microwalk::Result<()> {
     let walk = walk_scene(&device, &mesh)?;
     let log = callback_log(walk.geometry(0).unwrap()).unwrap();
     log.reset_counters();
+    let cpu0 = cpu_ns();
     let mut times = Vec::with_capacity(list.len());
     let mut hits = 0;
     for r in &list {
@@ -57,13 +77,14 @@ fn main() -> microwalk::Result<()> {
         hits += walk.intersect1(r).is_some() as usize;
         times.push(t.elapsed().as_secs_f64() * 1e6);
     }
+    let cpu = (cpu_ns() - cpu0) as f64 / 1e3 / count as f64;
     let c = log.counters();
     let per = |x: u64| x as f64 / count as f64;
     let mut sorted = times.clone();
     sorted.sort_by(f64::total_cmp);
     println!(
         "{hits} hits; per ray: {:.2} walks ({:.2} general), {:.1} cells, {:.1} heights, {:.1} \
-         bounds, {:.1} boxes; median {:.1} us, slowest {:.1} us",
+         bounds, {:.1} boxes; {cpu:.2} us of CPU; median {:.1} us, slowest {:.1} us",
         per(c.walks),
         per(c.general),
         per(c.cells),
@@ -74,4 +95,12 @@ fn main() -> microwalk::Result<()> {
         sorted[sorted.len() - 1]
     );
     Ok(())
+}
+
+/// This thread's time on the CPU so far, in nanoseconds (Linux: first field of schedstat).
+fn cpu_ns() -> u64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0)
 }

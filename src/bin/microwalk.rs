@@ -252,6 +252,7 @@ fn compare(args: CompareArgs) -> Result<()> {
     let spec = args.scene.load()?;
     let device = Device::new()?;
     let mesh = Arc::new(DisplacedMesh::new(spec.mesh, args.n, spec.displacement)?);
+    let triangles = mesh.triangle_count();
     let start = std::time::Instant::now();
     let a = microwalk::lab::compare::compare(&device, mesh, args.rays, args.seed)?;
     let mut value = serde_json::to_value(&a)?;
@@ -264,7 +265,8 @@ fn compare(args: CompareArgs) -> Result<()> {
             err,
             "{}: N = {}, {} rays in {:.1} s: both hit {}, both miss {}, hit mismatch {}, \
              same microtriangle {} ({} different at a distinct t), max |t err| {:.3e} \
-             ({:.3e} non-grazing; vs f64: walk {:.3e}, pretess {:.3e}; diagonal {:.3})",
+             ({:.3e} non-grazing; vs f64: walk {:.3e}, pretess {:.3e}; diagonal {:.3}); {} of {} \
+             triangles by the general route",
             spec.name,
             args.n,
             a.rays,
@@ -278,7 +280,9 @@ fn compare(args: CompareArgs) -> Result<()> {
             a.max_abs_t_err_non_grazing,
             a.max_walk_t_err_vs_f64,
             a.max_pretess_t_err_vs_f64,
-            a.scene_diagonal
+            a.scene_diagonal,
+            a.general_triangles,
+            triangles
         )?;
     }
     write_json(&args.json, &value)

@@ -36,6 +36,8 @@ pub struct Agreement {
     pub max_walk_t_err_vs_f64: f64,
     pub max_pretess_t_err_vs_f64: f64,
     pub scene_diagonal: f64,
+    /// The mesh's base triangles traced by the general route ([`crate::mesh::MeshStats`]).
+    pub general_triangles: u64,
 }
 
 /// The base triangle and cell a walk hit is in.
@@ -144,6 +146,7 @@ fn merge(a: Agreement, b: Agreement) -> Agreement {
         max_walk_t_err_vs_f64: a.max_walk_t_err_vs_f64.max(b.max_walk_t_err_vs_f64),
         max_pretess_t_err_vs_f64: a.max_pretess_t_err_vs_f64.max(b.max_pretess_t_err_vs_f64),
         scene_diagonal: a.scene_diagonal.max(b.scene_diagonal),
+        general_triangles: a.general_triangles.max(b.general_triangles),
     }
 }
 
@@ -157,5 +160,9 @@ pub fn compare<D: Displacement>(
     let walk = walk_scene(device, &mesh)?;
     let pre = pretess_scene(device, &mesh, 16 << 30)?;
     let rays = rays::random_rays(&mesh, count, seed);
-    Ok(agreement(&mesh, &walk, &pre, &rays, diagonal(&mesh)))
+    let a = agreement(&mesh, &walk, &pre, &rays, diagonal(&mesh));
+    Ok(Agreement {
+        general_triangles: mesh.stats().general,
+        ..a
+    })
 }

@@ -1536,9 +1536,8 @@ pub fn brute_force<D: Displacement>(
     ray: &Ray,
 ) -> Option<RefHit> {
     let n = mesh.n() as i32;
-    if !(ray.origin.is_finite() && ray.dir.is_finite()) || ray.dir == Vec3::ZERO {
-        return None;
-    }
+    // The rays the walk traces (and Embree can), see `walk::MIN_DIRECTION`.
+    crate::walk::WalkRay::new(ray.origin, ray.dir)?;
     if !(ray.tnear <= ray.tfar) {
         return None;
     }
