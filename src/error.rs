@@ -49,9 +49,9 @@ pub enum Error {
     /// A vertex normal is zero (or too short to normalise).
     #[error("vertex normal {vertex} has zero length")]
     ZeroNormal { vertex: usize },
-    /// The vertex normals of a triangle, with its displacement bounds, make the shell fold
-    /// through itself (a normal on the wrong side of the face, or normals so tilted or a
-    /// displacement so large that the columns along the normals cross).
+    /// Not returned by `DisplacedMesh::new`: triangles whose shell folds are traced by the
+    /// general route ([`crate::mesh::Route`]). Kept so that the C interface's status numbers
+    /// (`MW_ERROR_SHELL_FOLDS`) stay as they are.
     #[error("triangle {triangle}: the displacement shell folds: {reason}")]
     ShellFolds { triangle: usize, reason: String },
     /// The grid resolution is out of range.
