@@ -24,6 +24,7 @@
 pub mod builder;
 pub mod cache;
 pub mod capi;
+pub mod descent;
 pub mod displacement;
 pub mod embed;
 pub mod embree;
@@ -42,6 +43,7 @@ pub mod shell;
 pub mod walk;
 
 pub use builder::DisplacedMeshBuilder;
+pub use cache::CacheStats;
 pub use displacement::{
     BasePoint, BaseTriangle, Builtin, Constant, Displacement, Fbm, HeightMap, Sine,
 };
@@ -51,7 +53,7 @@ pub use geometry::{CallbackLog, Counters, user_geometry};
 /// The vector types of this crate's API.
 pub use glam;
 pub use grid::Cell;
-pub use mesh::{DisplacedMesh, Located, MAX_N, MeshData};
+pub use mesh::{DisplacedMesh, Located, MAX_N, MeshData, MeshStats, Route};
 pub use shading::{Shader, Shading, Tangents};
 
 /// The README's code blocks, compiled and run as doctests.

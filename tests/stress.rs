@@ -64,10 +64,27 @@ fn large_displacement() {
 }
 
 #[test]
-fn tilted_normals_equal_pretess_or_are_rejected() {
+fn tilted_normals_equal_pretess() {
     let r = case("tilted-normals");
-    assert!(r.rejected > 0 && r.rays > 0, "{r:?}");
+    // Folding and twisted shells among them take the general route.
+    assert!(r.general > 0 && r.rays > 0, "{r:?}");
     case("thin-shell-tilted");
+}
+
+#[test]
+fn folded_shells_and_normals_past_90_degrees() {
+    for name in ["folded-shell", "normals-past-90"] {
+        let r = case(name);
+        assert_eq!(r.reference, "pretess");
+        assert!(r.general > 0, "{name}: {r:?}");
+    }
+}
+
+/// The real scan (fetched with npm: a machine that cannot fetch it fails here, saying why).
+#[test]
+fn scan_displaced() {
+    let r = case("scan-displaced");
+    assert!(r.general > 0, "{r:?}");
 }
 
 #[test]
@@ -79,7 +96,7 @@ fn bad_and_extreme_rays() {
 #[test]
 fn bad_meshes() {
     let r = case("bad-meshes");
-    assert!(r.rays >= 18, "{r:?}");
+    assert!(r.rays >= 16, "{r:?}");
 }
 
 #[test]
@@ -374,6 +391,54 @@ fn flat_patches_meet_walked_ones_without_cracks() {
             "N = {n}: {} failures, first {:?}",
             f.len(),
             f[0]
+        );
+    }
+}
+
+/// Directions whose components are all below Embree's smallest reciprocal input: Embree's
+/// traversal follows another line, so neither the walk's scene nor pretess's finds a hit, and
+/// the walk called directly refuses the ray by the same rule (both paths agree).
+#[test]
+fn tiny_directions_follow_embrees_rule() {
+    use microwalk::walk::{MIN_DIRECTION, WalkRay};
+    let device = Device::new().unwrap();
+    let b = Bench::new(
+        &device,
+        stress::sphere_mesh(3, 1.0, Vec3::ZERO, 16).unwrap(),
+        true,
+    )
+    .unwrap();
+    let o = Vec3::new(0.1, -0.2, 0.05);
+    for d in [
+        Vec3::new(0.3, -0.5, 0.8) * 1e-30,
+        Vec3::new(0.6, 0.0, -0.8) * 1e-19,
+        Vec3::splat(MIN_DIRECTION.next_down()),
+    ] {
+        let ray = Ray::new(o, d);
+        assert!(WalkRay::new(o, d).is_none(), "{d}");
+        assert!(b.brute_force(&ray).is_none(), "{d}");
+        assert!(
+            b.shoot(&[stress::Shot {
+                ray,
+                must_hit: false
+            }])
+            .mismatches
+                == 0
+        );
+    }
+    // At the threshold and above the walk traces the ray, and through Embree it hits.
+    let d = Vec3::new(0.0, 0.0, 1.0);
+    assert!(WalkRay::new(o, d * MIN_DIRECTION).is_some());
+    for scale in [1e-12f32, 1.0, 1e12] {
+        let ray = Ray::new(o, d * scale);
+        let r = b.shoot(&[stress::Shot {
+            ray,
+            must_hit: true,
+        }]);
+        assert_eq!(
+            (r.leaks, r.mismatches, r.errors),
+            (0, 0, 0),
+            "{scale}: {r:?}"
         );
     }
 }

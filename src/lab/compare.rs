@@ -41,6 +41,8 @@ pub struct Agreement {
     pub max_pretess_t_err_vs_f64: f64,
     /// The scene's diagonal, the unit of relative errors.
     pub scene_diagonal: f64,
+    /// The mesh's base triangles traced by the general route ([`crate::mesh::MeshStats`]).
+    pub general_triangles: u64,
 }
 
 /// The base triangle and cell a walk hit is in.
@@ -179,6 +181,7 @@ fn merge(a: Agreement, b: Agreement) -> Agreement {
         max_walk_t_err_vs_f64: a.max_walk_t_err_vs_f64.max(b.max_walk_t_err_vs_f64),
         max_pretess_t_err_vs_f64: a.max_pretess_t_err_vs_f64.max(b.max_pretess_t_err_vs_f64),
         scene_diagonal: a.scene_diagonal.max(b.scene_diagonal),
+        general_triangles: a.general_triangles.max(b.general_triangles),
     }
 }
 
@@ -254,5 +257,6 @@ pub fn compare_with_progress<D: Displacement>(
         });
     }
     total.scene_diagonal = d;
+    total.general_triangles = mesh.stats().general;
     Ok(total)
 }
