@@ -27,6 +27,7 @@ pub struct DisplacedMeshBuilder<D: Displacement> {
     n: u32,
     patches: Option<u32>,
     hierarchy: bool,
+    cache_bytes: Option<usize>,
 }
 
 impl<D: Displacement> DisplacedMesh<D> {
@@ -39,6 +40,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             n: DEFAULT_RESOLUTION,
             patches: None,
             hierarchy: true,
+            cache_bytes: None,
         }
     }
 }
@@ -68,6 +70,14 @@ impl<D: Displacement> DisplacedMeshBuilder<D> {
         self
     }
 
+    /// The most bytes the height cache may hold (0: no cache; the default is
+    /// [`DEFAULT_CACHE_BYTES`](crate::cache::DEFAULT_CACHE_BYTES)). The cache keeps the heights
+    /// walks compute, bit for bit, so the hits do not change; only what they cost.
+    pub fn cache_bytes(mut self, limit: usize) -> Self {
+        self.cache_bytes = Some(limit);
+        self
+    }
+
     /// Validates the data and builds the mesh.
     ///
     /// # Errors
@@ -78,11 +88,15 @@ impl<D: Displacement> DisplacedMeshBuilder<D> {
         if !self.hierarchy {
             mesh = mesh.without_hierarchy();
         }
-        match self.patches {
+        let mesh = match self.patches {
             // Patch bounds are computed again for a count other than the default.
-            Some(p) if p != mesh.patches_per_side() => mesh.with_patches(p),
-            _ => Ok(mesh),
-        }
+            Some(p) if p != mesh.patches_per_side() => mesh.with_patches(p)?,
+            _ => mesh,
+        };
+        Ok(match self.cache_bytes {
+            Some(limit) => mesh.with_cache_bytes(limit),
+            None => mesh,
+        })
     }
 }
 
@@ -149,6 +163,19 @@ mod tests {
             .build()
             .unwrap();
         assert!(split.splits(&split.patch(0)));
+        // The cache's limit: none at all, or at most the bytes given.
+        let uncached = DisplacedMesh::builder(triangle(), ripple())
+            .cache_bytes(0)
+            .build()
+            .unwrap();
+        assert_eq!(uncached.cache_stats().bytes, 0);
+        let cached = DisplacedMesh::builder(triangle(), ripple())
+            .patches(4)
+            .cache_bytes(64 << 10)
+            .build()
+            .unwrap();
+        let bytes = cached.cache_stats().bytes;
+        assert!(bytes > 0 && bytes <= 64 << 10, "{bytes}");
     }
 
     #[test]

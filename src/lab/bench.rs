@@ -325,12 +325,20 @@ struct CacheFigures {
     hit_rate: f64,
 }
 
-/// THE ONE PLACE the walk rows' `cache_bytes` and `cache_hit_rate` come from (read after the
-/// row's traces). `None` until `DisplacedMesh` has a height cache: then read
-/// `mesh.cache_stats()` (`bytes`, `hits`, `misses`) here, with `hit_rate = hits / (hits +
-/// misses)`. The bytes are added to the row's `memory_bytes`.
-fn walk_cache(_mesh: &DisplacedMesh<Builtin>) -> Option<CacheFigures> {
-    None
+/// The walk rows' `cache_bytes` and `cache_hit_rate`, read after the row's traces. The bytes
+/// are added to the row's `memory_bytes` (the cache's tag table, allocated at build, is then
+/// counted twice: a conservative figure). `None` with the cache disabled.
+fn walk_cache(mesh: &DisplacedMesh<Builtin>) -> Option<CacheFigures> {
+    let s = mesh.cache_stats();
+    let lookups = s.hits + s.misses;
+    (s.bytes > 0 || lookups > 0).then(|| CacheFigures {
+        bytes: s.bytes,
+        hit_rate: if lookups > 0 {
+            s.hits as f64 / lookups as f64
+        } else {
+            0.0
+        },
+    })
 }
 
 /// One measured row.
@@ -359,7 +367,7 @@ pub struct Row {
     /// The row ran out of time ([`BenchConfig::row_seconds`]) and traced only `rays` of them
     /// (a uniform sample of chunks, [`metrics::trace_within`]); its figures are over those.
     pub stopped_early: bool,
-    /// Embree's bytes plus our heap, kept after the build (plus the walk's cache, once read).
+    /// Embree's bytes plus our heap, kept after the build (plus the walk's height cache).
     pub memory_bytes: i64,
     /// Bytes Embree holds after the build.
     pub embree_bytes: i64,
@@ -395,10 +403,10 @@ pub struct Row {
     pub height_evals_per_ray: Option<f64>,
     /// Walk only: sub-triangle bounds computed per ray traced (the hierarchy inside patches).
     pub bounds_per_ray: Option<f64>,
-    /// Walk only, once the mesh has a height cache: its bytes after the traces.
+    /// Walk only: the height cache's bytes after the traces.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cache_bytes: Option<u64>,
-    /// Walk only, once the mesh has a height cache: the fraction of lookups it answered.
+    /// Walk only: the fraction of height-cache lookups it answered.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cache_hit_rate: Option<f64>,
     /// This row is the reference itself.
