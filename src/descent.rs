@@ -14,9 +14,10 @@
 
 use glam::{DVec3, Vec3};
 
+use crate::cache::Lookup;
 use crate::displacement::Displacement;
 use crate::grid::{Cell, GridVertex};
-use crate::mesh::{BaseCorners, DisplacedMesh};
+use crate::mesh::{BaseCorners, DisplacedMesh, MAX_TILE_VERTICES};
 use crate::microtriangle::refine;
 use crate::patch::{self, Patch};
 use crate::walk::{MicroHit, WalkRay, WalkStats, cell_barycentrics};
@@ -178,6 +179,11 @@ struct Descent<'a, D: Displacement> {
     any: bool,
     best: Option<MicroHit>,
     stats: &'a mut WalkStats,
+    /// The patch's tile in the height cache, until its heights are loaded into `heights`.
+    tile: Option<u64>,
+    /// Whether `heights` holds the patch's heights (by [`Patch::vertex_number`]).
+    ready: bool,
+    heights: [f32; MAX_TILE_VERTICES],
 }
 
 /// The nearest microtriangle of patch `patch_id` hit by `ray` with `t` in `[tmin, tmax]` (with
@@ -193,14 +199,14 @@ pub fn trace<D: Displacement>(
 ) -> Option<MicroHit> {
     let patch = mesh.patch(patch_id);
     let corners = mesh.base_corners(patch.prim);
-    trace_region(
+    descend(
         mesh,
         &corners,
         &patch,
+        mesh.tile(patch_id, 0, 0, &patch),
         mesh.patch_bounds(patch_id),
         ray,
-        tmin,
-        tmax,
+        [tmin, tmax],
         any,
         stats,
     )
@@ -220,6 +226,32 @@ pub(crate) fn trace_region<D: Displacement>(
     any: bool,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
+    descend(
+        mesh,
+        corners,
+        region,
+        None,
+        bounds,
+        ray,
+        [tmin, tmax],
+        any,
+        stats,
+    )
+}
+
+/// [`trace_region`], with the heights of `region` from the cache's tile `tile` when it has one.
+#[allow(clippy::too_many_arguments)]
+fn descend<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    corners: &BaseCorners,
+    region: &Patch,
+    tile: Option<u64>,
+    bounds: [f32; 2],
+    ray: &WalkRay,
+    [tmin, tmax]: [f32; 2],
+    any: bool,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
     if !(tmin <= tmax) {
         return None;
     }
@@ -235,6 +267,9 @@ pub(crate) fn trace_region<D: Displacement>(
         any,
         best: None,
         stats,
+        tile,
+        ready: false,
+        heights: [0.0; MAX_TILE_VERTICES],
     };
     let root = Region::of(region);
     let (lo, hi) = region_box(&d.corners, &root, bounds, d.rounding);
@@ -258,6 +293,33 @@ pub fn patch_box<D: Displacement>(mesh: &DisplacedMesh<D>, id: u32) -> (Vec3, Ve
 }
 
 impl<D: Displacement> Descent<'_, D> {
+    /// Grid vertex `g` of the patch, displaced: bit-identical to [`DisplacedMesh::displaced`],
+    /// with the height from the patch's tile when it is cached (as the walk reads it).
+    fn point(&mut self, g: &GridVertex) -> Vec3 {
+        if let Some(tile) = self.tile.take() {
+            let count = self.patch.vertex_count();
+            let out = &mut self.heights[..count];
+            self.ready = match self
+                .mesh
+                .tile_heights(&self.corners, &self.patch, tile, out)
+            {
+                Lookup::Hit => true,
+                Lookup::Filled => {
+                    self.stats.heights += count as u64;
+                    true
+                }
+                Lookup::Busy => false,
+            };
+        }
+        if self.ready && self.patch.contains(g) {
+            let h = self.heights[self.patch.vertex_number(g)];
+            let (base, normal, _) = self.corners.interpolate(g);
+            return base + normal * h;
+        }
+        self.stats.heights += 1;
+        self.mesh.displaced(&self.corners, g).point
+    }
+
     /// The far end of the `t` range still worth searching.
     fn t_hi(&self) -> f32 {
         self.best.map_or(self.tmax, |b| b.t)
@@ -344,10 +406,7 @@ impl<D: Displacement> Descent<'_, D> {
                     }
                     let p = g.map(|g| {
                         let s = slot(&g);
-                        *points[s].get_or_insert_with(|| {
-                            self.stats.heights += 1;
-                            self.mesh.displaced(&self.corners, &g).point
-                        })
+                        *points[s].get_or_insert_with(|| self.point(&g))
                     });
                     self.test(cell, &g, p);
                     if self.any && self.best.is_some() {

@@ -366,32 +366,56 @@ unsafe fn filter_intersection(
     i: usize,
     h: &MicroHit,
 ) -> bool {
-    let lane = unsafe { read_lane(rays, i) };
-    let mut single = ffi::RTCRayHit {
-        ray: crate::embree::Ray {
-            origin: lane.origin,
-            dir: lane.dir,
-            tnear: lane.tnear,
-            tfar: h.t,
-            // SAFETY: i < N, MASK and TIME are fields of RTCRayN.
-            mask: unsafe { rays.u(ray::MASK, i) },
-            time: unsafe { rays.f(ray::TIME, i) },
-        }
-        .to_raw(),
-        hit: candidate(h.prim, args.geomID, context, h, h.normal()),
-    };
+    // SAFETY: as this function's contract.
+    let mut ray = unsafe { lane_ray(rays, i, h.t) };
+    let mut hit = candidate(h.prim, args.geomID, context, h, h.normal());
     let mut mask: i32 = -1;
-    let fargs = ffi::RTCFilterFunctionNArguments {
-        valid: &mut mask,
-        geometryUserPtr: args.geometryUserPtr,
-        context: args.context,
-        ray: (&mut single.ray as *mut ffi::RTCRay).cast(),
-        hit: (&mut single.hit as *mut ffi::RTCHit).cast(),
-        N: 1,
-    };
+    let fargs = filter_args(
+        &mut mask,
+        args.geometryUserPtr,
+        args.context,
+        &mut ray,
+        &mut hit,
+    );
     // SAFETY: `fargs` describes a valid 1-wide ray and hit living on this stack frame.
     unsafe { ffi::rtcInvokeIntersectFilterFromGeometry(args, &fargs) };
     mask == -1
+}
+
+/// Lane `i` of `rays` as a single ray ending at a candidate's `tfar`.
+///
+/// # Safety
+/// `rays` is the `RTCRayN` of the callback and `i < N`.
+unsafe fn lane_ray(rays: &Soa, i: usize, tfar: f32) -> ffi::RTCRay {
+    // SAFETY: the contract above; MASK and TIME are fields of RTCRayN.
+    let lane = unsafe { read_lane(rays, i) };
+    crate::embree::Ray {
+        origin: lane.origin,
+        dir: lane.dir,
+        tnear: lane.tnear,
+        tfar,
+        mask: unsafe { rays.u(ray::MASK, i) },
+        time: unsafe { rays.f(ray::TIME, i) },
+    }
+    .to_raw()
+}
+
+/// The arguments of a filter function over one ray and hit.
+fn filter_args(
+    valid: &mut i32,
+    user: *mut std::ffi::c_void,
+    context: *mut ffi::RTCRayQueryContext,
+    ray: &mut ffi::RTCRay,
+    hit: &mut ffi::RTCHit,
+) -> ffi::RTCFilterFunctionNArguments {
+    ffi::RTCFilterFunctionNArguments {
+        valid,
+        geometryUserPtr: user,
+        context,
+        ray: (ray as *mut ffi::RTCRay).cast(),
+        hit: (hit as *mut ffi::RTCHit).cast(),
+        N: 1,
+    }
 }
 
 unsafe extern "C" fn occluded_callback<D: Displacement>(
@@ -437,27 +461,18 @@ unsafe fn filter_occlusion(
     i: usize,
     h: &MicroHit,
 ) -> bool {
-    let lane = unsafe { read_lane(rays, i) };
-    let mut single = crate::embree::Ray {
-        origin: lane.origin,
-        dir: lane.dir,
-        tnear: lane.tnear,
-        tfar: h.t,
-        mask: unsafe { rays.u(ray::MASK, i) },
-        time: unsafe { rays.f(ray::TIME, i) },
-    }
-    .to_raw();
+    // SAFETY: as this function's contract.
+    let mut ray = unsafe { lane_ray(rays, i, h.t) };
     // Shadow rays compute no shading data: occlusion candidates carry Ng = 0.
     let mut hit = candidate(h.prim, args.geomID, context, h, Vec3::ZERO);
     let mut mask: i32 = -1;
-    let fargs = ffi::RTCFilterFunctionNArguments {
-        valid: &mut mask,
-        geometryUserPtr: args.geometryUserPtr,
-        context: args.context,
-        ray: (&mut single as *mut ffi::RTCRay).cast(),
-        hit: (&mut hit as *mut ffi::RTCHit).cast(),
-        N: 1,
-    };
+    let fargs = filter_args(
+        &mut mask,
+        args.geometryUserPtr,
+        args.context,
+        &mut ray,
+        &mut hit,
+    );
     // SAFETY: `fargs` describes a valid 1-wide ray and hit living on this stack frame.
     unsafe { ffi::rtcInvokeOccludedFilterFromGeometry(args, &fargs) };
     mask == -1

@@ -131,8 +131,6 @@ pub struct WalkStats {
     pub cells: u64,
     /// Displacement evaluations.
     pub heights: u64,
-    /// Walks that fell back to testing a neighbourhood of cells.
-    pub fallbacks: u64,
     /// Sub-triangle bounds computed during walks (the hierarchy below the patches).
     pub bounds: u64,
     /// Boxes the general route ([`crate::descent`]) tested the ray against.
@@ -774,7 +772,6 @@ impl<D: Displacement> Walker<'_, D> {
     /// general route ([`crate::descent`]), which tests exactly its microtriangles nearer than
     /// the best hit so far.
     fn fallback(&mut self, _entry: &Crossing, _exit: Option<&Crossing>) {
-        self.stats.fallbacks += 1;
         let bounds = self.mesh.corner_bounds(
             &self.corners,
             &self.patch.corners,
