@@ -70,8 +70,9 @@ typedef enum mw_status {
     MW_ERROR_ZERO_AREA_TRIANGLE = 6,
     /* A vertex normal has (near) zero length. */
     MW_ERROR_ZERO_NORMAL = 7,
-    /* A triangle's vertex normals and displacement bounds make its shell fold through itself
-     * (normals on both sides of the face, or too tilted for the height range). */
+    /* No longer returned by any function: meshes whose shells fold (vertex normals on both
+     * sides of the face, or too tilted for the height range) are traced by the general route
+     * (see mw_mesh_stats). The value stays reserved so that the other codes keep theirs. */
     MW_ERROR_SHELL_FOLDS = 8,
     /* The grid resolution N is out of range (1 to 32768). */
     MW_ERROR_RESOLUTION = 9,
@@ -219,7 +220,9 @@ typedef struct mw_mesh mw_mesh;
  *   uvs        2 * vertex_count floats, or NULL for none (height maps then sample uv = 0)
  *   indices    3 * triangle_count vertex indices, counter-clockwise as Embree's
  *   n          the grid resolution: N x N microtriangles per triangle, 1 to 32768
- * The first problem found is reported.
+ * The first problem found is reported. Unusual but valid meshes are traced, not refused: a
+ * triangle whose shell folds (a normal pointing inwards, normals too tilted for the height
+ * range) is traced by a general route instead of the walk (mw_mesh_stats counts them).
  * Returns: MW_OK
  *   MW_ERROR_NULL_POINTER        positions, normals, indices, displacement or out is NULL
  *   MW_ERROR_INVALID_ARGUMENT    an array or out is misaligned, a count is too large, or a
@@ -232,7 +235,6 @@ typedef struct mw_mesh mw_mesh;
  *   MW_ERROR_RESOLUTION          n is 0 or above 32768
  *   MW_ERROR_INVALID_BOUNDS      the displacement's bounds over a triangle are not finite
  *                                (e.g. a height map whose offset + amplitude overflows)
- *   MW_ERROR_SHELL_FOLDS         a triangle's shell folds (see MW_ERROR_SHELL_FOLDS)
  * Last error: set on failure, cleared on success. */
 mw_status mw_mesh_new(const float *positions, const float *normals, const float *uvs,
                       size_t vertex_count, const uint32_t *indices, size_t triangle_count,
@@ -253,9 +255,19 @@ typedef struct mw_mesh_options {
     /* 1: walks descend through a hierarchy of sub-triangles inside large patches (the
      * default); 0: each patch is walked whole, as the paper does. */
     uint32_t hierarchy;
+    /* Must be 0. (The padding before cache_bytes, made explicit.) */
+    uint32_t reserved;
+    /* The most bytes the mesh's cache of the heights walks compute may hold: 0 for no cache,
+     * MW_CACHE_BYTES_DEFAULT for the default (256 MiB); values beyond what memory can address
+     * are clamped. The cache holds the heights bit for bit, so the hits stay the same. Its
+     * footprint is allocated as tiles fill it; mw_mesh_cache_stats reports it. */
+    uint64_t cache_bytes;
 } mw_mesh_options;
 
-#define MW_MESH_OPTIONS_INIT(n) {sizeof(mw_mesh_options), (n), 0, 1}
+/* mw_mesh_options.cache_bytes: the default limit of the height cache. */
+#define MW_CACHE_BYTES_DEFAULT UINT64_MAX
+
+#define MW_MESH_OPTIONS_INIT(n) {sizeof(mw_mesh_options), (n), 0, 1, 0, MW_CACHE_BYTES_DEFAULT}
 
 /* As mw_mesh_new, with the resolution and the options from options (copied).
  * Returns: MW_OK
@@ -263,7 +275,8 @@ typedef struct mw_mesh_options {
  *                                NULL
  *   MW_ERROR_INVALID_ARGUMENT    as mw_mesh_new; or options is misaligned, options->size is
  *                                not sizeof(mw_mesh_options), options->hierarchy is not 0 or
- *                                1, or options->patches_per_side does not divide n
+ *                                1, options->reserved is not 0, or
+ *                                options->patches_per_side does not divide n
  *   MW_ERROR_NON_FINITE          a position, normal or uv is NaN or infinite
  *   MW_ERROR_INDEX_OUT_OF_RANGE  an index is not below vertex_count
  *   MW_ERROR_EMPTY_MESH          vertex_count or triangle_count is 0
@@ -271,7 +284,6 @@ typedef struct mw_mesh_options {
  *   MW_ERROR_ZERO_NORMAL         a normal has (near) zero length
  *   MW_ERROR_RESOLUTION          options->n is 0 or above 32768
  *   MW_ERROR_INVALID_BOUNDS      the displacement's bounds over a triangle are not finite
- *   MW_ERROR_SHELL_FOLDS         a triangle's shell folds (see MW_ERROR_SHELL_FOLDS)
  * Last error: set on failure, cleared on success. */
 mw_status mw_mesh_new_with_options(const float *positions, const float *normals,
                                    const float *uvs, size_t vertex_count,
@@ -283,6 +295,51 @@ mw_status mw_mesh_new_with_options(const float *positions, const float *normals,
  * geometries of the mesh are traced: each geometry keeps the mesh data alive itself.
  * Last error: unchanged. */
 void mw_mesh_free(mw_mesh *mesh);
+
+/* How many of a mesh's base triangles each route traces: the walk, or the general route
+ * (boxes of sub-triangles), which traces the triangles the walk cannot, for the first of the
+ * reasons below that applies. general = triangles - walk = the sum of the four reasons. Both
+ * routes trace the same displaced surface; the general route is slower. */
+typedef struct mw_route_stats {
+    uint64_t triangles;
+    uint64_t walk;
+    uint64_t general;
+    /* The vertex normals lie on both sides of the face (one in the face's plane, past 90
+     * degrees from it, or pointing inwards). */
+    uint64_t normals_across_face;
+    /* The columns along the normals cross within the height range. */
+    uint64_t columns_cross;
+    /* The walls between cells twist: microtriangles reach out of their cells' columns by
+     * more than rounding. */
+    uint64_t twisted_walls;
+    /* Single-precision rounding of displaced points spans a good part of a cell (far from
+     * the origin, or at a resolution near the float spacing). */
+    uint64_t rounding;
+} mw_route_stats;
+
+/* Writes the mesh's route counts to *out (zeroed on failure).
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       mesh or out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   out is misaligned
+ * Last error: set on failure, cleared on success. */
+mw_status mw_mesh_stats(const mw_mesh *mesh, mw_route_stats *out);
+
+/* The mesh's height cache (see mw_mesh_options.cache_bytes): its footprint in bytes (never
+ * above its limit) and its lookups since the mesh was made, over all its geometries. All zero
+ * without a cache. */
+typedef struct mw_cache_stats {
+    uint64_t bytes;
+    uint64_t hits;
+    uint64_t misses;
+} mw_cache_stats;
+
+/* Writes the mesh's cache figures to *out (zeroed on failure). It may be called while rays
+ * are traced; the counts are then a snapshot.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       mesh or out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   out is misaligned
+ * Last error: set on failure, cleared on success. */
+mw_status mw_mesh_cache_stats(const mw_mesh *mesh, mw_cache_stats *out);
 
 /* ------------------------------------------------------------------------------------------
  * Geometries in your Embree scenes

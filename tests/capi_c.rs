@@ -264,8 +264,23 @@ fn check_header_program(exe: &Path) {
         size,
         n,
         patches_per_side,
-        hierarchy
+        hierarchy,
+        reserved,
+        cache_bytes
     );
+    use microwalk::capi::{MW_CACHE_BYTES_DEFAULT, MwCacheStats, MwRouteStats};
+    fields!(
+        MwRouteStats,
+        "mw_route_stats",
+        triangles,
+        walk,
+        general,
+        normals_across_face,
+        columns_cross,
+        twisted_walls,
+        rounding
+    );
+    fields!(MwCacheStats, "mw_cache_stats", bytes, hits, misses);
     let constant = |key: &str| -> String {
         out.lines()
             .find_map(|l| l.strip_prefix(&format!("constant {key} ")))
@@ -274,10 +289,18 @@ fn check_header_program(exe: &Path) {
     };
     assert_eq!(constant("MW_TANGENTS_UV"), MW_TANGENTS_UV.to_string());
     assert_eq!(constant("MW_TANGENTS_FRAME"), MW_TANGENTS_FRAME.to_string());
-    // The initialiser gives what mw_mesh_new uses: the default patches, the hierarchy on.
+    // The initialiser gives what mw_mesh_new uses: the default patches, the hierarchy on, the
+    // default cache.
+    assert_eq!(
+        constant("MW_CACHE_BYTES_DEFAULT"),
+        MW_CACHE_BYTES_DEFAULT.to_string()
+    );
     assert_eq!(
         constant("MW_MESH_OPTIONS_INIT"),
-        format!("{} 64 0 1", size_of::<MwMeshOptions>())
+        format!(
+            "{} 64 0 1 0 {MW_CACHE_BYTES_DEFAULT}",
+            size_of::<MwMeshOptions>()
+        )
     );
     // Every code the library has, the header has, with the same value and name.
     for status in MwStatus::ALL {

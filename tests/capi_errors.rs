@@ -919,6 +919,61 @@ fn hit_queries_reject_bad_arguments() {
 }
 
 #[test]
+fn stats_reject_bad_arguments_and_zero_their_output() {
+    let mesh = good_mesh();
+    let mut stats = MwRouteStats {
+        walk: 9,
+        ..Default::default()
+    };
+    let mut cache = MwCacheStats {
+        hits: 9,
+        ..Default::default()
+    };
+    let mut buf = [0u64; 8];
+    unsafe {
+        expect(
+            mw_mesh_stats(null(), &mut stats),
+            MwStatus::NullPointer,
+            &["mw_mesh_stats: mesh is NULL"],
+        );
+        assert_eq!(stats, MwRouteStats::default());
+        expect(
+            mw_mesh_stats(mesh, null_mut()),
+            MwStatus::NullPointer,
+            &["mw_mesh_stats: out is NULL"],
+        );
+        expect(
+            mw_mesh_stats(mesh, misaligned_out(buf.as_mut_ptr())),
+            MwStatus::InvalidArgument,
+            &["mw_mesh_stats: out is not aligned"],
+        );
+        expect_ok(mw_mesh_stats(mesh, &mut stats));
+        assert_eq!((stats.triangles, stats.walk, stats.general), (1, 1, 0));
+        expect(
+            mw_mesh_cache_stats(null(), &mut cache),
+            MwStatus::NullPointer,
+            &["mw_mesh_cache_stats: mesh is NULL"],
+        );
+        assert_eq!(cache, MwCacheStats::default());
+        expect(
+            mw_mesh_cache_stats(mesh, null_mut()),
+            MwStatus::NullPointer,
+            &["mw_mesh_cache_stats: out is NULL"],
+        );
+        expect(
+            mw_mesh_cache_stats(mesh, misaligned_out(buf.as_mut_ptr())),
+            MwStatus::InvalidArgument,
+            &["mw_mesh_cache_stats: out is not aligned"],
+        );
+        assert_eq!(buf, [0; 8], "a misaligned output is not written");
+        expect_ok(mw_mesh_cache_stats(mesh, &mut cache));
+        // Nothing traced yet: no lookups.
+        assert_eq!((cache.hits, cache.misses), (0, 0));
+        mw_mesh_free(mesh);
+    }
+}
+
+#[test]
 fn mesh_options_reject_bad_arguments() {
     let d = constant(0.1);
     let good = MwMeshOptions {
@@ -926,6 +981,8 @@ fn mesh_options_reject_bad_arguments() {
         n: 12,
         patches_per_side: 4,
         hierarchy: 0,
+        reserved: 0,
+        cache_bytes: 0,
     };
     let with = |o: *const MwMeshOptions| {
         let mut mesh = std::ptr::dangling_mut::<MwMesh>();
@@ -949,7 +1006,24 @@ fn mesh_options_reject_bad_arguments() {
     expect_ok(status);
     // SAFETY: the mesh this call made.
     unsafe { mw_mesh_free(mesh) };
-    let cases: [(MwMeshOptions, MwStatus, &str); 6] = [
+    // Every cache limit is valid: none, small, default, above usize::MAX on 32-bit targets.
+    for cache_bytes in [
+        0,
+        1,
+        4096,
+        1 << 40,
+        MW_CACHE_BYTES_DEFAULT - 1,
+        MW_CACHE_BYTES_DEFAULT,
+    ] {
+        let (status, mesh) = with(&MwMeshOptions {
+            cache_bytes,
+            ..good
+        });
+        expect_ok(status);
+        // SAFETY: the mesh this call made.
+        unsafe { mw_mesh_free(mesh) };
+    }
+    let cases: [(MwMeshOptions, MwStatus, &str); 7] = [
         (
             MwMeshOptions { size: 8, ..good },
             MwStatus::InvalidArgument,
@@ -970,6 +1044,14 @@ fn mesh_options_reject_bad_arguments() {
             },
             MwStatus::InvalidArgument,
             "options->hierarchy is 2, not 0 or 1",
+        ),
+        (
+            MwMeshOptions {
+                reserved: 7,
+                ..good
+            },
+            MwStatus::InvalidArgument,
+            "options->reserved is 7, not 0",
         ),
         (
             MwMeshOptions {
@@ -1213,6 +1295,8 @@ fn every_documented_code_comes_back_and_the_last_error_follows_the_rule() {
         n,
         patches_per_side: patches,
         hierarchy,
+        reserved: 0,
+        cache_bytes: MW_CACHE_BYTES_DEFAULT,
     };
     let (opt4, opt0, opt_bad_patches) = (options(4, 2, 0), options(0, 0, 1), options(4, 3, 1));
     let (opt4, opt0, opt_bad_patches) =
@@ -1239,11 +1323,6 @@ fn every_documented_code_comes_back_and_the_last_error_follows_the_rule() {
         expect_ok(unsafe { mw_mesh_new_geometry(mesh, dev, &mut g) });
         g
     };
-    let folded = {
-        let mut bad = NORMALS;
-        bad[8] = -1.0;
-        bad
-    };
     let zero_normal = {
         let mut bad = NORMALS;
         bad[5] = 0.0;
@@ -1260,6 +1339,10 @@ fn every_documented_code_comes_back_and_the_last_error_follows_the_rule() {
     let info = &raw mut info;
     let mut vertices = [0.0f32; 9];
     let vertices = vertices.as_mut_ptr();
+    let mut mesh_stats = MwRouteStats::default();
+    let mesh_stats = &raw mut mesh_stats;
+    let mut cache_stats = MwCacheStats::default();
+    let cache_stats = &raw mut cache_stats;
     let mut buf = [0u64; 3];
     let buf = buf.as_mut_ptr();
 
@@ -1564,11 +1647,6 @@ fn every_documented_code_comes_back_and_the_last_error_follows_the_rule() {
             Box::new(|| new_mesh_with(p, n, null(), 3, i, 1, 4, overflowing)),
         ),
         (
-            "mw_mesh_new",
-            ShellFolds,
-            Box::new(|| new_mesh_with(p, folded.as_ptr(), null(), 3, i, 1, 4, d)),
-        ),
-        (
             "mw_mesh_attach",
             Ok,
             Box::new(|| {
@@ -1755,13 +1833,48 @@ fn every_documented_code_comes_back_and_the_last_error_follows_the_rule() {
         ),
         (
             "mw_mesh_new_with_options",
-            ShellFolds,
-            Box::new(|| with_options(p, folded.as_ptr(), 3, i, 1, opt4, d)),
-        ),
-        (
-            "mw_mesh_new_with_options",
             InvalidArgument,
             Box::new(|| with_options(p, n, 3, i, 1, opt_misaligned, d)),
+        ),
+        (
+            "mw_mesh_stats",
+            Ok,
+            Box::new(|| probe(|| unsafe { mw_mesh_stats(mesh, mesh_stats) })),
+        ),
+        (
+            "mw_mesh_stats",
+            NullPointer,
+            Box::new(|| probe(|| unsafe { mw_mesh_stats(null(), mesh_stats) })),
+        ),
+        (
+            "mw_mesh_stats",
+            NullPointer,
+            Box::new(|| probe(|| unsafe { mw_mesh_stats(mesh, null_mut()) })),
+        ),
+        (
+            "mw_mesh_stats",
+            InvalidArgument,
+            Box::new(|| probe(|| unsafe { mw_mesh_stats(mesh, misaligned_out(buf)) })),
+        ),
+        (
+            "mw_mesh_cache_stats",
+            Ok,
+            Box::new(|| probe(|| unsafe { mw_mesh_cache_stats(mesh, cache_stats) })),
+        ),
+        (
+            "mw_mesh_cache_stats",
+            NullPointer,
+            Box::new(|| probe(|| unsafe { mw_mesh_cache_stats(null(), cache_stats) })),
+        ),
+        (
+            "mw_mesh_cache_stats",
+            NullPointer,
+            Box::new(|| probe(|| unsafe { mw_mesh_cache_stats(mesh, null_mut()) })),
+        ),
+        (
+            "mw_mesh_cache_stats",
+            InvalidArgument,
+            Box::new(|| probe(|| unsafe { mw_mesh_cache_stats(mesh, misaligned_out(buf)) })),
         ),
         (
             "mw_shader_new",
@@ -1925,7 +2038,7 @@ fn every_documented_code_comes_back_and_the_last_error_follows_the_rule() {
         .collect();
     let declared: BTreeSet<&str> = docs.keys().map(|k| k.as_str()).collect();
     assert_eq!(tested, declared);
-    assert_eq!(declared.len(), 22);
+    assert_eq!(declared.len(), 24);
 
     drop(cases);
     unsafe {

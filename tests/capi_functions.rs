@@ -598,6 +598,8 @@ fn mesh_options_keep_the_hits() {
             n,
             patches_per_side: patches,
             hierarchy,
+            reserved: 0,
+            cache_bytes: MW_CACHE_BYTES_DEFAULT,
         };
         let mut mesh = null_mut();
         ok(unsafe {
@@ -640,5 +642,197 @@ fn mesh_options_keep_the_hits() {
             rays.len()
         );
     }
+    unsafe { mw_displacement_free(d) };
+}
+
+// ---------------------------------------------------------------------------------------------
+// Mesh and cache figures
+// ---------------------------------------------------------------------------------------------
+
+const TERRAIN_FBM: Fbm = Fbm {
+    amplitude: 0.08,
+    frequency: 2.0,
+    octaves: 4,
+    lacunarity: 2.0,
+    gain: 0.5,
+    seed: 3,
+};
+
+fn terrain_fbm() -> *mut MwDisplacement {
+    let mut d = null_mut();
+    // SAFETY: `d` is writable.
+    ok(unsafe { mw_displacement_fbm(0.08, 2.0, 4, 2.0, 0.5, 3, &mut d) });
+    d
+}
+
+/// A scene holding only `geometry`, with Embree's default flags.
+fn scene_of(device: &Device, geometry: microwalk::Geometry) -> Scene {
+    let mut scene = Scene::new(device).unwrap();
+    scene.attach(geometry).unwrap();
+    scene.commit().unwrap();
+    scene
+}
+
+#[test]
+fn c_mesh_and_cache_stats_are_the_rust_ones_also_for_a_folding_mesh() {
+    let _serial = serial();
+    let d = terrain_fbm();
+    // A sphere, which the walk traces whole (the built-in terrain's walls twist: it takes the
+    // general route throughout).
+    let plain = scenes::sphere(1).mesh;
+    // Every fifth normal pointing inwards: those triangles' shells fold.
+    let mut folding = plain.clone();
+    for k in (0..folding.normals.len()).step_by(5) {
+        folding.normals[k] = -folding.normals[k];
+    }
+    let device = Device::new().unwrap();
+    let n = 32;
+    for (data, folds) in [(plain, false), (folding, true)] {
+        let rust = Arc::new(DisplacedMesh::new(data.clone(), n, TERRAIN_FBM).unwrap());
+        let mesh = c_mesh(&data, n, d);
+        let mut stats = MwRouteStats::default();
+        // SAFETY: a live mesh; `stats` is writable.
+        ok(unsafe { mw_mesh_stats(mesh, &mut stats) });
+        let want = rust.stats();
+        assert_eq!(
+            stats,
+            MwRouteStats {
+                triangles: want.triangles,
+                walk: want.walk,
+                general: want.general,
+                normals_across_face: want.normals_across_face,
+                columns_cross: want.columns_cross,
+                twisted_walls: want.twisted_walls,
+                rounding: want.rounding,
+            }
+        );
+        assert_eq!(stats.triangles, data.triangles.len() as u64);
+        assert_eq!(stats.general > 0, folds, "{stats:?}");
+        assert!(stats.walk > 0, "{stats:?}");
+        assert_eq!(stats.walk + stats.general, stats.triangles);
+        if folds {
+            assert!(stats.normals_across_face > 0, "{stats:?}");
+        }
+
+        // The same rays, one after another, through scenes built alike: the same lookups.
+        let mut c_geometry = null_mut();
+        // SAFETY: live handles; the geometry is given back below.
+        ok(unsafe { mw_mesh_new_geometry(mesh, device.as_raw(), &mut c_geometry) });
+        let mut c_scene = Scene::new(&device).unwrap();
+        // SAFETY: a live scene and a committed geometry of the same device.
+        unsafe { ffi::rtcAttachGeometry(c_scene.as_raw(), c_geometry) };
+        c_scene.commit().unwrap();
+        let reference = scene_of(
+            &device,
+            microwalk::user_geometry(&device, rust.clone()).unwrap(),
+        );
+        let rays = rays::random_rays(&rust, 2000, 5);
+        let mut hits = 0;
+        for (i, r) in rays.iter().enumerate() {
+            let (c, w) = (c_scene.intersect1(r), reference.intersect1(r));
+            assert_eq!(c, w, "ray {i}");
+            hits += c.is_some() as usize;
+        }
+        assert!(hits > 500, "only {hits} hits");
+        let mut cache = MwCacheStats::default();
+        // SAFETY: a live mesh; `cache` is writable.
+        ok(unsafe { mw_mesh_cache_stats(mesh, &mut cache) });
+        let want = rust.cache_stats();
+        assert_eq!(
+            cache,
+            MwCacheStats {
+                bytes: want.bytes,
+                hits: want.hits,
+                misses: want.misses,
+            }
+        );
+        assert!(cache.misses > 0 && cache.hits > 0, "{cache:?}");
+        drop(c_scene);
+        // SAFETY: the only scene holding it is released; the handles are freed once.
+        unsafe {
+            ok(mw_geometry_release(c_geometry));
+            mw_mesh_free(mesh);
+        }
+    }
+    // SAFETY: freed once.
+    unsafe { mw_displacement_free(d) };
+}
+
+#[test]
+fn cache_limits_are_kept_and_keep_the_hits() {
+    let _serial = serial();
+    let data = scenes::sphere(2).mesh;
+    let n = 48;
+    let d = terrain_fbm();
+    let flat = |v: &[Vec3]| v.iter().flat_map(|p| p.to_array()).collect::<Vec<f32>>();
+    let (p, nv) = (flat(&data.positions), flat(&data.normals));
+    let idx: Vec<u32> = data.triangles.iter().flatten().copied().collect();
+    let rust_mesh = DisplacedMesh::new(data.clone(), n, TERRAIN_FBM).unwrap();
+    let rays = rays::random_rays(&rust_mesh, 4000, 23);
+    let device = Device::new().unwrap();
+    let small = 256u64 << 10;
+    let mut images = Vec::new();
+    for cache_bytes in [MW_CACHE_BYTES_DEFAULT, 0, small] {
+        let options = MwMeshOptions {
+            cache_bytes,
+            ..MwMeshOptions {
+                size: std::mem::size_of::<MwMeshOptions>(),
+                n,
+                patches_per_side: 0,
+                hierarchy: 1,
+                reserved: 0,
+                cache_bytes: 0,
+            }
+        };
+        let mut mesh = null_mut();
+        // SAFETY: the arrays hold what the counts say.
+        ok(unsafe {
+            mw_mesh_new_with_options(
+                p.as_ptr(),
+                nv.as_ptr(),
+                null(),
+                data.positions.len(),
+                idx.as_ptr(),
+                data.triangles.len(),
+                &options,
+                d,
+                &mut mesh,
+            )
+        });
+        let mut scene = Scene::new(&device).unwrap();
+        let mut id = 0;
+        // SAFETY: live handles.
+        ok(unsafe { mw_mesh_attach(mesh, scene.as_raw(), &mut id) });
+        scene.commit().unwrap();
+        // From many threads at once: the limit holds under contention too.
+        let hits: Vec<Option<Hit>> = rays.par_iter().map(|r| scene.intersect1(r)).collect();
+        let mut cache = MwCacheStats {
+            bytes: 1,
+            hits: 1,
+            misses: 1,
+        };
+        // SAFETY: a live mesh; `cache` is writable.
+        ok(unsafe { mw_mesh_cache_stats(mesh, &mut cache) });
+        match cache_bytes {
+            0 => assert_eq!(cache, MwCacheStats::default()),
+            MW_CACHE_BYTES_DEFAULT => {
+                assert!(cache.bytes <= microwalk::cache::DEFAULT_CACHE_BYTES as u64);
+                assert!(cache.bytes > small && cache.hits > 0, "{cache:?}");
+            }
+            limit => {
+                assert!(cache.bytes > 0 && cache.bytes <= limit, "{cache:?}");
+                assert!(cache.misses > 0, "{cache:?}");
+            }
+        }
+        // SAFETY: no thread traces the scene now.
+        ok(unsafe { mw_detach(scene.as_raw(), id) });
+        unsafe { mw_mesh_free(mesh) };
+        images.push(hits);
+    }
+    assert!(images[0].iter().flatten().count() > 1500);
+    for (k, hits) in images.iter().enumerate().skip(1) {
+        assert!(*hits == images[0], "cache setting {k} changed the hits");
+    }
+    // SAFETY: freed once.
     unsafe { mw_displacement_free(d) };
 }

@@ -8,10 +8,15 @@ use glam::{Vec2, Vec3};
 
 use super::displacement::{CDisplacement, MwDisplacement};
 use super::{Failure, MwStatus, array, guard, guard_void, out_slot};
+use crate::cache::CacheStats;
 use crate::embed;
 use crate::ffi;
 use crate::grid::Cell;
-use crate::mesh::{DisplacedMesh, MeshData};
+use crate::mesh::{DisplacedMesh, MeshData, MeshStats};
+
+/// `MW_CACHE_BYTES_DEFAULT`: `mw_mesh_options.cache_bytes` asking for the default height cache
+/// limit ([`crate::cache::DEFAULT_CACHE_BYTES`]).
+pub const MW_CACHE_BYTES_DEFAULT: u64 = u64::MAX;
 
 /// `mw_mesh_options`: how `mw_mesh_new_with_options` builds a mesh. `size` is
 /// `sizeof(mw_mesh_options)` as the caller's header defines it, so that later fields can be
@@ -27,6 +32,67 @@ pub struct MwMeshOptions {
     pub patches_per_side: u32,
     /// 1: walks descend through the hierarchy inside large patches (the default); 0: off.
     pub hierarchy: u32,
+    /// Must be 0: makes the padding before `cache_bytes` explicit, so C and Rust agree.
+    pub reserved: u32,
+    /// The height cache's byte limit ([`MW_CACHE_BYTES_DEFAULT`]: the default; 0: no cache).
+    /// Values above `usize::MAX` clamp to it.
+    pub cache_bytes: u64,
+}
+
+/// `mw_route_stats`: how many base triangles take each route ([`MeshStats`]).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct MwRouteStats {
+    /// Base triangles.
+    pub triangles: u64,
+    /// Traced by the walk.
+    pub walk: u64,
+    /// Traced by the general route, for any of the reasons below.
+    pub general: u64,
+    /// General route: vertex normals on both sides of the face.
+    pub normals_across_face: u64,
+    /// General route: columns crossing within the height range.
+    pub columns_cross: u64,
+    /// General route: walls twisting past rounding.
+    pub twisted_walls: u64,
+    /// General route: rounding spanning cells.
+    pub rounding: u64,
+}
+
+impl From<MeshStats> for MwRouteStats {
+    fn from(s: MeshStats) -> MwRouteStats {
+        MwRouteStats {
+            triangles: s.triangles,
+            walk: s.walk,
+            general: s.general,
+            normals_across_face: s.normals_across_face,
+            columns_cross: s.columns_cross,
+            twisted_walls: s.twisted_walls,
+            rounding: s.rounding,
+        }
+    }
+}
+
+/// `mw_cache_stats`: the height cache's footprint and lookups ([`CacheStats`]).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct MwCacheStats {
+    /// Bytes the cache holds.
+    pub bytes: u64,
+    /// Lookups that found their tile.
+    pub hits: u64,
+    /// Lookups that did not.
+    pub misses: u64,
+}
+
+impl From<CacheStats> for MwCacheStats {
+    fn from(s: CacheStats) -> MwCacheStats {
+        MwCacheStats {
+            bytes: s.bytes,
+            hits: s.hits,
+            misses: s.misses,
+        }
+    }
 }
 
 /// The opaque `mw_mesh`: one share of the mesh. Geometries made from it hold their own.
@@ -94,12 +160,12 @@ pub unsafe extern "C" fn mw_mesh_new(
             triangle_count,
         };
         // SAFETY: the function's contract.
-        unsafe { new_mesh(&arrays, n, None, true, displacement, out) }
+        unsafe { new_mesh(&arrays, n, None, true, None, displacement, out) }
     })
 }
 
-/// `mw_mesh_new_with_options`: as `mw_mesh_new`, with the resolution, patches and hierarchy
-/// from `options`.
+/// `mw_mesh_new_with_options`: as `mw_mesh_new`, with the resolution, patches, hierarchy and
+/// height cache limit from `options`.
 ///
 /// # Safety
 /// As `mw_mesh_new`; `options` is NULL or points to a readable `mw_mesh_options` of at least
@@ -152,7 +218,17 @@ pub unsafe extern "C" fn mw_mesh_new_with_options(
                 )));
             }
         };
+        if o.reserved != 0 {
+            // SAFETY: as above.
+            unsafe { out_slot(out, "out") }?;
+            return Err(Failure::invalid(format!(
+                "options->reserved is {}, not 0",
+                o.reserved
+            )));
+        }
         let patches = (o.patches_per_side != 0).then_some(o.patches_per_side);
+        let cache = (o.cache_bytes != MW_CACHE_BYTES_DEFAULT)
+            .then(|| usize::try_from(o.cache_bytes).unwrap_or(usize::MAX));
         let arrays = Arrays {
             positions,
             normals,
@@ -162,7 +238,7 @@ pub unsafe extern "C" fn mw_mesh_new_with_options(
             triangle_count,
         };
         // SAFETY: the function's contract.
-        unsafe { new_mesh(&arrays, o.n, patches, hierarchy, displacement, out) }
+        unsafe { new_mesh(&arrays, o.n, patches, hierarchy, cache, displacement, out) }
     })
 }
 
@@ -185,6 +261,7 @@ unsafe fn new_mesh(
     n: u32,
     patches: Option<u32>,
     hierarchy: bool,
+    cache_bytes: Option<usize>,
     displacement: *const MwDisplacement,
     out: *mut *mut MwMesh,
 ) -> Result<(), Failure> {
@@ -245,6 +322,9 @@ unsafe fn new_mesh(
     if let Some(p) = patches {
         builder = builder.patches(p);
     }
+    if let Some(limit) = cache_bytes {
+        builder = builder.cache_bytes(limit);
+    }
     *out = Box::into_raw(Box::new(MwMesh {
         mesh: Arc::new(builder.build()?),
     }));
@@ -263,6 +343,58 @@ pub unsafe extern "C" fn mw_mesh_free(mesh: *mut MwMesh) {
             // SAFETY: a handle made by `Box::into_raw` in `mw_mesh_new`, freed once (contract).
             drop(unsafe { Box::from_raw(mesh) });
         }
+    })
+}
+
+/// Writes `value` to the caller's `out` (zeroed first, so that a failure leaves it zeroed).
+///
+/// # Safety
+/// `mesh` is NULL or live; `out` is NULL or writable.
+unsafe fn write_stats<T: Copy + Default>(
+    mesh: *const MwMesh,
+    out: *mut T,
+    value: impl FnOnce(&DisplacedMesh<CDisplacement>) -> T,
+) -> Result<(), Failure> {
+    if out.is_null() {
+        return Err(Failure::null("out"));
+    }
+    if !out.is_aligned() {
+        return Err(Failure::invalid("out is not aligned"));
+    }
+    // SAFETY: non-null, aligned and writable per the contract.
+    let out = unsafe { &mut *out };
+    *out = T::default();
+    // SAFETY: the function's contract.
+    let mesh = unsafe { mesh_ref(mesh) }?;
+    *out = value(mesh);
+    Ok(())
+}
+
+/// `mw_mesh_stats`: how many of the mesh's triangles the walk traces, how many the general
+/// route, and why.
+///
+/// # Safety
+/// `mesh` is NULL or live; `out` is NULL or writable.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_mesh_stats(mesh: *const MwMesh, out: *mut MwRouteStats) -> MwStatus {
+    guard("mw_mesh_stats", || {
+        // SAFETY: the function's contract.
+        unsafe { write_stats(mesh, out, |m| m.stats().into()) }
+    })
+}
+
+/// `mw_mesh_cache_stats`: the height cache's footprint, hits and misses so far.
+///
+/// # Safety
+/// `mesh` is NULL or live; `out` is NULL or writable.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_mesh_cache_stats(
+    mesh: *const MwMesh,
+    out: *mut MwCacheStats,
+) -> MwStatus {
+    guard("mw_mesh_cache_stats", || {
+        // SAFETY: the function's contract.
+        unsafe { write_stats(mesh, out, |m| m.cache_stats().into()) }
     })
 }
 
@@ -479,6 +611,8 @@ mod tests {
             n,
             patches_per_side,
             hierarchy,
+            reserved: 0,
+            cache_bytes: MW_CACHE_BYTES_DEFAULT,
         };
         let (mut d, mut mesh) = (null_mut(), null_mut());
         // SAFETY: `d` is writable; the arrays hold 3 vertices and 1 triangle.

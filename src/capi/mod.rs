@@ -44,7 +44,8 @@ pub enum MwStatus {
     ZeroAreaTriangle = 6,
     /// `MW_ERROR_ZERO_NORMAL`: a vertex normal of (near) zero length.
     ZeroNormal = 7,
-    /// `MW_ERROR_SHELL_FOLDS`: normals and displacement bounds make a triangle's shell fold.
+    /// `MW_ERROR_SHELL_FOLDS`: no longer returned (folding shells are traced by the general
+    /// route); kept so that the other codes keep their values.
     ShellFolds = 8,
     /// `MW_ERROR_RESOLUTION`: the grid resolution N is out of range.
     Resolution = 9,

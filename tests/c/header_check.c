@@ -3,9 +3,9 @@
  * C++17 with -Wall -Wextra -Werror, linked with libmicrowalk.a (and with libmicrowalk.so),
  * and run. It takes the address of every declared function (a missing or misnamed symbol
  * fails the link), checks that every status code's name in the library matches its name in
- * the header and that the last error follows the header's rule, and prints the layout of
- * mw_hit_info, mw_shading and mw_mesh_options and the header's constants for the Rust side
- * to compare.
+ * the header and that the last error follows the header's rule, and prints the layouts of
+ * mw_hit_info, mw_shading, mw_mesh_options, mw_route_stats and mw_cache_stats and the header's
+ * constants for the Rust side to compare.
  */
 #include <stddef.h>
 #include <stdio.h>
@@ -66,6 +66,8 @@ int main(void) {
         FUNCTION(mw_mesh_hit),
         FUNCTION(mw_mesh_microtriangle),
         FUNCTION(mw_mesh_new_with_options),
+        FUNCTION(mw_mesh_stats),
+        FUNCTION(mw_mesh_cache_stats),
         FUNCTION(mw_shader_new),
         FUNCTION(mw_shader_shade),
         FUNCTION(mw_shader_free),
@@ -147,10 +149,32 @@ int main(void) {
     OPTIONS(n);
     OPTIONS(patches_per_side);
     OPTIONS(hierarchy);
+    OPTIONS(reserved);
+    OPTIONS(cache_bytes);
     const mw_mesh_options defaults = MW_MESH_OPTIONS_INIT(64);
-    printf("constant MW_MESH_OPTIONS_INIT %u %u %u %u\n", (unsigned)defaults.size,
+    printf("constant MW_MESH_OPTIONS_INIT %u %u %u %u %u %llu\n", (unsigned)defaults.size,
            (unsigned)defaults.n, (unsigned)defaults.patches_per_side,
-           (unsigned)defaults.hierarchy);
+           (unsigned)defaults.hierarchy, (unsigned)defaults.reserved,
+           (unsigned long long)defaults.cache_bytes);
+    printf("constant MW_CACHE_BYTES_DEFAULT %llu\n", (unsigned long long)MW_CACHE_BYTES_DEFAULT);
+#define MESH_STATS(field)                                                                     \
+    printf("layout offsetof mw_route_stats.%s %u\n", #field,                                   \
+           (unsigned)offsetof(mw_route_stats, field))
+    printf("layout sizeof mw_route_stats %u\n", (unsigned)sizeof(mw_route_stats));
+    MESH_STATS(triangles);
+    MESH_STATS(walk);
+    MESH_STATS(general);
+    MESH_STATS(normals_across_face);
+    MESH_STATS(columns_cross);
+    MESH_STATS(twisted_walls);
+    MESH_STATS(rounding);
+#define CACHE_STATS(field)                                                                    \
+    printf("layout offsetof mw_cache_stats.%s %u\n", #field,                                  \
+           (unsigned)offsetof(mw_cache_stats, field))
+    printf("layout sizeof mw_cache_stats %u\n", (unsigned)sizeof(mw_cache_stats));
+    CACHE_STATS(bytes);
+    CACHE_STATS(hits);
+    CACHE_STATS(misses);
     printf("constant MW_TANGENTS_UV %u\n", (unsigned)MW_TANGENTS_UV);
     printf("constant MW_TANGENTS_FRAME %u\n", (unsigned)MW_TANGENTS_FRAME);
     printf("layout sizeof mw_status %u\n", (unsigned)sizeof(mw_status));
