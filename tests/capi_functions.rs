@@ -709,6 +709,7 @@ fn c_mesh_and_cache_stats_are_the_rust_ones_also_for_a_folding_mesh() {
         assert_eq!(stats.triangles, data.triangles.len() as u64);
         assert_eq!(stats.general > 0, folds, "{stats:?}");
         assert!(stats.walk > 0, "{stats:?}");
+        println!("{stats:?}");
         assert_eq!(stats.walk + stats.general, stats.triangles);
         if folds {
             assert!(stats.normals_across_face > 0, "{stats:?}");
@@ -813,6 +814,7 @@ fn cache_limits_are_kept_and_keep_the_hits() {
         };
         // SAFETY: a live mesh; `cache` is writable.
         ok(unsafe { mw_mesh_cache_stats(mesh, &mut cache) });
+        println!("cache_bytes {cache_bytes}: {cache:?}");
         match cache_bytes {
             0 => assert_eq!(cache, MwCacheStats::default()),
             MW_CACHE_BYTES_DEFAULT => {
