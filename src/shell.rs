@@ -363,7 +363,8 @@ mod tests {
             sigma: 1.0,
             slack: 0.0,
         };
-        let inside = |x: DVec3, margin: f64| {
+        // Signed distance inside the prism: positive inside, negative outside.
+        let depth = |x: DVec3| {
             let e = |a: DVec3, b: DVec3| (b - a).x * (x - a).y - (b - a).y * (x - a).x;
             let edges = [e(p[0], p[1]), e(p[1], p[2]), e(p[2], p[0])];
             let scale = [
@@ -376,25 +377,10 @@ mod tests {
                 .zip(scale)
                 .map(|(e, s)| e / s)
                 .fold(f64::MAX, f64::min);
-            let h = (x.z - shell.lo).min(shell.hi - x.z);
-            d.min(h) > margin
+            d.min((x.z - shell.lo).min(shell.hi - x.z))
         };
-        let outside = |x: DVec3, margin: f64| {
-            let e = |a: DVec3, b: DVec3| (b - a).x * (x - a).y - (b - a).y * (x - a).x;
-            let edges = [e(p[0], p[1]), e(p[1], p[2]), e(p[2], p[0])];
-            let scale = [
-                (p[1] - p[0]).length(),
-                (p[2] - p[1]).length(),
-                (p[0] - p[2]).length(),
-            ];
-            let d = edges
-                .iter()
-                .zip(scale)
-                .map(|(e, s)| e / s)
-                .fold(f64::MAX, f64::min);
-            let h = (x.z - shell.lo).min(shell.hi - x.z);
-            d < -margin || h < -margin
-        };
+        let inside = |x: DVec3, margin: f64| depth(x) > margin;
+        let outside = |x: DVec3, margin: f64| depth(x) < -margin;
         let mut state = 0x853c_49e6_748f_ea9b_u64;
         let mut next = move || {
             state ^= state << 13;
