@@ -307,9 +307,10 @@ fn repro_grazing_terrain() {
     assert_ne!(cell, exact, "{pretess:?}");
 }
 
-/// Bad rays through the command line: no hit, nothing printed but the JSON.
+/// Bad rays through the command line: no hit; standard output holds the JSON alone, standard
+/// error (not a terminal) one line for the finished case.
 #[test]
-fn cli_bad_rays_print_nothing_but_json() {
+fn cli_bad_rays_print_nothing_but_json_and_a_line_per_case() {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_microwalk"))
         .args([
             "stress", "--rays", "40", "--case", "bad-rays", "--json", "-",
@@ -317,10 +318,12 @@ fn cli_bad_rays_print_nothing_but_json() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{out:?}");
+    let log = String::from_utf8_lossy(&out.stderr);
+    let lines: Vec<&str> = log.lines().collect();
+    assert_eq!(lines.len(), 1, "{log}");
     assert!(
-        out.stderr.is_empty(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        lines[0].starts_with("stress: [1/1] bad-rays: ") && lines[0].contains(" 0 errors in "),
+        "{log}"
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["cases"][0]["name"], "bad-rays");

@@ -1,6 +1,6 @@
 //! The `microwalk` command line.
 
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -9,6 +9,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use glam::Vec3;
 use microwalk::displacement::{Builtin, Constant, Fbm, HeightMap, Sine};
 use microwalk::embree::{Device, Geometry, GeometryKind, Ray, Scene};
+use microwalk::lab::progress::{Progress, Step};
 use microwalk::lab::scenes::{self, SceneSpec};
 use microwalk::mesh::DisplacedMesh;
 
@@ -316,13 +317,7 @@ fn compare(args: CompareArgs) -> Result<()> {
         mesh,
         args.rays,
         args.seed,
-        &mut |step| {
-            if step.done == step.total {
-                show.finished(&format!("{} done in {:.1} s", step.stage, step.seconds));
-            } else {
-                show.at(step.done, step.total, step.stage);
-            }
-        },
+        &mut |step| show.step(step),
     )?;
     show.clear();
     let mut value = serde_json::to_value(&a)?;
@@ -358,53 +353,8 @@ fn compare(args: CompareArgs) -> Result<()> {
     write_json(&args.json, &value)
 }
 
-/// Progress on long work: a bar on a terminal, and a line per finished row or stage when
-/// standard error is not a terminal (a log).
-struct Progress {
-    bar: Option<indicatif::ProgressBar>,
-    name: &'static str,
-}
-
-impl Progress {
-    fn new(name: &'static str) -> Progress {
-        let bar = std::io::stderr().is_terminal().then(|| {
-            let bar = indicatif::ProgressBar::new(1);
-            if let Ok(style) = indicatif::ProgressStyle::with_template(
-                "{elapsed_precise} [{bar:30}] {pos}/{len} {msg}",
-            ) {
-                bar.set_style(style.progress_chars("=> "));
-            }
-            bar
-        });
-        Progress { bar, name }
-    }
-
-    /// At `done` of `total`, doing `what`.
-    fn at(&self, done: u64, total: u64, what: &str) {
-        if let Some(bar) = &self.bar {
-            bar.set_length(total);
-            bar.set_position(done);
-            bar.set_message(what.to_string());
-        }
-    }
-
-    /// A finished row or stage.
-    fn finished(&self, line: &str) {
-        match &self.bar {
-            Some(bar) => bar.println(line),
-            None => eprintln!("{}: {line}", self.name),
-        }
-    }
-
-    fn clear(&self) {
-        if let Some(bar) = &self.bar {
-            bar.finish_and_clear();
-        }
-    }
-}
-
 fn bench(args: BenchArgs) -> Result<()> {
-    use microwalk::lab::bench::{self, BenchConfig, Event, Method, RayKind};
+    use microwalk::lab::bench::{self, BenchConfig, Method, RayKind};
     let spec = args.scene.load()?;
     let mut config = if args.quick {
         BenchConfig::quick()
@@ -441,13 +391,7 @@ fn bench(args: BenchArgs) -> Result<()> {
     let device = Device::new()?;
     let show = Progress::new("bench");
     let start = std::time::Instant::now();
-    let report = bench::run(&device, &spec, &config, &mut |event| match event {
-        Event::Started { index, total, what } => show.at(index as u64, total as u64, &what),
-        Event::Finished { index, total, line } => {
-            show.finished(&format!("[{}/{total}] {line}", index + 1));
-            show.at(index as u64 + 1, total as u64, "");
-        }
-    })?;
+    let report = bench::run(&device, &spec, &config, &mut |event| show.event(event))?;
     show.clear();
     let seconds = start.elapsed().as_secs_f64();
     if args.json.as_deref() != Some("-") {
@@ -486,27 +430,34 @@ fn bench(args: BenchArgs) -> Result<()> {
 }
 
 fn render(args: RenderArgs) -> Result<()> {
-    use microwalk::lab::bench;
+    use microwalk::lab::{bench, render};
     let spec = args.scene.load()?;
     let device = Device::new()?;
     let method = args.method.method();
+    let show = Progress::new("render");
     let built = bench::build(&device, &spec, method, args.n, args.budget)?;
+    show.finished(&format!(
+        "{} built in {:.1} ms",
+        method.name(),
+        built.build_ms
+    ));
     let (w, h) = args.size;
     let probe = DisplacedMesh::new(spec.mesh.clone(), 1, spec.displacement.clone())?;
     let diagonal = microwalk::lab::compare::diagonal(&probe);
     let offset = (1e-4 * diagonal) as f32;
+    let step: &mut dyn FnMut(Step) = &mut |s| show.step(s);
     let frame = match (&built.mesh, args.shading) {
         (Some(mesh), ShadingArg::Smooth) => {
-            let smooth = microwalk::lab::render::Smooth {
+            let smooth = render::Smooth {
                 // The walk scenes hold one geometry.
                 geom_id: 0,
                 shader: microwalk::shading::Shader::new(mesh.clone()),
             };
-            microwalk::lab::render::render(&built.scene, &spec.camera, w, h, offset, &smooth)
+            render::render_with_progress(&built.scene, &spec.camera, w, h, offset, &smooth, step)
         }
         _ => {
-            let geometric = microwalk::lab::render::Geometric;
-            microwalk::lab::render::render(&built.scene, &spec.camera, w, h, offset, &geometric)
+            let geometric = render::Geometric;
+            render::render_with_progress(&built.scene, &spec.camera, w, h, offset, &geometric, step)
         }
     };
     match args.crop {
@@ -516,7 +467,7 @@ fn render(args: RenderArgs) -> Result<()> {
     let mrays = (frame.rays.len() as u64 + frame.shadow_rays) as f64
         / (frame.primary + frame.shadow).as_secs_f64()
         / 1e6;
-    println!(
+    show.suspend(|| println!(
         "{} {} {} = {}: build {:.1} ms ({}), primary {} rays {:.1} ms, shading normals {:.1} ms, \
          shadow {} rays {:.1} ms ({mrays:.3} Mrays/s on {} threads) -> {}",
         spec.name,
@@ -536,7 +487,7 @@ fn render(args: RenderArgs) -> Result<()> {
         frame.shadow.as_secs_f64() * 1e3,
         rayon::current_num_threads(),
         args.out.display()
-    );
+    ));
     if args.diff {
         let rate = match args.oracle_rate {
             Some(r) => r,
@@ -551,17 +502,19 @@ fn render(args: RenderArgs) -> Result<()> {
         };
         drop(built);
         let oracle = bench::build(&device, &spec, bench::Method::Subdiv, rate, args.budget)?;
-        let (reference, pinholes) =
-            microwalk::lab::metrics::trace_guarded(&oracle.scene, &frame.rays, bench::GUARD_EPS);
+        show.finished(&format!("oracle built in {:.1} ms", oracle.build_ms));
+        let (mut reference, mut pinholes) = (Vec::with_capacity(frame.rays.len()), 0);
+        render::by_rows(w, h, "oracle rays", step, |r| {
+            let (hits, patched) = microwalk::lab::metrics::trace_guarded(
+                &oracle.scene,
+                &frame.rays[r],
+                bench::GUARD_EPS,
+            );
+            reference.extend(hits);
+            pinholes += patched;
+        });
         let e = microwalk::lab::metrics::errors(&frame.hits, &reference, &frame.rays, diagonal);
-        let img = microwalk::lab::render::depth_diff(
-            &frame.hits,
-            &reference,
-            &frame.rays,
-            diagonal,
-            w,
-            h,
-        );
+        let img = render::depth_diff(&frame.hits, &reference, &frame.rays, diagonal, w, h);
         let stem = args.out.file_stem().unwrap_or_default().to_string_lossy();
         let ext = args
             .out
@@ -569,6 +522,7 @@ fn render(args: RenderArgs) -> Result<()> {
             .map_or("png".into(), |e| e.to_string_lossy());
         let path = args.out.with_file_name(format!("{stem}-diff.{ext}"));
         img.save(&path)?;
+        show.clear();
         println!(
             "against subdiv L = {rate} (built in {:.1} ms; {pinholes} pinholes patched): \
              mismatch {:.3e}, rms rel t {:.3e}, \
@@ -607,7 +561,9 @@ fn stress(args: StressArgs) -> Result<()> {
         seed: args.seed,
         only: args.case,
     };
-    let report = microwalk::lab::stress::run(&config)?;
+    let show = Progress::new("stress");
+    let report = microwalk::lab::stress::run_with_progress(&config, &mut |e| show.event(e))?;
+    show.clear();
     if args.json.as_deref() != Some("-") {
         print!("{}", microwalk::lab::stress::table(&report));
     }

@@ -526,28 +526,7 @@ pub struct BenchReport {
     pub best_within: Vec<BestWithin>,
 }
 
-/// What the bench reports as it goes.
-#[derive(Debug, Clone)]
-pub enum Event {
-    /// Starting step `index` of `total` (a row, or making rays, or the errors).
-    Started {
-        /// Which step (from 0).
-        index: usize,
-        /// Steps in all.
-        total: usize,
-        /// What it is.
-        what: String,
-    },
-    /// Finished step `index`: a line saying what it measured.
-    Finished {
-        /// Which step (from 0).
-        index: usize,
-        /// Steps in all.
-        total: usize,
-        /// What it measured.
-        line: String,
-    },
-}
+pub use crate::lab::progress::Event;
 
 /// Progress as the bench goes.
 pub type Progress<'a> = dyn FnMut(Event) + 'a;

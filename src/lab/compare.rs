@@ -195,19 +195,7 @@ pub fn compare<D: Displacement>(
     compare_with_progress(device, mesh, count, seed, &mut |_| {})
 }
 
-/// A step of [`compare_with_progress`]: `done` of `total` units of stage `stage` (a stage is
-/// finished when `done == total`), after `seconds` in that stage.
-#[derive(Debug, Clone, Copy)]
-pub struct Step<'a> {
-    /// The stage's name.
-    pub stage: &'a str,
-    /// Units done.
-    pub done: u64,
-    /// Units in the stage.
-    pub total: u64,
-    /// Seconds spent in the stage so far.
-    pub seconds: f64,
-}
+pub use crate::lab::progress::Step;
 
 /// [`compare`], reporting each stage (building the walk, building pretess, making the rays)
 /// when done and the tracing as it goes (in 64 blocks of rays).

@@ -1,7 +1,7 @@
 //! The lab: what we measure microwalk with, behind the `lab` feature (on by default in this
 //! repository, off for a renderer that depends on the crate). The [`oracle`] (Embree's displaced
 //! subdivision), the [`bench`](mod@bench) and [`compare`] harnesses and their [`metrics`], the [`stress`]
-//! suite, built-in [`scenes`], [`render`] and [`plot`].
+//! suite, built-in [`scenes`], [`render`] and [`plot`], and [`progress`] on long runs.
 
 pub mod bench;
 pub mod compare;
@@ -10,6 +10,7 @@ pub mod heap;
 pub mod metrics;
 pub mod oracle;
 pub mod plot;
+pub mod progress;
 pub mod rays;
 pub mod render;
 pub mod scan;

@@ -2,7 +2,8 @@
 //! rays through Embree's occlusion queries, and a false-colour image of the depth difference
 //! to a reference.
 
-use std::time::{Duration, Instant};
+use std::ops::Range;
+use std::time::Duration;
 
 use glam::Vec3;
 use rayon::prelude::*;
@@ -10,6 +11,7 @@ use rayon::prelude::*;
 use crate::displacement::Displacement;
 use crate::embree::{Hit, Ray, Scene};
 use crate::lab::metrics;
+use crate::lab::progress::{Step, in_blocks};
 use crate::lab::scenes::Camera;
 use crate::shading::Shader;
 
@@ -139,51 +141,92 @@ pub fn render(
     offset: f32,
     normals: &dyn Normals,
 ) -> Frame {
+    render_with_progress(scene, camera, width, height, offset, normals, &mut |_| {})
+}
+
+/// Bands of rows each pass of [`render_with_progress`] reports.
+const BANDS: u32 = 64;
+
+/// Runs `work` on the rays of the image, `width` a row, band after band of rows, reporting
+/// the rows done of stage `stage` to `progress`; returns the time spent in `work`.
+pub fn by_rows(
+    width: u32,
+    height: u32,
+    stage: &str,
+    progress: &mut dyn FnMut(Step),
+    mut work: impl FnMut(Range<usize>),
+) -> Duration {
+    let w = width as usize;
+    let band = height.div_ceil(BANDS) as usize;
+    in_blocks(height as usize, band, stage, progress, |rows| {
+        work(rows.start * w..rows.end * w)
+    })
+}
+
+/// [`render`], reporting each pass (primary rays, shading normals, shading and shadow rays)
+/// by rows of the image as it goes.
+pub fn render_with_progress(
+    scene: &Scene,
+    camera: &Camera,
+    width: u32,
+    height: u32,
+    offset: f32,
+    normals: &dyn Normals,
+    progress: &mut dyn FnMut(Step),
+) -> Frame {
     let rays = metrics::camera_rays(camera, width, height);
-    let (hits, primary) = metrics::trace(scene, &rays);
+    let mut hits = Vec::with_capacity(rays.len());
+    let primary = by_rows(width, height, "primary rays", progress, |r| {
+        hits.extend(metrics::trace(scene, &rays[r]).0)
+    });
     let light = light_dir(camera);
-    let start = Instant::now();
-    let shading: Vec<Option<Vec3>> = hits
-        .par_iter()
-        .map(|h| h.as_ref().and_then(|h| normals.normal(h)))
-        .collect();
-    let shading_time = start.elapsed();
-    let start = Instant::now();
-    let shaded: Vec<[f32; 3]> = rays
-        .par_iter()
-        .zip(hits.par_iter())
-        .zip(shading.par_iter())
-        .map(|((ray, hit), smooth)| {
-            let d = ray.dir.normalize();
-            let Some(h) = hit else {
-                // Sky: a gradient by the ray's elevation.
-                let e = d.dot(camera.up).clamp(-1.0, 1.0) * 0.5 + 0.5;
-                return [0.55 + 0.2 * e, 0.62 + 0.2 * e, 0.72 + 0.25 * e];
-            };
-            let mut ng = h.ng.normalize_or_zero();
-            let mut n = smooth.unwrap_or(ng);
-            if ng.dot(d) > 0.0 {
-                ng = -ng;
-            }
-            // The shading normal on the viewer's side of the surface.
-            if n.dot(ng) < 0.0 {
-                n = -n;
-            }
-            let p = ray.at(h.t);
-            let lit = n.dot(light);
-            let sun = if lit > 0.0 && ng.dot(light) > 0.0 {
-                let shadow = Ray::new(p + ng * offset, light);
-                if scene.occluded1(&shadow) { 0.0 } else { lit }
-            } else {
-                0.0
-            };
-            let sky = 0.25 + 0.15 * n.dot(camera.up);
-            let albedo = [0.78, 0.66, 0.52];
-            let e = 0.95 * sun + sky;
-            [albedo[0] * e, albedo[1] * e, albedo[2] * e]
-        })
-        .collect();
-    let shadow = start.elapsed();
+    let mut shading: Vec<Option<Vec3>> = Vec::with_capacity(rays.len());
+    let shading_time = by_rows(width, height, "shading normals", progress, |r| {
+        shading.par_extend(
+            hits[r]
+                .par_iter()
+                .map(|h| h.as_ref().and_then(|h| normals.normal(h))),
+        )
+    });
+    let shade = |ray: &Ray, hit: &Option<Hit>, smooth: &Option<Vec3>| {
+        let d = ray.dir.normalize();
+        let Some(h) = hit else {
+            // Sky: a gradient by the ray's elevation.
+            let e = d.dot(camera.up).clamp(-1.0, 1.0) * 0.5 + 0.5;
+            return [0.55 + 0.2 * e, 0.62 + 0.2 * e, 0.72 + 0.25 * e];
+        };
+        let mut ng = h.ng.normalize_or_zero();
+        let mut n = smooth.unwrap_or(ng);
+        if ng.dot(d) > 0.0 {
+            ng = -ng;
+        }
+        // The shading normal on the viewer's side of the surface.
+        if n.dot(ng) < 0.0 {
+            n = -n;
+        }
+        let p = ray.at(h.t);
+        let lit = n.dot(light);
+        let sun = if lit > 0.0 && ng.dot(light) > 0.0 {
+            let shadow = Ray::new(p + ng * offset, light);
+            if scene.occluded1(&shadow) { 0.0 } else { lit }
+        } else {
+            0.0
+        };
+        let sky = 0.25 + 0.15 * n.dot(camera.up);
+        let albedo = [0.78, 0.66, 0.52];
+        let e = 0.95 * sun + sky;
+        [albedo[0] * e, albedo[1] * e, albedo[2] * e]
+    };
+    let mut shaded: Vec<[f32; 3]> = Vec::with_capacity(rays.len());
+    let shadow = by_rows(width, height, "shadow rays", progress, |r| {
+        shaded.par_extend(
+            rays[r.clone()]
+                .par_iter()
+                .zip(hits[r.clone()].par_iter())
+                .zip(shading[r].par_iter())
+                .map(|((ray, hit), smooth)| shade(ray, hit, smooth)),
+        )
+    });
     let shadow_rays = hits.iter().filter(|h| h.is_some()).count() as u64;
     let rgb = shaded.iter().flat_map(|c| c.map(to_u8)).collect();
     Frame {

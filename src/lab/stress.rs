@@ -23,7 +23,10 @@
 //! `pretess_leaks`, `pretess_mismatches` and `pretess_errors` count the same for `pretess`
 //! (Embree's triangles, single precision) on the same rays.
 
+use std::cell::RefCell;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
 
 use glam::{DVec3, Vec2, Vec3};
 use rand::{Rng, SeedableRng};
@@ -38,6 +41,7 @@ use crate::embree::{Device, Hit, Ray, Scene};
 use crate::error::{Error, Result};
 use crate::grid::{Cell, GridVertex};
 use crate::lab::compare::{diagonal, pretess_scene, walk_cell, walk_scene};
+use crate::lab::progress::Event;
 use crate::lab::{rays, scenes};
 use crate::mesh::{DisplacedMesh, MAX_N, MeshData};
 use crate::microtriangle::{WatertightRay, refine};
@@ -250,6 +254,21 @@ pub const CASES: [(&str, &str); 25] = [
 
 /// Runs the suite.
 pub fn run(config: &Config) -> Result<Report> {
+    run_with_progress(config, &mut |_| {})
+}
+
+/// How often [`run_with_progress`] reports the rays a case has shot.
+const REPORT_EVERY: Duration = Duration::from_millis(250);
+
+thread_local! {
+    /// Where [`tally`] counts the rays it has shot, on the thread [`run_with_progress`] runs a
+    /// case on (none elsewhere).
+    static SHOT: RefCell<Option<Arc<AtomicU64>>> = const { RefCell::new(None) };
+}
+
+/// [`run`], reporting each case as it starts, the rays it has shot as it goes (every quarter
+/// of a second) and a line when it is done.
+pub fn run_with_progress(config: &Config, progress: &mut dyn FnMut(Event)) -> Result<Report> {
     let start = std::time::Instant::now();
     let device = Device::new()?;
     let mut report = Report {
@@ -257,15 +276,42 @@ pub fn run(config: &Config) -> Result<Report> {
         rays_per_case: config.rays as u64,
         ..Default::default()
     };
-    for (k, (name, what)) in CASES.iter().enumerate() {
-        if !config.only.is_empty() && !config.only.iter().any(|o| name.contains(o.as_str())) {
-            continue;
-        }
+    let chosen: Vec<(usize, &(&str, &str))> = CASES
+        .iter()
+        .enumerate()
+        .filter(|(_, (name, _))| {
+            config.only.is_empty() || config.only.iter().any(|o| name.contains(o.as_str()))
+        })
+        .collect();
+    let total = chosen.len();
+    for (index, &(k, (name, what))) in chosen.iter().enumerate() {
         let seed = config
             .seed
             .wrapping_mul(0x9e37_79b9_7f4a_7c15)
             .wrapping_add(k as u64);
-        let mut r = run_case(&device, name, config.rays, seed)?;
+        let case_start = std::time::Instant::now();
+        let shot = Arc::new(AtomicU64::new(0));
+        let done = AtomicBool::new(false);
+        let here = std::thread::current();
+        let mut r = std::thread::scope(|scope| {
+            let case = scope.spawn(|| {
+                SHOT.set(Some(shot.clone()));
+                let r = run_case(&device, name, config.rays, seed);
+                done.store(true, Ordering::Release);
+                here.unpark();
+                r
+            });
+            loop {
+                let what = format!("{name}: {} rays", shot.load(Ordering::Relaxed));
+                progress(Event::Started { index, total, what });
+                if done.load(Ordering::Acquire) || case.is_finished() {
+                    break;
+                }
+                std::thread::park_timeout(REPORT_EVERY);
+            }
+            case.join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+        })?;
         let mut times = std::mem::take(&mut r.ray_us);
         times.sort_unstable_by(f32::total_cmp);
         if !times.is_empty() {
@@ -282,6 +328,15 @@ pub fn run(config: &Config) -> Result<Report> {
         report.total_pretess_leaks += r.pretess_leaks.unwrap_or(0);
         report.total_pretess_mismatches += r.pretess_mismatches.unwrap_or(0);
         report.total_pretess_errors += r.pretess_errors.unwrap_or(0);
+        let line = format!(
+            "{name}: {} rays, {} leaks, {} mismatches, {} errors in {:.1} s",
+            r.rays,
+            r.leaks,
+            r.mismatches,
+            r.errors,
+            case_start.elapsed().as_secs_f64()
+        );
+        progress(Event::Finished { index, total, line });
         report.cases.push(r);
     }
     report.seconds = start.elapsed().as_secs_f64();
@@ -772,13 +827,18 @@ impl Bench {
 
 /// `one` for every shot, in parallel, tallied; the rays' times kept in the shots' order.
 fn tally(shots: &[Shot], one: impl Fn(&Shot) -> CaseResult + Sync) -> CaseResult {
+    let shot = SHOT.with_borrow(Clone::clone);
     shots
         .par_chunks(1024)
         .map(|chunk| {
-            chunk.iter().fold(CaseResult::default(), |mut a, s| {
+            let r = chunk.iter().fold(CaseResult::default(), |mut a, s| {
                 a.merge(&one(s));
                 a
-            })
+            });
+            if let Some(shot) = &shot {
+                shot.fetch_add(chunk.len() as u64, Ordering::Relaxed);
+            }
+            r
         })
         .reduce(CaseResult::default, |mut a, b| {
             a.merge(&b);
