@@ -7,9 +7,7 @@
 //! recorded in the geometry's [`CallbackLog`]), and hand every candidate hit to Embree's filter
 //! functions before accepting it.
 
-use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::Arc;
-use std::sync::Mutex;
 
 use glam::Vec3;
 
@@ -21,13 +19,14 @@ use crate::error::{Error, Result};
 use crate::ffi;
 use crate::ffi::packet::{Soa, hit, ray};
 use crate::mesh::DisplacedMesh;
+use crate::panic::FirstPanic;
 use crate::walk::{MicroHit, WalkRay, WalkStats, walk};
 
 /// What the callbacks of one displaced geometry did: panics caught and work counted (per
 /// thread, so that counting never makes the threads tracing it contend).
 #[derive(Debug, Default)]
 pub struct CallbackLog {
-    panic: Mutex<Option<String>>,
+    panic: FirstPanic,
     /// Walks, cells, heights, bounds, rays on the general route, its boxes.
     counts: Shards<6>,
 }
@@ -52,8 +51,7 @@ pub struct Counters {
 impl CallbackLog {
     /// The first panic caught in a callback since the last call, as an error.
     pub fn take_error(&self) -> Option<Error> {
-        let mut slot = self.panic.lock().unwrap_or_else(|p| p.into_inner());
-        slot.take().map(Error::CallbackPanic)
+        self.panic.take_error()
     }
 
     /// The walks' work since the last reset.
@@ -74,10 +72,6 @@ impl CallbackLog {
         self.counts.reset();
     }
 
-    fn record_panic(&self, payload: Box<dyn std::any::Any + Send>) {
-        record_first_panic(&self.panic, payload);
-    }
-
     fn count(&self, stats: &WalkStats, rays: u64, general: bool) {
         self.counts.add([
             rays,
@@ -88,20 +82,6 @@ impl CallbackLog {
             stats.boxes,
         ]);
     }
-}
-
-/// Keeps the text of the first panic caught by a callback in `slot` (later ones are dropped).
-pub(crate) fn record_first_panic(
-    slot: &Mutex<Option<String>>,
-    payload: Box<dyn std::any::Any + Send>,
-) {
-    let text = payload
-        .downcast_ref::<&str>()
-        .map(|s| s.to_string())
-        .or_else(|| payload.downcast_ref::<String>().cloned())
-        .unwrap_or_else(|| "non-string panic payload".into());
-    let mut slot = slot.lock().unwrap_or_else(|p| p.into_inner());
-    slot.get_or_insert(text);
 }
 
 /// The state Embree's callbacks point at, owned by the `Geometry`.
@@ -149,14 +129,7 @@ pub fn callback_log(geometry: &Geometry) -> Option<&Arc<CallbackLog>> {
 
 /// Runs `f`, catching a panic: the panic is recorded in `log` and `fallback` returned.
 fn guarded<R>(log: &CallbackLog, fallback: R, f: impl FnOnce() -> R) -> R {
-    match catch_unwind(AssertUnwindSafe(f)) {
-        Ok(r) => r,
-        Err(payload) => {
-            // Recording must not unwind either: a panic while recording is swallowed.
-            let _ = catch_unwind(AssertUnwindSafe(|| log.record_panic(payload)));
-            fallback
-        }
-    }
+    crate::panic::guarded(&log.panic, fallback, f)
 }
 
 unsafe extern "C" fn bounds_callback<D: Displacement>(

@@ -36,6 +36,7 @@ pub mod grid;
 pub mod lab;
 pub mod mesh;
 pub mod microtriangle;
+mod panic;
 pub mod patch;
 pub mod pretess;
 pub mod shading;

@@ -35,31 +35,110 @@ fn ok(status: MwStatus) {
     assert_eq!(status, MwStatus::Ok, "{text:?}");
 }
 
+/// `data`'s arrays, flat as the C constructors take them.
+struct CArrays {
+    positions: Vec<f32>,
+    normals: Vec<f32>,
+    uvs: Option<Vec<f32>>,
+    indices: Vec<u32>,
+}
+
+impl CArrays {
+    fn of(data: &MeshData) -> CArrays {
+        let flat = |v: &[Vec3]| v.iter().flat_map(|p| p.to_array()).collect();
+        CArrays {
+            positions: flat(&data.positions),
+            normals: flat(&data.normals),
+            uvs: data
+                .uvs
+                .as_ref()
+                .map(|u| u.iter().flat_map(|t| t.to_array()).collect()),
+            indices: data.triangles.iter().flatten().copied().collect(),
+        }
+    }
+
+    fn uvs(&self) -> *const f32 {
+        self.uvs.as_ref().map_or(null(), |u| u.as_ptr())
+    }
+
+    fn vertex_count(&self) -> usize {
+        self.positions.len() / 3
+    }
+
+    fn triangle_count(&self) -> usize {
+        self.indices.len() / 3
+    }
+}
+
 /// A mesh through `mw_mesh_new` from `data`.
 fn c_mesh(data: &MeshData, n: u32, d: *const MwDisplacement) -> *mut MwMesh {
-    let flat = |v: &[Vec3]| v.iter().flat_map(|p| p.to_array()).collect::<Vec<f32>>();
-    let (p, nv) = (flat(&data.positions), flat(&data.normals));
-    let uv: Option<Vec<f32>> = data
-        .uvs
-        .as_ref()
-        .map(|u| u.iter().flat_map(|t| t.to_array()).collect());
-    let idx: Vec<u32> = data.triangles.iter().flatten().copied().collect();
+    let a = CArrays::of(data);
     let mut mesh = null_mut();
     // SAFETY: the arrays hold what the counts say.
     ok(unsafe {
         mw_mesh_new(
-            p.as_ptr(),
-            nv.as_ptr(),
-            uv.as_ref().map_or(null(), |u| u.as_ptr()),
-            data.positions.len(),
-            idx.as_ptr(),
-            data.triangles.len(),
+            a.positions.as_ptr(),
+            a.normals.as_ptr(),
+            a.uvs(),
+            a.vertex_count(),
+            a.indices.as_ptr(),
+            a.triangle_count(),
             n,
             d,
             &mut mesh,
         )
     });
     mesh
+}
+
+/// A mesh through `mw_mesh_new_with_options` from `data`.
+fn c_mesh_with(data: &MeshData, options: &MwMeshOptions, d: *const MwDisplacement) -> *mut MwMesh {
+    let a = CArrays::of(data);
+    let mut mesh = null_mut();
+    // SAFETY: the arrays hold what the counts say.
+    ok(unsafe {
+        mw_mesh_new_with_options(
+            a.positions.as_ptr(),
+            a.normals.as_ptr(),
+            a.uvs(),
+            a.vertex_count(),
+            a.indices.as_ptr(),
+            a.triangle_count(),
+            options,
+            d,
+            &mut mesh,
+        )
+    });
+    mesh
+}
+
+/// The options `mw_mesh_new` uses (`MW_MESH_OPTIONS_INIT(n)`).
+fn default_options(n: u32) -> MwMeshOptions {
+    MwMeshOptions {
+        size: std::mem::size_of::<MwMeshOptions>(),
+        n,
+        patches_per_side: 0,
+        hierarchy: 1,
+        reserved: 0,
+        cache_bytes: MW_CACHE_BYTES_DEFAULT,
+    }
+}
+
+/// Attaches `mesh` to a new scene on `device`, traces it with `trace`, then detaches it and
+/// frees the mesh.
+fn trace_attached<T>(device: &Device, mesh: *mut MwMesh, trace: impl FnOnce(&Scene) -> T) -> T {
+    let mut scene = Scene::new(device).unwrap();
+    let mut id = 0;
+    // SAFETY: live handles.
+    ok(unsafe { mw_mesh_attach(mesh, scene.as_raw(), &mut id) });
+    scene.commit().unwrap();
+    let traced = trace(&scene);
+    // SAFETY: no thread traces the scene now; the mesh is freed once.
+    unsafe {
+        ok(mw_detach(scene.as_raw(), id));
+        mw_mesh_free(mesh);
+    }
+    traced
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -188,16 +267,10 @@ fn nan_heights_become_the_lower_bound() {
     let mesh = c_mesh(&data, 5, d);
     unsafe { mw_displacement_free(d) };
     let device = Device::new().unwrap();
-    let mut scene = Scene::new(&device).unwrap();
-    let mut id = 0;
-    ok(unsafe { mw_mesh_attach(mesh, scene.as_raw(), &mut id) });
-    scene.commit().unwrap();
-    let hit = scene
-        .intersect1(&Ray::new(Vec3::new(0.2, 0.3, 1.0), -Vec3::Z))
+    let ray = Ray::new(Vec3::new(0.2, 0.3, 1.0), -Vec3::Z);
+    let hit = trace_attached(&device, mesh, |scene| scene.intersect1(&ray))
         .expect("a hit on the clamped surface");
     assert!((hit.t - 1.2).abs() < 1e-5, "t = {}", hit.t);
-    ok(unsafe { mw_detach(scene.as_raw(), id) });
-    unsafe { mw_mesh_free(mesh) };
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -209,31 +282,23 @@ fn hit_queries_name_the_microtriangle_that_was_hit() {
     let _serial = serial();
     let data = scenes::terrain(4).mesh;
     let n = 7;
-    let mut d = null_mut();
-    ok(unsafe { mw_displacement_fbm(0.08, 2.0, 4, 2.0, 0.5, 3, &mut d) });
+    let d = terrain_fbm();
     let mesh = c_mesh(&data, n, d);
     unsafe { mw_displacement_free(d) };
-    let rust_mesh = DisplacedMesh::new(
-        data.clone(),
-        n,
-        Fbm {
-            amplitude: 0.08,
-            frequency: 2.0,
-            octaves: 4,
-            lacunarity: 2.0,
-            gain: 0.5,
-            seed: 3,
-        },
-    )
-    .unwrap();
+    let rust_mesh = DisplacedMesh::new(data.clone(), n, TERRAIN_FBM).unwrap();
     let device = Device::new().unwrap();
-    let mut scene = Scene::new(&device).unwrap();
-    let mut id = 0;
-    ok(unsafe { mw_mesh_attach(mesh, scene.as_raw(), &mut id) });
-    scene.commit().unwrap();
+    let checked = trace_attached(&device, mesh, |scene| {
+        check_hit_queries(scene, mesh, &rust_mesh)
+    });
+    assert!(checked > 500, "only {checked} hits checked");
+}
 
+/// Checks `mw_mesh_hit` and `mw_mesh_microtriangle` against `rust_mesh` at the hits of seeded
+/// random rays on `scene`, which traces `mesh`; returns how many hits it checked.
+fn check_hit_queries(scene: &Scene, mesh: *mut MwMesh, rust_mesh: &DisplacedMesh<Fbm>) -> usize {
+    let n = rust_mesh.n();
     let mut checked = 0;
-    for r in rays::random_rays(&rust_mesh, 4000, 5) {
+    for r in rays::random_rays(rust_mesh, 4000, 5) {
         let Some(hit) = scene.intersect1(&r) else {
             continue;
         };
@@ -273,9 +338,7 @@ fn hit_queries_name_the_microtriangle_that_was_hit() {
         assert!(hit.ng.as_dvec3().normalize().dot(normal) > 0.9999);
         checked += 1;
     }
-    assert!(checked > 500, "only {checked} hits checked");
-    ok(unsafe { mw_detach(scene.as_raw(), id) });
-    unsafe { mw_mesh_free(mesh) };
+    checked
 }
 
 #[test]
@@ -470,14 +533,6 @@ fn bits(s: &MwShading) -> Vec<u32> {
 fn c_shading_is_the_rust_shading_bit_for_bit_from_many_threads() {
     use rand::{Rng, SeedableRng};
     let _serial = serial();
-    let fbm = Fbm {
-        amplitude: 0.08,
-        frequency: 2.0,
-        octaves: 4,
-        lacunarity: 2.0,
-        gain: 0.5,
-        seed: 3,
-    };
     // A terrain with uvs (uv tangents) and a sphere without (frames), both with shared edges
     // and vertices whose normals the shader sums over several base triangles.
     let terrain = scenes::terrain(4).mesh;
@@ -485,34 +540,27 @@ fn c_shading_is_the_rust_shading_bit_for_bit_from_many_threads() {
     sphere.uvs = None;
     let mut uv_tangents = 0;
     for (data, n) in [(terrain, 7), (sphere, 5)] {
-        let mut d = null_mut();
-        ok(unsafe { mw_displacement_fbm(0.08, 2.0, 4, 2.0, 0.5, 3, &mut d) });
+        let d = terrain_fbm();
         let mesh = c_mesh(&data, n, d);
+        let traced_mesh = c_mesh(&data, n, d);
         unsafe { mw_displacement_free(d) };
         let mut shader = null_mut();
         ok(unsafe { mw_shader_new(mesh, &mut shader) });
         // The shader keeps the mesh alive.
         unsafe { mw_mesh_free(mesh) };
-        let rust_mesh = Arc::new(DisplacedMesh::new(data.clone(), n, fbm).unwrap());
+        let rust_mesh = Arc::new(DisplacedMesh::new(data.clone(), n, TERRAIN_FBM).unwrap());
         let rust = microwalk::Shader::new(rust_mesh.clone());
 
         // Hits traced through a C geometry of the same mesh, and random (prim, u, v), some
         // outside the triangle (clamped), on base edges and vertices.
         let device = Device::new().unwrap();
-        let mut scene = Scene::new(&device).unwrap();
-        let mut id = 0;
-        let traced_mesh = c_mesh(&data, n, {
-            let mut d = null_mut();
-            ok(unsafe { mw_displacement_fbm(0.08, 2.0, 4, 2.0, 0.5, 3, &mut d) });
-            d
+        let mut queries: Vec<(u32, f32, f32)> = trace_attached(&device, traced_mesh, |scene| {
+            rays::random_rays(&rust_mesh, 3000, 9)
+                .iter()
+                .filter_map(|r| scene.intersect1(r))
+                .map(|h| (h.prim_id, h.u, h.v))
+                .collect()
         });
-        ok(unsafe { mw_mesh_attach(traced_mesh, scene.as_raw(), &mut id) });
-        scene.commit().unwrap();
-        let mut queries: Vec<(u32, f32, f32)> = rays::random_rays(&rust_mesh, 3000, 9)
-            .iter()
-            .filter_map(|r| scene.intersect1(r))
-            .map(|h| (h.prim_id, h.u, h.v))
-            .collect();
         let traced = queries.len();
         assert!(traced > 1000, "only {traced} hits");
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(17);
@@ -556,11 +604,7 @@ fn c_shading_is_the_rust_shading_bit_for_bit_from_many_threads() {
                 uv_tangents += (c[k].tangents == MW_TANGENTS_UV) as usize;
             }
         }
-        ok(unsafe { mw_detach(scene.as_raw(), id) });
-        unsafe {
-            mw_mesh_free(traced_mesh);
-            mw_shader_free(shader);
-        }
+        unsafe { mw_shader_free(shader) };
     }
     // The terrain's uvs give uv tangents (all but degenerate spots).
     assert!(uv_tangents > 3500, "{uv_tangents} uv tangents");
@@ -571,64 +615,27 @@ fn mesh_options_keep_the_hits() {
     let _serial = serial();
     let data = scenes::terrain(3).mesh;
     let n = 48;
-    let mut d = null_mut();
-    ok(unsafe { mw_displacement_fbm(0.08, 2.0, 4, 2.0, 0.5, 3, &mut d) });
-    let flat = |v: &[Vec3]| v.iter().flat_map(|p| p.to_array()).collect::<Vec<f32>>();
-    let (p, nv) = (flat(&data.positions), flat(&data.normals));
-    let idx: Vec<u32> = data.triangles.iter().flatten().copied().collect();
-    let rust_mesh = DisplacedMesh::new(
-        data.clone(),
-        n,
-        Fbm {
-            amplitude: 0.08,
-            frequency: 2.0,
-            octaves: 4,
-            lacunarity: 2.0,
-            gain: 0.5,
-            seed: 3,
-        },
-    )
-    .unwrap();
+    let d = terrain_fbm();
+    let rust_mesh = DisplacedMesh::new(data.clone(), n, TERRAIN_FBM).unwrap();
     let rays = rays::random_rays(&rust_mesh, 3000, 21);
     let device = Device::new().unwrap();
     let mut images = Vec::new();
     for (patches, hierarchy) in [(0, 1), (1, 0), (1, 1), (4, 0), (48, 1)] {
         let options = MwMeshOptions {
-            size: std::mem::size_of::<MwMeshOptions>(),
-            n,
             patches_per_side: patches,
             hierarchy,
-            reserved: 0,
-            cache_bytes: MW_CACHE_BYTES_DEFAULT,
+            ..default_options(n)
         };
-        let mut mesh = null_mut();
-        ok(unsafe {
-            mw_mesh_new_with_options(
-                p.as_ptr(),
-                nv.as_ptr(),
-                null(),
-                data.positions.len(),
-                idx.as_ptr(),
-                data.triangles.len(),
-                &options,
-                d,
-                &mut mesh,
-            )
+        let mesh = c_mesh_with(&data, &options, d);
+        let hits: Vec<Option<[u32; 4]>> = trace_attached(&device, mesh, |scene| {
+            rays.iter()
+                .map(|r| {
+                    scene
+                        .intersect1(r)
+                        .map(|h| [h.prim_id, h.t.to_bits(), h.u.to_bits(), h.v.to_bits()])
+                })
+                .collect()
         });
-        let mut scene = Scene::new(&device).unwrap();
-        let mut id = 0;
-        ok(unsafe { mw_mesh_attach(mesh, scene.as_raw(), &mut id) });
-        scene.commit().unwrap();
-        let hits: Vec<Option<[u32; 4]>> = rays
-            .iter()
-            .map(|r| {
-                scene
-                    .intersect1(r)
-                    .map(|h| [h.prim_id, h.t.to_bits(), h.u.to_bits(), h.v.to_bits()])
-            })
-            .collect();
-        ok(unsafe { mw_detach(scene.as_raw(), id) });
-        unsafe { mw_mesh_free(mesh) };
         images.push(hits);
     }
     let hit = images[0].iter().filter(|h| h.is_some()).count();
@@ -642,6 +649,7 @@ fn mesh_options_keep_the_hits() {
             rays.len()
         );
     }
+    // SAFETY: freed once.
     unsafe { mw_displacement_free(d) };
 }
 
@@ -765,9 +773,6 @@ fn cache_limits_are_kept_and_keep_the_hits() {
     let data = scenes::sphere(2).mesh;
     let n = 48;
     let d = terrain_fbm();
-    let flat = |v: &[Vec3]| v.iter().flat_map(|p| p.to_array()).collect::<Vec<f32>>();
-    let (p, nv) = (flat(&data.positions), flat(&data.normals));
-    let idx: Vec<u32> = data.triangles.iter().flatten().copied().collect();
     let rust_mesh = DisplacedMesh::new(data.clone(), n, TERRAIN_FBM).unwrap();
     let rays = rays::random_rays(&rust_mesh, 4000, 23);
     let device = Device::new().unwrap();
@@ -776,44 +781,21 @@ fn cache_limits_are_kept_and_keep_the_hits() {
     for cache_bytes in [MW_CACHE_BYTES_DEFAULT, 0, small] {
         let options = MwMeshOptions {
             cache_bytes,
-            ..MwMeshOptions {
-                size: std::mem::size_of::<MwMeshOptions>(),
-                n,
-                patches_per_side: 0,
-                hierarchy: 1,
-                reserved: 0,
-                cache_bytes: 0,
-            }
+            ..default_options(n)
         };
-        let mut mesh = null_mut();
-        // SAFETY: the arrays hold what the counts say.
-        ok(unsafe {
-            mw_mesh_new_with_options(
-                p.as_ptr(),
-                nv.as_ptr(),
-                null(),
-                data.positions.len(),
-                idx.as_ptr(),
-                data.triangles.len(),
-                &options,
-                d,
-                &mut mesh,
-            )
+        let mesh = c_mesh_with(&data, &options, d);
+        let (hits, cache) = trace_attached(&device, mesh, |scene| {
+            // From many threads at once: the limit holds under contention too.
+            let hits: Vec<Option<Hit>> = rays.par_iter().map(|r| scene.intersect1(r)).collect();
+            let mut cache = MwCacheStats {
+                bytes: 1,
+                hits: 1,
+                misses: 1,
+            };
+            // SAFETY: a live mesh; `cache` is writable.
+            ok(unsafe { mw_mesh_cache_stats(mesh, &mut cache) });
+            (hits, cache)
         });
-        let mut scene = Scene::new(&device).unwrap();
-        let mut id = 0;
-        // SAFETY: live handles.
-        ok(unsafe { mw_mesh_attach(mesh, scene.as_raw(), &mut id) });
-        scene.commit().unwrap();
-        // From many threads at once: the limit holds under contention too.
-        let hits: Vec<Option<Hit>> = rays.par_iter().map(|r| scene.intersect1(r)).collect();
-        let mut cache = MwCacheStats {
-            bytes: 1,
-            hits: 1,
-            misses: 1,
-        };
-        // SAFETY: a live mesh; `cache` is writable.
-        ok(unsafe { mw_mesh_cache_stats(mesh, &mut cache) });
         println!("cache_bytes {cache_bytes}: {cache:?}");
         match cache_bytes {
             0 => assert_eq!(cache, MwCacheStats::default()),
@@ -826,9 +808,6 @@ fn cache_limits_are_kept_and_keep_the_hits() {
                 assert!(cache.misses > 0, "{cache:?}");
             }
         }
-        // SAFETY: no thread traces the scene now.
-        ok(unsafe { mw_detach(scene.as_raw(), id) });
-        unsafe { mw_mesh_free(mesh) };
         images.push(hits);
     }
     assert!(images[0].iter().flatten().count() > 1500);

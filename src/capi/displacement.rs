@@ -234,17 +234,10 @@ pub unsafe extern "C" fn mw_displacement_height_map_luma8(
     offset: f32,
     out: *mut *mut MwDisplacement,
 ) -> MwStatus {
-    guard("mw_displacement_height_map_luma8", || {
-        // SAFETY: the function's contract.
-        let out = unsafe { out_slot(out, "out") }?;
-        // SAFETY: `texels` is NULL or `texel_count` readable values (the contract).
-        let texels = unsafe { array(texels, texel_count, "texels") }?;
-        height_map_parameters(amplitude, offset)?;
-        height_map(
-            HeightMap::from_luma8(width, height, texels, amplitude, offset),
-            out,
-        )
-    })
+    let make = |texels: &[u8]| HeightMap::from_luma8(width, height, texels, amplitude, offset);
+    let name = "mw_displacement_height_map_luma8";
+    // SAFETY: the function's contract.
+    unsafe { texel_map(name, texels, texel_count, [amplitude, offset], out, make) }
 }
 
 /// `mw_displacement_height_map_luma16`: a 16-bit grayscale image, rows top first.
@@ -261,16 +254,33 @@ pub unsafe extern "C" fn mw_displacement_height_map_luma16(
     offset: f32,
     out: *mut *mut MwDisplacement,
 ) -> MwStatus {
-    guard("mw_displacement_height_map_luma16", || {
+    let make =
+        |texels: &[u16]| HeightMap::from_luma16(width, height, texels.to_vec(), amplitude, offset);
+    let name = "mw_displacement_height_map_luma16";
+    // SAFETY: the function's contract.
+    unsafe { texel_map(name, texels, texel_count, [amplitude, offset], out, make) }
+}
+
+/// The body of the height map constructor `name` from `texel_count` texels at `texels`, which
+/// `make` turns into the map: checks `out`, the texels, then `amplitude` and `offset`.
+///
+/// # Safety
+/// `texels` is NULL or `texel_count` readable values; `out` is NULL or writable.
+unsafe fn texel_map<T>(
+    name: &str,
+    texels: *const T,
+    texel_count: usize,
+    [amplitude, offset]: [f32; 2],
+    out: *mut *mut MwDisplacement,
+    make: impl FnOnce(&[T]) -> crate::Result<HeightMap>,
+) -> MwStatus {
+    guard(name, || {
         // SAFETY: the function's contract.
         let out = unsafe { out_slot(out, "out") }?;
         // SAFETY: `texels` is NULL or `texel_count` readable values (the contract).
         let texels = unsafe { array(texels, texel_count, "texels") }?;
         height_map_parameters(amplitude, offset)?;
-        height_map(
-            HeightMap::from_luma16(width, height, texels.to_vec(), amplitude, offset),
-            out,
-        )
+        height_map(make(texels), out)
     })
 }
 

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use glam::{Vec2, Vec3};
 
 use super::displacement::{CDisplacement, MwDisplacement};
-use super::{Failure, MwStatus, array, guard, guard_void, out_slot};
+use super::{Failure, MwStatus, array, guard, guard_void, out_slot, out_value};
 use crate::cache::CacheStats;
 use crate::embed;
 use crate::ffi;
@@ -150,18 +150,17 @@ pub unsafe extern "C" fn mw_mesh_new(
     displacement: *const MwDisplacement,
     out: *mut *mut MwMesh,
 ) -> MwStatus {
-    guard("mw_mesh_new", || {
-        let arrays = Arrays {
-            positions,
-            normals,
-            uvs,
-            vertex_count,
-            indices,
-            triangle_count,
-        };
-        // SAFETY: the function's contract.
-        unsafe { new_mesh(&arrays, n, None, true, None, displacement, out) }
-    })
+    let arrays = Arrays {
+        positions,
+        normals,
+        uvs,
+        vertex_count,
+        indices,
+        triangle_count,
+    };
+    let settings = || Ok(Settings::defaults(n));
+    // SAFETY: the function's contract.
+    unsafe { new_mesh("mw_mesh_new", &arrays, settings, displacement, out) }
 }
 
 /// `mw_mesh_new_with_options`: as `mw_mesh_new`, with the resolution, patches, hierarchy and
@@ -183,63 +182,26 @@ pub unsafe extern "C" fn mw_mesh_new_with_options(
     displacement: *const MwDisplacement,
     out: *mut *mut MwMesh,
 ) -> MwStatus {
-    guard("mw_mesh_new_with_options", || {
-        if options.is_null() {
-            // SAFETY: `out` is NULL or writable (the contract).
-            unsafe { out_slot(out, "out") }?;
-            return Err(Failure::null("options"));
-        }
-        if !options.is_aligned() {
-            // SAFETY: as above.
-            unsafe { out_slot(out, "out") }?;
-            return Err(Failure::invalid("options is not aligned"));
-        }
-        // SAFETY: non-null and aligned; the caller's `size` is read first, the rest only once
-        // it says the struct is this one.
-        let size = unsafe { (*options).size };
-        if size != std::mem::size_of::<MwMeshOptions>() {
-            // SAFETY: as above.
-            unsafe { out_slot(out, "out") }?;
-            return Err(Failure::invalid(format!(
-                "options->size is {size}, not sizeof(mw_mesh_options) = {}",
-                std::mem::size_of::<MwMeshOptions>()
-            )));
-        }
-        // SAFETY: a whole readable struct per the contract and its size.
-        let o = unsafe { *options };
-        let hierarchy = match o.hierarchy {
-            0 => false,
-            1 => true,
-            h => {
-                // SAFETY: as above.
-                unsafe { out_slot(out, "out") }?;
-                return Err(Failure::invalid(format!(
-                    "options->hierarchy is {h}, not 0 or 1"
-                )));
-            }
-        };
-        if o.reserved != 0 {
-            // SAFETY: as above.
-            unsafe { out_slot(out, "out") }?;
-            return Err(Failure::invalid(format!(
-                "options->reserved is {}, not 0",
-                o.reserved
-            )));
-        }
-        let patches = (o.patches_per_side != 0).then_some(o.patches_per_side);
-        let cache = (o.cache_bytes != MW_CACHE_BYTES_DEFAULT)
-            .then(|| usize::try_from(o.cache_bytes).unwrap_or(usize::MAX));
-        let arrays = Arrays {
-            positions,
-            normals,
-            uvs,
-            vertex_count,
-            indices,
-            triangle_count,
-        };
-        // SAFETY: the function's contract.
-        unsafe { new_mesh(&arrays, o.n, patches, hierarchy, cache, displacement, out) }
-    })
+    let arrays = Arrays {
+        positions,
+        normals,
+        uvs,
+        vertex_count,
+        indices,
+        triangle_count,
+    };
+    // SAFETY: `options` is NULL or readable (the contract).
+    let settings = || unsafe { Settings::read(options) };
+    // SAFETY: the function's contract.
+    unsafe {
+        new_mesh(
+            "mw_mesh_new_with_options",
+            &arrays,
+            settings,
+            displacement,
+            out,
+        )
+    }
 }
 
 /// The caller's mesh arrays, as `mw_mesh_new` takes them.
@@ -252,19 +214,126 @@ struct Arrays {
     triangle_count: usize,
 }
 
-/// Validates the arrays and builds the mesh with the given options into `out`.
-///
-/// # Safety
-/// As `mw_mesh_new`.
-unsafe fn new_mesh(
-    arrays: &Arrays,
+/// How a constructor builds the mesh: `mw_mesh_new`'s defaults, or read from `mw_mesh_options`.
+struct Settings {
     n: u32,
     patches: Option<u32>,
     hierarchy: bool,
     cache_bytes: Option<usize>,
+}
+
+impl Settings {
+    /// What `mw_mesh_new` uses (`MW_MESH_OPTIONS_INIT(n)`).
+    fn defaults(n: u32) -> Settings {
+        Settings {
+            n,
+            patches: None,
+            hierarchy: true,
+            cache_bytes: None,
+        }
+    }
+
+    /// The caller's options, checked.
+    ///
+    /// # Safety
+    /// `options` is NULL or points to a readable `mw_mesh_options` of at least the `size` it
+    /// gives.
+    unsafe fn read(options: *const MwMeshOptions) -> Result<Settings, Failure> {
+        if options.is_null() {
+            return Err(Failure::null("options"));
+        }
+        if !options.is_aligned() {
+            return Err(Failure::invalid("options is not aligned"));
+        }
+        // SAFETY: non-null and aligned; the caller's `size` is read first, the rest only once
+        // it says the struct is this one.
+        let size = unsafe { (*options).size };
+        if size != std::mem::size_of::<MwMeshOptions>() {
+            return Err(Failure::invalid(format!(
+                "options->size is {size}, not sizeof(mw_mesh_options) = {}",
+                std::mem::size_of::<MwMeshOptions>()
+            )));
+        }
+        // SAFETY: a whole readable struct per the contract and its size.
+        let o = unsafe { *options };
+        let hierarchy = match o.hierarchy {
+            0 => false,
+            1 => true,
+            h => {
+                return Err(Failure::invalid(format!(
+                    "options->hierarchy is {h}, not 0 or 1"
+                )));
+            }
+        };
+        if o.reserved != 0 {
+            return Err(Failure::invalid(format!(
+                "options->reserved is {}, not 0",
+                o.reserved
+            )));
+        }
+        Ok(Settings {
+            n: o.n,
+            patches: (o.patches_per_side != 0).then_some(o.patches_per_side),
+            hierarchy,
+            cache_bytes: (o.cache_bytes != MW_CACHE_BYTES_DEFAULT)
+                .then(|| usize::try_from(o.cache_bytes).unwrap_or(usize::MAX)),
+        })
+    }
+}
+
+/// The body of the constructor `name`: checks `out`, then the settings, the displacement and
+/// the arrays, and builds the mesh into `out`.
+///
+/// # Safety
+/// As `mw_mesh_new`.
+unsafe fn new_mesh(
+    name: &str,
+    arrays: &Arrays,
+    settings: impl FnOnce() -> Result<Settings, Failure>,
     displacement: *const MwDisplacement,
     out: *mut *mut MwMesh,
-) -> Result<(), Failure> {
+) -> MwStatus {
+    guard(name, || {
+        // SAFETY: `out` is NULL or writable (the contract).
+        let out = unsafe { out_slot(out, "out") }?;
+        let settings = settings()?;
+        if displacement.is_null() {
+            return Err(Failure::null("displacement"));
+        }
+        // SAFETY: a live handle per the contract.
+        let displacement = unsafe { &(*displacement).displacement };
+        // SAFETY: the contract.
+        let data = unsafe { mesh_data(arrays) }?;
+        if let Some(count) = displacement.bounds_count()
+            && count != arrays.triangle_count
+        {
+            return Err(Failure::invalid(format!(
+                "the callback displacement has bounds for {count} triangles but the mesh has \
+                 {}",
+                arrays.triangle_count
+            )));
+        }
+        let mut builder = DisplacedMesh::builder(data, displacement.clone())
+            .resolution(settings.n)
+            .hierarchy(settings.hierarchy);
+        if let Some(p) = settings.patches {
+            builder = builder.patches(p);
+        }
+        if let Some(limit) = settings.cache_bytes {
+            builder = builder.cache_bytes(limit);
+        }
+        *out = Box::into_raw(Box::new(MwMesh {
+            mesh: Arc::new(builder.build()?),
+        }));
+        Ok(())
+    })
+}
+
+/// The caller's arrays, checked and copied.
+///
+/// # Safety
+/// Each pointer is NULL or points to the number of readable items the header gives it.
+unsafe fn mesh_data(arrays: &Arrays) -> Result<MeshData, Failure> {
     let &Arrays {
         positions,
         normals,
@@ -273,13 +342,6 @@ unsafe fn new_mesh(
         indices,
         triangle_count,
     } = arrays;
-    // SAFETY: `out` is NULL or writable (the contract).
-    let out = unsafe { out_slot(out, "out") }?;
-    if displacement.is_null() {
-        return Err(Failure::null("displacement"));
-    }
-    // SAFETY: a live handle per the contract.
-    let displacement = unsafe { &(*displacement).displacement };
     let floats = |k: usize| {
         vertex_count
             .checked_mul(k)
@@ -301,34 +363,13 @@ unsafe fn new_mesh(
         .ok_or_else(|| Failure::invalid(format!("triangle_count {triangle_count} is too large")))?;
     // SAFETY: as above, `3 * triangle_count` indices.
     let idx = unsafe { array(indices, index_count, "indices") }?;
-    if let Some(count) = displacement.bounds_count()
-        && count != triangle_count
-    {
-        return Err(Failure::invalid(format!(
-            "the callback displacement has bounds for {count} triangles but the mesh has \
-             {triangle_count}"
-        )));
-    }
     let vec3 = |a: &[f32]| a.chunks_exact(3).map(Vec3::from_slice).collect();
-    let data = MeshData {
+    Ok(MeshData {
         positions: vec3(p),
         normals: vec3(nv),
         uvs: uv.map(|a| a.chunks_exact(2).map(Vec2::from_slice).collect()),
         triangles: idx.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
-    };
-    let mut builder = DisplacedMesh::builder(data, displacement.clone())
-        .resolution(n)
-        .hierarchy(hierarchy);
-    if let Some(p) = patches {
-        builder = builder.patches(p);
-    }
-    if let Some(limit) = cache_bytes {
-        builder = builder.cache_bytes(limit);
-    }
-    *out = Box::into_raw(Box::new(MwMesh {
-        mesh: Arc::new(builder.build()?),
-    }));
-    Ok(())
+    })
 }
 
 /// `mw_mesh_free`: releases the handle. Safe at any time: geometries made from the mesh keep
@@ -355,15 +396,8 @@ unsafe fn write_stats<T: Copy + Default>(
     out: *mut T,
     value: impl FnOnce(&DisplacedMesh<CDisplacement>) -> T,
 ) -> Result<(), Failure> {
-    if out.is_null() {
-        return Err(Failure::null("out"));
-    }
-    if !out.is_aligned() {
-        return Err(Failure::invalid("out is not aligned"));
-    }
-    // SAFETY: non-null, aligned and writable per the contract.
-    let out = unsafe { &mut *out };
-    *out = T::default();
+    // SAFETY: `out` is NULL or writable (the contract).
+    let out = unsafe { out_value(out, "out", T::default()) }?;
     // SAFETY: the function's contract.
     let mesh = unsafe { mesh_ref(mesh) }?;
     *out = value(mesh);
@@ -410,15 +444,9 @@ pub unsafe extern "C" fn mw_mesh_attach(
     out_geom_id: *mut c_uint,
 ) -> MwStatus {
     guard("mw_mesh_attach", || {
-        if out_geom_id.is_null() {
-            return Err(Failure::null("out_geom_id"));
-        }
-        if !out_geom_id.is_aligned() {
-            return Err(Failure::invalid("out_geom_id is not aligned"));
-        }
-        // SAFETY: non-null, aligned and writable per the contract.
-        let out = unsafe { &mut *out_geom_id };
-        *out = ffi::RTC_INVALID_GEOMETRY_ID;
+        let invalid = ffi::RTC_INVALID_GEOMETRY_ID;
+        // SAFETY: `out_geom_id` is NULL or writable (the contract).
+        let out = unsafe { out_value(out_geom_id, "out_geom_id", invalid) }?;
         // SAFETY: the function's contract.
         let mesh = unsafe { mesh_ref(mesh) }?;
         if scene.is_null() {
@@ -489,7 +517,7 @@ pub unsafe extern "C" fn mw_geometry_release(geometry: ffi::RTCGeometry) -> MwSt
 }
 
 /// Checks that `prim` is a triangle of `mesh`.
-pub(crate) fn check_prim(mesh: &DisplacedMesh<CDisplacement>, prim: c_uint) -> Result<(), Failure> {
+fn check_prim(mesh: &DisplacedMesh<CDisplacement>, prim: c_uint) -> Result<(), Failure> {
     if (prim as usize) < mesh.triangle_count() {
         Ok(())
     } else {
@@ -499,6 +527,24 @@ pub(crate) fn check_prim(mesh: &DisplacedMesh<CDisplacement>, prim: c_uint) -> R
                 "prim {prim} is out of range: the mesh has {} triangles",
                 mesh.triangle_count()
             ),
+        ))
+    }
+}
+
+/// Checks that `(prim, u, v)` can be a hit on `mesh`: a triangle of it, finite barycentrics.
+pub(crate) fn check_hit(
+    mesh: &DisplacedMesh<CDisplacement>,
+    prim: c_uint,
+    u: f32,
+    v: f32,
+) -> Result<(), Failure> {
+    check_prim(mesh, prim)?;
+    if u.is_finite() && v.is_finite() {
+        Ok(())
+    } else {
+        Err(Failure::new(
+            MwStatus::NonFinite,
+            format!("u and v are not both finite: ({u}, {v})"),
         ))
     }
 }
@@ -516,24 +562,11 @@ pub unsafe extern "C" fn mw_mesh_hit(
     out: *mut MwHitInfo,
 ) -> MwStatus {
     guard("mw_mesh_hit", || {
-        if out.is_null() {
-            return Err(Failure::null("out"));
-        }
-        if !out.is_aligned() {
-            return Err(Failure::invalid("out is not aligned"));
-        }
-        // SAFETY: non-null, aligned and writable per the contract.
-        let out = unsafe { &mut *out };
-        *out = MwHitInfo::default();
+        // SAFETY: `out` is NULL or writable (the contract).
+        let out = unsafe { out_value(out, "out", MwHitInfo::default()) }?;
         // SAFETY: the function's contract.
         let mesh = unsafe { mesh_ref(mesh) }?;
-        check_prim(mesh, prim)?;
-        if !(u.is_finite() && v.is_finite()) {
-            return Err(Failure::new(
-                MwStatus::NonFinite,
-                format!("u and v are not both finite: ({u}, {v})"),
-            ));
-        }
+        check_hit(mesh, prim, u, v)?;
         let n = mesh.n();
         let w = [1.0 - u as f64 - v as f64, u as f64, v as f64];
         let cell = Cell::containing(w, n);
@@ -562,15 +595,9 @@ pub unsafe extern "C" fn mw_mesh_microtriangle(
     out_vertices: *mut f32,
 ) -> MwStatus {
     guard("mw_mesh_microtriangle", || {
-        if out_vertices.is_null() {
-            return Err(Failure::null("out_vertices"));
-        }
-        if !out_vertices.is_aligned() {
-            return Err(Failure::invalid("out_vertices is not aligned"));
-        }
-        // SAFETY: non-null, aligned, 9 writable floats per the contract.
-        let out = unsafe { std::slice::from_raw_parts_mut(out_vertices, 9) };
-        out.fill(0.0);
+        let out_vertices = out_vertices.cast::<[f32; 9]>();
+        // SAFETY: `out_vertices` is NULL or 9 writable floats (the contract), as aligned as one.
+        let out = unsafe { out_value(out_vertices, "out_vertices", [0.0; 9]) }?;
         // SAFETY: the function's contract.
         let mesh = unsafe { mesh_ref(mesh) }?;
         check_prim(mesh, prim)?;

@@ -19,9 +19,9 @@ pub use shading::*;
 
 use std::cell::RefCell;
 use std::ffi::{CString, c_char, c_int};
-use std::panic::{AssertUnwindSafe, catch_unwind};
 
 use crate::error::Error;
+use crate::panic::catch;
 
 /// `mw_status`: the result of every C function that can fail. `MW_OK` is 0.
 #[repr(C)]
@@ -162,21 +162,13 @@ fn set_last_error(text: &str) {
     });
 }
 
-fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
-    payload
-        .downcast_ref::<&str>()
-        .map(|s| s.to_string())
-        .or_else(|| payload.downcast_ref::<String>().cloned())
-        .unwrap_or_else(|| "non-string panic payload".into())
-}
-
 /// Runs the body of the C function `name`: sets the thread's error text from its result
 /// (prefixed with `name`; empty on success) and returns its status. A panic is caught and
 /// becomes [`MwStatus::Panic`]; nothing unwinds out of this function.
 pub(crate) fn guard(name: &str, body: impl FnOnce() -> Result<(), Failure>) -> MwStatus {
-    let result = catch_unwind(AssertUnwindSafe(body));
+    let result = catch(body);
     // Reporting must not unwind either: a panic while formatting is swallowed.
-    let reported = catch_unwind(AssertUnwindSafe(|| match result {
+    let reported = catch(|| match result {
         Ok(Ok(())) => {
             set_last_error("");
             MwStatus::Ok
@@ -185,14 +177,11 @@ pub(crate) fn guard(name: &str, body: impl FnOnce() -> Result<(), Failure>) -> M
             set_last_error(&format!("{name}: {}", failure.text));
             failure.status
         }
-        Err(payload) => {
-            set_last_error(&format!(
-                "{name}: internal error (a panic in microwalk, please report it): {}",
-                panic_text(&*payload)
-            ));
+        Err(text) => {
+            set_last_error(&internal_error(name, &text));
             MwStatus::Panic
         }
-    }));
+    });
     reported.unwrap_or(MwStatus::Panic)
 }
 
@@ -200,21 +189,21 @@ pub(crate) fn guard(name: &str, body: impl FnOnce() -> Result<(), Failure>) -> M
 /// thread's error text as it is, so that they can be called while handling another call's
 /// error; only a panic (a microwalk bug, which they cannot return) is caught and recorded.
 pub(crate) fn guard_void(name: &str, body: impl FnOnce()) {
-    if let Err(payload) = catch_unwind(AssertUnwindSafe(body)) {
-        let _ = catch_unwind(AssertUnwindSafe(|| {
-            set_last_error(&format!(
-                "{name}: internal error (a panic in microwalk, please report it): {}",
-                panic_text(&*payload)
-            ))
-        }));
+    if let Err(text) = catch(body) {
+        let _ = catch(|| set_last_error(&internal_error(name, &text)));
     }
+}
+
+/// The error text of the C function `name` when it panicked with `text`.
+fn internal_error(name: &str, text: &str) -> String {
+    format!("{name}: internal error (a panic in microwalk, please report it): {text}")
 }
 
 /// `const char *mw_last_error(void)`: the error text of the last `mw_` call on this thread,
 /// or `""` if it succeeded. Never NULL; valid until the next `mw_` call on this thread.
 #[unsafe(no_mangle)]
 pub extern "C" fn mw_last_error() -> *const c_char {
-    catch_unwind(|| {
+    catch(|| {
         LAST_ERROR
             .try_with(|e| e.try_borrow().map(|e| e.as_ptr()).ok())
             .ok()
@@ -241,14 +230,16 @@ pub extern "C" fn mw_status_name(status: c_int) -> *const c_char {
 // Argument checks shared by the functions
 // ---------------------------------------------------------------------------------------------
 
-/// The output slot `out` of a constructor, set to NULL so that it is NULL after any failure.
+/// The caller's output `out` (the argument `name`), set to `empty` so that it holds `empty`
+/// after any failure.
 ///
 /// # Safety
-/// `out` is NULL or points to writable storage for a `*mut T` (the header's contract).
-pub(crate) unsafe fn out_slot<'a, T>(
-    out: *mut *mut T,
+/// `out` is NULL or points to writable storage for a `T` (the header's contract).
+pub(crate) unsafe fn out_value<'a, T>(
+    out: *mut T,
     name: &str,
-) -> Result<&'a mut *mut T, Failure> {
+    empty: T,
+) -> Result<&'a mut T, Failure> {
     if out.is_null() {
         return Err(Failure::null(name));
     }
@@ -257,8 +248,20 @@ pub(crate) unsafe fn out_slot<'a, T>(
     }
     // SAFETY: non-null and aligned; writable per the function's contract.
     let slot = unsafe { &mut *out };
-    *slot = std::ptr::null_mut();
+    *slot = empty;
     Ok(slot)
+}
+
+/// The output slot `out` of a constructor, set to NULL so that it is NULL after any failure.
+///
+/// # Safety
+/// `out` is NULL or points to writable storage for a `*mut T` (the header's contract).
+pub(crate) unsafe fn out_slot<'a, T>(
+    out: *mut *mut T,
+    name: &str,
+) -> Result<&'a mut *mut T, Failure> {
+    // SAFETY: the function's contract.
+    unsafe { out_value(out, name, std::ptr::null_mut()) }
 }
 
 /// A caller's array of `count` items of `T` at `ptr`, checked for NULL, size and alignment.

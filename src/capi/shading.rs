@@ -4,8 +4,8 @@
 use std::ffi::c_uint;
 
 use super::displacement::CDisplacement;
-use super::mesh::{MwMesh, check_prim, mesh_ref};
-use super::{Failure, MwStatus, guard, guard_void, out_slot};
+use super::mesh::{MwMesh, check_hit, mesh_ref};
+use super::{Failure, MwStatus, guard, guard_void, out_slot, out_value};
 use crate::shading::{Shader, Tangents};
 
 /// The opaque `mw_shader`: a [`Shader`] holding one share of its mesh.
@@ -81,28 +81,15 @@ pub unsafe extern "C" fn mw_shader_shade(
     out: *mut MwShading,
 ) -> MwStatus {
     guard("mw_shader_shade", || {
-        if out.is_null() {
-            return Err(Failure::null("out"));
-        }
-        if !out.is_aligned() {
-            return Err(Failure::invalid("out is not aligned"));
-        }
-        // SAFETY: non-null, aligned and writable per the contract.
-        let out = unsafe { &mut *out };
-        *out = MwShading::default();
+        // SAFETY: `out` is NULL or writable (the contract).
+        let out = unsafe { out_value(out, "out", MwShading::default()) }?;
         if shader.is_null() {
             return Err(Failure::null("shader"));
         }
         // SAFETY: a live handle per the contract.
         let shader = unsafe { &(*shader).shader };
         let mesh = shader.mesh();
-        check_prim(mesh, prim)?;
-        if !(u.is_finite() && v.is_finite()) {
-            return Err(Failure::new(
-                MwStatus::NonFinite,
-                format!("u and v are not both finite: ({u}, {v})"),
-            ));
-        }
+        check_hit(mesh, prim, u, v)?;
         let s = shader.shade(prim, u, v)?;
         *out = MwShading {
             point: s.point.to_array(),

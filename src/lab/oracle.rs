@@ -14,9 +14,8 @@
 //! where each samples the surface. A triangle face at rate `L` becomes three quads of about
 //! `L/2` segments a side, so about `1.5 L²` triangles per base triangle (the walk has `N²`).
 
-use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
 
 use glam::{DVec3, Vec3};
 
@@ -25,6 +24,7 @@ use crate::embree::{Device, Geometry, GeometryKind, Scene};
 use crate::error::{Error, Result};
 use crate::ffi;
 use crate::mesh::DisplacedMesh;
+use crate::panic::{FirstPanic, guarded};
 
 /// A base triangle prepared for barycentric recovery: `P0`, the edges `E1 = P1 - P0`,
 /// `E2 = P2 - P0` and the inverse of their Gram matrix, all in `f64`.
@@ -126,7 +126,7 @@ pub fn displace_point<D: Displacement>(
 /// how well the incoming points fit their base triangles (a check on `PIN_ALL` flatness).
 #[derive(Debug, Default)]
 pub struct OracleLog {
-    panic: Mutex<Option<String>>,
+    panic: FirstPanic,
     points: AtomicU64,
     /// `f64` bits of the largest distance of an incoming point from its face's plane.
     max_plane_distance: AtomicU64,
@@ -152,12 +152,7 @@ impl OracleLog {
 
     /// The first panic caught in a callback, as an error.
     pub fn take_error(&self) -> Option<Error> {
-        let mut slot = self.panic.lock().unwrap_or_else(|p| p.into_inner());
-        slot.take().map(Error::CallbackPanic)
-    }
-
-    fn record_panic(&self, payload: Box<dyn std::any::Any + Send>) {
-        crate::geometry::record_first_panic(&self.panic, payload);
+        self.panic.take_error()
     }
 
     /// Non-negative `f64`s order like their bit patterns, so an atomic max on the bits works.
@@ -275,7 +270,7 @@ unsafe extern "C" fn displace_callback<D: Displacement>(
         )
     };
     let prim = args.primID;
-    let result = catch_unwind(AssertUnwindSafe(|| {
+    guarded(&state.log.panic, (), || {
         let frame = &state.frames[prim as usize];
         let (mut plane, mut outside) = (0.0f64, 0.0f64);
         for i in 0..n {
@@ -290,9 +285,5 @@ unsafe extern "C" fn displace_callback<D: Displacement>(
         state.log.points.fetch_add(n as u64, Ordering::Relaxed);
         OracleLog::max(&state.log.max_plane_distance, plane);
         OracleLog::max(&state.log.max_outside, outside);
-    }));
-    if let Err(payload) = result {
-        // Recording must not unwind either: a panic while recording is swallowed.
-        let _ = catch_unwind(AssertUnwindSafe(|| state.log.record_panic(payload)));
-    }
+    });
 }

@@ -1577,9 +1577,9 @@ fn bad_meshes() -> CaseResult {
         ..Default::default()
     };
     for b in list {
-        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            DisplacedMesh::new(b.data, b.n, b.displacement).map(|_| ())
-        }));
+        // A panic is a failure too, shown with its text.
+        let outcome =
+            crate::panic::catch(|| DisplacedMesh::new(b.data, b.n, b.displacement).map(|_| ()));
         let fine = matches!(&outcome, Ok(Err(e)) if e.to_string().contains(b.expected));
         if !fine {
             r.errors += 1;
