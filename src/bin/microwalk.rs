@@ -5,10 +5,12 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
+use clap::builder::{PossibleValuesParser, TypedValueParser};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use glam::Vec3;
 use microwalk::displacement::{Builtin, Constant, Fbm, HeightMap, Sine};
 use microwalk::embree::{Device, Geometry, GeometryKind, Ray, Scene};
+use microwalk::lab::bench::Method;
 use microwalk::lab::progress::{Progress, Step};
 use microwalk::lab::scenes::{self, SceneSpec};
 use microwalk::mesh::DisplacedMesh;
@@ -40,10 +42,19 @@ enum Command {
     /// How long it takes (measured on 2 cores shared with other work): a full run (every
     /// method on terrain, 256x192 rays, an 8 GiB budget) 12 minutes, peaking at 6 GB of
     /// memory; `--quick --methods walk,pretess,grid` 40 to 70 seconds.
+    ///
+    /// Progress goes to standard error: a bar on a terminal, else a line per finished row.
     Bench(BenchArgs),
     /// Render a shaded image of a scene (diffuse plus shadow rays) with one method.
+    ///
+    /// Progress goes to standard error: a bar of the image's rows on a terminal, else a line
+    /// per finished pass.
     Render(RenderArgs),
-    /// Numerical stress suite: leaks, mismatches against pretess, bad input.
+    /// Numerical stress suite: leaks, mismatches against the exact reference and errors over
+    /// named cases (hard rays, extreme scales and resolutions, bad rays and meshes); fails if
+    /// any case has one.
+    ///
+    /// Progress goes to standard error: a bar on a terminal, else a line per finished case.
     Stress(StressArgs),
 }
 
@@ -113,11 +124,11 @@ struct BenchArgs {
     /// A short run: 80x60 rays, a 2 GiB budget, subdiv up to L = 64, 10 s a row.
     #[arg(long)]
     quick: bool,
-    /// The rows to run, comma-separated: walk, walk-flat, pretess (Embree's default flags),
-    /// pretess-robust, grid (Embree's grid primitive), subdiv (default: all). The reference
-    /// subdiv rates are built either way.
-    #[arg(long, value_delimiter = ',')]
-    methods: Option<Vec<String>>,
+    /// The rows to run, comma-separated (default: all): walk-flat is the walk without patches,
+    /// pretess Embree's triangles with its default flags, pretess-robust with its robust flag,
+    /// grid Embree's grid primitive. The reference subdiv rates are built either way.
+    #[arg(long, value_delimiter = ',', value_parser = method_parser())]
+    methods: Option<Vec<Method>>,
     /// primary: the camera's rays; diffuse: one cosine-distributed bounce from each camera hit
     /// of the walk at the row's N (the same rays for every method at that N).
     #[arg(long, default_value = "primary")]
@@ -147,39 +158,26 @@ struct BenchArgs {
     max_l: Option<u32>,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum MethodArg {
-    Walk,
-    Pretess,
-    PretessRobust,
-    Grid,
-    Subdiv,
-}
-
-impl MethodArg {
-    fn method(self) -> microwalk::lab::bench::Method {
-        use microwalk::lab::bench::Method;
-        match self {
-            MethodArg::Walk => Method::Walk,
-            MethodArg::Pretess => Method::Pretess,
-            MethodArg::PretessRobust => Method::PretessRobust,
-            MethodArg::Grid => Method::Grid,
-            MethodArg::Subdiv => Method::Subdiv,
-        }
-    }
+/// A method's name, checked against [`Method::ALL`] (which `--help` lists).
+fn method_parser() -> impl TypedValueParser<Value = Method> {
+    PossibleValuesParser::new(Method::ALL.map(Method::name)).try_map(|s| s.parse::<Method>())
 }
 
 #[derive(Args)]
 struct RenderArgs {
     #[command(flatten)]
     scene: SceneArgs,
-    #[arg(long, value_enum, default_value = "walk")]
-    method: MethodArg,
-    /// Grid resolution N (walk, pretess) or tessellation rate L (subdiv).
+    /// The method tracing the image (as `bench --methods` names them).
+    #[arg(long, value_parser = method_parser(), default_value = "walk")]
+    method: Method,
+    /// Grid resolution N (walk, walk-flat, pretess, pretess-robust, grid) or tessellation rate
+    /// L (subdiv).
     #[arg(long, default_value_t = 64)]
     n: u32,
+    /// Image size, WxH pixels.
     #[arg(long, value_parser = parse_size, default_value = "640x480")]
     size: (u32, u32),
+    /// The PNG to write.
     #[arg(long, default_value = "render.png")]
     out: PathBuf,
     /// Also write a false-colour image of the depth difference to the oracle (to the --out
@@ -218,9 +216,8 @@ enum Procedural {
 /// Which scene: a built-in one, or an OBJ file with a displacement.
 #[derive(Args)]
 struct SceneArgs {
-    /// Built-in scene: triangle, terrain, terrain-map (a 16-bit height map, made on first use),
-    /// sphere or vase.
-    #[arg(long, default_value = "terrain")]
+    /// Built-in scene (terrain-map: a 16-bit height map, made on first use).
+    #[arg(long, default_value = "terrain", value_parser = PossibleValuesParser::new(scenes::NAMES))]
     scene: String,
     /// Load this OBJ mesh instead of the built-in scene's (normals computed when missing).
     #[arg(long)]
@@ -276,6 +273,7 @@ struct CompareArgs {
     /// Number of rays.
     #[arg(long, default_value_t = 100_000)]
     rays: usize,
+    /// Seed of the random rays.
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Write the JSON result here ("-" for standard output).
@@ -354,7 +352,7 @@ fn compare(args: CompareArgs) -> Result<()> {
 }
 
 fn bench(args: BenchArgs) -> Result<()> {
-    use microwalk::lab::bench::{self, BenchConfig, Method, RayKind};
+    use microwalk::lab::bench::{self, BenchConfig, RayKind};
     let spec = args.scene.load()?;
     let mut config = if args.quick {
         BenchConfig::quick()
@@ -368,10 +366,7 @@ fn bench(args: BenchArgs) -> Result<()> {
         config.budget = b;
     }
     if let Some(m) = &args.methods {
-        let mut methods = m
-            .iter()
-            .map(|s| s.trim().parse::<Method>())
-            .collect::<std::result::Result<Vec<_>, _>>()?;
+        let mut methods = m.clone();
         methods.sort_unstable();
         methods.dedup();
         config.methods = methods;
@@ -433,7 +428,7 @@ fn render(args: RenderArgs) -> Result<()> {
     use microwalk::lab::{bench, render};
     let spec = args.scene.load()?;
     let device = Device::new()?;
-    let method = args.method.method();
+    let method = args.method;
     let show = Progress::new("render");
     let built = bench::build(&device, &spec, method, args.n, args.budget)?;
     show.finished(&format!(
@@ -545,14 +540,24 @@ struct StressArgs {
     /// Rays per case (a few cases use a stated fraction).
     #[arg(long, default_value_t = 100_000)]
     rays: usize,
+    /// Seed of the cases' random rays.
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Run only the cases whose names contain this (repeatable).
-    #[arg(long)]
+    #[arg(long, long_help = case_help())]
     case: Vec<String>,
     /// Write the JSON report here ("-" for standard output, and no table).
     #[arg(long)]
     json: Option<String>,
+}
+
+/// `--case`'s long help: what it does and the cases there are.
+fn case_help() -> String {
+    let names: Vec<&str> = microwalk::lab::stress::CASES.iter().map(|c| c.0).collect();
+    format!(
+        "Run only the cases whose names contain this (repeatable). The cases: {}",
+        names.join(", ")
+    )
 }
 
 fn stress(args: StressArgs) -> Result<()> {
