@@ -368,6 +368,7 @@ fn render_gives_the_same_picture_with_walk_and_pretess() {
                 48,
                 (1e-4 * d) as f32,
                 &render::Geometric,
+                &mut |_| {},
             )
         })
         .collect();

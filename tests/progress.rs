@@ -5,7 +5,7 @@ use std::process::Command;
 
 use microwalk::embree::Device;
 use microwalk::lab::progress::Step;
-use microwalk::lab::{bench, render, scenes, stress};
+use microwalk::lab::{bench, metrics, render, scenes, stress};
 
 /// The suite reports each case as it starts, the rays it has shot as it goes, and a line when
 /// it is done, in order; the rays it last reports are the case's own.
@@ -48,23 +48,22 @@ fn run_reports_cases_and_rays_as_it_goes() {
     }
 }
 
-/// Each pass of a render reports its rows in order up to the image's height, and the image is
-/// the one `render` gives.
+/// Each pass of a render reports its rows in order up to the image's height; traced band by
+/// band, the hits are those of all the rays traced at once.
 #[test]
-fn render_reports_rows_of_each_pass_and_draws_the_same_image() {
+fn render_reports_rows_of_each_pass_and_traces_every_ray() {
     let device = Device::new().unwrap();
     let spec = scenes::builtin("triangle").unwrap();
     let built = bench::build(&device, &spec, bench::Method::Walk, 16, 1 << 30).unwrap();
     let (w, h) = (40, 130);
-    let frame = |progress: &mut dyn FnMut(Step)| {
-        let g = &render::Geometric;
-        render::render_with_progress(&built.scene, &spec.camera, w, h, 1e-4, g, progress)
-    };
     let mut steps: Vec<(String, u64, u64)> = Vec::new();
-    let reported = frame(&mut |s| steps.push((s.stage.to_string(), s.done, s.total)));
-    let plain = render::render(&built.scene, &spec.camera, w, h, 1e-4, &render::Geometric);
-    assert_eq!(reported.image, plain.image);
-    assert_eq!(reported.hits, plain.hits);
+    let mut progress = |s: Step| steps.push((s.stage.to_string(), s.done, s.total));
+    let g = &render::Geometric;
+    let frame = render::render(&built.scene, &spec.camera, w, h, 1e-4, g, &mut progress);
+    assert_eq!(frame.rays.len(), (w * h) as usize);
+    assert_eq!(frame.hits, metrics::trace(&built.scene, &frame.rays).0);
+    assert!(frame.hits.iter().flatten().count() > 500);
+    assert_eq!(frame.image.rgb.len(), 3 * frame.rays.len());
     let stages = ["primary rays", "shading normals", "shadow rays"];
     for stage in stages {
         let done: Vec<u64> = steps

@@ -448,11 +448,11 @@ fn render(args: RenderArgs) -> Result<()> {
                 geom_id: 0,
                 shader: microwalk::shading::Shader::new(mesh.clone()),
             };
-            render::render_with_progress(&built.scene, &spec.camera, w, h, offset, &smooth, step)
+            render::render(&built.scene, &spec.camera, w, h, offset, &smooth, step)
         }
         _ => {
             let geometric = render::Geometric;
-            render::render_with_progress(&built.scene, &spec.camera, w, h, offset, &geometric, step)
+            render::render(&built.scene, &spec.camera, w, h, offset, &geometric, step)
         }
     };
     match args.crop {

@@ -129,22 +129,7 @@ fn to_u8(x: f32) -> u8 {
     (x.clamp(0.0, 1.0).powf(1.0 / 2.2) * 255.0).round() as u8
 }
 
-/// Renders `scene` through `camera` at `width x height`: one primary ray per pixel, then one
-/// shadow ray (occluded) per hit; Lambertian shading with a sun and a sky ambient term, lit
-/// with the normals `normals` gives. `offset` is how far shadow rays start above the surface
-/// (a small fraction of the scene), along the geometric normal.
-pub fn render(
-    scene: &Scene,
-    camera: &Camera,
-    width: u32,
-    height: u32,
-    offset: f32,
-    normals: &dyn Normals,
-) -> Frame {
-    render_with_progress(scene, camera, width, height, offset, normals, &mut |_| {})
-}
-
-/// Bands of rows each pass of [`render_with_progress`] reports.
+/// Bands of rows each pass of [`render`] reports.
 const BANDS: u32 = 64;
 
 /// Runs `work` on the rays of the image, `width` a row, band after band of rows, reporting
@@ -163,9 +148,12 @@ pub fn by_rows(
     })
 }
 
-/// [`render`], reporting each pass (primary rays, shading normals, shading and shadow rays)
-/// by rows of the image as it goes.
-pub fn render_with_progress(
+/// Renders `scene` through `camera` at `width x height`: one primary ray per pixel, then one
+/// shadow ray (occluded) per hit; Lambertian shading with a sun and a sky ambient term, lit
+/// with the normals `normals` gives. `offset` is how far shadow rays start above the surface
+/// (a small fraction of the scene), along the geometric normal. Each pass (primary rays,
+/// shading normals, shading and shadow rays) reports the rows it has done to `progress`.
+pub fn render(
     scene: &Scene,
     camera: &Camera,
     width: u32,
