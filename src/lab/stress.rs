@@ -293,6 +293,7 @@ pub fn run_with_progress(config: &Config, progress: &mut dyn FnMut(Event)) -> Re
         let shot = Arc::new(AtomicU64::new(0));
         let done = AtomicBool::new(false);
         let here = std::thread::current();
+        // The case runs on a thread of its own, so that this one reports its rays as it goes.
         let mut r = std::thread::scope(|scope| {
             let case = scope.spawn(|| {
                 SHOT.set(Some(shot.clone()));
