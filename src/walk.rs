@@ -18,7 +18,7 @@ use crate::cache::Lookup;
 use crate::displacement::Displacement;
 use crate::grid::{Cell, GridVertex, across};
 use crate::mesh::{BaseCorners, DisplacedMesh, MAX_TILE_VERTICES};
-use crate::microtriangle::{WatertightRay, normal, plane_hit, refine};
+use crate::microtriangle::{WatertightRay, normal, refine};
 use crate::patch::Patch;
 use crate::shell::{Crossing, Crossings, Line, intervals};
 
@@ -106,19 +106,9 @@ pub(crate) fn cell_barycentrics(
     }
 }
 
-/// The barycentric weights of `w` in the triangle with barycentric corners `v` (2-D, in the
-/// `(w1, w2)` plane).
-fn barycentric_in(v: &[[f64; 3]; 3], w: [f64; 3]) -> [f64; 3] {
-    let (x1, y1) = (v[1][1] - v[0][1], v[1][2] - v[0][2]);
-    let (x2, y2) = (v[2][1] - v[0][1], v[2][2] - v[0][2]);
-    let (px, py) = (w[1] - v[0][1], w[2] - v[0][2]);
-    let det = x1 * y2 - x2 * y1;
-    let l1 = ((px * y2 - x2 * py) / det).clamp(0.0, 1.0);
-    let l2 = ((x1 * py - px * y1) / det).clamp(0.0, 1.0);
-    let l0 = (1.0 - l1 - l2).max(0.0);
-    let s = l0 + l1 + l2;
-    [l0 / s, l1 / s, l2 / s]
-}
+/// Cells a flat patch tests around where the ray meets its plane before handing the ray to the
+/// general route instead (a ray nearly along the plane).
+const MAX_FLAT_CELLS: usize = 16;
 
 /// Tied vertices (see `Walker::tie`) remembered per interval; a ray with more is in a
 /// degenerate position for long (along the normals), and its whole interval is tested.
@@ -288,11 +278,11 @@ impl<D: Displacement> Walker<'_, D> {
             }
             if entry.near {
                 // A near pass: the side tests cannot follow a ray outside the shell.
-                self.fallback(&entry, exit.as_ref());
+                self.fallback();
             } else {
                 self.interval(&entry, exit.as_ref());
             }
-            self.test_ties(&entry, exit.as_ref());
+            self.test_ties();
         }
     }
 
@@ -447,13 +437,13 @@ impl<D: Displacement> Walker<'_, D> {
 
     /// Tests every cell of the patch around each tied vertex of the interval just walked (or,
     /// if there were more than [`MAX_TIES`], the interval's box of cells), then forgets them.
-    fn test_ties(&mut self, entry: &Crossing, exit: Option<&Crossing>) {
+    fn test_ties(&mut self) {
         if self.tie_count == 0 {
             return;
         }
         let count = self.tie_count;
         if count > MAX_TIES {
-            self.fallback(entry, exit);
+            self.fallback();
         } else {
             for t in 0..count {
                 let [p, q, r] = self.ties[t];
@@ -548,11 +538,11 @@ impl<D: Displacement> Walker<'_, D> {
             _ => self.cap_start(self.to_base(entry.w)),
         };
         if self.rounding_cells > 0 {
-            self.fallback(entry, exit);
+            self.fallback();
             return;
         }
         let Some([mut p, mut q, mut r]) = start else {
-            self.fallback(entry, exit);
+            self.fallback();
             return;
         };
         if self.grow != 1.0 {
@@ -575,7 +565,7 @@ impl<D: Displacement> Walker<'_, D> {
                 if stop_inside && !had_hit {
                     // Left the patch before the exit cell: where the ray runs nearly along the
                     // normals, the grid is too coarse for the side tests to follow it.
-                    self.fallback(entry, exit);
+                    self.fallback();
                 } else if let (Some(x), true, false) = (exit, self.grow != 1.0, had_hit) {
                     // Twisted walls, and the shell widened past the patch: the ray may go on
                     // in the margin, over microtriangles reaching out of their columns. Test
@@ -613,7 +603,7 @@ impl<D: Displacement> Walker<'_, D> {
                 }
             }
         }
-        self.fallback(entry, exit);
+        self.fallback();
     }
 
     /// Tests the neighbour across edge `x -> y` (counter-clockwise) of the cell whose third
@@ -700,78 +690,132 @@ impl<D: Displacement> Walker<'_, D> {
         }
     }
 
-    /// A patch whose heights are all one value is the flat triangle through its displaced
-    /// corners, tiled exactly by its microtriangles: one triangle test instead of a walk.
+    /// A patch whose heights are all one value: its exact surface is one plane triangle `T*`,
+    /// and its microtriangles' vertices are within rounding `ρ` of it, as are the corners of
+    /// the triangle `T` through its displaced corners. Every microtriangle is then within `2ρ`
+    /// of `T`'s plane, and the point of it a ray hits projects onto that plane within `2ρ` of
+    /// the point of `T` with the barycentrics of the hit's exact position in its cell. So the
+    /// ray can hit only where it is within `2ρ` of the plane, and only cells whose barycentric
+    /// range meets that stretch of the ray's projection widened by `2ρ`: those are tested one
+    /// by one (the general route takes a ray running along the plane).
     fn flat(&mut self) {
-        let [a, b, c] = self.patch.corners.map(|g| self.vertex(g));
-        let tmax = self.best.map_or(self.tmax, |h| h.t);
-        // The watertight test decides whether; `refine` says where.
-        if self
-            .ray
-            .watertight
-            .intersect(a.point, b.point, c.point, self.tmin, tmax)
-            .is_none()
-        {
-            self.beside_flat(&a, &b, &c);
+        let points = self.patch.corners.map(|g| self.displaced(&g).2.as_dvec3());
+        let [a, b, c] = points;
+        let (e1, e2) = (b - a, c - a);
+        let normal = e1.cross(e2);
+        let area2 = normal.length();
+        if !(area2 > 0.0 && area2.is_finite()) {
+            self.fallback();
             return;
         }
-        self.stats.cells += 1;
-        let Some((t, lambda)) = self.refined([a.point, b.point, c.point], tmax) else {
-            return;
-        };
-        let n = self.n as u32;
-        let w = [0, 1, 2].map(|k| {
-            (lambda[0] * a.g[k] as f64 + lambda[1] * b.g[k] as f64 + lambda[2] * c.g[k] as f64)
-                / n as f64
-        });
-        let cell = self.cell_in_patch(w);
-        let g = cell.vertices();
-        // The hit point's weights in its own cell, from its position in the flat patch.
-        let verts = g.map(|v| v.map(|x| x as f64 / n as f64));
-        let local = barycentric_in(&verts, w);
-        let [u, v] = cell_barycentrics(local, [&g[0], &g[1], &g[2]], cell, n);
-        let points = g.map(|v| self.displaced(&v).2);
-        // The hit's t on its own microtriangle, whose vertices are rounded apart from the
-        // patch's corners (at grazing incidence the two planes' t differ visibly).
-        let t = self.refined(points, tmax).map_or(t, |(own, _)| own);
-        self.best = Some(MicroHit {
-            prim: self.prim,
-            t,
-            u,
-            v,
-            cell,
-            points,
-        });
-    }
-
-    /// A ray that misses a flat patch's triangle may still hit the microtriangles along its
-    /// edges: their vertices there are rounded on their own, off the straight edge between the
-    /// rounded corners. Where the ray meets the patch's plane within a cell of the triangle,
-    /// the cells around that point are tested one by one.
-    fn beside_flat(&mut self, a: &Vertex, b: &Vertex, c: &Vertex) {
+        let unit = normal / area2;
+        let rho = self
+            .corners
+            .rounding(self.mesh.info(self.prim).bounds)
+            .length();
+        let reach = 2.0 * rho * (1.0 + 1e-9);
+        // Where the ray is within `reach` of the plane, inside [tmin, t of the best hit].
         let line = &self.ray.line;
-        let Some((_, l)) = plane_hit(line.o, line.d, [a.point, b.point, c.point]) else {
-            return;
+        let (s0, sd) = ((line.o - a).dot(unit), line.d.dot(unit));
+        let tmax = self.best.map_or(self.tmax, |h| h.t) as f64;
+        let (t0, t1) = if sd == 0.0 {
+            if s0.abs() > reach {
+                return;
+            }
+            (f64::NEG_INFINITY, f64::INFINITY)
+        } else {
+            let (x, y) = ((-reach - s0) / sd, (reach - s0) / sd);
+            (x.min(y), x.max(y))
         };
-        let margin = 1.0 / self.m as f64;
-        if l.iter().any(|&x| x < -margin) {
+        let pad = 1e-9 * (t0.abs().max(t1.abs()));
+        let (t0, t1) = ((t0 - pad).max(self.tmin as f64), (t1 + pad).min(tmax));
+        if !(t0 <= t1) {
             return;
         }
-        let cell = self.cell_in_patch(self.patch.to_base(l.map(|x| x.max(0.0)), self.n as u32));
-        let last = self.n as u32 - 1;
-        self.test_box(
-            cell.i.saturating_sub(1),
-            (cell.i + 1).min(last),
-            cell.j.saturating_sub(1),
-            (cell.j + 1).min(last),
-        );
+        if !(t0.is_finite() && t1.is_finite()) {
+            self.fallback();
+            return;
+        }
+        // Grid coordinates (base barycentrics times N) of the projections of the stretch's
+        // ends onto the plane, by least squares in `T`'s barycentrics.
+        let (d00, d01, d11) = (e1.dot(e1), e1.dot(e2), e2.dot(e2));
+        let denom = d00 * d11 - d01 * d01;
+        let corners = self.patch.corners;
+        let grid = |t: f64| {
+            let v = line.o + line.d * t - a;
+            let (d20, d21) = (v.dot(e1), v.dot(e2));
+            let l1 = (d11 * d20 - d01 * d21) / denom;
+            let l2 = (d00 * d21 - d01 * d20) / denom;
+            let l = [1.0 - l1 - l2, l1, l2];
+            [0, 1, 2].map(|k| (0..3).map(|i| l[i] * corners[i][k] as f64).sum::<f64>())
+        };
+        let (x0, x1) = (grid(t0), grid(t1));
+        // `2ρ` across `T` is at most `2ρ / altitude` in each of its barycentrics, and a grid
+        // coordinate moves by at most `2m` times the largest change of them.
+        let longest = e1.length().max(e2.length()).max((c - b).length());
+        let altitude = area2 / longest;
+        let m = self.patch.m as f64;
+        let widen = 2.0 * m * reach / altitude * (1.0 + 1e-6) + 1e-9;
+        let lo = [0, 1, 2].map(|k| x0[k].min(x1[k]) - widen);
+        let hi = [0, 1, 2].map(|k| x0[k].max(x1[k]) + widen);
+        if !lo.iter().chain(&hi).all(|x| x.is_finite()) {
+            self.fallback();
+            return;
+        }
+        let n = self.n;
+        let range = |k: usize| {
+            (
+                lo[k].floor().max(0.0) as i32,
+                hi[k].floor().min((n - 1) as f64) as i32,
+            )
+        };
+        let ((i0, i1), (j0, j1)) = (range(0), range(1));
+        if i1 < i0 || j1 < j0 {
+            return;
+        }
+        if ((i1 - i0 + 1) * (j1 - j0 + 1)) as usize > MAX_FLAT_CELLS {
+            self.fallback();
+            return;
+        }
+        for i in i0..=i1 {
+            for j in j0..=j1 {
+                for upper in [false, true] {
+                    let k = n - 1 - i - j - upper as i32;
+                    if k < 0 || (k as f64) > hi[2] || ((k + 1) as f64) < lo[2] {
+                        continue;
+                    }
+                    let cell = Cell {
+                        i: i as u32,
+                        j: j as u32,
+                        k: k as u32,
+                        upper,
+                    };
+                    let g = cell.vertices();
+                    if !g.iter().all(|g| self.patch.contains(g)) {
+                        continue;
+                    }
+                    let [a, b, c] = g.map(|g| {
+                        let point = self.displaced(&g).2;
+                        Vertex {
+                            g,
+                            positive: false,
+                            point,
+                        }
+                    });
+                    self.test(&a, &b, &c);
+                    if self.any && self.best.is_some() {
+                        return;
+                    }
+                }
+            }
+        }
     }
 
     /// When the side tests give no start or lose the ray (a ray nearly along the normals, or
     /// through a grid line within rounding), the current patch or sub-triangle is traced by the
     /// general route ([`crate::descent`]), which tests exactly its microtriangles nearer than
     /// the best hit so far.
-    fn fallback(&mut self, _entry: &Crossing, _exit: Option<&Crossing>) {
+    fn fallback(&mut self) {
         let bounds = self.mesh.corner_bounds(
             &self.corners,
             &self.patch.corners,

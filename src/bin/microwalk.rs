@@ -336,7 +336,8 @@ fn compare(args: CompareArgs) -> Result<()> {
             "{}: N = {}, {} rays in {:.1} s: both hit {}, both miss {}, hit mismatch {}, \
              same microtriangle {} ({} different at a distinct t), max |t err| {:.3e} \
              ({:.3e} non-grazing; vs f64: walk {:.3e}, pretess {:.3e}; diagonal {:.3}); {} of {} \
-             triangles by the general route",
+             triangles by the general route; disagreements judged by the f64 brute force: {} \
+             ({} not judged), walk wrong {}, pretess wrong {}",
             spec.name,
             args.n,
             a.rays,
@@ -352,7 +353,11 @@ fn compare(args: CompareArgs) -> Result<()> {
             a.max_pretess_t_err_vs_f64,
             a.scene_diagonal,
             a.general_triangles,
-            triangles
+            triangles,
+            a.judged,
+            a.unjudged,
+            a.walk_wrong,
+            a.pretess_wrong
         )?;
     }
     write_json(&args.json, &value)

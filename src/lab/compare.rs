@@ -1,6 +1,8 @@
-//! `compare`: the walk against `pretess`, ray for ray, on the same scene.
+//! `compare`: the walk against `pretess`, ray for ray, on the same scene; where they disagree,
+//! both against the double-precision brute force.
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use rayon::prelude::*;
 use serde::Serialize;
@@ -43,6 +45,48 @@ pub struct Agreement {
     pub scene_diagonal: f64,
     /// The mesh's base triangles traced by the general route ([`crate::mesh::MeshStats`]).
     pub general_triangles: u64,
+    /// Rays on which the two methods disagree (one hits and the other misses, or their `t`
+    /// differ by more than 1e-6 of the scene diagonal), judged by the double-precision brute
+    /// force over every microtriangle, with the walk's own test on the same single-precision
+    /// vertices ([`crate::lab::stress::brute_force`]): the exact answer. At most
+    /// [`MAX_JUDGED`] rays a comparison.
+    pub judged: u64,
+    /// Of the judged rays, those where the walk's answer is not the brute force's (a hit
+    /// where it finds none or the reverse, or `t` further than 1e-6 of the diagonal from it).
+    pub walk_wrong: u64,
+    /// The same for `pretess`.
+    pub pretess_wrong: u64,
+    /// Rays on which the methods disagree beyond the first [`MAX_JUDGED`], not judged.
+    pub unjudged: u64,
+}
+
+/// The most rays a comparison judges by the brute force (each costs a box test per base
+/// triangle and a search of the triangles it enters).
+pub const MAX_JUDGED: u64 = 10_000;
+
+/// Whether hits `a` and `b` of a ray of length `len` are the same answer: both none, or `t`
+/// within `tol` along the ray.
+fn same_answer(a: Option<f32>, b: Option<f32>, len: f64, tol: f64) -> bool {
+    match (a, b) {
+        (None, None) => true,
+        (Some(a), Some(b)) => (a as f64 - b as f64).abs() * len <= tol,
+        _ => false,
+    }
+}
+
+/// The nearest microtriangle of the whole mesh `ray` hits, by the brute force over each base
+/// triangle.
+fn exact_t<D: Displacement>(mesh: &DisplacedMesh<D>, ray: &Ray) -> Option<f32> {
+    let mut best: Option<f32> = None;
+    for prim in 0..mesh.triangle_count() as u32 {
+        let tfar = best.unwrap_or(ray.tfar);
+        if let Some(h) = crate::lab::stress::brute_force(mesh, prim, &Ray { tfar, ..*ray })
+            && best.is_none_or(|b| h.t < b)
+        {
+            best = Some(h.t);
+        }
+    }
+    best
 }
 
 /// The base triangle and cell a walk hit is in.
@@ -122,11 +166,41 @@ pub fn agreement_with<D: Displacement>(
     rays: &[Ray],
     diagonal: f64,
 ) -> Agreement {
+    let judging = AtomicU64::new(MAX_JUDGED);
+    tally_rays(mesh, walk, locate, pretess, rays, diagonal, &judging)
+}
+
+/// [`agreement_with`], judging disagreements by the brute force while `judging` (rays left to
+/// judge) is not used up.
+fn tally_rays<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    walk: &Scene,
+    locate: &(dyn Fn(&Hit) -> (u32, crate::grid::Cell) + Sync),
+    pretess: &Scene,
+    rays: &[Ray],
+    diagonal: f64,
+    judging: &AtomicU64,
+) -> Agreement {
     let n = mesh.n();
     let tally = |a: Agreement, ray: &Ray| {
         let mut a = a;
         a.rays += 1;
-        match (walk.intersect1(ray), pretess.intersect1(ray)) {
+        let (w, p) = (walk.intersect1(ray), pretess.intersect1(ray));
+        let (wt, pt) = (w.map(|h| h.t), p.map(|h| h.t));
+        let (len, tol) = (ray.dir.as_dvec3().length(), 1e-6 * diagonal);
+        if !same_answer(wt, pt, len, tol) {
+            let left =
+                judging.fetch_update(Ordering::Relaxed, Ordering::Relaxed, |k| k.checked_sub(1));
+            if left.is_ok() {
+                let exact = exact_t(mesh, ray);
+                a.judged += 1;
+                a.walk_wrong += !same_answer(wt, exact, len, tol) as u64;
+                a.pretess_wrong += !same_answer(pt, exact, len, tol) as u64;
+            } else {
+                a.unjudged += 1;
+            }
+        }
+        match (w, p) {
             (None, None) => a.both_miss += 1,
             (Some(_), None) | (None, Some(_)) => a.hit_mismatch += 1,
             (Some(w), Some(p)) => {
@@ -182,6 +256,10 @@ fn merge(a: Agreement, b: Agreement) -> Agreement {
         max_pretess_t_err_vs_f64: a.max_pretess_t_err_vs_f64.max(b.max_pretess_t_err_vs_f64),
         scene_diagonal: a.scene_diagonal.max(b.scene_diagonal),
         general_triangles: a.general_triangles.max(b.general_triangles),
+        judged: a.judged + b.judged,
+        walk_wrong: a.walk_wrong + b.walk_wrong,
+        pretess_wrong: a.pretess_wrong + b.pretess_wrong,
+        unjudged: a.unjudged + b.unjudged,
     }
 }
 
@@ -247,8 +325,11 @@ pub fn compare_with_progress<D: Displacement>(
     let block = count.div_ceil(64).max(1);
     let start = std::time::Instant::now();
     let mut total = Agreement::default();
+    let judging = AtomicU64::new(MAX_JUDGED);
+    let locate = |h: &Hit| walk_cell(&mesh, h);
     for part in rays.chunks(block) {
-        total = merge(total, agreement(&mesh, &walk, &pre, part, d));
+        let a = tally_rays(&mesh, &walk, &locate, &pre, part, d, &judging);
+        total = merge(total, a);
         progress(Step {
             stage: "tracing",
             done: total.rays,
