@@ -20,7 +20,7 @@ use crate::grid::{Cell, GridVertex};
 use crate::mesh::{BaseCorners, DisplacedMesh, MAX_TILE_VERTICES};
 use crate::microtriangle::refine;
 use crate::patch::{self, Patch};
-use crate::walk::{MicroHit, WalkRay, WalkStats, cell_barycentrics};
+use crate::walk::{MicroHit, Query, WalkRay, WalkStats, cell_barycentrics};
 
 /// Sub-triangles of at most this many cells a side are leaves: each of their microtriangles
 /// is tested.
@@ -176,7 +176,7 @@ struct Descent<'a, D: Displacement> {
     rounding: DVec3,
     tmin: f32,
     tmax: f32,
-    any: bool,
+    query: Query,
     best: Option<MicroHit>,
     stats: &'a mut WalkStats,
     /// The patch's tile in the height cache, until its heights are loaded into `heights`.
@@ -186,15 +186,15 @@ struct Descent<'a, D: Displacement> {
     heights: [f32; MAX_TILE_VERTICES],
 }
 
-/// The nearest microtriangle of patch `patch_id` hit by `ray` with `t` in `[tmin, tmax]` (with
-/// `any`, the first one found), by the general route.
+/// The nearest microtriangle of patch `patch_id` hit by `ray` with `t` in `[tmin, tmax]` (for
+/// [`Query::Any`], the first one found), by the general route.
 pub fn trace<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     patch_id: u32,
     ray: &WalkRay,
     tmin: f32,
     tmax: f32,
-    any: bool,
+    query: Query,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
     let patch = mesh.patch(patch_id);
@@ -207,7 +207,7 @@ pub fn trace<D: Displacement>(
         mesh.patch_bounds(patch_id),
         ray,
         [tmin, tmax],
-        any,
+        query,
         stats,
     )
 }
@@ -223,7 +223,7 @@ pub(crate) fn trace_region<D: Displacement>(
     ray: &WalkRay,
     tmin: f32,
     tmax: f32,
-    any: bool,
+    query: Query,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
     descend(
@@ -234,7 +234,7 @@ pub(crate) fn trace_region<D: Displacement>(
         bounds,
         ray,
         [tmin, tmax],
-        any,
+        query,
         stats,
     )
 }
@@ -249,7 +249,7 @@ fn descend<D: Displacement>(
     bounds: [f32; 2],
     ray: &WalkRay,
     [tmin, tmax]: [f32; 2],
-    any: bool,
+    query: Query,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
     if !(tmin <= tmax) {
@@ -264,7 +264,7 @@ fn descend<D: Displacement>(
         rounding: corners.rounding(mesh.info(region.prim).bounds),
         tmin,
         tmax,
-        any,
+        query,
         best: None,
         stats,
         tile,
@@ -293,6 +293,12 @@ pub fn patch_box<D: Displacement>(mesh: &DisplacedMesh<D>, id: u32) -> (Vec3, Ve
 }
 
 impl<D: Displacement> Descent<'_, D> {
+    /// Whether the query is answered: any hit will do, and there is one.
+    #[inline]
+    fn done(&self) -> bool {
+        self.query == Query::Any && self.best.is_some()
+    }
+
     /// Grid vertex `g` of the patch, displaced: bit-identical to [`DisplacedMesh::displaced`],
     /// with the height from the patch's tile when it is cached (as the walk reads it).
     fn point(&mut self, g: &GridVertex) -> Vec3 {
@@ -368,10 +374,7 @@ impl<D: Displacement> Descent<'_, D> {
         }
         order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
         for (t, k, b) in order {
-            if t == f64::INFINITY
-                || t > self.t_hi() as f64 * (1.0 + 1e-9)
-                || (self.any && self.best.is_some())
-            {
+            if t == f64::INFINITY || t > self.t_hi() as f64 * (1.0 + 1e-9) || self.done() {
                 return;
             }
             self.visit(children[k], b);
@@ -409,7 +412,7 @@ impl<D: Displacement> Descent<'_, D> {
                         *points[s].get_or_insert_with(|| self.point(&g))
                     });
                     self.test(cell, &g, p);
-                    if self.any && self.best.is_some() {
+                    if self.done() {
                         return;
                     }
                 }

@@ -21,7 +21,7 @@ use crate::error::{Error, Result};
 use crate::ffi;
 use crate::ffi::packet::{Soa, hit, ray};
 use crate::mesh::DisplacedMesh;
-use crate::walk::{MicroHit, WalkRay, WalkStats, walk};
+use crate::walk::{MicroHit, Query, WalkRay, WalkStats, walk};
 
 /// What the callbacks of one displaced geometry did: panics caught and work counted (per
 /// thread, so that counting never makes the threads tracing it contend).
@@ -198,15 +198,6 @@ unsafe fn read_lane(r: &Soa, i: usize) -> Lane {
     }
 }
 
-/// What a query wants of the walk.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Query {
-    /// The nearest hit (`rtcIntersect*`).
-    Nearest,
-    /// Any hit (`rtcOccluded*`): the first one found will do.
-    Any,
-}
-
 /// Walks `prim` for one lane and offers hits to `accept` (nearest first for
 /// [`Query::Nearest`]) until it takes one. After a rejected hit the walk resumes just behind
 /// it. Returns the accepted hit.
@@ -233,7 +224,7 @@ fn first_accepted<D: Displacement>(
             &walk_ray,
             tmin,
             lane.tfar,
-            query == Query::Any,
+            query,
             &mut stats,
         ) else {
             break;
@@ -262,8 +253,8 @@ fn collapses(o: glam::DVec3, b: (Vec3, Vec3)) -> bool {
     })
 }
 
-/// The nearest microtriangle of patch `id` hit by `ray` with `t` in `[tmin, tmax]` (with `any`,
-/// the first one found): by the walk where the patch's triangle allows it, else by the general
+/// The nearest microtriangle of patch `id` hit by `ray` with `t` in `[tmin, tmax]` (for
+/// [`Query::Any`], the first one found): by the walk where the patch's triangle allows it, else by the general
 /// route ([`crate::mesh::Route`]).
 pub fn trace_patch<D: Displacement>(
     mesh: &DisplacedMesh<D>,
@@ -271,16 +262,16 @@ pub fn trace_patch<D: Displacement>(
     ray: &WalkRay,
     tmin: f32,
     tmax: f32,
-    any: bool,
+    query: Query,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
     if ray.line.o.abs().max_element() > FAR && collapses(ray.line.o, mesh.patch_box(id)) {
         return None;
     }
     if mesh.walks(id) {
-        walk(mesh, id, ray, tmin, tmax, any, stats)
+        walk(mesh, id, ray, tmin, tmax, query, stats)
     } else {
-        descent::trace(mesh, id, ray, tmin, tmax, any, stats)
+        descent::trace(mesh, id, ray, tmin, tmax, query, stats)
     }
 }
 

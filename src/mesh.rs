@@ -46,26 +46,14 @@ pub struct TriangleInfo {
     pub shell: [f32; 2],
     /// `+1` when the vertex normals lie on the side of `Ng`, `-1` when on the other.
     pub sigma: f32,
-    /// How far (in barycentric units of the triangle) a microtriangle can reach outside the
-    /// column of its cell: zero where the walls between cells are planar (normals coplanar with
-    /// the grid lines, as on a sphere or under constant normals), else a bound on the chord's
-    /// deviation from the twisted wall `p(u) + s n(u)`. Where it is not zero the walk also tests
-    /// the cells beside its path and widens the shell's sides by it.
-    pub reach: f32,
     /// How far single-precision rounding can move a displaced point of this triangle.
     pub rounding: f32,
-    /// How many cells that rounding can span, when it is more than a tenth of a cell, or
-    /// microtriangles can reach outside their columns (`reach`), when more than one (else 0):
-    /// then the walk tests the cells between an interval's ends instead of following the side
-    /// tests, this many cells around.
-    pub rounding_cells: u32,
     /// How far outside its shell a patch's microtriangles can reach, as a distance along a
     /// shell face from its edges: displaced points are off their grid lines by rounding, and
     /// the lines of grid points on a patch edge off the side through its corner lines, together
     /// at most 3 x `rounding`; a ray passing a corner line that close meets the extension of one
     /// of the two sides there within that over `sin(α/2)`, `α` the triangle's smallest angle
-    /// (patches are similar to their triangle). Zero where `reach` is not: the widened shell
-    /// reaches past the patch by at least `2 x rounding` (`reach` includes `rounding`).
+    /// (patches are similar to their triangle).
     pub slack: f32,
     /// How rays are traced through the triangle: by the walk, or where its assumptions about
     /// the shell do not hold, by the general route ([`crate::descent`]), and why.
@@ -648,17 +636,10 @@ impl<D: Displacement> DisplacedMesh<D> {
     }
 
     /// Whether a walk descends into `region`'s children (see [`Patch::children`]) rather than
-    /// walking it whole: it is more than [`patch::LEAF_CELLS`] cells a side (and even), and its
-    /// triangle's walls are planar and its rounding small, so that the plain walk applies in
-    /// each child.
+    /// walking it whole: it is more than [`patch::LEAF_CELLS`] cells a side (and even).
     #[inline]
     pub fn splits(&self, region: &Patch) -> bool {
-        let info = &self.info[region.prim as usize];
-        self.hierarchy
-            && region.m > patch::LEAF_CELLS
-            && region.m % 2 == 0
-            && info.reach == 0.0
-            && info.rounding_cells == 0
+        self.hierarchy && region.m > patch::LEAF_CELLS && region.m % 2 == 0
     }
 
     /// The cache entry of child `c` of the region at `depth` below patch `top`, number `index`
@@ -775,36 +756,7 @@ impl<D: Displacement> DisplacedMesh<D> {
 
     /// [`Self::patch_shell`] of patch `id`, which is `patch`, of the triangle with corners `c`.
     pub(crate) fn patch_shell_of(&self, id: u32, patch: &Patch, c: &BaseCorners) -> Shell {
-        let info = &self.info[patch.prim as usize];
-        let (p, n) = if info.reach > 0.0 {
-            // Widened by `reach` (in triangle barycentrics) around the patch's centre.
-            let c = [0, 1, 2].map(|l| self.corner(patch.prim, l));
-            let g = patch.corners.map(|g| g.map(|x| x as f64 / self.n as f64));
-            let centre = [0, 1, 2].map(|k| (g[0][k] + g[1][k] + g[2][k]) / 3.0);
-            let grow = 1.0 + info.reach as f64 * self.per_side as f64;
-            let w = g.map(|g| [0, 1, 2].map(|k| centre[k] + grow * (g[k] - centre[k])));
-            let at = |w: &[f64; 3], f: fn(&(Vec3, Vec3, Vec2)) -> Vec3| {
-                (0..3)
-                    .map(|l| w[l] * f(&c[l]).as_dvec3())
-                    .sum::<glam::DVec3>()
-            };
-            (w.map(|w| at(&w, |c| c.0)), w.map(|w| at(&w, |c| c.1)))
-        } else {
-            return self.region_shell(c, patch, self.patch_bounds(id));
-        };
-        let diameter = (p[1] - p[0])
-            .length()
-            .max((p[2] - p[1]).length())
-            .max((p[0] - p[2]).length());
-        let [lo, hi] = patch::padded(self.patch_bounds(id), diameter, info.rounding as f64);
-        Shell {
-            p,
-            n,
-            lo: lo as f64,
-            hi: hi as f64,
-            sigma: info.sigma as f64,
-            slack: info.slack as f64,
-        }
+        self.region_shell(c, patch, self.patch_bounds(id))
     }
 
     /// The shell of `region` (a patch or a sub-triangle of one, of a triangle whose walls are
@@ -887,9 +839,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             bounds,
             shell,
             sigma: 1.0,
-            reach: 0.0,
             rounding: rounding as f32,
-            rounding_cells: 0,
             slack: 0.0,
             route,
         };
@@ -961,9 +911,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             bounds,
             shell,
             sigma: sigma as f32,
-            reach: 0.0,
             rounding: rounding as f32,
-            rounding_cells: 0,
             slack,
             route: Route::Walk,
         })

@@ -54,6 +54,15 @@ impl WalkRay {
     }
 }
 
+/// What a query wants of a trace.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Query {
+    /// The nearest hit (`rtcIntersect*`).
+    Nearest,
+    /// Any hit (`rtcOccluded*`): the first one found will do.
+    Any,
+}
+
 /// The first microtriangle a walk hit.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MicroHit {
@@ -164,17 +173,9 @@ struct Walker<'a, D: Displacement> {
     n: i32,
     /// Cells a side of the patch.
     m: i32,
-    /// How much the shell was widened around the patch's centre (1: not at all); where it was,
-    /// the walk also tests the cells beside its path.
-    grow: f64,
-    /// Far from the origin single-precision rounding can move displaced points by a good part
-    /// of a cell; then the side tests cannot follow the ray, and every cell of the patch between
-    /// the interval's ends, this many cells around, is tested instead. 0 when rounding is small.
-    rounding_cells: u32,
     tmin: f32,
     tmax: f32,
-    /// Stop at the first hit found, not the nearest (occlusion).
-    any: bool,
+    query: Query,
     /// A side test within this of zero is a tie: rounding moves displaced points off their
     /// grid lines, so the ray may hit any microtriangle around such a vertex, not only those on
     /// the side its sign picks.
@@ -188,14 +189,14 @@ struct Walker<'a, D: Displacement> {
 }
 
 /// The nearest microtriangle of patch `patch_id` (see [`crate::patch`]) hit by `ray` with `t`
-/// in `[tmin, tmax]` (with `any`, the first one found).
+/// in `[tmin, tmax]` (for [`Query::Any`], the first one found).
 pub fn walk<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     patch_id: u32,
     ray: &WalkRay,
     tmin: f32,
     tmax: f32,
-    any: bool,
+    query: Query,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
     let patch = mesh.patch(patch_id);
@@ -214,20 +215,13 @@ pub fn walk<D: Displacement>(
         sigma: mesh.info(patch.prim).sigma as f64,
         n: mesh.n() as i32,
         m: (mesh.n() / mesh.patches_per_side()) as i32,
-        grow: 1.0 + mesh.info(patch.prim).reach as f64 * mesh.patches_per_side() as f64,
-        rounding_cells: mesh.info(patch.prim).rounding_cells,
         tmin,
         tmax,
-        any,
+        query,
         // |side| is |d| |n| times the distance of the ray from the vertex's line (at most, for
         // skew lines); |n| <= 1 for blends of unit normals, displaced points are within
         // `rounding` of their lines, and twice that covers the lines of interior grid points.
-        // Where rounding spans cells, every interval is tested cell by cell anyway.
-        tie: if mesh.info(patch.prim).rounding_cells > 0 {
-            -1.0
-        } else {
-            2.0 * mesh.info(patch.prim).rounding as f64 * ray.line.d.length()
-        },
+        tie: 2.0 * mesh.info(patch.prim).rounding as f64 * ray.line.d.length(),
         ties: [[0; 3]; MAX_TIES],
         tie_count: 0,
         best: None,
@@ -252,6 +246,12 @@ pub fn walk<D: Displacement>(
 }
 
 impl<D: Displacement> Walker<'_, D> {
+    /// Whether the query is answered: any hit will do, and there is one.
+    #[inline]
+    fn done(&self) -> bool {
+        self.query == Query::Any && self.best.is_some()
+    }
+
     /// Where the ray first enters the shell with these crossings within `[tmin, t]`, `t` the
     /// nearest hit so far or `tmax`: the entry's `t` (the ray's start if it starts inside).
     fn entry(&self, crossings: &Crossings) -> Option<f64> {
@@ -270,7 +270,7 @@ impl<D: Displacement> Walker<'_, D> {
     fn intervals(&mut self, crossings: &Crossings) {
         for (entry, exit) in intervals(crossings) {
             let t_hi = self.best.map_or(self.tmax, |b| b.t) as f64;
-            if entry.t > t_hi || (self.any && self.best.is_some()) {
+            if entry.t > t_hi || self.done() {
                 break;
             }
             if exit.is_some_and(|x| x.t < self.tmin as f64) {
@@ -333,7 +333,7 @@ impl<D: Displacement> Walker<'_, D> {
         order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
         for (t, c, b, crossings) in order {
             let t_hi = self.best.map_or(self.tmax, |h| h.t) as f64;
-            if t > t_hi || (self.any && self.best.is_some()) {
+            if t > t_hi || self.done() {
                 return;
             }
             let child = children[c];
@@ -472,7 +472,7 @@ impl<D: Displacement> Walker<'_, D> {
                     }
                     let [a, b, c] = g.map(|g| self.vertex(g));
                     self.test(&a, &b, &c);
-                    if self.any && self.best.is_some() {
+                    if self.done() {
                         break;
                     }
                 }
@@ -534,31 +534,23 @@ impl<D: Displacement> Walker<'_, D> {
         // The start: the cell the ray enters, as a counter-clockwise triple (p, q, r) whose
         // edge p -> q is the one it leaves by (p's line negative, q's positive).
         let start = match entry.side {
-            Some(a) if self.grow == 1.0 => self.side_start(a, entry.w),
-            _ => self.cap_start(self.to_base(entry.w)),
+            Some(a) => self.side_start(a, entry.w),
+            None => self.cap_start(self.to_base(entry.w)),
         };
-        if self.rounding_cells > 0 {
-            self.fallback();
-            return;
-        }
         let Some([mut p, mut q, mut r]) = start else {
             self.fallback();
             return;
         };
-        if self.grow != 1.0 {
-            self.test_beside(&q, &r, &p);
-            self.test_beside(&r, &p, &q);
-        }
         let limit = 6 * self.m as usize + 8;
         for _ in 0..limit {
-            if self.best.is_some() && self.any {
+            if self.done() {
                 return;
             }
             if Some(Cell::from_vertices(&[p.g, q.g, r.g], n as u32)) == stop {
                 return;
             }
-            // A hit ends the walk one cell later: the next cell's microtriangle can reach back
-            // in front of this one where the columns twist.
+            // A hit ends the walk one cell later: rounding can put the next cell's
+            // microtriangle in front of this one.
             let had_hit = self.best.is_some();
             let g = across(&p.g, &q.g, &r.g);
             if !self.patch.contains(&g) {
@@ -566,21 +558,6 @@ impl<D: Displacement> Walker<'_, D> {
                     // Left the patch before the exit cell: where the ray runs nearly along the
                     // normals, the grid is too coarse for the side tests to follow it.
                     self.fallback();
-                } else if let (Some(x), true, false) = (exit, self.grow != 1.0, had_hit) {
-                    // Twisted walls, and the shell widened past the patch: the ray may go on
-                    // in the margin, over microtriangles reaching out of their columns. Test
-                    // the patch's cells from here to the exit.
-                    let here = Cell::from_vertices(&[p.g, q.g, r.g], n as u32);
-                    let there = self.cell_in_patch(self.to_base(x.w));
-                    let (i0, i1) = (here.i.min(there.i), here.i.max(there.i));
-                    let (j0, j1) = (here.j.min(there.j), here.j.max(there.j));
-                    let last = n as u32 - 1;
-                    self.test_box(
-                        i0.saturating_sub(1),
-                        (i1 + 1).min(last),
-                        j0.saturating_sub(1),
-                        (j1 + 1).min(last),
-                    );
                 }
                 return;
             }
@@ -590,42 +567,14 @@ impl<D: Displacement> Walker<'_, D> {
                 return;
             }
             // The new cell is (q, p, s); it was entered across q -> p.
-            let positive = s.positive;
-            (p, q, r) = if positive { (p, s, q) } else { (s, q, p) };
-            if self.grow != 1.0 {
-                // Twisted walls: the neighbour across the edge the ray does not cross may reach
-                // into this cell's column. That edge is q -> r (far vertex p) if the new vertex
-                // was positive, else r -> p (far vertex q).
-                if positive {
-                    self.test_beside(&q, &r, &p);
-                } else {
-                    self.test_beside(&r, &p, &q);
-                }
-            }
+            (p, q, r) = if s.positive { (p, s, q) } else { (s, q, p) };
         }
         self.fallback();
     }
 
-    /// Tests the neighbour across edge `x -> y` (counter-clockwise) of the cell whose third
-    /// vertex is `far`, if it is in the patch.
-    fn test_beside(&mut self, x: &Vertex, y: &Vertex, far: &Vertex) {
-        let g = across(&x.g, &y.g, &far.g);
-        if self.patch.contains(&g) {
-            let z = self.vertex(g);
-            self.test(y, x, &z);
-        }
-    }
-
-    /// Base-triangle barycentrics of a crossing at shell barycentrics `l` (the shell may be
-    /// widened around the patch's centre).
+    /// Base-triangle barycentrics of a crossing at patch barycentrics `l`.
     fn to_base(&self, l: [f64; 3]) -> [f64; 3] {
-        let n = self.n as u32;
-        let w = self.patch.to_base(l, n);
-        if self.grow == 1.0 {
-            return w;
-        }
-        let centre = self.patch.to_base([1.0 / 3.0; 3], n);
-        [0, 1, 2].map(|k| centre[k] + self.grow * (w[k] - centre[k]))
+        self.patch.to_base(l, self.n as u32)
     }
 
     /// The start at a crossing of the side over patch edge `a -> a+1` at patch barycentrics
@@ -803,7 +752,7 @@ impl<D: Displacement> Walker<'_, D> {
                         }
                     });
                     self.test(&a, &b, &c);
-                    if self.any && self.best.is_some() {
+                    if self.done() {
                         return;
                     }
                 }
@@ -830,35 +779,11 @@ impl<D: Displacement> Walker<'_, D> {
             self.ray,
             self.tmin,
             tmax,
-            self.any,
+            self.query,
             self.stats,
         ) && self.best.is_none_or(|b| h.t < b.t)
         {
             self.best = Some(h);
-        }
-    }
-
-    /// Tests every cell of the patch with `i` in `i0..=i1` and `j` in `j0..=j1`.
-    fn test_box(&mut self, i0: u32, i1: u32, j0: u32, j1: u32) {
-        let n = self.n as u32;
-        for i in i0..=i1 {
-            for j in j0..=j1 {
-                for upper in [false, true] {
-                    if i + j + 1 + upper as u32 > n {
-                        continue;
-                    }
-                    let k = n - 1 - i - j - upper as u32;
-                    let cell = Cell { i, j, k, upper };
-                    if !cell.vertices().iter().all(|g| self.patch.contains(g)) {
-                        continue;
-                    }
-                    let [a, b, c] = cell.vertices().map(|g| self.vertex(g));
-                    self.test(&a, &b, &c);
-                    if self.any && self.best.is_some() {
-                        return;
-                    }
-                }
-            }
         }
     }
 }

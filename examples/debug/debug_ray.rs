@@ -3,7 +3,7 @@
 
 use microwalk::displacement::{Builtin, Fbm};
 use microwalk::mesh::DisplacedMesh;
-use microwalk::walk::{WalkRay, WalkStats, walk};
+use microwalk::walk::{Query, WalkRay, WalkStats, walk};
 
 fn main() -> microwalk::Result<()> {
     let a: Vec<String> = std::env::args().collect();
@@ -59,7 +59,7 @@ fn main() -> microwalk::Result<()> {
     let p2 = mesh.patches_per_side().pow(2);
     for id in prim * p2..(prim + 1) * p2 {
         let mut st = WalkStats::default();
-        let h = walk(&mesh, id, &wr, ray.tnear, ray.tfar, false, &mut st);
+        let h = walk(&mesh, id, &wr, ray.tnear, ray.tfar, Query::Nearest, &mut st);
         let patch = mesh.patch(id);
         let brute = microwalk::lab::stress::patch_brute_force(&mesh, id, &ray);
         if h.is_some() || brute.is_some() {

@@ -37,15 +37,10 @@ fn main() -> microwalk::Result<()> {
             shown += 1;
             let pp = p.map(|h| {
                 let tri = h.prim_id / (n * n);
-                (
-                    h.t,
-                    tri,
-                    mesh.info(tri).reach,
-                    mesh.info(tri).rounding_cells,
-                )
+                (h.t, tri, mesh.info(tri).route)
             });
             println!(
-                "ray {i}: walk {:?} pretess (t, prim, reach, rounding_cells) {:?}",
+                "ray {i}: walk {:?} pretess (t, prim, route) {:?}",
                 w.map(|h| (h.t, h.prim_id)),
                 pp
             );

@@ -6,7 +6,7 @@
 use glam::Vec3;
 use microwalk::embree::Device;
 use microwalk::lab::stress::{self, Bench};
-use microwalk::walk::{WalkRay, WalkStats, walk};
+use microwalk::walk::{Query, WalkRay, WalkStats, walk};
 use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 
@@ -126,15 +126,15 @@ fn main() -> microwalk::Result<()> {
             println!(" prim {prim}");
             for id in prim * p2..(prim + 1) * p2 {
                 let mut st = WalkStats::default();
-                let h = walk(mesh, id, &wr, ray.tnear, ray.tfar, false, &mut st);
+                let h = walk(mesh, id, &wr, ray.tnear, ray.tfar, Query::Nearest, &mut st);
                 let patch = mesh.patch(id);
                 let brute = stress::patch_brute_force(mesh, id, &ray);
                 let cr = mesh.patch_shell(id).crossings(&wr.line);
                 if brute.is_some() {
                     let info = mesh.info(prim);
                     println!(
-                        "   rounding {:e} slack {:e} reach {:e}",
-                        info.rounding, info.slack, info.reach
+                        "   rounding {:e} slack {:e} route {:?}",
+                        info.rounding, info.slack, info.route
                     );
                     for g in patch.corners {
                         let (b, nn) = mesh.grid_line(prim, &g);
