@@ -448,7 +448,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             .map(|t| mesh.compute_edge_ends(t))
             .collect();
         mesh.info = (0..mesh.triangles.len())
-            .map(|t| mesh.triangle_info(t))
+            .map(|t| mesh.triangle_info(t, None))
             .collect::<Result<_>>()?;
         mesh.set_patches(patch::default_per_side(n))?;
         Ok(mesh)
@@ -487,6 +487,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             .map(|id| self.compute_patch_bounds(id))
             .collect();
         self.patch_bounds = bounds;
+        self.route_by_patches()?;
         self.cached_levels = if self.hierarchy {
             patch::split_levels((self.n / per_side) as i32).min(patch::CACHED_LEVELS)
         } else {
@@ -797,11 +798,32 @@ impl<D: Displacement> DisplacedMesh<D> {
         patch::outward_box([lo.as_dvec3() - reach, hi.as_dvec3() + reach])
     }
 
+    /// Decides each triangle's route again now that its patches' bounds are known: the heights
+    /// at the two ends of a cell edge lie in one patch's bounds, which bound how far its walls
+    /// twist more tightly than the triangle's.
+    fn route_by_patches(&mut self) -> Result<()> {
+        let per = (self.per_side * self.per_side) as usize;
+        let info = (0..self.triangles.len())
+            .into_par_iter()
+            .map(|t| {
+                let widest = self.patch_bounds[t * per..(t + 1) * per]
+                    .iter()
+                    .map(|b| b[1] as f64 - b[0] as f64)
+                    .fold(0.0, f64::max);
+                self.triangle_info(t, Some(widest))
+            })
+            .collect::<Result<_>>()?;
+        self.info = info;
+        Ok(())
+    }
+
     /// Bounds, shell range, orientation and route of triangle `t`: the walk where the shell
     /// does not fold (the Jacobian of `(w, s) -> P(w) + s n(w)` keeps one sign over the
     /// triangle and the shell's height range), its walls are planar up to rounding, and
-    /// rounding is a small part of a cell; else the general route.
-    fn triangle_info(&self, t: usize) -> Result<TriangleInfo> {
+    /// rounding is a small part of a cell; else the general route. `widest`: the largest range
+    /// of heights over one of its patches, when they are known (else the shell's range is
+    /// taken).
+    fn triangle_info(&self, t: usize, widest: Option<f64>) -> Result<TriangleInfo> {
         let tri = self.base_triangle(t as u32);
         let bounds = self.displacement.bounds(&tri);
         let [lo, hi] = bounds;
@@ -876,7 +898,9 @@ impl<D: Displacement> DisplacedMesh<D> {
         // A microtriangle edge between grid vertices a, b one cell apart is the chord
         // (1-u)(p_a + h_a n_a) + u (p_b + h_b n_b); the wall through them is p(u) + s n(u). They
         // differ by u(1-u)(h_a - h_b)(n_a - n_b), at most (max - min)|Δn|/4 with Δn = (n_j - n_i)/N
-        // along edge direction (i, j); only its part across the wall matters.
+        // along edge direction (i, j); only its part across the wall matters. Both ends of a
+        // cell edge are vertices of one cell, which lies in one patch: `max - min` is at most
+        // the widest range of the patches' (clamped) bounds.
         let mut twist = 0.0f64;
         for (i, j) in [(0, 1), (1, 2), (2, 0)] {
             let e = [p0, p1, p2][j] - [p0, p1, p2][i];
@@ -888,7 +912,8 @@ impl<D: Displacement> DisplacedMesh<D> {
         }
         // How far a microtriangle can poke out of its cell's column. Up to rounding, ties and
         // slack cover it; past that, the walk's side tests cannot follow a ray along a wall.
-        let deviation = (shell[1] - shell[0]) as f64 * twist / (4.0 * self.n as f64);
+        let range = widest.unwrap_or((shell[1] - shell[0]) as f64);
+        let deviation = range * twist / (4.0 * self.n as f64);
         if deviation > TWIST_THRESHOLD * rounding {
             return Ok(TriangleInfo {
                 sigma: sigma as f32,

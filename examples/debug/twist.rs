@@ -11,6 +11,7 @@ fn main() -> microwalk::Result<()> {
     let mesh = DisplacedMesh::new(spec.mesh, n, spec.displacement)?;
     let mut ratios = Vec::new();
     let mut cells = Vec::new();
+    let mut patch_ratios = Vec::new();
     for prim in 0..mesh.triangle_count() as u32 {
         let c = [0, 1, 2].map(|l| mesh.corner(prim, l));
         let p = c.map(|c| c.0.as_dvec3());
@@ -30,11 +31,23 @@ fn main() -> microwalk::Result<()> {
             .min((p[2] - p[1]).length())
             .min((p[0] - p[2]).length());
         ratios.push(deviation / info.rounding as f64);
+        // The same with the height range of the largest patch (every cell lies in one patch).
+        let p2 = mesh.patches_per_side().pow(2);
+        let widest = (prim * p2..(prim + 1) * p2)
+            .map(|id| {
+                let b = mesh.patch_bounds(id);
+                (b[1] - b[0]) as f64
+            })
+            .fold(0.0, f64::max);
+        let range = (info.shell[1] - info.shell[0]) as f64;
+        patch_ratios.push(deviation * (widest / range) / info.rounding as f64);
         cells.push(deviation / (shortest / n as f64));
     }
+    println!("patches per side {}", mesh.patches_per_side());
     for (name, v) in [
         ("twist / rounding", &mut ratios),
         ("twist / cell", &mut cells),
+        ("twist over the widest patch / rounding", &mut patch_ratios),
     ] {
         v.sort_by(f64::total_cmp);
         let q = |f: f64| v[((v.len() - 1) as f64 * f) as usize];
