@@ -63,7 +63,10 @@ pub fn bounding_sphere<D: Displacement>(mesh: &DisplacedMesh<D>) -> (Vec3, f32) 
 }
 
 /// `count` rays, deterministic in `seed`: 40% from outside aimed at the surface, 30% grazing
-/// (within 5 degrees of the base surface), 30% starting inside the shell in random directions.
+/// (within 5 degrees of the base surface), 30% starting inside the shell in random directions
+/// (where the displacement is constant over a triangle, its shell is one height and these
+/// start on the surface, up to rounding: as a renderer's rays leaving a hit without an offset
+/// do, and `compare` judges them by the brute force where the methods disagree).
 pub fn random_rays<D: Displacement>(mesh: &DisplacedMesh<D>, count: usize, seed: u64) -> Vec<Ray> {
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
     let (centre, radius) = bounding_sphere(mesh);
