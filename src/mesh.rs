@@ -46,26 +46,14 @@ pub struct TriangleInfo {
     pub shell: [f32; 2],
     /// `+1` when the vertex normals lie on the side of `Ng`, `-1` when on the other.
     pub sigma: f32,
-    /// How far (in barycentric units of the triangle) a microtriangle can reach outside the
-    /// column of its cell: zero where the walls between cells are planar (normals coplanar with
-    /// the grid lines, as on a sphere or under constant normals), else a bound on the chord's
-    /// deviation from the twisted wall `p(u) + s n(u)`. Where it is not zero the walk also tests
-    /// the cells beside its path and widens the shell's sides by it.
-    pub reach: f32,
     /// How far single-precision rounding can move a displaced point of this triangle.
     pub rounding: f32,
-    /// How many cells that rounding can span, when it is more than a tenth of a cell, or
-    /// microtriangles can reach outside their columns (`reach`), when more than one (else 0):
-    /// then the walk tests the cells between an interval's ends instead of following the side
-    /// tests, this many cells around.
-    pub rounding_cells: u32,
     /// How far outside its shell a patch's microtriangles can reach, as a distance along a
     /// shell face from its edges: displaced points are off their grid lines by rounding, and
     /// the lines of grid points on a patch edge off the side through its corner lines, together
     /// at most 3 x `rounding`; a ray passing a corner line that close meets the extension of one
     /// of the two sides there within that over `sin(α/2)`, `α` the triangle's smallest angle
-    /// (patches are similar to their triangle). Zero where `reach` is not: the widened shell
-    /// reaches past the patch by at least `2 x rounding` (`reach` includes `rounding`).
+    /// (patches are similar to their triangle).
     pub slack: f32,
     /// How rays are traced through the triangle: by the walk, or where its assumptions about
     /// the shell do not hold, by the general route ([`crate::descent`]), and why.
@@ -460,7 +448,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             .map(|t| mesh.compute_edge_ends(t))
             .collect();
         mesh.info = (0..mesh.triangles.len())
-            .map(|t| mesh.triangle_info(t))
+            .map(|t| mesh.triangle_info(t, None))
             .collect::<Result<_>>()?;
         mesh.set_patches(patch::default_per_side(n))?;
         Ok(mesh)
@@ -499,6 +487,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             .map(|id| self.compute_patch_bounds(id))
             .collect();
         self.patch_bounds = bounds;
+        self.route_by_patches()?;
         self.cached_levels = if self.hierarchy {
             patch::split_levels((self.n / per_side) as i32).min(patch::CACHED_LEVELS)
         } else {
@@ -648,17 +637,10 @@ impl<D: Displacement> DisplacedMesh<D> {
     }
 
     /// Whether a walk descends into `region`'s children (see [`Patch::children`]) rather than
-    /// walking it whole: it is more than [`patch::LEAF_CELLS`] cells a side (and even), and its
-    /// triangle's walls are planar and its rounding small, so that the plain walk applies in
-    /// each child.
+    /// walking it whole: it is more than [`patch::LEAF_CELLS`] cells a side (and even).
     #[inline]
     pub fn splits(&self, region: &Patch) -> bool {
-        let info = &self.info[region.prim as usize];
-        self.hierarchy
-            && region.m > patch::LEAF_CELLS
-            && region.m % 2 == 0
-            && info.reach == 0.0
-            && info.rounding_cells == 0
+        self.hierarchy && region.m > patch::LEAF_CELLS && region.m % 2 == 0
     }
 
     /// The cache entry of child `c` of the region at `depth` below patch `top`, number `index`
@@ -775,36 +757,7 @@ impl<D: Displacement> DisplacedMesh<D> {
 
     /// [`Self::patch_shell`] of patch `id`, which is `patch`, of the triangle with corners `c`.
     pub(crate) fn patch_shell_of(&self, id: u32, patch: &Patch, c: &BaseCorners) -> Shell {
-        let info = &self.info[patch.prim as usize];
-        let (p, n) = if info.reach > 0.0 {
-            // Widened by `reach` (in triangle barycentrics) around the patch's centre.
-            let c = [0, 1, 2].map(|l| self.corner(patch.prim, l));
-            let g = patch.corners.map(|g| g.map(|x| x as f64 / self.n as f64));
-            let centre = [0, 1, 2].map(|k| (g[0][k] + g[1][k] + g[2][k]) / 3.0);
-            let grow = 1.0 + info.reach as f64 * self.per_side as f64;
-            let w = g.map(|g| [0, 1, 2].map(|k| centre[k] + grow * (g[k] - centre[k])));
-            let at = |w: &[f64; 3], f: fn(&(Vec3, Vec3, Vec2)) -> Vec3| {
-                (0..3)
-                    .map(|l| w[l] * f(&c[l]).as_dvec3())
-                    .sum::<glam::DVec3>()
-            };
-            (w.map(|w| at(&w, |c| c.0)), w.map(|w| at(&w, |c| c.1)))
-        } else {
-            return self.region_shell(c, patch, self.patch_bounds(id));
-        };
-        let diameter = (p[1] - p[0])
-            .length()
-            .max((p[2] - p[1]).length())
-            .max((p[0] - p[2]).length());
-        let [lo, hi] = patch::padded(self.patch_bounds(id), diameter, info.rounding as f64);
-        Shell {
-            p,
-            n,
-            lo: lo as f64,
-            hi: hi as f64,
-            sigma: info.sigma as f64,
-            slack: info.slack as f64,
-        }
+        self.region_shell(c, patch, self.patch_bounds(id))
     }
 
     /// The shell of `region` (a patch or a sub-triangle of one, of a triangle whose walls are
@@ -845,11 +798,32 @@ impl<D: Displacement> DisplacedMesh<D> {
         patch::outward_box([lo.as_dvec3() - reach, hi.as_dvec3() + reach])
     }
 
+    /// Decides each triangle's route again now that its patches' bounds are known: the heights
+    /// at the two ends of a cell edge lie in one patch's bounds, which bound how far its walls
+    /// twist more tightly than the triangle's.
+    fn route_by_patches(&mut self) -> Result<()> {
+        let per = (self.per_side * self.per_side) as usize;
+        let info = (0..self.triangles.len())
+            .into_par_iter()
+            .map(|t| {
+                let widest = self.patch_bounds[t * per..(t + 1) * per]
+                    .iter()
+                    .map(|b| b[1] as f64 - b[0] as f64)
+                    .fold(0.0, f64::max);
+                self.triangle_info(t, Some(widest))
+            })
+            .collect::<Result<_>>()?;
+        self.info = info;
+        Ok(())
+    }
+
     /// Bounds, shell range, orientation and route of triangle `t`: the walk where the shell
     /// does not fold (the Jacobian of `(w, s) -> P(w) + s n(w)` keeps one sign over the
     /// triangle and the shell's height range), its walls are planar up to rounding, and
-    /// rounding is a small part of a cell; else the general route.
-    fn triangle_info(&self, t: usize) -> Result<TriangleInfo> {
+    /// rounding is a small part of a cell; else the general route. `widest`: the largest range
+    /// of heights over one of its patches, when they are known (else the shell's range is
+    /// taken).
+    fn triangle_info(&self, t: usize, widest: Option<f64>) -> Result<TriangleInfo> {
         let tri = self.base_triangle(t as u32);
         let bounds = self.displacement.bounds(&tri);
         let [lo, hi] = bounds;
@@ -887,9 +861,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             bounds,
             shell,
             sigma: 1.0,
-            reach: 0.0,
             rounding: rounding as f32,
-            rounding_cells: 0,
             slack: 0.0,
             route,
         };
@@ -926,7 +898,9 @@ impl<D: Displacement> DisplacedMesh<D> {
         // A microtriangle edge between grid vertices a, b one cell apart is the chord
         // (1-u)(p_a + h_a n_a) + u (p_b + h_b n_b); the wall through them is p(u) + s n(u). They
         // differ by u(1-u)(h_a - h_b)(n_a - n_b), at most (max - min)|Δn|/4 with Δn = (n_j - n_i)/N
-        // along edge direction (i, j); only its part across the wall matters.
+        // along edge direction (i, j); only its part across the wall matters. Both ends of a
+        // cell edge are vertices of one cell, which lies in one patch: `max - min` is at most
+        // the widest range of the patches' (clamped) bounds.
         let mut twist = 0.0f64;
         for (i, j) in [(0, 1), (1, 2), (2, 0)] {
             let e = [p0, p1, p2][j] - [p0, p1, p2][i];
@@ -938,7 +912,8 @@ impl<D: Displacement> DisplacedMesh<D> {
         }
         // How far a microtriangle can poke out of its cell's column. Up to rounding, ties and
         // slack cover it; past that, the walk's side tests cannot follow a ray along a wall.
-        let deviation = (shell[1] - shell[0]) as f64 * twist / (4.0 * self.n as f64);
+        let range = widest.unwrap_or((shell[1] - shell[0]) as f64);
+        let deviation = range * twist / (4.0 * self.n as f64);
         if deviation > TWIST_THRESHOLD * rounding {
             return Ok(TriangleInfo {
                 sigma: sigma as f32,
@@ -961,9 +936,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             bounds,
             shell,
             sigma: sigma as f32,
-            reach: 0.0,
             rounding: rounding as f32,
-            rounding_cells: 0,
             slack,
             route: Route::Walk,
         })
