@@ -55,8 +55,9 @@ impl<D: Displacement> DisplacedMeshBuilder<D> {
 
     /// Patches per side `P` (must divide `N`): each base triangle becomes `P²` Embree
     /// primitives, each with its own shell, so that Embree's BVH skips empty space. The
-    /// default is the largest divisor of `N` up to 8 and `N / 2`. The microtriangles do not
-    /// change.
+    /// default ([`auto_per_side`](crate::patch::auto_per_side)) is the largest divisor of `N`
+    /// up to 8 and `N / 2` that keeps the mesh within about a million primitives (`P = 8` up
+    /// to 16,384 triangles, 1 from 262,144). The microtriangles do not change.
     pub fn patches(mut self, per_side: u32) -> Self {
         self.patches = Some(per_side);
         self
@@ -84,15 +85,13 @@ impl<D: Displacement> DisplacedMeshBuilder<D> {
     /// Every error of [`DisplacedMesh::new`], and [`Error::InvalidArgument`](crate::Error) if
     /// the patches per side do not divide `N`.
     pub fn build(self) -> Result<DisplacedMesh<D>> {
-        let mut mesh = DisplacedMesh::new(self.data, self.n, self.displacement)?;
-        if !self.hierarchy {
-            mesh = mesh.without_hierarchy();
-        }
-        let mesh = match self.patches {
-            // Patch bounds are computed again for a count other than the default.
-            Some(p) if p != mesh.patches_per_side() => mesh.with_patches(p)?,
-            _ => mesh,
-        };
+        let mesh = DisplacedMesh::with_options(
+            self.data,
+            self.n,
+            self.displacement,
+            self.patches,
+            self.hierarchy,
+        )?;
         Ok(match self.cache_bytes {
             Some(limit) => mesh.with_cache_bytes(limit),
             None => mesh,
@@ -139,7 +138,7 @@ mod tests {
         assert_eq!(mesh.n(), DEFAULT_RESOLUTION);
         assert_eq!(
             mesh.patches_per_side(),
-            crate::patch::default_per_side(DEFAULT_RESOLUTION)
+            crate::patch::auto_per_side(DEFAULT_RESOLUTION, 1)
         );
         let mesh = DisplacedMesh::builder(triangle(), ripple())
             .resolution(48)

@@ -6,13 +6,11 @@
 //! Embree's `u = w1, v = w2`; the displaced surface is `S(w) = P(w) + h(w) n(w)` with the
 //! unnormalised blend `n(w) = Σ wᵢ nᵢ` of the unit vertex normals.
 
-use std::sync::atomic::{AtomicU32, Ordering};
-
 use glam::{DVec3, Vec2, Vec3};
 use rayon::prelude::*;
 
 use crate::cache::{CacheStats, DEFAULT_CACHE_BYTES, Lookup, TileCache};
-use crate::displacement::{BasePoint, BaseTriangle, Displacement};
+use crate::displacement::{BasePoint, BaseTriangle, Displacement, round_down, round_up};
 use crate::error::{Error, Result};
 use crate::grid::{Cell, GridVertex};
 use crate::patch::{self, Patch};
@@ -135,21 +133,22 @@ pub struct DisplacedMesh<D: Displacement> {
     /// Per triangle, which end each edge is interpolated from (see [`BaseCorners`]).
     edge_ends: Vec<[bool; 3]>,
     /// The displacement's bounds over each patch (clamped into its triangle's), by patch id:
-    /// `P²` pairs of floats per base triangle, the only per-triangle cache.
+    /// `P²` pairs of floats per base triangle.
     patch_bounds: Vec<[f32; 2]>,
-    /// Bounds over the sub-triangles of the first `cached_levels` levels below each patch
-    /// ([`Patch::children`]), filled in when a walk first needs them: 4 entries of 4 bytes per
-    /// patch for one level, 20 for two (see [`quantize`]), only when patches split
-    /// ([`DisplacedMesh::splits`]). Deeper levels are computed on the fly.
-    sub_bounds: Vec<AtomicU32>,
-    /// The levels of sub-triangles whose bounds are cached: as many as patches split, at most
-    /// [`patch::CACHED_LEVELS`].
+    /// The levels of sub-triangles below each patch ([`Patch::children`]) whose bounds are
+    /// rounded to 16-bit steps of the patch's range ([`quantize`]) and kept in the cache, a
+    /// block of 4 entries per patch for one level, 20 for two, filled when a walk first
+    /// descends into the patch: as many as patches split, at most [`patch::CACHED_LEVELS`].
+    /// Deeper levels are computed on the fly.
     cached_levels: u32,
     /// Whether walks descend into sub-triangles of large patches (see [`Self::splits`]).
     hierarchy: bool,
-    /// Heights of the regions walks step through, by tile (see [`Self::tile`]); `None` when
-    /// disabled or when those regions are larger than [`MAX_TILE_CELLS`].
+    /// Heights of the regions walks step through, by tile (see [`Self::tile`]), and the
+    /// bounds of sub-triangles of patches, a block per patch after the tiles
+    /// ([`Self::cached_bounds`]); `None` when disabled.
     cache: Option<TileCache>,
+    /// The tiles of heights: the bounds block of patch `id` is tile `height_tiles + id`.
+    height_tiles: u64,
     /// The cache's byte limit.
     cache_limit: usize,
     /// The depth below its patch of a walked region of a patch that splits: every such
@@ -167,9 +166,6 @@ pub const MAX_TILE_VERTICES: usize = ((MAX_TILE_CELLS + 1) * (MAX_TILE_CELLS + 2
 /// Walls twisting by more than this many times the rounding of displaced points (how far
 /// microtriangles reach out of their cells' columns) send a triangle to the general route.
 const TWIST_THRESHOLD: f64 = 1.0;
-
-/// An empty [`DisplacedMesh::sub_bounds`] entry ([`quantize`] never gives it).
-const NO_BOUNDS: u32 = u32::MAX;
 
 /// Steps of a quantized bound over its patch's range.
 const STEPS: f64 = 65534.0;
@@ -189,14 +185,7 @@ fn quantize(b: [f32; 2], range: [f32; 2]) -> u32 {
 fn dequantize(q: u32, range: [f32; 2]) -> [f32; 2] {
     let (lo, span) = (range[0] as f64, range[1] as f64 - range[0] as f64);
     let at = |k: u32| lo + span * (k as f64 / STEPS);
-    let (a, b) = (at(q >> 16), at(q & 0xffff));
-    let (mut fa, mut fb) = (a as f32, b as f32);
-    if fa as f64 > a {
-        fa = fa.next_down();
-    }
-    if (fb as f64) < b {
-        fb = fb.next_up();
-    }
+    let (fa, fb) = (round_down(at(q >> 16)), round_up(at(q & 0xffff)));
     [fa.clamp(range[0], range[1]), fb.clamp(range[0], range[1])]
 }
 
@@ -363,6 +352,19 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// displacement are traced: triangles whose shell folds, whose walls twist or whose
     /// rounding spans cells take the general route ([`Self::stats`] counts them).
     pub fn new(data: MeshData, n: u32, displacement: D) -> Result<Self> {
+        Self::with_options(data, n, displacement, None, true)
+    }
+
+    /// [`Self::new`] with `per_side` patches a side (`None`: [`patch::auto_per_side`]) and
+    /// the hierarchy inside patches on or off: what the builder makes, each patch's bounds
+    /// computed once.
+    pub(crate) fn with_options(
+        data: MeshData,
+        n: u32,
+        displacement: D,
+        per_side: Option<u32>,
+        hierarchy: bool,
+    ) -> Result<Self> {
         let MeshData {
             positions,
             normals,
@@ -405,37 +407,42 @@ impl<D: Displacement> DisplacedMesh<D> {
         }
         check_finite3("position", &positions)?;
         check_finite3("normal", &normals)?;
-        let mut unit = Vec::with_capacity(normals.len());
-        for (vertex, nv) in normals.iter().enumerate() {
-            let len = nv.as_dvec3().length();
-            if !(len > 1e-30) {
-                return Err(Error::ZeroNormal { vertex });
-            }
-            unit.push((nv.as_dvec3() / len).as_vec3());
+        if let Some(vertex) = normals
+            .par_iter()
+            .position_first(|nv| !(nv.as_dvec3().length() > 1e-30))
+        {
+            return Err(Error::ZeroNormal { vertex });
         }
-        for (triangle, t) in triangles.iter().enumerate() {
-            for &index in t {
-                if index as usize >= expected {
-                    return Err(Error::IndexOutOfRange {
+        let unit = normals
+            .par_iter()
+            .map(|nv| (nv.as_dvec3() / nv.as_dvec3().length()).as_vec3())
+            .collect();
+        // The first bad triangle, as a serial scan would find it.
+        let bad = triangles
+            .par_iter()
+            .enumerate()
+            .find_map_first(|(triangle, t)| {
+                if let Some(&index) = t.iter().find(|&&i| i as usize >= expected) {
+                    return Some(Error::IndexOutOfRange {
                         triangle,
                         index,
                         vertex_count: expected,
                     });
                 }
-            }
-            let [a, b, c] = t.map(|i| positions[i as usize].as_dvec3());
-            let (e1, e2) = (b - a, c - a);
-            let area2 = e1.cross(e2).length();
-            let scale = e1
-                .length_squared()
-                .max(e2.length_squared())
-                .max((c - b).length_squared());
-            if !(area2 > 1e-7 * scale) {
-                return Err(Error::ZeroAreaTriangle {
+                let [a, b, c] = t.map(|i| positions[i as usize].as_dvec3());
+                let (e1, e2) = (b - a, c - a);
+                let area2 = e1.cross(e2).length();
+                let scale = e1
+                    .length_squared()
+                    .max(e2.length_squared())
+                    .max((c - b).length_squared());
+                (!(area2 > 1e-7 * scale)).then_some(Error::ZeroAreaTriangle {
                     triangle,
                     vertices: *t,
-                });
-            }
+                })
+            });
+        if let Some(e) = bad {
+            return Err(e);
         }
         let mut mesh = DisplacedMesh {
             positions,
@@ -449,20 +456,24 @@ impl<D: Displacement> DisplacedMesh<D> {
             patch_table: Vec::new(),
             edge_ends: Vec::new(),
             patch_bounds: Vec::new(),
-            sub_bounds: Vec::new(),
             cached_levels: 0,
             hierarchy: true,
             cache: None,
+            height_tiles: 0,
             cache_limit: DEFAULT_CACHE_BYTES,
             leaf_depth: 0,
         };
         mesh.edge_ends = (0..mesh.triangles.len() as u32)
+            .into_par_iter()
             .map(|t| mesh.compute_edge_ends(t))
             .collect();
         mesh.info = (0..mesh.triangles.len())
+            .into_par_iter()
             .map(|t| mesh.triangle_info(t))
             .collect::<Result<_>>()?;
-        mesh.set_patches(patch::default_per_side(n))?;
+        mesh.hierarchy = hierarchy;
+        let per_side = per_side.unwrap_or_else(|| patch::auto_per_side(n, mesh.triangles.len()));
+        mesh.set_patches(per_side)?;
         Ok(mesh)
     }
 
@@ -499,13 +510,6 @@ impl<D: Displacement> DisplacedMesh<D> {
             .map(|id| self.compute_patch_bounds(id))
             .collect();
         self.patch_bounds = bounds;
-        self.cached_levels = if self.hierarchy {
-            patch::split_levels((self.n / per_side) as i32).min(patch::CACHED_LEVELS)
-        } else {
-            0
-        };
-        let entries = count as usize * patch::cached_per_patch(self.cached_levels);
-        self.sub_bounds = (0..entries).map(|_| AtomicU32::new(NO_BOUNDS)).collect();
         self.make_cache();
         Ok(())
     }
@@ -534,20 +538,32 @@ impl<D: Displacement> DisplacedMesh<D> {
         }
     }
 
-    /// A new, empty height cache for the current patches and hierarchy.
+    /// A new, empty cache for the current patches and hierarchy: the heights of the walked
+    /// regions (where they are at most [`MAX_TILE_CELLS`] cells a side) and the bounds blocks
+    /// of patches that split.
     fn make_cache(&mut self) {
         let m = (self.n / self.per_side) as i32;
-        self.leaf_depth = if self.hierarchy {
-            patch::split_levels(m)
+        (self.leaf_depth, self.cached_levels) = if self.hierarchy {
+            let levels = patch::split_levels(m);
+            (levels, levels.min(patch::CACHED_LEVELS))
         } else {
-            0
+            (0, 0)
         };
         let leaf = m >> self.leaf_depth;
-        let tiles = self.patch_count() as u64 * 4u64.pow(self.leaf_depth);
-        let values = ((leaf + 1) * (leaf + 2) / 2) as usize;
-        self.cache = (leaf <= MAX_TILE_CELLS)
-            .then(|| TileCache::new(self.cache_limit, tiles, values))
-            .flatten();
+        let patches = self.patch_count() as u64;
+        self.height_tiles = patches * 4u64.pow(self.leaf_depth);
+        let bounds_blocks = if self.cached_levels > 0 { patches } else { 0 };
+        let (tiles, values) = if leaf <= MAX_TILE_CELLS {
+            (
+                self.height_tiles + bounds_blocks,
+                ((leaf + 1) * (leaf + 2) / 2) as usize,
+            )
+        } else {
+            (bounds_blocks, patch::cached_per_patch(self.cached_levels))
+        };
+        // The bounds blocks follow the height tiles also where no height tile is cached.
+        let tiles = tiles.max(self.height_tiles + bounds_blocks);
+        self.cache = TileCache::new(self.cache_limit, tiles, values);
     }
 
     /// The cache's tile of `region`, at `depth` below patch `top`, number `index` of its level,
@@ -641,8 +657,6 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// what the hierarchy gains). The microtriangles do not change.
     pub fn without_hierarchy(mut self) -> Self {
         self.hierarchy = false;
-        self.sub_bounds = Vec::new();
-        self.cached_levels = 0;
         self.make_cache();
         self
     }
@@ -661,26 +675,74 @@ impl<D: Displacement> DisplacedMesh<D> {
             && info.rounding_cells == 0
     }
 
-    /// The cache entry of child `c` of the region at `depth` below patch `top`, number `index`
-    /// of its level (see [`patch::cache_slot`]); `None` below the cached levels.
+    /// The entry in patch `top`'s bounds block of child `c` of the region at `depth` below
+    /// the patch, number `index` of its level (see [`patch::cache_slot`]); `None` below the
+    /// cached levels.
     #[inline]
     pub(crate) fn cache_slot(&self, top: u32, depth: u32, index: usize, c: usize) -> Option<usize> {
-        let per_patch = patch::cached_per_patch(self.cached_levels);
-        patch::cache_slot(self.cached_levels, depth, index, c).map(|s| top as usize * per_patch + s)
+        let _ = top;
+        patch::cache_slot(self.cached_levels, depth, index, c)
     }
 
-    /// The bounds kept in cache entry `slot` of patch `top`, if they were computed.
+    /// The bounds of entry `slot` of patch `top`'s bounds block: from the cache, or the whole
+    /// block computed now and cached (the first walk descending into the patch pays for its
+    /// cached levels at once). `None` without a slot or a cache, or while another thread is
+    /// filling the block: then [`Self::region_bounds`] computes the same value.
     #[inline]
     pub(crate) fn cached_bounds(&self, top: u32, slot: Option<usize>) -> Option<[f32; 2]> {
-        let q = self.sub_bounds.get(slot?)?.load(Ordering::Relaxed);
-        (q != NO_BOUNDS).then(|| dequantize(q, self.patch_bounds(top)))
+        let slot = slot?;
+        let cache = self.cache.as_ref()?;
+        let tile = self.height_tiles + top as u64;
+        let len = patch::cached_per_patch(self.cached_levels);
+        let q = match cache.get_word(tile, len, slot) {
+            Some(q) => q,
+            None => {
+                let mut block = [0u32; patch::MAX_CACHED_PER_PATCH];
+                let out = &mut block[..len];
+                match cache.get_or_fill(tile, out, |out| self.sub_bounds_block(top, out)) {
+                    Lookup::Hit | Lookup::Filled => out[slot],
+                    Lookup::Busy => return None,
+                }
+            }
+        };
+        Some(dequantize(q, self.patch_bounds(top)))
+    }
+
+    /// Patch `top`'s bounds block: the quantized bounds of its sub-triangles of the cached
+    /// levels, each within its parent's (dequantized) bounds, as [`Self::region_bounds`]
+    /// computes them one by one.
+    fn sub_bounds_block(&self, top: u32, out: &mut [u32]) {
+        fn visit<D: Displacement>(
+            mesh: &DisplacedMesh<D>,
+            c: &BaseCorners,
+            region: &Patch,
+            bounds: [f32; 2],
+            range: [f32; 2],
+            (depth, index): (u32, usize),
+            out: &mut [u32],
+        ) {
+            for (k, child) in region.children().iter().enumerate() {
+                let Some(slot) = patch::cache_slot(mesh.cached_levels, depth, index, k) else {
+                    return;
+                };
+                let q = quantize(mesh.bounds_within(c, child, bounds), range);
+                out[slot] = q;
+                let b = dequantize(q, range);
+                visit(mesh, c, child, b, range, (depth + 1, 4 * index + k), out);
+            }
+        }
+        let patch = self.patch(top);
+        let range = self.patch_bounds(top);
+        let c = self.base_corners(patch.prim);
+        visit(self, &c, &patch, range, range, (0, 0), out);
     }
 
     /// The displacement's bounds over `region`, a sub-triangle of patch `top` of the triangle
     /// with corners `c`, clamped into `parent`, the bounds of the region it was split from (both
-    /// contain its heights). With a `slot` (from [`Self::cache_slot`], whose entry
-    /// [`Self::cached_bounds`] found empty) they are kept, rounded outwards to 16-bit steps of
-    /// the patch's range, and returned as kept.
+    /// contain its heights). With a `slot` (from [`Self::cache_slot`], for which
+    /// [`Self::cached_bounds`] gave nothing) they are rounded outwards to 16-bit steps of the
+    /// patch's range, as the cache keeps them, so that a walk sees the same bounds whether
+    /// the cache held them or not.
     pub(crate) fn region_bounds(
         &self,
         c: &BaseCorners,
@@ -690,14 +752,10 @@ impl<D: Displacement> DisplacedMesh<D> {
         slot: Option<usize>,
     ) -> [f32; 2] {
         let bounds = self.bounds_within(c, region, parent);
-        match slot.and_then(|i| self.sub_bounds.get(i)) {
-            Some(entry) => {
-                // Every writer stores the same value (the bounds are deterministic), so a race
-                // only computes it twice.
+        match slot {
+            Some(_) => {
                 let range = self.patch_bounds(top);
-                let q = quantize(bounds, range);
-                entry.store(q, Ordering::Relaxed);
-                dequantize(q, range)
+                dequantize(quantize(bounds, range), range)
             }
             None => bounds,
         }
@@ -1159,7 +1217,6 @@ mod tests {
             let (a, b) = (lo + span * next(), lo + span * next());
             let bounds = [a.min(b).max(range[0]), a.max(b).min(range[1])];
             let q = super::quantize(bounds, range);
-            assert_ne!(q, super::NO_BOUNDS);
             let [qa, qb] = super::dequantize(q, range);
             assert!(
                 qa <= bounds[0] && qb >= bounds[1],

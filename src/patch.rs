@@ -6,11 +6,17 @@
 
 use glam::{DVec3, Vec3};
 
+use crate::displacement::{round_down, round_up};
 use crate::grid::{Cell, GridVertex};
 
 /// The largest number of patches a side: `P² ≤ 64` primitives per base triangle keeps
 /// Embree's BVH a few megabytes for thousands of triangles.
 pub(crate) const MAX_PER_SIDE: u32 = 8;
+
+/// The most Embree primitives (patches) [`auto_per_side`] gives a mesh: Embree's BVH over
+/// user primitives costs about 100 bytes each, so this keeps it near 100 MB however large the
+/// mesh, and every mesh of up to 16,384 triangles keeps 64 patches a triangle.
+pub const PRIMITIVE_BUDGET: u64 = 1 << 20;
 
 /// Patches (or sub-triangles of them) of at most this many cells a side are walked cell by
 /// cell; larger ones are split into their four children ([`Patch::children`]), each with its
@@ -19,6 +25,9 @@ pub const LEAF_CELLS: i32 = 16;
 
 /// How many levels of children below each patch keep their bounds once computed.
 pub(crate) const CACHED_LEVELS: u32 = 2;
+
+/// Entries of a patch's bounds block at [`CACHED_LEVELS`] levels.
+pub(crate) const MAX_CACHED_PER_PATCH: usize = 20;
 
 /// Cache entries per patch for `levels` cached levels: `4 + 16 + ...`.
 pub(crate) fn cached_per_patch(levels: u32) -> usize {
@@ -43,12 +52,16 @@ pub(crate) fn cache_slot(levels: u32, depth: u32, index: usize, c: usize) -> Opt
     (level <= levels).then(|| cached_per_patch(level - 1) + 4 * index + c)
 }
 
-/// The default patches per side for resolution `N`: the largest divisor of `N` not above
-/// [`MAX_PER_SIDE`] that leaves patches at least two cells a side (1 for small or prime `N`).
-pub(crate) fn default_per_side(n: u32) -> u32 {
+/// The patches per side a mesh of `triangles` base triangles at resolution `N` gets unless
+/// told otherwise: the largest divisor of `N` not above [`MAX_PER_SIDE`] that leaves patches
+/// at least two cells a side and keeps the patches (`triangles x P²`) within
+/// [`PRIMITIVE_BUDGET`]; 1 if none does. Small meshes get many patches (Embree's BVH skips
+/// the empty parts of a triangle's shell); large ones one per triangle, the walk's hierarchy
+/// inside it doing that work instead, so that the build costs what the base mesh does.
+pub fn auto_per_side(n: u32, triangles: usize) -> u32 {
     (1..=MAX_PER_SIDE.min(n / 2))
         .rev()
-        .find(|p| n.is_multiple_of(*p))
+        .find(|&p| n.is_multiple_of(p) && triangles as u64 * (p as u64).pow(2) <= PRIMITIVE_BUDGET)
         .unwrap_or(1)
 }
 
@@ -192,14 +205,7 @@ pub(crate) fn outward_box(points: impl IntoIterator<Item = DVec3>) -> (Vec3, Vec
         lo = lo.min(p);
         hi = hi.max(p);
     }
-    let down = |x: f64| {
-        let f = x as f32;
-        if f as f64 > x { f.next_down() } else { f }
-    };
-    let up = |x: f64| {
-        let f = x as f32;
-        if (f as f64) < x { f.next_up() } else { f }
-    };
+    let (down, up) = (round_down, round_up);
     (
         Vec3::new(down(lo.x), down(lo.y), down(lo.z)),
         Vec3::new(up(hi.x), up(hi.y), up(hi.z)),
@@ -289,13 +295,36 @@ mod tests {
     }
 
     #[test]
-    fn default_per_side_divides_n() {
+    fn auto_per_side_divides_n() {
         for n in 1..200 {
-            let p = default_per_side(n);
+            let p = auto_per_side(n, 1);
             assert_eq!(n % p, 0);
             assert!(p <= MAX_PER_SIDE && (p == 1 || n / p >= 2));
         }
-        assert_eq!(default_per_side(64), 8);
-        assert_eq!(default_per_side(7), 1);
+        assert_eq!(auto_per_side(64, 1), 8);
+        assert_eq!(auto_per_side(7, 1), 1);
+        assert_eq!(cached_per_patch(CACHED_LEVELS), MAX_CACHED_PER_PATCH);
+    }
+
+    #[test]
+    fn auto_per_side_keeps_the_primitives_within_the_budget() {
+        // The built-in terrain keeps 64 patches a triangle; a 512 x 512-quad terrain one.
+        assert_eq!(auto_per_side(64, 2048), 8);
+        assert_eq!(auto_per_side(16, 2048), 8);
+        assert_eq!(auto_per_side(64, 12_288), 8);
+        assert_eq!(auto_per_side(64, 524_288), 1);
+        assert_eq!(auto_per_side(16, 524_288), 1);
+        // 100,000 triangles: 4 patches (P = 2) fit, 16 do not.
+        assert_eq!(auto_per_side(64, 100_000), 2);
+        // 48 has the divisor 3: 9 patches.
+        assert_eq!(auto_per_side(48, 100_000), 3);
+        for n in 1..100 {
+            for t in [1usize, 1000, 20_000, 300_000, 2_000_000] {
+                let p = auto_per_side(n, t);
+                assert_eq!(n % p, 0);
+                assert!(p == 1 || t as u64 * (p as u64).pow(2) <= PRIMITIVE_BUDGET);
+                assert!(p <= auto_per_side(n, 1));
+            }
+        }
     }
 }

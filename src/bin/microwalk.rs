@@ -137,9 +137,12 @@ struct BenchArgs {
     /// The reference subdiv rate (default: the finest of the subdiv rates within the budget).
     #[arg(long)]
     oracle_rate: Option<u32>,
-    /// Largest walk, pretess and grid N (powers of two from 4).
+    /// Largest walk, pretess and grid N (powers of two from --min-n).
     #[arg(long, default_value_t = 1024)]
     max_n: u32,
+    /// Smallest walk, pretess and grid N.
+    #[arg(long, default_value_t = 4)]
+    min_n: u32,
     /// Largest subdiv rate L (powers of two from 4; Embree's limit is 4096; default 1024,
     /// quick 64).
     #[arg(long)]
@@ -218,10 +221,11 @@ enum Procedural {
 #[derive(Args)]
 struct SceneArgs {
     /// Built-in scene: triangle, terrain, terrain-map (a 16-bit height map, made on first use),
-    /// sphere or vase.
+    /// terrain-big (524,288 triangles and a 16-bit height map), sphere or vase.
     #[arg(long, default_value = "terrain")]
     scene: String,
-    /// Load this OBJ mesh instead of the built-in scene's (normals computed when missing).
+    /// Load this OBJ mesh instead of the built-in scene's (normals computed when missing),
+    /// seen by a camera that frames it.
     #[arg(long)]
     obj: Option<PathBuf>,
     /// With --obj: a procedural displacement.
@@ -241,6 +245,7 @@ impl SceneArgs {
         if let Some(path) = &self.obj {
             spec.name = path.display().to_string();
             spec.mesh = scenes::load_obj(path)?;
+            spec.camera = scenes::frame(&spec.mesh);
             spec.displacement = match (&self.height, self.procedural) {
                 (Some(img), _) => Builtin::HeightMap(HeightMap::open(img, self.amp, 0.0)?),
                 (None, Some(Procedural::Sine)) => Builtin::Sine(Sine {
@@ -432,8 +437,9 @@ fn bench(args: BenchArgs) -> Result<()> {
         anyhow::ensure!(t > 0.0, "--row-seconds must be positive");
         config.row_seconds = t;
     }
-    config.walk_ns = bench::doublings(4, args.max_n);
-    config.pretess_ns = bench::doublings(4, args.max_n);
+    anyhow::ensure!(args.min_n >= 1, "--min-n must be positive");
+    config.walk_ns = bench::doublings(args.min_n, args.max_n);
+    config.pretess_ns = bench::doublings(args.min_n, args.max_n);
     if let Some(l) = args.max_l {
         config.subdiv_rates = bench::doublings(4, l.min(4096));
     }

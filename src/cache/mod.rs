@@ -7,7 +7,9 @@
 //!   tiles are bump-allocated one after another; when the ring is full, allocation wraps around
 //!   and overwrites the oldest segment's tiles;
 //! - a table of 64-bit atomic tags, one per tile (or per hash of tiles, when the mesh has more
-//!   tiles than the table has room for), each the *virtual* offset of the tile's block: a count
+//!   tiles than the table has room for), allocated a page at a time when a tile of the page is
+//!   first filled (so a large mesh of which rays reach a corner pays for that corner's tags),
+//!   each the *virtual* offset of the tile's block: a count
 //!   of words allocated since the cache was made, which serves as the epoch (a block at virtual
 //!   offset `v` is still intact as long as allocation has not gone past `v + arena`);
 //! - lookups take no lock: read the tag, copy the block, then check that allocation has not
@@ -20,7 +22,8 @@
 //!   one may be, it keeps its values to itself, so a slow writer never overwrites a newer block.
 //!
 //! The values are the walk's own (the caller fills a tile with exactly what it would compute),
-//! so what the cache holds never changes a result, only what it costs.
+//! so what the cache holds never changes a result, only what it costs. They are 32-bit words
+//! ([`Word`]): heights (`f32`) or, for the hierarchy inside patches, quantized bounds (`u32`).
 
 pub mod shards;
 
@@ -32,7 +35,8 @@ use shards::Shards;
 /// The cache's footprint and its lookups since it was made (or last reset).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct CacheStats {
-    /// Bytes the cache holds: its tag table, the segments allocated so far, its counters.
+    /// Bytes the cache holds: the pages of its tag table and the segments allocated so far, its
+    /// page and segment lists and its counters.
     pub bytes: u64,
     /// Lookups that found their tile.
     pub hits: u64,
@@ -52,6 +56,39 @@ const MAX_SEGMENTS: usize = 64;
 /// A tag with no tile.
 const EMPTY: u64 = u64::MAX;
 
+/// Tags in a page of the tag table (4 KiB).
+const PAGE_TAGS: usize = 512;
+
+/// A value the cache holds: any 32-bit word, kept bit for bit.
+pub trait Word: Copy {
+    /// The word's bits.
+    fn to_word(self) -> u32;
+    /// The value of those bits.
+    fn from_word(w: u32) -> Self;
+}
+
+impl Word for f32 {
+    #[inline]
+    fn to_word(self) -> u32 {
+        self.to_bits()
+    }
+    #[inline]
+    fn from_word(w: u32) -> f32 {
+        f32::from_bits(w)
+    }
+}
+
+impl Word for u32 {
+    #[inline]
+    fn to_word(self) -> u32 {
+        self
+    }
+    #[inline]
+    fn from_word(w: u32) -> u32 {
+        w
+    }
+}
+
 /// A tag whose tile a thread is filling: the try-lock.
 const BUSY: u64 = u64::MAX - 1;
 
@@ -70,18 +107,21 @@ pub enum Lookup {
     Busy,
 }
 
-/// A bounded, thread-safe cache of `f32` values per tile (see the module docs).
+/// A bounded, thread-safe cache of 32-bit values per tile (see the module docs).
 #[derive(Debug)]
 pub struct TileCache {
-    /// Tags by slot: a block's virtual offset, [`EMPTY`] or [`BUSY`].
-    tags: Box<[AtomicU64]>,
+    /// Tags by slot, [`PAGE_TAGS`] to a page allocated on first use: a block's virtual offset,
+    /// [`EMPTY`] or [`BUSY`].
+    tags: Box<[OnceLock<Box<[AtomicU64]>>]>,
+    /// Slots in all.
+    slots: u64,
     /// Whether a tile's slot is its id (the table has one slot per tile), else a hash of it.
     direct: bool,
     segments: Box<[Segment]>,
     segment_words: u64,
     /// The allocation frontier, in virtual words.
     next: AtomicU64,
-    /// Bytes of segments allocated so far.
+    /// Bytes of tag pages and segments allocated so far.
     allocated: AtomicU64,
     /// Hits and misses, per thread.
     counts: Shards<2>,
@@ -118,14 +158,20 @@ impl TileCache {
             // A power of two no larger than asked, so that the hash masks.
             1u64 << (63 - slots.leading_zeros())
         };
-        let arena_words = (limit - slots * 8) / 4;
+        // The tags and the list of their pages.
+        let page = std::mem::size_of::<OnceLock<Box<[AtomicU64]>>>() as u64;
+        let table = slots * 8 + slots.div_ceil(PAGE_TAGS as u64) * page;
+        let arena_words = limit.checked_sub(table)? / 4;
         let block_words = block_bytes / 4;
         let count = (arena_words / block_words).min(MAX_SEGMENTS as u64);
         if count == 0 {
             return None;
         }
         Some(TileCache {
-            tags: (0..slots).map(|_| AtomicU64::new(EMPTY)).collect(),
+            tags: (0..slots.div_ceil(PAGE_TAGS as u64))
+                .map(|_| OnceLock::new())
+                .collect(),
+            slots,
             direct,
             segments: (0..count).map(|_| Segment::default()).collect(),
             segment_words: arena_words / count,
@@ -139,15 +185,35 @@ impl TileCache {
         self.segment_words * self.segments.len() as u64
     }
 
+    /// Tile `tile`'s slot in the tag table: its page and its place in the page.
     #[inline]
-    fn slot(&self, tile: u64) -> &AtomicU64 {
+    fn slot(&self, tile: u64) -> (usize, usize) {
         let i = if self.direct {
             tile
         } else {
             // A multiplicative hash (Fibonacci), masked to the table.
-            tile.wrapping_mul(0x9e37_79b9_7f4a_7c15).rotate_left(29) & (self.tags.len() as u64 - 1)
+            tile.wrapping_mul(0x9e37_79b9_7f4a_7c15).rotate_left(29) & (self.slots - 1)
         };
-        &self.tags[i as usize]
+        let i = i as usize;
+        (i / PAGE_TAGS, i % PAGE_TAGS)
+    }
+
+    /// The tag in slot `(page, at)`: [`EMPTY`] while its page is not allocated.
+    #[inline]
+    fn tag(&self, (page, at): (usize, usize)) -> u64 {
+        self.tags[page]
+            .get()
+            .map_or(EMPTY, |p| p[at].load(Ordering::Acquire))
+    }
+
+    /// The tag of slot `(page, at)`, its page allocated if it was not.
+    fn tag_slot(&self, (page, at): (usize, usize)) -> &AtomicU64 {
+        &self.tags[page].get_or_init(|| {
+            // The last page holds the slots left, so the pages hold no more than the slots.
+            let len = PAGE_TAGS.min((self.slots - (page * PAGE_TAGS) as u64) as usize);
+            self.allocated.fetch_add(len as u64 * 8, Ordering::Relaxed);
+            (0..len).map(|_| AtomicU64::new(EMPTY)).collect()
+        })[at]
     }
 
     /// The words at virtual offset `v` (`len` of them, within one segment), if allocated.
@@ -161,15 +227,21 @@ impl TileCache {
     /// Tile `tile`'s values into `out` (`out.len()` of them): from the cache if it holds them,
     /// else computed by `fill` (which must write every value of the tile, the same ones every
     /// time) and cached, unless another thread is filling the tile at the moment.
-    pub fn get_or_fill(&self, tile: u64, out: &mut [f32], fill: impl FnOnce(&mut [f32])) -> Lookup {
+    pub fn get_or_fill<W: Word>(
+        &self,
+        tile: u64,
+        out: &mut [W],
+        fill: impl FnOnce(&mut [W]),
+    ) -> Lookup {
         let len = out.len() as u64;
-        let slot = self.slot(tile);
-        let tag = slot.load(Ordering::Acquire);
+        let at = self.slot(tile);
+        let tag = self.tag(at);
         if tag != BUSY && tag != EMPTY && self.read(tag, tile, out) {
             self.counts.add([1, 0]);
             return Lookup::Hit;
         }
         self.counts.add([0, 1]);
+        let slot = self.tag_slot(at);
         if tag == BUSY
             || slot
                 .compare_exchange(tag, BUSY, Ordering::Acquire, Ordering::Relaxed)
@@ -189,16 +261,39 @@ impl TileCache {
             block[0].store(tile as u32, Ordering::Relaxed);
             block[1].store((tile >> 32) as u32, Ordering::Relaxed);
             for (w, x) in block[HEADER as usize..].iter().zip(out.iter()) {
-                w.store(x.to_bits(), Ordering::Relaxed);
+                w.store(x.to_word(), Ordering::Relaxed);
             }
             lock.tag = v;
         }
         Lookup::Filled
     }
 
+    /// Word `index` of tile `tile` (whose blocks are `len` words), if the cache holds the tile
+    /// (a hit, counted as one); `None` otherwise (not counted: the caller then fills the tile
+    /// with [`Self::get_or_fill`], which counts the miss).
+    #[inline]
+    pub fn get_word(&self, tile: u64, len: usize, index: usize) -> Option<u32> {
+        debug_assert!(index < len);
+        let tag = self.tag(self.slot(tile));
+        if tag == BUSY || tag == EMPTY {
+            return None;
+        }
+        let block = self.block(tag, HEADER + len as u64)?;
+        let id = block[0].load(Ordering::Relaxed) as u64
+            | (block[1].load(Ordering::Relaxed) as u64) << 32;
+        let w = block[HEADER as usize + index].load(Ordering::Relaxed);
+        // As in `read`.
+        fence(Ordering::Acquire);
+        let frontier = self.next.load(Ordering::Relaxed);
+        (id == tile && frontier <= tag + self.arena_words()).then(|| {
+            self.counts.add([1, 0]);
+            w
+        })
+    }
+
     /// Copies the block at virtual offset `v` into `out` if it is intact and holds `tile`.
     #[inline]
-    fn read(&self, v: u64, tile: u64, out: &mut [f32]) -> bool {
+    fn read<W: Word>(&self, v: u64, tile: u64, out: &mut [W]) -> bool {
         let len = out.len() as u64;
         let Some(block) = self.block(v, HEADER + len) else {
             return false;
@@ -206,7 +301,7 @@ impl TileCache {
         let id = block[0].load(Ordering::Relaxed) as u64
             | (block[1].load(Ordering::Relaxed) as u64) << 32;
         for (x, w) in out.iter_mut().zip(&block[HEADER as usize..]) {
-            *x = f32::from_bits(w.load(Ordering::Relaxed));
+            *x = W::from_word(w.load(Ordering::Relaxed));
         }
         // If any word read was written by a later allocation's filler, its release fence
         // synchronises with this fence, so the load below sees that allocation.
@@ -272,6 +367,7 @@ impl TileCache {
                 + self.counts.bytes()
                 + std::mem::size_of_val(&*self.tags)
                 + std::mem::size_of_val(&*self.segments)) as u64
+                // Tag pages and segments.
                 + self.allocated.load(Ordering::Relaxed),
             hits,
             misses,

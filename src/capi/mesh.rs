@@ -28,7 +28,8 @@ pub struct MwMeshOptions {
     pub size: usize,
     /// The grid resolution `N`.
     pub n: u32,
-    /// Patches per side (dividing `N`), or 0 for the default.
+    /// Patches per side (dividing `N`), or 0 for the automatic choice
+    /// ([`crate::patch::auto_per_side`]).
     pub patches_per_side: u32,
     /// 1: walks descend through the hierarchy inside large patches (the default); 0: off.
     pub hierarchy: u32,
@@ -638,7 +639,7 @@ mod tests {
     #[test]
     fn options_reach_the_mesh() {
         for (n, patches, hierarchy, want_patches, splits) in [
-            (1024, 0, 1, crate::patch::default_per_side(1024), true),
+            (1024, 0, 1, crate::patch::auto_per_side(1024, 1), true),
             (1024, 1, 1, 1, true),
             (1024, 1, 0, 1, false),
             (48, 3, 1, 3, false),

@@ -187,6 +187,19 @@ pub fn build(
     n: u32,
     budget: u64,
 ) -> Result<Built> {
+    build_with_patches(device, spec, method, n, budget, None)
+}
+
+/// [`build`], the walk with `patches` patches a side (`None`: the automatic choice,
+/// [`crate::patch::auto_per_side`]).
+pub fn build_with_patches(
+    device: &Device,
+    spec: &SceneSpec,
+    method: Method,
+    n: u32,
+    budget: u64,
+    patches: Option<u32>,
+) -> Result<Built> {
     let estimate = estimate_bytes(method, spec.mesh.triangles.len(), n);
     if estimate > budget {
         return Err(Error::TooLarge {
@@ -205,15 +218,22 @@ pub fn build(
     heap::reset_peak();
     let start = Instant::now();
     let mesh_n = if method == Method::Subdiv { 1 } else { n };
-    let mesh = DisplacedMesh::new(spec.mesh.clone(), mesh_n, spec.displacement.clone())?;
+    let (per_side, hierarchy) = match method {
+        Method::Walk => (patches, true),
+        Method::WalkFlat => (Some(1), false),
+        _ => (None, true),
+    };
+    let mesh = DisplacedMesh::builder(spec.mesh.clone(), spec.displacement.clone())
+        .resolution(mesh_n)
+        .hierarchy(hierarchy);
+    let mesh = match per_side {
+        Some(p) => mesh.patches(p),
+        None => mesh,
+    }
+    .build()?;
     let mut walk_mesh = None;
     let scene = match method {
         Method::Walk | Method::WalkFlat => {
-            let mesh = if method == Method::Walk {
-                mesh
-            } else {
-                mesh.with_patches(1)?.without_hierarchy()
-            };
             let mesh = Arc::new(mesh);
             walk_mesh = Some(mesh.clone());
             compare::walk_scene(device, &mesh)?

@@ -51,11 +51,20 @@ pub struct SceneSpec {
 }
 
 /// The names [`builtin`] knows.
-pub const NAMES: [&str; 5] = ["triangle", "terrain", "terrain-map", "sphere", "vase"];
+pub const NAMES: [&str; 6] = [
+    "triangle",
+    "terrain",
+    "terrain-map",
+    "terrain-big",
+    "sphere",
+    "vase",
+];
 
 /// A built-in scene by name: `triangle` (one triangle with tilted normals and a sine ripple),
 /// `terrain` (2,048 triangles over gentle hills with fbm noise), `terrain-map` (the same hills
-/// displaced by a 16-bit height-map image, [`terrain_map`]), `sphere` (a closed icosphere of
+/// displaced by a 16-bit height-map image, [`terrain_map`]), `terrain-big` (a production-size
+/// base mesh: 524,288 flat triangles displaced by a 16-bit height map, [`terrain_big`]),
+/// `sphere` (a closed icosphere of
 /// 1,280 triangles with fbm noise), `vase` (the showcase: a vase of revolution, 12,288 triangles,
 /// with fluted ridges and rings from a height map, standing on a floor).
 pub fn builtin(name: &str) -> Result<SceneSpec> {
@@ -63,6 +72,7 @@ pub fn builtin(name: &str) -> Result<SceneSpec> {
         "triangle" => Ok(triangle()),
         "terrain" => Ok(terrain(32)),
         "terrain-map" => terrain_map(),
+        "terrain-big" => terrain_big(),
         "sphere" => Ok(sphere(3)),
         "vase" => Ok(vase(128, 48)),
         _ => Err(Error::InvalidArgument(format!(
@@ -183,17 +193,130 @@ pub fn data_dir() -> PathBuf {
 /// sampled bilinearly), heights in [-0.08, 0.08] (the fbm terrain's range). The image is made
 /// on first use ([`terrain_height_map`]) and then read from the file.
 pub fn terrain_map() -> Result<SceneSpec> {
-    let path = data_dir().join(format!(
-        "terrain-map-{TERRAIN_MAP_SIZE}x{TERRAIN_MAP_SIZE}.png"
-    ));
-    if !path.exists() {
-        write_terrain_height_map(&path, TERRAIN_MAP_SIZE)?;
-    }
+    let path = generated_height_map("terrain-map", TERRAIN_MAP_SIZE)?;
     let map = HeightMap::open(&path, 0.16, -0.08)?;
     let mut spec = terrain(32);
     spec.name = "terrain-map".into();
     spec.displacement = Builtin::HeightMap(map);
     Ok(spec)
+}
+
+/// The path in [`data_dir`] of the `size x size` [`terrain_height_map`] named `name`, written
+/// there first if it is not there yet.
+fn generated_height_map(name: &str, size: u32) -> Result<PathBuf> {
+    let path = data_dir().join(format!("{name}-{size}x{size}.png"));
+    if !path.exists() {
+        write_terrain_height_map(&path, size)?;
+    }
+    Ok(path)
+}
+
+/// Quads a side of the `terrain-big` scene.
+pub const TERRAIN_BIG_QUADS: u32 = 512;
+
+/// Texels a side of the `terrain-big` scene's height map.
+pub const TERRAIN_BIG_MAP_SIZE: u32 = 1024;
+
+/// A base mesh of production size, as a user would bring one: the unit square in `z = 0`,
+/// [`TERRAIN_BIG_QUADS`] quads a side (524,288 triangles) with uv `(x, y)` and one normal
+/// (`+z`), displaced by a 16-bit grayscale height map of [`TERRAIN_BIG_MAP_SIZE`] texels a side
+/// ([`terrain_height_map`], made on first use in [`data_dir`] and then read from the file)
+/// with heights in `[0, 0.01]`; the camera frames the mesh ([`frame`]).
+pub fn terrain_big() -> Result<SceneSpec> {
+    let path = generated_height_map("terrain-big", TERRAIN_BIG_MAP_SIZE)?;
+    let map = HeightMap::open(&path, 0.01, 0.0)?;
+    let mesh = flat_grid(TERRAIN_BIG_QUADS);
+    Ok(SceneSpec {
+        name: "terrain-big".into(),
+        camera: frame(&mesh),
+        mesh,
+        displacement: Builtin::HeightMap(map),
+    })
+}
+
+/// The unit square in `z = 0`, `quads` quads a side of two triangles each, uv `(x, y)`, every
+/// normal `+z`.
+pub fn flat_grid(quads: u32) -> MeshData {
+    let row = quads + 1;
+    let at = |k: u32| Vec2::new((k % row) as f32, (k / row) as f32) / quads as f32;
+    let uvs: Vec<Vec2> = (0..row * row).map(at).collect();
+    let positions = uvs.iter().map(|t| t.extend(0.0)).collect();
+    let normals = vec![Vec3::Z; uvs.len()];
+    let triangles = (0..quads * quads)
+        .flat_map(|q| {
+            let a = (q / quads) * row + q % quads;
+            [[a, a + 1, a + row + 1], [a, a + row + 1, a + row]]
+        })
+        .collect();
+    MeshData {
+        positions,
+        normals,
+        uvs: Some(uvs),
+        triangles,
+    }
+}
+
+/// Aspect ratio (width over height) of the images a [`frame`]d camera fills.
+pub const FRAME_ASPECT: f32 = 4.0 / 3.0;
+
+/// A camera that fills a [`FRAME_ASPECT`] image with the mesh's bounding box, seen from above
+/// and in front at 35 degrees: up is the box's thinnest axis when it is under half of the
+/// others (a terrain or a floor, looked down on), else `+y` (the OBJ convention). Every
+/// corner of the box is in the view, and the box touches its edges on one axis.
+pub fn frame(mesh: &MeshData) -> Camera {
+    let (lo, hi) = mesh
+        .positions
+        .iter()
+        .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(l, h), &p| {
+            (l.min(p), h.max(p))
+        });
+    let (centre, extent) = ((lo + hi) * 0.5, hi - lo);
+    let e = extent.to_array();
+    let thin = (0..3).min_by(|&a, &b| e[a].total_cmp(&e[b])).unwrap_or(2);
+    let others = (0..3)
+        .filter(|&k| k != thin)
+        .map(|k| e[k])
+        .fold(f32::MAX, f32::min);
+    let up_axis = if e[thin] < 0.5 * others { thin } else { 1 };
+    let up = Vec3::from_array(std::array::from_fn(|k| (k == up_axis) as u8 as f32));
+    // Front: along the next axis after up, turned 30 degrees about up, lifted 35 degrees.
+    let (a, b) = (
+        Vec3::from_array(std::array::from_fn(|k| {
+            (k == (up_axis + 2) % 3) as u8 as f32
+        })),
+        Vec3::from_array(std::array::from_fn(|k| {
+            (k == (up_axis + 1) % 3) as u8 as f32
+        })),
+    );
+    let (turn, lift) = (30f32.to_radians(), 35f32.to_radians());
+    let ground = -(a * turn.cos() + b * turn.sin());
+    let forward = (ground * lift.cos() - up * lift.sin()).normalize();
+    let fov_deg = 40.0f32;
+    let right = forward.cross(up).normalize();
+    let true_up = right.cross(forward);
+    let tan_v = (0.5 * fov_deg.to_radians()).tan();
+    let tan_h = tan_v * FRAME_ASPECT;
+    // Corner c is in view from eye = centre - d forward where |c·right| <= z tan_h and
+    // |c·up| <= z tan_v, z = d + c·forward (c relative to the centre).
+    let mut d = 0.0f32;
+    for k in 0..8 {
+        let c = Vec3::new(
+            if k & 1 == 0 { lo.x } else { hi.x },
+            if k & 2 == 0 { lo.y } else { hi.y },
+            if k & 4 == 0 { lo.z } else { hi.z },
+        ) - centre;
+        let z = c.dot(forward);
+        d = d
+            .max(c.dot(right).abs() / tan_h - z)
+            .max(c.dot(true_up).abs() / tan_v - z);
+    }
+    let d = d.max(1e-3 * extent.length().max(f32::MIN_POSITIVE));
+    Camera {
+        eye: centre - d * forward,
+        target: centre,
+        up,
+        fov_deg,
+    }
 }
 
 /// The texels (rows top first) of a `size x size` height map of hills: eight octaves of
@@ -497,12 +620,8 @@ pub fn load_obj(path: &Path) -> Result<MeshData> {
 pub fn vertex_normals(positions: &[Vec3], triangles: &[[u32; 3]]) -> Vec<Vec3> {
     let mut n = vec![Vec3::ZERO; positions.len()];
     for t in triangles {
-        let Some([a, b, c]) = t
-            .iter()
-            .map(|&i| positions.get(i as usize).copied())
-            .collect::<Option<Vec<_>>>()
-            .map(|v| [v[0], v[1], v[2]])
-        else {
+        let at = |l: usize| positions.get(t[l] as usize).copied();
+        let (Some(a), Some(b), Some(c)) = (at(0), at(1), at(2)) else {
             continue;
         };
         let face = (b - a).cross(c - a);
