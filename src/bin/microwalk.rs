@@ -237,6 +237,10 @@ struct SceneArgs {
     /// Displacement amplitude (mesh units), for --obj.
     #[arg(long, default_value_t = 0.05)]
     amp: f32,
+    /// The walk's patches per side P (dividing N; default: the automatic choice, P = 8 for
+    /// meshes up to 16,384 triangles, fewer for larger ones).
+    #[arg(long)]
+    patches: Option<u32>,
 }
 
 impl SceneArgs {
@@ -312,7 +316,11 @@ fn write_json(target: &Option<String>, value: &serde_json::Value) -> Result<()> 
 fn compare(args: CompareArgs) -> Result<()> {
     let spec = args.scene.load()?;
     let device = Device::new()?;
-    let mesh = Arc::new(DisplacedMesh::new(spec.mesh, args.n, spec.displacement)?);
+    let mut mesh = DisplacedMesh::builder(spec.mesh, spec.displacement).resolution(args.n);
+    if let Some(p) = args.scene.patches {
+        mesh = mesh.patches(p);
+    }
+    let mesh = Arc::new(mesh.build()?);
     let triangles = mesh.triangle_count();
     let start = std::time::Instant::now();
     let show = Progress::new("compare");
@@ -444,6 +452,7 @@ fn bench(args: BenchArgs) -> Result<()> {
         config.subdiv_rates = bench::doublings(4, l.min(4096));
     }
     config.oracle_rate = args.oracle_rate;
+    config.patches = args.scene.patches;
     let device = Device::new()?;
     let show = Progress::new("bench");
     let start = std::time::Instant::now();
@@ -496,7 +505,14 @@ fn render(args: RenderArgs) -> Result<()> {
     let spec = args.scene.load()?;
     let device = Device::new()?;
     let method = args.method.method();
-    let built = bench::build(&device, &spec, method, args.n, args.budget)?;
+    let built = bench::build_with_patches(
+        &device,
+        &spec,
+        method,
+        args.n,
+        args.budget,
+        args.scene.patches,
+    )?;
     let (w, h) = args.size;
     let probe = DisplacedMesh::new(spec.mesh.clone(), 1, spec.displacement.clone())?;
     let diagonal = microwalk::lab::compare::diagonal(&probe);

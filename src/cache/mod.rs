@@ -26,6 +26,8 @@
 //! ([`Word`]): heights (`f32`) or, for the hierarchy inside patches, quantized bounds (`u32`).
 
 pub mod shards;
+#[cfg(all(test, feature = "lab"))]
+mod walk_tests;
 
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering, fence};

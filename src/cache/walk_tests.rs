@@ -6,7 +6,7 @@
 use std::sync::Arc;
 
 use crate::cache::Lookup;
-use crate::displacement::Displacement;
+use crate::displacement::{Builtin, Displacement};
 use crate::embree::Device;
 use crate::lab::compare::walk_scene;
 use crate::lab::{rays, scenes};
@@ -137,19 +137,91 @@ fn no_cache_computes_every_tile() {
     assert_eq!(mesh.cache_stats(), Default::default());
 }
 
+/// `spec` at resolution `n` with `patches` a side (`None`: the automatic choice).
+fn build(spec: &scenes::SceneSpec, n: u32, patches: Option<u32>) -> DisplacedMesh<Builtin> {
+    let b = DisplacedMesh::builder(spec.mesh.clone(), spec.displacement.clone()).resolution(n);
+    match patches {
+        Some(p) => b.patches(p),
+        None => b,
+    }
+    .build()
+    .unwrap()
+}
+
+/// A flat square of `quads` quads a side displaced by the terrain's fbm: the walk traces
+/// every triangle (the built-in terrain's twisting walls send its triangles to the general
+/// route).
+fn flat(quads: u32) -> scenes::SceneSpec {
+    let mut spec = scenes::terrain(1);
+    spec.mesh = scenes::flat_grid(quads);
+    spec
+}
+
+#[test]
+fn bounds_blocks_hold_what_the_walk_computes() {
+    // One and two cached levels below patches of 64 and 32 cells a side.
+    for (spec, n, p) in [
+        (flat(2), 64, 1),
+        (scenes::sphere(0), 64, 2),
+        (flat(1), 128, 2),
+    ] {
+        for limit in [1 << 20, 0] {
+            let mesh = build(&spec, n, Some(p)).with_cache_bytes(limit);
+            for top in 0..mesh.patch_count() {
+                let patch = mesh.patch(top);
+                assert!(mesh.splits(&patch));
+                let c = mesh.base_corners(patch.prim);
+                // Depth first as the walk goes: each child within its parent's bounds.
+                let mut stack = vec![(patch, mesh.patch_bounds(top), 0u32, 0usize)];
+                let mut seen = 0;
+                while let Some((region, bounds, depth, index)) = stack.pop() {
+                    for (k, child) in region.children().into_iter().enumerate() {
+                        let Some(slot) = mesh.cache_slot(top, depth, index, k) else {
+                            continue;
+                        };
+                        let lazy = mesh.region_bounds(&c, &child, top, bounds, Some(slot));
+                        let cached = mesh.cached_bounds(top, Some(slot));
+                        assert_eq!(cached.is_some(), limit > 0);
+                        if let Some(b) = cached {
+                            assert_eq!(b.map(f32::to_bits), lazy.map(f32::to_bits));
+                        }
+                        // They contain every height of the child.
+                        child.for_each_vertex(|_, g| {
+                            let h = mesh.displaced(&c, &g).height;
+                            assert!(lazy[0] <= h && h <= lazy[1], "{h} outside {lazy:?}");
+                        });
+                        stack.push((child, lazy, depth + 1, 4 * index + k));
+                        seen += 1;
+                    }
+                }
+                let levels = crate::patch::split_levels(patch.m).min(crate::patch::CACHED_LEVELS);
+                assert_eq!(seen, crate::patch::cached_per_patch(levels));
+            }
+            let s = mesh.cache_stats();
+            assert!(s.bytes <= limit as u64, "{s:?}");
+        }
+    }
+}
+
 #[test]
 fn walk_hits_do_not_depend_on_the_cache() {
     let device = Device::new().unwrap();
-    for (spec, n) in [(scenes::terrain(8), 64), (scenes::terrain(4), 256)] {
-        let base = DisplacedMesh::new(spec.mesh.clone(), n, spec.displacement.clone()).unwrap();
-        let rays = rays::random_rays(&base, 40_000, 11);
+    for (spec, n, patches) in [
+        // The general route (terrain), tiles of whole patches and of leaves (sphere).
+        (scenes::terrain(8), 64, None),
+        (scenes::sphere(1), 256, None),
+        // Bounds blocks of two levels below each patch, and of one.
+        (flat(4), 64, Some(1)),
+        (scenes::sphere(1), 64, Some(2)),
+    ] {
+        let base = build(&spec, n, patches);
+        if spec.name != "terrain" {
+            assert_eq!(base.stats().walk, base.triangle_count() as u64);
+        }
+        let rays = rays::random_rays(&base, 12_000, 11);
         let mut results = Vec::new();
         for limit in [0, 16 << 10, 1 << 20, 256 << 20] {
-            let mesh = Arc::new(
-                DisplacedMesh::new(spec.mesh.clone(), n, spec.displacement.clone())
-                    .unwrap()
-                    .with_cache_bytes(limit),
-            );
+            let mesh = Arc::new(build(&spec, n, patches).with_cache_bytes(limit));
             let scene = walk_scene(&device, &mesh).unwrap();
             // Twice: the second pass reads what the first one cached.
             for _ in 0..2 {
@@ -170,7 +242,7 @@ fn walk_hits_do_not_depend_on_the_cache() {
             }
         }
         let (_, reference) = &results[0];
-        assert!(reference.iter().filter(|h| h.is_some()).count() > 10_000);
+        assert!(reference.iter().filter(|h| h.is_some()).count() > 3_000);
         for (limit, hits) in &results[1..] {
             let differ = hits.iter().zip(reference).filter(|(a, b)| a != b).count();
             assert_eq!(

@@ -131,12 +131,16 @@ impl std::str::FromStr for RayKind {
 /// its vertex and index buffers ([`crate::pretess::buffer_bytes`]), which it holds in
 /// per-triangle lists, merged lists and Embree's copy while Embree builds its BVH; `grid`:
 /// GRID_PEAK times its buffers ([`grid_prim::buffer_bytes`]); `subdiv`:
-/// [`oracle::estimate_bytes`]; `walk`: the base mesh.
+/// [`oracle::estimate_bytes`]; `walk`: the base mesh and its patches (at the automatic
+/// patches per side, [`crate::patch::auto_per_side`]), without the height cache's growth.
 pub fn estimate_bytes(method: Method, triangles: usize, n: u32) -> u64 {
     let t = triangles as u64;
     let n64 = n as u64;
     match method {
-        Method::Walk | Method::WalkFlat => t * 200,
+        // Measured (terrain, terrain-big): about 110 bytes a patch (Embree's BVH over them,
+        // their bounds) and 180 a base triangle.
+        Method::Walk => t * (180 + 110 * (crate::patch::auto_per_side(n, triangles) as u64).pow(2)),
+        Method::WalkFlat => t * 300,
         Method::Pretess | Method::PretessRobust => {
             // Measured on Embree 4.3.3 (terrain, N = 4..64): Embree's peak is 6 times the
             // buffers and our build-time heap 2 times.
@@ -169,6 +173,8 @@ pub struct Built {
     /// The mesh the walk traces (walk methods only), for shading its hits and what it measures
     /// while tracing.
     pub mesh: Option<Arc<DisplacedMesh<Builtin>>>,
+    /// The walk's cache bytes after the build (in `heap_bytes` already).
+    pub cache_bytes: u64,
 }
 
 impl Built {
@@ -266,6 +272,7 @@ pub fn build_with_patches(
         embree_peak_bytes: device.memory().peak() - embree0,
         heap_bytes,
         heap_peak_bytes,
+        cache_bytes: walk_mesh.as_ref().map_or(0, |m| m.cache_stats().bytes),
         mesh: walk_mesh,
     })
 }
@@ -296,6 +303,8 @@ pub struct BenchConfig {
     /// Time one row's trace may take: no chunk of rays is started after it (the row then says
     /// how many rays it traced).
     pub row_seconds: f64,
+    /// The walk's patches per side (`None`: the automatic choice).
+    pub patches: Option<u32>,
 }
 
 /// Powers of two from `lo` to `hi`.
@@ -321,6 +330,7 @@ impl BenchConfig {
             oracle_rate: None,
             budget: 8 << 30,
             row_seconds: 30.0,
+            patches: None,
         }
     }
 
@@ -345,9 +355,9 @@ struct CacheFigures {
     hit_rate: f64,
 }
 
-/// The walk rows' `cache_bytes` and `cache_hit_rate`, read after the row's traces. The bytes
-/// are added to the row's `memory_bytes` (the cache's tag table, allocated at build, is then
-/// counted twice: a conservative figure). `None` with the cache disabled.
+/// The walk rows' `cache_bytes` and `cache_hit_rate`, read after the row's traces. What the
+/// cache grew by during the traces is added to the row's `memory_bytes` (what it held after
+/// the build is in the build's heap bytes already). `None` with the cache disabled.
 fn walk_cache(mesh: &DisplacedMesh<Builtin>) -> Option<CacheFigures> {
     let s = mesh.cache_stats();
     let lookups = s.hits + s.misses;
@@ -590,6 +600,7 @@ struct Measured {
     height_evals_per_ray: Option<f64>,
     bounds_per_ray: Option<f64>,
     cache: Option<CacheFigures>,
+    cache_at_build: u64,
 }
 
 /// How far the guard's companion rays are turned (radians): far wider than Embree's cracks
@@ -611,7 +622,7 @@ fn measure(
     rays: &[Ray],
     guard_sets: Option<&RaySets>,
 ) -> Result<(Measured, Option<Guarded>)> {
-    let built = build(device, spec, method, n, config.budget)?;
+    let built = build_with_patches(device, spec, method, n, config.budget, config.patches)?;
     let log = method
         .is_walk()
         .then(|| built.scene.geometry(0).and_then(geometry::callback_log))
@@ -684,6 +695,7 @@ fn measure(
             height_evals_per_ray,
             bounds_per_ray,
             cache,
+            cache_at_build: built.cache_bytes,
         },
         guarded,
     ))
@@ -708,7 +720,14 @@ fn ray_sets(
             RayKind::Primary => (camera.clone(), "camera".to_string()),
             RayKind::Diffuse => {
                 progress(n);
-                let walk = build(device, spec, Method::Walk, n, config.budget)?;
+                let walk = build_with_patches(
+                    device,
+                    spec,
+                    Method::Walk,
+                    n,
+                    config.budget,
+                    config.patches,
+                )?;
                 let (hits, _) = metrics::trace(&walk.scene, camera);
                 let bounces = rays::diffuse_bounces(camera, &hits, config.seed);
                 (
@@ -867,7 +886,7 @@ pub fn run(
         let row_start = Instant::now();
         let is_ref = method == Method::Subdiv && n == oracle_rate;
         let is_check = method == Method::Subdiv && n == check_rate;
-        let (m, guarded) = measure(
+        let measured_row = measure(
             device,
             spec,
             method,
@@ -875,7 +894,30 @@ pub fn run(
             config,
             &sets[&n],
             (is_ref || is_check).then_some(&sets),
-        )?;
+        );
+        let (m, guarded) = match measured_row {
+            Ok(m) => m,
+            // Larger than the estimate said, found while building: skipped, saying so.
+            Err(Error::TooLarge {
+                what,
+                bytes,
+                budget,
+            }) => {
+                let reason = format!(
+                    "{what} needs {} > budget {}",
+                    human_bytes(bytes as i64),
+                    human_bytes(budget as i64)
+                );
+                progress(Event::Finished {
+                    index,
+                    total,
+                    line: format!("{what}: skipped, {reason}"),
+                });
+                skipped.push(Skipped { method, n, reason });
+                continue;
+            }
+            Err(e) => return Err(e),
+        };
         let mut line = format!(
             "{what}: build {:.1} ms, trace {:.1} ms, {:.3} Mrays/s ({} on the CPU clock), {}",
             m.build_ms,
@@ -945,7 +987,9 @@ pub fn run(
                 rays: traced,
                 rays_total: set.len() as u64,
                 stopped_early: m.traced.stopped_early(),
-                memory_bytes: m.memory_bytes + m.cache.map_or(0, |c| c.bytes as i64),
+                memory_bytes: m.memory_bytes
+                    + m.cache
+                        .map_or(0, |c| c.bytes.saturating_sub(m.cache_at_build) as i64),
                 embree_bytes: m.embree_bytes,
                 heap_bytes: m.heap_bytes,
                 embree_peak_bytes: m.embree_peak_bytes,
