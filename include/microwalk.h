@@ -249,18 +249,20 @@ typedef struct mw_mesh_options {
     /* The grid resolution N, as mw_mesh_new's n. */
     uint32_t n;
     /* Patches per side P, dividing N: each triangle becomes P x P Embree primitives, each
-     * with its own shell, so that Embree's BVH skips empty space. 0: the default (the largest
-     * divisor of N up to 8 and N / 2). */
+     * with its own shell, so that Embree's BVH skips empty space. 0: the automatic choice,
+     * per mesh: the largest divisor of N up to 8 and N / 2 that keeps triangles x P x P
+     * within about a million primitives (P = 8 up to 16,384 triangles, 1 from 262,144). */
     uint32_t patches_per_side;
     /* 1: walks descend through a hierarchy of sub-triangles inside large patches (the
      * default); 0: each patch is walked whole, as the paper does. */
     uint32_t hierarchy;
     /* Must be 0. (The padding before cache_bytes, made explicit.) */
     uint32_t reserved;
-    /* The most bytes the mesh's cache of the heights walks compute may hold: 0 for no cache,
-     * MW_CACHE_BYTES_DEFAULT for the default (256 MiB); values beyond what memory can address
-     * are clamped. The cache holds the heights bit for bit, so the hits stay the same. Its
-     * footprint is allocated as tiles fill it; mw_mesh_cache_stats reports it. */
+    /* The most bytes the mesh's cache of the heights walks compute (and of the bounds of
+     * sub-triangles inside large patches) may hold: 0 for no cache, MW_CACHE_BYTES_DEFAULT for
+     * the default (256 MiB); values beyond what memory can address are clamped. The cache
+     * holds the values bit for bit, so the hits stay the same. Its footprint is allocated as
+     * tiles fill it; mw_mesh_cache_stats reports it. */
     uint64_t cache_bytes;
 } mw_mesh_options;
 

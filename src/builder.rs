@@ -71,9 +71,10 @@ impl<D: Displacement> DisplacedMeshBuilder<D> {
         self
     }
 
-    /// The most bytes the height cache may hold (0: no cache; the default is
+    /// The most bytes the cache may hold (0: no cache; the default is
     /// [`DEFAULT_CACHE_BYTES`](crate::cache::DEFAULT_CACHE_BYTES)). The cache keeps the heights
-    /// walks compute, bit for bit, so the hits do not change; only what they cost.
+    /// walks compute and the bounds of the sub-triangles they descend through inside large
+    /// patches, bit for bit, so the hits do not change; only what they cost.
     pub fn cache_bytes(mut self, limit: usize) -> Self {
         self.cache_bytes = Some(limit);
         self

@@ -524,6 +524,25 @@ impl<D: Displacement> DisplacedMesh<D> {
         self
     }
 
+    /// Bytes the mesh holds: its base mesh, what it keeps per triangle and per patch, and its
+    /// cache as it is now ([`Self::cache_stats`]); Embree's BVH over the patches is Embree's
+    /// (about 100 bytes a patch, see [`patch::PRIMITIVE_BUDGET`]).
+    pub fn bytes(&self) -> u64 {
+        fn of<T>(v: &[T]) -> u64 {
+            std::mem::size_of_val(v) as u64
+        }
+        std::mem::size_of::<Self>() as u64
+            + of(&self.positions)
+            + of(&self.normals)
+            + self.uvs.as_deref().map_or(0, of)
+            + of(&self.triangles)
+            + of(&self.info)
+            + of(&self.patch_table)
+            + of(&self.edge_ends)
+            + of(&self.patch_bounds)
+            + self.cache_stats().bytes
+    }
+
     /// The height cache's footprint, hits and misses (all zero without a cache).
     pub fn cache_stats(&self) -> CacheStats {
         self.cache

@@ -3,7 +3,8 @@
 //! Embree's robust mode; N = 1, 2, 3, 7, 16, 33); the walk, pretess and grid rows of a bench
 //! run trace the same microtriangles on primary and diffuse rays; a row out of time stops
 //! early and says so; diffuse bounces are cosine-distributed on the incoming side; the
-//! `terrain-map` scene reads its generated height map.
+//! `terrain-map` scene reads its generated height map; the 524,288-triangle `terrain-big`
+//! costs about what its base mesh costs, at N = 16 as at 64.
 
 use std::sync::Arc;
 
@@ -260,4 +261,51 @@ fn plots_draw_time_and_memory_against_error() {
     // Memory budgets: every method has a row within 16 MiB on one triangle.
     assert_eq!(report.best_within.len(), 2 * bench::MEMORY_BUDGETS.len());
     assert!(report.best_within.iter().all(|b| b.n.is_some()));
+}
+
+#[test]
+fn terrain_big_costs_about_what_its_base_mesh_costs_at_any_n() {
+    let spec = scenes::builtin("terrain-big").unwrap();
+    let triangles = spec.mesh.triangles.len() as u64;
+    assert_eq!(triangles, 2 * 512 * 512);
+    let mut bytes = Vec::new();
+    for n in [16, 64] {
+        let device = Device::new().unwrap();
+        let mesh =
+            Arc::new(DisplacedMesh::new(spec.mesh.clone(), n, spec.displacement.clone()).unwrap());
+        assert_eq!(
+            mesh.patches_per_side(),
+            1,
+            "one Embree primitive a triangle"
+        );
+        let scene = compare::walk_scene(&device, &mesh).unwrap();
+        let b = mesh.bytes() + device.memory().current() as u64;
+        assert!(b < 350 * triangles, "N = {n}: {b} bytes");
+        bytes.push(b);
+        if n == 16 {
+            // The same hits as with four patches a triangle.
+            let four = Arc::new(
+                DisplacedMesh::builder(spec.mesh.clone(), spec.displacement.clone())
+                    .resolution(n)
+                    .patches(2)
+                    .build()
+                    .unwrap(),
+            );
+            let other = compare::walk_scene(&device, &four).unwrap();
+            let rays = rays::random_rays(&mesh, 4000, 5);
+            let key = |h: Option<microwalk::embree::Hit>| {
+                h.map(|h| (h.t.to_bits(), h.u.to_bits(), h.v.to_bits(), h.prim_id))
+            };
+            let hits = rays
+                .iter()
+                .filter(|r| scene.intersect1(r).is_some())
+                .count();
+            assert!(hits > 1000, "{hits} hits");
+            for r in &rays {
+                assert_eq!(key(scene.intersect1(r)), key(other.intersect1(r)), "{r:?}");
+            }
+        }
+    }
+    // The same at both N, to a few per cent.
+    assert!(bytes[0].abs_diff(bytes[1]) * 50 < bytes[0], "{bytes:?}");
 }
