@@ -572,16 +572,16 @@ impl<D: Displacement> DisplacedMesh<D> {
         let patches = self.patch_count() as u64;
         self.height_tiles = patches * 4u64.pow(self.leaf_depth);
         let bounds_blocks = if self.cached_levels > 0 { patches } else { 0 };
-        let (tiles, values) = if leaf <= MAX_TILE_CELLS {
-            (
-                self.height_tiles + bounds_blocks,
-                ((leaf + 1) * (leaf + 2) / 2) as usize,
-            )
+        // Blocks of a leaf's heights, else (leaves too large to cache) of bounds only.
+        let values = if leaf <= MAX_TILE_CELLS {
+            ((leaf + 1) * (leaf + 2) / 2) as usize
+        } else if bounds_blocks > 0 {
+            patch::cached_per_patch(self.cached_levels)
         } else {
-            (bounds_blocks, patch::cached_per_patch(self.cached_levels))
+            self.cache = None;
+            return;
         };
-        // The bounds blocks follow the height tiles also where no height tile is cached.
-        let tiles = tiles.max(self.height_tiles + bounds_blocks);
+        let tiles = self.height_tiles + bounds_blocks;
         self.cache = TileCache::new(self.cache_limit, tiles, values);
     }
 
@@ -696,10 +696,15 @@ impl<D: Displacement> DisplacedMesh<D> {
 
     /// The entry in patch `top`'s bounds block of child `c` of the region at `depth` below
     /// the patch, number `index` of its level (see [`patch::cache_slot`]); `None` below the
-    /// cached levels.
+    /// cached levels. Every patch's block is laid out alike, so the patch does not matter.
     #[inline]
-    pub(crate) fn cache_slot(&self, top: u32, depth: u32, index: usize, c: usize) -> Option<usize> {
-        let _ = top;
+    pub(crate) fn cache_slot(
+        &self,
+        _top: u32,
+        depth: u32,
+        index: usize,
+        c: usize,
+    ) -> Option<usize> {
         patch::cache_slot(self.cached_levels, depth, index, c)
     }
 
