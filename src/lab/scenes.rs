@@ -262,7 +262,7 @@ pub const FRAME_ASPECT: f32 = 4.0 / 3.0;
 /// A camera that fills a [`FRAME_ASPECT`] image with the mesh's bounding box, seen from above
 /// and in front at 35 degrees: up is the box's thinnest axis when it is under half of the
 /// others (a terrain or a floor, looked down on), else `+y` (the OBJ convention). Every
-/// corner of the box is in the view, and the box touches its edges on one axis.
+/// corner of the box is in the view, centred, touching the image's edges on one axis.
 pub fn frame(mesh: &MeshData) -> Camera {
     let (lo, hi) = mesh
         .positions
@@ -296,24 +296,42 @@ pub fn frame(mesh: &MeshData) -> Camera {
     let true_up = right.cross(forward);
     let tan_v = (0.5 * fov_deg.to_radians()).tan();
     let tan_h = tan_v * FRAME_ASPECT;
-    // Corner c is in view from eye = centre - d forward where |c·right| <= z tan_h and
-    // |c·up| <= z tan_v, z = d + c·forward (c relative to the centre).
-    let mut d = 0.0f32;
-    for k in 0..8 {
-        let c = Vec3::new(
+    let corners: [Vec3; 8] = std::array::from_fn(|k| {
+        Vec3::new(
             if k & 1 == 0 { lo.x } else { hi.x },
             if k & 2 == 0 { lo.y } else { hi.y },
             if k & 4 == 0 { lo.z } else { hi.z },
-        ) - centre;
-        let z = c.dot(forward);
-        d = d
-            .max(c.dot(right).abs() / tan_h - z)
-            .max(c.dot(true_up).abs() / tan_v - z);
+        )
+    });
+    // The camera looks along `forward` from `target - d forward`: the least `d` that puts
+    // every corner in view (|x| <= z tan_h, |y| <= z tan_v in the camera's frame), then the
+    // target moved across the view to centre the corners' image, a few times over.
+    let fit = |target: Vec3| {
+        corners.iter().fold(0.0f32, |d, &c| {
+            let c = c - target;
+            let z = c.dot(forward);
+            d.max(c.dot(right).abs() / tan_h - z)
+                .max(c.dot(true_up).abs() / tan_v - z)
+        })
+    };
+    let mut target = centre;
+    let mut d = fit(target);
+    for _ in 0..4 {
+        let eye = target - d * forward;
+        let (mut x, mut y) = ([f32::MAX, f32::MIN], [f32::MAX, f32::MIN]);
+        for &c in &corners {
+            let c = c - eye;
+            let z = c.dot(forward).max(f32::MIN_POSITIVE);
+            let (px, py) = (c.dot(right) / z, c.dot(true_up) / z);
+            (x[0], x[1], y[0], y[1]) = (x[0].min(px), x[1].max(px), y[0].min(py), y[1].max(py));
+        }
+        target += d * (0.5 * (x[0] + x[1]) * right + 0.5 * (y[0] + y[1]) * true_up);
+        d = fit(target);
     }
     let d = d.max(1e-3 * extent.length().max(f32::MIN_POSITIVE));
     Camera {
-        eye: centre - d * forward,
-        target: centre,
+        eye: target - d * forward,
+        target,
         up,
         fov_deg,
     }
