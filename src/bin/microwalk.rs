@@ -149,9 +149,12 @@ struct BenchArgs {
     /// The reference subdiv rate (default: the finest of the subdiv rates within the budget).
     #[arg(long)]
     oracle_rate: Option<u32>,
-    /// Largest walk, pretess and grid N (powers of two from 4).
+    /// Largest walk, pretess and grid N (powers of two from --min-n).
     #[arg(long, default_value_t = 1024)]
     max_n: u32,
+    /// Smallest walk, pretess and grid N.
+    #[arg(long, default_value_t = 4)]
+    min_n: u32,
     /// Largest subdiv rate L (powers of two from 4; Embree's limit is 4096; default 1024,
     /// quick 64).
     #[arg(long)]
@@ -216,10 +219,12 @@ enum Procedural {
 /// Which scene: a built-in one, or an OBJ file with a displacement.
 #[derive(Args)]
 struct SceneArgs {
-    /// Built-in scene (terrain-map: a 16-bit height map, made on first use).
+    /// Built-in scene (terrain-map: a 16-bit height map, made on first use; terrain-big:
+    /// 524,288 triangles and a 16-bit height map).
     #[arg(long, default_value = "terrain", value_parser = PossibleValuesParser::new(scenes::NAMES))]
     scene: String,
-    /// Load this OBJ mesh instead of the built-in scene's (normals computed when missing).
+    /// Load this OBJ mesh instead of the built-in scene's (normals computed when missing),
+    /// seen by a camera that frames it.
     #[arg(long)]
     obj: Option<PathBuf>,
     /// With --obj: a procedural displacement.
@@ -231,6 +236,10 @@ struct SceneArgs {
     /// Displacement amplitude (mesh units), for --obj.
     #[arg(long, default_value_t = 0.05)]
     amp: f32,
+    /// The walk's patches per side P (dividing N; default: the automatic choice, P = 8 for
+    /// meshes up to 16,384 triangles, fewer for larger ones).
+    #[arg(long)]
+    patches: Option<u32>,
 }
 
 impl SceneArgs {
@@ -239,6 +248,7 @@ impl SceneArgs {
         if let Some(path) = &self.obj {
             spec.name = path.display().to_string();
             spec.mesh = scenes::load_obj(path)?;
+            spec.camera = scenes::frame(&spec.mesh);
             spec.displacement = match (&self.height, self.procedural) {
                 (Some(img), _) => Builtin::HeightMap(HeightMap::open(img, self.amp, 0.0)?),
                 (None, Some(Procedural::Sine)) => Builtin::Sine(Sine {
@@ -306,7 +316,11 @@ fn write_json(target: &Option<String>, value: &serde_json::Value) -> Result<()> 
 fn compare(args: CompareArgs) -> Result<()> {
     let spec = args.scene.load()?;
     let device = Device::new()?;
-    let mesh = Arc::new(DisplacedMesh::new(spec.mesh, args.n, spec.displacement)?);
+    let mut mesh = DisplacedMesh::builder(spec.mesh, spec.displacement).resolution(args.n);
+    if let Some(p) = args.scene.patches {
+        mesh = mesh.patches(p);
+    }
+    let mesh = Arc::new(mesh.build()?);
     let triangles = mesh.triangle_count();
     let start = std::time::Instant::now();
     let show = Progress::new("compare");
@@ -382,12 +396,14 @@ fn bench(args: BenchArgs) -> Result<()> {
         anyhow::ensure!(t > 0.0, "--row-seconds must be positive");
         config.row_seconds = t;
     }
-    config.walk_ns = bench::doublings(4, args.max_n);
-    config.pretess_ns = bench::doublings(4, args.max_n);
+    anyhow::ensure!(args.min_n >= 1, "--min-n must be positive");
+    config.walk_ns = bench::doublings(args.min_n, args.max_n);
+    config.pretess_ns = bench::doublings(args.min_n, args.max_n);
     if let Some(l) = args.max_l {
         config.subdiv_rates = bench::doublings(4, l.min(4096));
     }
     config.oracle_rate = args.oracle_rate;
+    config.patches = args.scene.patches;
     let device = Device::new()?;
     let show = Progress::new("bench");
     let start = std::time::Instant::now();
@@ -435,7 +451,14 @@ fn render(args: RenderArgs) -> Result<()> {
     let device = Device::new()?;
     let method = args.method;
     let show = Progress::new("render");
-    let built = bench::build(&device, &spec, method, args.n, args.budget)?;
+    let built = bench::build_with_patches(
+        &device,
+        &spec,
+        method,
+        args.n,
+        args.budget,
+        args.scene.patches,
+    )?;
     show.finished(&format!(
         "{} built in {:.1} ms",
         method.name(),
