@@ -17,6 +17,7 @@ use glam::{DVec3, Vec3};
 use crate::cache::Lookup;
 use crate::displacement::Displacement;
 use crate::grid::{Cell, GridVertex};
+use crate::leaf::{Framed, Leaf, SLOTS, for_each_slot};
 use crate::mesh::{BaseCorners, DisplacedMesh, MAX_TILE_VERTICES};
 use crate::microtriangle::refine;
 use crate::patch::{self, Patch};
@@ -25,9 +26,6 @@ use crate::walk::{MicroHit, WalkRay, WalkStats, cell_barycentrics};
 /// Sub-triangles of at most this many cells a side are leaves: each of their microtriangles
 /// is tested.
 pub const LEAF_SIDE: i32 = 4;
-
-/// The most grid vertices of a leaf's vertex table: `(LEAF_SIDE + 1)²` plus a margin.
-const LEAF_VERTICES: usize = ((LEAF_SIDE + 2) * (LEAF_SIDE + 2)) as usize;
 
 /// A sub-triangle of the grid during the descent: its corners (grid vertices, counter-clockwise,
 /// some possibly outside the patch it is cut from, see [`Region::children`]), cells a side,
@@ -293,15 +291,16 @@ pub fn patch_box<D: Displacement>(mesh: &DisplacedMesh<D>, id: u32) -> (Vec3, Ve
 }
 
 impl<D: Displacement> Descent<'_, D> {
-    /// Grid vertex `g` of the patch, displaced: bit-identical to [`DisplacedMesh::displaced`],
-    /// with the height from the patch's tile when it is cached (as the walk reads it).
-    fn point(&mut self, g: &GridVertex) -> Vec3 {
+    /// The displaced points of the leaf's grid vertices (slots [`Leaf::used`]) into `out`:
+    /// bit-identical to [`DisplacedMesh::displaced`], with the heights from the patch's tile
+    /// when it is cached (as the walk reads them), loaded on first use.
+    fn point(&mut self, leaf: &Leaf, out: &mut [Vec3; SLOTS]) {
         if let Some(tile) = self.tile.take() {
             let count = self.patch.vertex_count();
-            let out = &mut self.heights[..count];
+            let heights = &mut self.heights[..count];
             self.ready = match self
                 .mesh
-                .tile_heights(&self.corners, &self.patch, tile, out)
+                .tile_heights(&self.corners, &self.patch, tile, heights)
             {
                 Lookup::Hit => true,
                 Lookup::Filled => {
@@ -311,13 +310,17 @@ impl<D: Displacement> Descent<'_, D> {
                 Lookup::Busy => false,
             };
         }
-        if self.ready && self.patch.contains(g) {
-            let h = self.heights[self.patch.vertex_number(g)];
-            let (base, normal, _) = self.corners.interpolate(g);
-            return base + normal * h;
-        }
-        self.stats.heights += 1;
-        self.mesh.displaced(&self.corners, g).point
+        for_each_slot(leaf.used(), |s| {
+            let g = leaf.vertex(s);
+            out[s] = if self.ready && self.patch.contains(&g) {
+                let h = self.heights[self.patch.vertex_number(&g)];
+                let (base, normal, _) = self.corners.interpolate(&g);
+                base + normal * h
+            } else {
+                self.stats.heights += 1;
+                self.mesh.displaced(&self.corners, &g).point
+            };
+        });
     }
 
     /// The far end of the `t` range still worth searching.
@@ -378,59 +381,38 @@ impl<D: Displacement> Descent<'_, D> {
         }
     }
 
-    /// Tests every microtriangle of the leaf `region` inside the patch.
+    /// Tests every microtriangle of the leaf `region` inside the patch: its grid vertices
+    /// displaced and put in the ray's frame once ([`crate::leaf`]), then its cells in order.
     fn leaf(&mut self, region: &Region) {
-        let n = self.n as i32;
-        let [a, b, c] = region.corners;
-        let lo = [0, 1, 2].map(|k| a[k].min(b[k]).min(c[k]));
-        let hi = [0, 1, 2].map(|k| a[k].max(b[k]).max(c[k]));
-        let width = (hi[0] - lo[0] + 1) as usize;
-        let mut points = [None::<Vec3>; LEAF_VERTICES];
-        let slot = |g: &GridVertex| (g[0] - lo[0]) as usize * width + (g[1] - lo[1]) as usize;
-        for i in lo[0].max(0)..hi[0] {
-            for j in lo[1].max(0)..hi[1] {
-                for upper in [false, true] {
-                    let k = n - 1 - i - j - upper as i32;
-                    if k < 0 {
-                        continue;
-                    }
-                    let cell = Cell {
-                        i: i as u32,
-                        j: j as u32,
-                        k: k as u32,
-                        upper,
-                    };
-                    let g = cell.vertices();
-                    if !g.iter().all(|g| region.contains(g)) {
-                        continue;
-                    }
-                    let p = g.map(|g| {
-                        let s = slot(&g);
-                        *points[s].get_or_insert_with(|| self.point(&g))
-                    });
-                    self.test(cell, &g, p);
-                    if self.any && self.best.is_some() {
-                        return;
-                    }
-                }
-            }
-        }
-    }
-
-    /// Tests the microtriangle of `cell` (grid vertices `g`, displaced points `p`), as the walk
-    /// does: the watertight test decides whether, `refine` says where.
-    fn test(&mut self, cell: Cell, g: &[GridVertex; 3], p: [Vec3; 3]) {
-        self.stats.cells += 1;
-        let tmax = self.t_hi();
-        let line = &self.ray.line;
-        if self
-            .ray
-            .watertight
-            .intersect(p[0], p[1], p[2], self.tmin, tmax)
-            .is_none()
-        {
+        let leaf = leaf_cells(region, self.n);
+        if leaf.cells().is_empty() {
             return;
         }
+        let mut points = [Vec3::ZERO; SLOTS];
+        self.point(&leaf, &mut points);
+        let framed = Framed::new(&self.ray.watertight, &points, leaf.used());
+        let mut tested = 0;
+        for c in leaf.cells() {
+            tested += 1;
+            let tmax = self.t_hi();
+            if framed.intersect(c, self.tmin, tmax).is_none() {
+                continue;
+            }
+            let p = c.slots.map(|s| points[s as usize]);
+            let cell = leaf.cell(c);
+            self.test(cell, &cell.vertices(), p, tmax);
+            if self.any && self.best.is_some() {
+                break;
+            }
+        }
+        self.stats.cells += tested;
+    }
+
+    /// Records the hit of the microtriangle of `cell` (grid vertices `g`, displaced points `p`)
+    /// that the watertight test found with `t` in `[tmin, tmax]`, as the walk does: `refine`
+    /// says where.
+    fn test(&mut self, cell: Cell, g: &[GridVertex; 3], p: [Vec3; 3], tmax: f32) {
+        let line = &self.ray.line;
         let Some((t, lambda)) = refine(line.o.as_vec3(), line.d.as_vec3(), p[0], p[1], p[2]) else {
             return;
         };
@@ -448,6 +430,32 @@ impl<D: Displacement> Descent<'_, D> {
             points: p,
         });
     }
+}
+
+/// The cells of leaf `region` (of a grid of `n` cells a side), in the order they are tested:
+/// rows of `i`, then `j`, the lower cell before the upper one.
+fn leaf_cells(region: &Region, n: u32) -> Leaf {
+    let [a, b, c] = region.corners;
+    let lo = [0, 1, 2].map(|k| a[k].min(b[k]).min(c[k]));
+    let hi = [0, 1, 2].map(|k| a[k].max(b[k]).max(c[k]));
+    let mut leaf = Leaf::new([lo[0], lo[1]], n);
+    // A cell's vertices span `i..=i+1`, `j..=j+1`, `k..=k+1` (lower and upper alike), so they
+    // all lie in the region ([`Region::contains`]) exactly when `rlo <= (i, j, k) < rhi`.
+    let (rlo, rhi) = (region.lo, region.hi);
+    let (klo, khi) = (rlo[2].max(0), rhi[2]);
+    let n = n as i32;
+    for i in lo[0].max(0).max(rlo[0])..hi[0].min(rhi[0]) {
+        for j in lo[1].max(0).max(rlo[1])..hi[1].min(rhi[1]) {
+            let k = n - 1 - i - j;
+            if k >= klo && k < khi {
+                leaf.push(i, j, false);
+            }
+            if k > klo && k - 1 < khi {
+                leaf.push(i, j, true);
+            }
+        }
+    }
+    leaf
 }
 
 #[cfg(test)]
@@ -500,6 +508,60 @@ mod tests {
             assert_eq!(cross, r.m * r.m, "{r:?}");
             if r.m > LEAF_SIDE {
                 stack.extend(r.children());
+            }
+        }
+    }
+
+    /// [`leaf_cells`] lists exactly the cells of a leaf whose vertices the region contains, in
+    /// the order of a scan of its bounding box.
+    #[test]
+    fn leaf_cells_are_the_regions_cells_in_scan_order() {
+        for (n, per_side) in [
+            (48u32, 1u32),
+            (45, 1),
+            (35, 5),
+            (27, 3),
+            (13, 1),
+            (64, 8),
+            (4, 1),
+        ] {
+            for id in 0..per_side * per_side {
+                let mut stack = vec![Region::of(&Patch::from_id(id, per_side, n))];
+                while let Some(r) = stack.pop() {
+                    if r.m > LEAF_SIDE {
+                        stack.extend(r.children());
+                        continue;
+                    }
+                    let [a, b, c] = r.corners;
+                    let lo = [0, 1, 2].map(|k| a[k].min(b[k]).min(c[k]));
+                    let hi = [0, 1, 2].map(|k| a[k].max(b[k]).max(c[k]));
+                    let mut want = Vec::new();
+                    for i in lo[0].max(0)..hi[0] {
+                        for j in lo[1].max(0)..hi[1] {
+                            for upper in [false, true] {
+                                let k = n as i32 - 1 - i - j - upper as i32;
+                                let cell = Cell {
+                                    i: i as u32,
+                                    j: j as u32,
+                                    k: k as u32,
+                                    upper,
+                                };
+                                if k >= 0 && cell.vertices().iter().all(|g| r.contains(g)) {
+                                    want.push(cell);
+                                }
+                            }
+                        }
+                    }
+                    let leaf = leaf_cells(&r, n);
+                    let got: Vec<Cell> = leaf.cells().iter().map(|c| leaf.cell(c)).collect();
+                    assert_eq!(got, want, "N={n} P={per_side} patch {id} {r:?}");
+                    for c in leaf.cells() {
+                        let g = leaf.cell(c).vertices();
+                        for (k, s) in c.slots.iter().enumerate() {
+                            assert_eq!(leaf.vertex(*s as usize), g[k]);
+                        }
+                    }
+                }
             }
         }
     }

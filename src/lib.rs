@@ -34,6 +34,7 @@ pub mod geometry;
 pub mod grid;
 #[cfg(feature = "lab")]
 pub mod lab;
+mod leaf;
 pub mod mesh;
 pub mod microtriangle;
 pub mod patch;

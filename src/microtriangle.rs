@@ -107,6 +107,67 @@ impl WatertightRay {
     }
 }
 
+impl WatertightRay {
+    /// Vertex `p` in the ray's sheared frame: `[x, y, z]`, the same values (same operations on
+    /// the same operands) as [`Self::intersect`] computes for each of a triangle's vertices,
+    /// so that a vertex shared by several triangles is transformed once.
+    #[inline]
+    pub fn frame(&self, p: Vec3) -> [f64; 3] {
+        self.frame_at(p, self.axes())
+    }
+
+    /// The ray's axes `[kx, ky, kz]`: the dominant one last.
+    #[inline]
+    pub fn axes(&self) -> [usize; 3] {
+        [self.kx, self.ky, self.kz]
+    }
+
+    /// [`Self::frame`] with the ray's axes given: `axes` must be [`Self::axes`]. Called with
+    /// constants, a loop over many vertices picks their components without indexing.
+    #[inline(always)]
+    pub fn frame_at(&self, p: Vec3, [kx, ky, kz]: [usize; 3]) -> [f64; 3] {
+        debug_assert_eq!([kx, ky, kz], self.axes());
+        // `(p - o)[k]` is `p[k] - o[k]`, component by component: the same values as
+        // `intersect`'s `(p.as_dvec3() - o)[k]`.
+        let (p, o) = ([p.x, p.y, p.z, 0.0], [self.o.x, self.o.y, self.o.z, 0.0]);
+        let a = |k: usize| p[k & 3] as f64 - o[k & 3];
+        let (ax, ay, az) = (a(kx), a(ky), a(kz));
+        [ax - self.sx * az, ay - self.sy * az, self.sz * az]
+    }
+}
+
+/// [`WatertightRay::intersect`] for triangle `(a, b, c)` given by its vertices in the ray's
+/// frame ([`WatertightRay::frame`]): the same operations in the same order, so the same answer,
+/// bit for bit.
+#[inline]
+pub fn intersect_framed(
+    [ax, ay, az]: [f64; 3],
+    [bx, by, bz]: [f64; 3],
+    [cx, cy, cz]: [f64; 3],
+    tmin: f32,
+    tmax: f32,
+) -> Option<TriangleHit> {
+    let u = cx * by - cy * bx;
+    let v = ax * cy - ay * cx;
+    let w = bx * ay - by * ax;
+    if (u < 0.0 || v < 0.0 || w < 0.0) && (u > 0.0 || v > 0.0 || w > 0.0) {
+        return None;
+    }
+    let det = u + v + w;
+    if det == 0.0 {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let t = ((u * az + v * bz + w * cz) * inv) as f32;
+    if !(t >= tmin && t <= tmax) {
+        return None;
+    }
+    Some(TriangleHit {
+        t,
+        lambda: [(u * inv) as f32, (v * inv) as f32, (w * inv) as f32],
+    })
+}
+
 /// The geometric normal `(b - a) x (c - a)` (Embree's convention for triangle `(a, b, c)`),
 /// computed in double precision and rounded.
 pub fn normal(a: Vec3, b: Vec3, c: Vec3) -> Vec3 {
