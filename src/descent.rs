@@ -12,6 +12,8 @@
 //! from [`DisplacedMesh::displaced`]: the same microtriangles as `pretess`, exact by
 //! construction.
 
+use std::sync::OnceLock;
+
 use glam::{DVec3, Vec3};
 
 use crate::cache::Lookup;
@@ -438,6 +440,43 @@ fn leaf_cells(region: &Region, n: u32) -> Leaf {
     let [a, b, c] = region.corners;
     let lo = [0, 1, 2].map(|k| a[k].min(b[k]).min(c[k]));
     let hi = [0, 1, 2].map(|k| a[k].max(b[k]).max(c[k]));
+    // A whole sub-triangle of the grid, not cut by its ancestors' limits: its cells relative
+    // to `lo` depend only on its side and orientation.
+    let whole = (0..3).all(|k| {
+        lo[k] >= 0
+            && if region.upper {
+                region.hi[k] == hi[k] && region.lo[k] <= lo[k]
+            } else {
+                region.lo[k] == lo[k] && region.hi[k] >= hi[k]
+            }
+    });
+    if whole && (1..=LEAF_SIDE).contains(&region.m) {
+        static WHOLE: OnceLock<Vec<Leaf>> = OnceLock::new();
+        let table = WHOLE.get_or_init(|| {
+            (0..2 * LEAF_SIDE)
+                .map(|t| {
+                    let (m, upper) = (t / 2 + 1, t % 2 == 1);
+                    let corners = if upper {
+                        [[0, m, m], [m, 0, m], [m, m, 0]]
+                    } else {
+                        [[m, 0, 0], [0, m, 0], [0, 0, m]]
+                    };
+                    let canonical = Region::new(corners, m, upper, [i32::MIN; 3], [i32::MAX; 3]);
+                    scan_leaf_cells(&canonical, (m * (1 + upper as i32)) as u32)
+                })
+                .collect()
+        });
+        let t = 2 * (region.m - 1) + region.upper as i32;
+        return table[t as usize].moved([lo[0], lo[1]], n);
+    }
+    scan_leaf_cells(region, n)
+}
+
+/// [`leaf_cells`], by a scan of the leaf's bounding box.
+fn scan_leaf_cells(region: &Region, n: u32) -> Leaf {
+    let [a, b, c] = region.corners;
+    let lo = [0, 1, 2].map(|k| a[k].min(b[k]).min(c[k]));
+    let hi = [0, 1, 2].map(|k| a[k].max(b[k]).max(c[k]));
     let mut leaf = Leaf::new([lo[0], lo[1]], n);
     // A cell's vertices span `i..=i+1`, `j..=j+1`, `k..=k+1` (lower and upper alike), so they
     // all lie in the region ([`Region::contains`]) exactly when `rlo <= (i, j, k) < rhi`.
@@ -555,6 +594,10 @@ mod tests {
                     let leaf = leaf_cells(&r, n);
                     let got: Vec<Cell> = leaf.cells().iter().map(|c| leaf.cell(c)).collect();
                     assert_eq!(got, want, "N={n} P={per_side} patch {id} {r:?}");
+                    let scan = scan_leaf_cells(&r, n);
+                    assert_eq!(scan.used(), leaf.used());
+                    let scanned: Vec<Cell> = scan.cells().iter().map(|c| scan.cell(c)).collect();
+                    assert_eq!(scanned, want);
                     for c in leaf.cells() {
                         let g = leaf.cell(c).vertices();
                         for (k, s) in c.slots.iter().enumerate() {

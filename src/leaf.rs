@@ -84,6 +84,17 @@ impl Leaf {
         self.len += 1;
     }
 
+    /// The same cells at another place: `lo` and `n` as in [`Leaf::new`] (slots are relative
+    /// to `lo`).
+    #[inline]
+    pub fn moved(&self, lo: [i32; 2], n: u32) -> Leaf {
+        Leaf {
+            lo,
+            n: n as i32,
+            ..self.clone()
+        }
+    }
+
     /// Its cells, in the order they were added.
     #[inline]
     pub fn cells(&self) -> &[LeafCell] {
