@@ -110,8 +110,19 @@ impl Leaf {
     /// The grid vertex of `slot`.
     #[inline]
     pub fn vertex(&self, slot: usize) -> GridVertex {
-        let a = self.lo[0] + (slot / STRIDE) as i32;
-        let b = self.lo[1] + (slot % STRIDE) as i32;
+        /// Each slot's row and column.
+        const ROW_COLUMN: [[u8; 2]; 32] = {
+            let mut t = [[0; 2]; 32];
+            let mut s = 0;
+            while s < 32 {
+                t[s] = [(s / STRIDE) as u8, (s % STRIDE) as u8];
+                s += 1;
+            }
+            t
+        };
+        let [r, c] = ROW_COLUMN[slot & 31];
+        let a = self.lo[0] + r as i32;
+        let b = self.lo[1] + c as i32;
         [a, b, self.n - a - b]
     }
 
