@@ -37,16 +37,40 @@ fn fail(reason: String) -> Error {
 }
 
 /// The bunny's `index.js`, fetched into the cache if it is not there yet.
+///
+/// Tests fetch it from several threads and processes at once: each fetch unpacks into a
+/// folder of its own and moves the finished `package` folder into place in one rename, so
+/// `package/index.js` is never seen half written.
 fn bunny_source() -> Result<String> {
+    static FETCH: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let dir = cache_dir().join("bunny");
     let index = dir.join("package/index.js");
+    let _one_thread = FETCH.lock().unwrap_or_else(|e| e.into_inner());
     if let Ok(text) = std::fs::read_to_string(&index) {
         return Ok(text);
     }
-    std::fs::create_dir_all(&dir).map_err(|e| fail(format!("cannot create the cache: {e}")))?;
+    let stage = dir.join(format!("fetch-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&stage);
+    std::fs::create_dir_all(&stage).map_err(|e| fail(format!("cannot create the cache: {e}")))?;
+    let fetched = fetch_into(&stage).and_then(|()| {
+        match std::fs::rename(stage.join("package"), dir.join("package")) {
+            // Another process may have moved its copy into place first.
+            Err(e) if !index.exists() => {
+                Err(fail(format!("cannot move the package into the cache: {e}")))
+            }
+            _ => Ok(()),
+        }
+    });
+    let _ = std::fs::remove_dir_all(&stage);
+    fetched?;
+    std::fs::read_to_string(&index).map_err(|e| fail(format!("no index.js after unpacking: {e}")))
+}
+
+/// `npm pack` the bunny's package into `stage` and unpack it there (as `stage/package`).
+fn fetch_into(stage: &Path) -> Result<()> {
     let out = Command::new("npm")
         .args(["pack", BUNNY_PACKAGE, "--silent", "--pack-destination"])
-        .arg(&dir)
+        .arg(stage)
         .output()
         .map_err(|e| fail(format!("cannot run npm to fetch {BUNNY_PACKAGE}: {e}")))?;
     if !out.status.success() {
@@ -55,18 +79,18 @@ fn bunny_source() -> Result<String> {
             String::from_utf8_lossy(&out.stderr).trim()
         )));
     }
-    let tarball = dir.join("bunny-1.0.1.tgz");
+    let tarball = stage.join("bunny-1.0.1.tgz");
     let status = Command::new("tar")
         .arg("xzf")
         .arg(&tarball)
         .arg("-C")
-        .arg(&dir)
+        .arg(stage)
         .status()
         .map_err(|e| fail(format!("cannot run tar: {e}")))?;
     if !status.success() {
         return Err(fail(format!("tar could not unpack {}", tarball.display())));
     }
-    std::fs::read_to_string(&index).map_err(|e| fail(format!("no index.js after unpacking: {e}")))
+    Ok(())
 }
 
 /// The numbers of the JavaScript array literal assigned to `exports.<name>`.
