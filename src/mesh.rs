@@ -295,6 +295,17 @@ impl BaseCorners {
     }
 }
 
+/// `f` of each triangle `0..count`, computed in parallel; on failure the error of the first
+/// failing triangle, as a serial scan finds it (so the error a mesh gets does not depend on
+/// the threads).
+fn per_triangle<T: Send>(
+    count: usize,
+    f: impl Fn(usize) -> Result<T> + Sync + Send,
+) -> Result<Vec<T>> {
+    let all: Vec<Result<T>> = (0..count).into_par_iter().map(f).collect();
+    all.into_iter().collect()
+}
+
 fn check_finite3(what: &'static str, v: &[Vec3]) -> Result<()> {
     match v.iter().position(|p| !p.is_finite()) {
         Some(index) => Err(Error::NonFinite {
@@ -455,10 +466,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             .into_par_iter()
             .map(|t| mesh.compute_edge_ends(t))
             .collect();
-        mesh.info = (0..mesh.triangles.len())
-            .into_par_iter()
-            .map(|t| mesh.triangle_info(t, None))
-            .collect::<Result<_>>()?;
+        mesh.info = per_triangle(mesh.triangles.len(), |t| mesh.triangle_info(t, None))?;
         mesh.hierarchy = hierarchy;
         let per_side = per_side.unwrap_or_else(|| patch::auto_per_side(n, mesh.triangles.len()));
         mesh.set_patches(per_side)?;
@@ -885,17 +893,13 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// twist more tightly than the triangle's.
     fn route_by_patches(&mut self) -> Result<()> {
         let per = (self.per_side * self.per_side) as usize;
-        let info = (0..self.triangles.len())
-            .into_par_iter()
-            .map(|t| {
-                let widest = self.patch_bounds[t * per..(t + 1) * per]
-                    .iter()
-                    .map(|b| b[1] as f64 - b[0] as f64)
-                    .fold(0.0, f64::max);
-                self.triangle_info(t, Some(widest))
-            })
-            .collect::<Result<_>>()?;
-        self.info = info;
+        self.info = per_triangle(self.triangles.len(), |t| {
+            let widest = self.patch_bounds[t * per..(t + 1) * per]
+                .iter()
+                .map(|b| b[1] as f64 - b[0] as f64)
+                .fold(0.0, f64::max);
+            self.triangle_info(t, Some(widest))
+        })?;
         Ok(())
     }
 
@@ -1199,6 +1203,43 @@ impl<D: Displacement> DisplacedMesh<D> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_first_bad_triangle_is_named_whatever_the_threads() {
+        use super::{DisplacedMesh, MeshData};
+        use crate::displacement::Sine;
+        use glam::{Vec2, Vec3};
+        let nan = Sine {
+            amplitude: f32::NAN,
+            frequency: 1.0,
+            axis: Vec3::X,
+        };
+        // Strips of triangles, every one with invalid (NaN) displacement bounds.
+        for quads in [1u32, 2, 3, 50] {
+            let positions: Vec<Vec3> = (0..=quads)
+                .flat_map(|i| [Vec3::new(i as f32, 0.0, 0.0), Vec3::new(i as f32, 1.0, 0.0)])
+                .collect();
+            let triangles: Vec<[u32; 3]> = (0..quads)
+                .flat_map(|i| {
+                    let (a, b, c, d) = (2 * i, 2 * i + 1, 2 * i + 2, 2 * i + 3);
+                    [[a, c, b], [b, c, d]]
+                })
+                .collect();
+            let data = MeshData {
+                normals: vec![Vec3::Z; positions.len()],
+                uvs: Some(positions.iter().map(|p| Vec2::new(p.x, p.y)).collect()),
+                positions,
+                triangles,
+            };
+            for _ in 0..200 {
+                let e = DisplacedMesh::new(data.clone(), 8, nan)
+                    .err()
+                    .expect("NaN bounds are refused");
+                let text = e.to_string();
+                assert!(text.contains("bounds of triangle 0 are invalid"), "{text}");
+            }
+        }
+    }
+
     #[test]
     fn quantized_bounds_contain_the_bounds() {
         let mut x = 0x9e37_79b9_u32;
