@@ -112,6 +112,9 @@ pub struct DisplacedMesh<D: Displacement> {
     uvs: Option<Vec<Vec2>>,
     triangles: Vec<[u32; 3]>,
     info: Vec<TriangleInfo>,
+    /// Per triangle, whether its walls twist too much over its shell's whole height range: only
+    /// these are decided again by their patches' ranges ([`Self::route_by_patches`]).
+    twisted: Vec<bool>,
     n: u32,
     displacement: D,
     /// Patches per side `P` (see [`crate::patch`]).
@@ -449,6 +452,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             uvs,
             triangles,
             info: Vec::new(),
+            twisted: Vec::new(),
             n,
             displacement,
             per_side: 1,
@@ -467,6 +471,11 @@ impl<D: Displacement> DisplacedMesh<D> {
             .map(|t| mesh.compute_edge_ends(t))
             .collect();
         mesh.info = per_triangle(mesh.triangles.len(), |t| mesh.triangle_info(t, None))?;
+        mesh.twisted = mesh
+            .info
+            .iter()
+            .map(|i| i.route == Route::TwistedWalls)
+            .collect();
         mesh.hierarchy = hierarchy;
         let per_side = per_side.unwrap_or_else(|| patch::auto_per_side(n, mesh.triangles.len()));
         mesh.set_patches(per_side)?;
@@ -534,6 +543,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             + self.uvs.as_deref().map_or(0, of)
             + of(&self.triangles)
             + of(&self.info)
+            + of(&self.twisted)
             + of(&self.patch_table)
             + of(&self.edge_ends)
             + of(&self.patch_bounds)
@@ -890,10 +900,15 @@ impl<D: Displacement> DisplacedMesh<D> {
 
     /// Decides each triangle's route again now that its patches' bounds are known: the heights
     /// at the two ends of a cell edge lie in one patch's bounds, which bound how far its walls
-    /// twist more tightly than the triangle's.
+    /// twist more tightly than the triangle's. Only the triangles whose walls twist too much over
+    /// the shell's range ([`Self::twisted`]) can change: the patches' ranges lie within it, and
+    /// nothing decided before the twist depends on them.
     fn route_by_patches(&mut self) -> Result<()> {
         let per = (self.per_side * self.per_side) as usize;
         self.info = per_triangle(self.triangles.len(), |t| {
+            if !self.twisted[t] {
+                return Ok(self.info[t]);
+            }
             let widest = self.patch_bounds[t * per..(t + 1) * per]
                 .iter()
                 .map(|b| b[1] as f64 - b[0] as f64)

@@ -11,15 +11,30 @@ use microwalk::lab::scenes;
 use microwalk::lab::stress::brute_force;
 use microwalk::mesh::DisplacedMesh;
 
+/// The terrain at N = 64 with its default patches re-cut to one a side.
+fn whole_again(spec: &scenes::SceneSpec) -> DisplacedMesh<microwalk::displacement::Builtin> {
+    DisplacedMesh::new(spec.mesh.clone(), 64, spec.displacement.clone())
+        .unwrap()
+        .with_patches(1)
+        .unwrap()
+}
+
 #[test]
 fn terrain_walks_where_each_patch_bounds_the_twist_and_agrees_with_the_brute_force() {
     let spec = scenes::builtin("terrain").unwrap();
     let mesh = DisplacedMesh::new(spec.mesh.clone(), 64, spec.displacement.clone()).unwrap();
-    let whole = DisplacedMesh::new(spec.mesh, 64, spec.displacement)
-        .unwrap()
-        .with_patches(1)
-        .unwrap();
+    let whole = whole_again(&spec);
     let (s, w) = (mesh.stats(), whole.stats());
+    // Routes follow the patches a mesh has, not the ones it had: one patch a side from the
+    // start gives the same routes as re-cutting the default patches.
+    let direct = DisplacedMesh::builder(spec.mesh.clone(), spec.displacement.clone())
+        .resolution(64)
+        .patches(1)
+        .build()
+        .unwrap();
+    assert_eq!(direct.stats(), w);
+    let back = whole_again(&spec).with_patches(8).unwrap();
+    assert_eq!(back.stats(), s);
     // With one patch a side the twist is bounded by the triangle's range: more triangles
     // take the general route.
     assert!(s.walk > w.walk, "{s:?} vs one patch a side {w:?}");
