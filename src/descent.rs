@@ -125,7 +125,20 @@ fn region_box(
     bounds: [f32; 2],
     rounding: DVec3,
 ) -> (DVec3, DVec3) {
-    let lines = region.corners.map(|g| c.exact_line(&g));
+    corners_box(c, &region.corners, bounds, rounding)
+}
+
+/// The box of the sub-triangle with grid corners `corners` of the triangle `c`, over the
+/// height range `bounds`, padded by `rounding` ([`BaseCorners::rounding`]): it holds every
+/// displaced point of the sub-triangle's grid vertices whose heights lie in `bounds`, so every
+/// point of its microtriangles.
+pub(crate) fn corners_box(
+    c: &BaseCorners,
+    corners: &[GridVertex; 3],
+    bounds: [f32; 2],
+    rounding: DVec3,
+) -> (DVec3, DVec3) {
+    let lines = corners.map(|g| c.exact_line(&g));
     let (mut lo, mut hi) = (DVec3::INFINITY, DVec3::NEG_INFINITY);
     for (p, n) in &lines {
         for h in bounds {
@@ -142,7 +155,7 @@ fn region_box(
 
 /// Where the line enters the box, if it meets it within `[t0, t1]`: slabs in double precision,
 /// widened by more than their rounding.
-fn box_entry(o: DVec3, d: DVec3, lo: DVec3, hi: DVec3, t0: f64, t1: f64) -> Option<f64> {
+pub(crate) fn box_entry(o: DVec3, d: DVec3, lo: DVec3, hi: DVec3, t0: f64, t1: f64) -> Option<f64> {
     let (mut a, mut b) = (f64::NEG_INFINITY, f64::INFINITY);
     for k in 0..3 {
         // `lo - o` loses the last bits of the larger of the two: widen by as much.

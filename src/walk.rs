@@ -12,7 +12,7 @@
 //! bit-identical data on every triangle sharing it, so neighbouring walks agree on every
 //! decision.
 
-use glam::Vec3;
+use glam::{DVec3, Vec3};
 
 use crate::cache::Lookup;
 use crate::displacement::Displacement;
@@ -169,6 +169,9 @@ struct Walker<'a, D: Displacement> {
     corners: BaseCorners,
     patch: Patch,
     ray: &'a WalkRay,
+    /// How far displaced points can be from their exact lines' points
+    /// ([`BaseCorners::rounding`]), for the boxes of the hierarchy (zero when it is not used).
+    rounding: DVec3,
     sigma: f64,
     n: i32,
     /// Cells a side of the patch.
@@ -212,6 +215,7 @@ pub fn walk<D: Displacement>(
         corners,
         patch,
         ray,
+        rounding: DVec3::ZERO,
         sigma: mesh.info(patch.prim).sigma as f64,
         n: mesh.n() as i32,
         m: (mesh.n() / mesh.patches_per_side()) as i32,
@@ -237,6 +241,7 @@ pub fn walk<D: Displacement>(
         .crossings(&ray.line);
     if mesh.splits(&patch) {
         if w.entry(&crossings).is_some() {
+            w.rounding = corners.rounding(mesh.info(patch.prim).bounds);
             w.descend(patch, bounds, patch_id, 0, 0);
         }
     } else {
@@ -302,7 +307,11 @@ impl<D: Displacement> Walker<'_, D> {
                 Some(b) => b,
                 None => {
                     // Bounds cost more than a shell test: first see whether the ray enters the
-                    // child's shell with its parent's bounds, which contains its own.
+                    // child's box, then its shell, with its parent's bounds, which contain its
+                    // own.
+                    if !self.meets_box(child, bounds) {
+                        continue;
+                    }
                     let loose = self
                         .mesh
                         .region_shell(&self.corners, child, bounds)
@@ -316,6 +325,9 @@ impl<D: Displacement> Walker<'_, D> {
                 }
             };
             order[c].2 = b;
+            if !self.meets_box(child, b) {
+                continue;
+            }
             if b[0] == b[1] {
                 // Flat: its one triangle is tested first, at no cost of ordering.
                 order[c].0 = f64::NEG_INFINITY;
@@ -350,6 +362,19 @@ impl<D: Displacement> Walker<'_, D> {
                 }
             }
         }
+    }
+
+    /// Whether the ray meets the box of `region` over heights `bounds` within `[tmin, t]`, `t`
+    /// the nearest hit so far or `tmax`: a test cheaper than the shell's, which skips only
+    /// regions none of whose microtriangles the ray can hit there (the box holds them all, as
+    /// for the general route's boxes), so the walk's answer is unchanged.
+    #[inline]
+    fn meets_box(&self, region: &Patch, bounds: [f32; 2]) -> bool {
+        let (lo, hi) =
+            crate::descent::corners_box(&self.corners, &region.corners, bounds, self.rounding);
+        let l = &self.ray.line;
+        let t_hi = self.best.map_or(self.tmax, |h| h.t) as f64;
+        crate::descent::box_entry(l.o, l.d, lo, hi, self.tmin as f64, t_hi).is_some()
     }
 
     /// Makes `region`, at `depth` below the walk's patch and number `index` of its level, the
