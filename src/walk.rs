@@ -18,7 +18,7 @@ use crate::cache::Lookup;
 use crate::displacement::Displacement;
 use crate::grid::{Cell, GridVertex, across};
 use crate::mesh::{BaseCorners, DisplacedMesh, MAX_TILE_VERTICES};
-use crate::microtriangle::{WatertightRay, normal, refine};
+use crate::microtriangle::{WatertightRay, intersect_framed, normal, refine};
 use crate::patch::Patch;
 use crate::shell::{Crossing, Crossings, Line, intervals};
 
@@ -136,13 +136,15 @@ pub struct WalkStats {
     pub boxes: u64,
 }
 
-/// A grid vertex during a walk: where it is, which side of the ray its line lies on, and its
-/// displaced point.
+/// A grid vertex during a walk: where it is, which side of the ray its line lies on, its
+/// displaced point, and that point in the ray's sheared frame ([`WatertightRay::frame`]),
+/// computed once for all the cells that share the vertex.
 #[derive(Debug, Clone, Copy)]
 struct Vertex {
     g: GridVertex,
     positive: bool,
     point: Vec3,
+    framed: [f64; 3],
 }
 
 /// Where the walk takes the heights of the region it steps through.
@@ -435,6 +437,7 @@ impl<D: Displacement> Walker<'_, D> {
             g,
             positive: side >= 0.0,
             point,
+            framed: self.ray.watertight.frame(point),
         }
     }
 
@@ -516,13 +519,9 @@ impl<D: Displacement> Walker<'_, D> {
     fn test(&mut self, a: &Vertex, b: &Vertex, c: &Vertex) {
         self.stats.cells += 1;
         let tmax = self.best.map_or(self.tmax, |h| h.t);
-        // The watertight test decides whether; `refine` says where.
-        if self
-            .ray
-            .watertight
-            .intersect(a.point, b.point, c.point, self.tmin, tmax)
-            .is_none()
-        {
+        // The watertight test decides whether (on the vertices in the ray's frame: the same
+        // answer as `WatertightRay::intersect`, bit for bit); `refine` says where.
+        if intersect_framed(a.framed, b.framed, c.framed, self.tmin, tmax).is_none() {
             return;
         }
         let Some((t, lambda)) = self.refined([a.point, b.point, c.point], tmax) else {
@@ -774,6 +773,7 @@ impl<D: Displacement> Walker<'_, D> {
                             g,
                             positive: false,
                             point,
+                            framed: self.ray.watertight.frame(point),
                         }
                     });
                     self.test(&a, &b, &c);
