@@ -132,6 +132,7 @@ fn region_box(
 /// height range `bounds`, padded by `rounding` ([`BaseCorners::rounding`]): it holds every
 /// displaced point of the sub-triangle's grid vertices whose heights lie in `bounds`, so every
 /// point of its microtriangles.
+#[inline]
 pub(crate) fn corners_box(
     c: &BaseCorners,
     corners: &[GridVertex; 3],
@@ -212,12 +213,16 @@ pub fn trace<D: Displacement>(
 ) -> Option<MicroHit> {
     let patch = mesh.patch(patch_id);
     let corners = mesh.base_corners(patch.prim);
+    // Embree calls this only for rays that met the patch's box ([`patch_box`], the root's
+    // box rounded outward), so the root's box test is not repeated: boxes only cull, every
+    // microtriangle of the patch lying in it, so the answer is the same either way.
     descend(
         mesh,
         &corners,
         &patch,
         mesh.tile(patch_id, 0, 0, &patch),
         mesh.patch_bounds(patch_id),
+        false,
         ray,
         [tmin, tmax],
         query,
@@ -245,6 +250,7 @@ pub(crate) fn trace_region<D: Displacement>(
         region,
         None,
         bounds,
+        true,
         ray,
         [tmin, tmax],
         query,
@@ -252,7 +258,8 @@ pub(crate) fn trace_region<D: Displacement>(
     )
 }
 
-/// [`trace_region`], with the heights of `region` from the cache's tile `tile` when it has one.
+/// [`trace_region`], with the heights of `region` from the cache's tile `tile` when it has one;
+/// `root_box`: whether to test the ray against `region`'s box before visiting it.
 #[allow(clippy::too_many_arguments)]
 fn descend<D: Displacement>(
     mesh: &DisplacedMesh<D>,
@@ -260,6 +267,7 @@ fn descend<D: Displacement>(
     region: &Patch,
     tile: Option<u64>,
     bounds: [f32; 2],
+    root_box: bool,
     ray: &WalkRay,
     [tmin, tmax]: [f32; 2],
     query: Query,
@@ -285,10 +293,11 @@ fn descend<D: Displacement>(
         heights: [0.0; MAX_TILE_VERTICES],
     };
     let root = Region::of(region);
-    let (lo, hi) = region_box(&d.corners, &root, bounds, d.rounding);
-    if d.entry(lo, hi).is_some() {
-        d.visit(root, bounds);
+    if root_box {
+        let (lo, hi) = region_box(&d.corners, &root, bounds, d.rounding);
+        d.entry(lo, hi)?;
     }
+    d.visit(root, bounds);
     d.best
 }
 
