@@ -417,7 +417,8 @@ impl<D: Displacement> Descent<'_, D> {
         }
         let mut points = [Vec3::ZERO; SLOTS];
         self.point(&leaf, &mut points);
-        let framed = Framed::new(&self.ray.watertight, &points, leaf.used());
+        let mut framed = Framed::default();
+        framed.fill(&self.ray.watertight, &points, leaf.used());
         let mut tested = 0;
         for c in leaf.cells() {
             tested += 1;

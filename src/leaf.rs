@@ -153,7 +153,7 @@ pub(crate) fn for_each_slot(used: u32, mut f: impl FnMut(usize)) {
 
 /// A leaf's displaced points in a ray's frame, by slot (the table is a power of two long, so
 /// that a slot, masked, needs no bounds check).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub(crate) struct Framed {
     v: [[f64; 3]; 32],
 }
@@ -168,22 +168,36 @@ const _: () = assert!(SLOTS <= 32);
 
 impl Framed {
     /// The points of the slots `used` (`points` by slot) in `ray`'s frame.
-    #[inline]
+    #[cfg(test)]
     pub fn new(ray: &WatertightRay, points: &[Vec3; SLOTS], used: u32) -> Framed {
+        let mut framed = Framed::default();
+        framed.fill(ray, points, used);
+        framed
+    }
+
+    /// Puts the points of the slots `used` (`points` by slot) in `ray`'s frame, in place (the
+    /// table is not copied out of a constructor on the hot path).
+    #[inline]
+    pub fn fill(&mut self, ray: &WatertightRay, points: &[Vec3; SLOTS], used: u32) {
         /// The loop with the ray's axes as constants.
         #[inline(always)]
-        fn all(ray: &WatertightRay, points: &[Vec3; SLOTS], used: u32, axes: [usize; 3]) -> Framed {
-            let mut v = [[0.0; 3]; 32];
+        fn all(
+            v: &mut [[f64; 3]; 32],
+            ray: &WatertightRay,
+            points: &[Vec3; SLOTS],
+            used: u32,
+            axes: [usize; 3],
+        ) {
             for_each_slot(used, |s| v[s & 31] = ray.frame_at(points[s], axes));
-            Framed { v }
         }
+        let v = &mut self.v;
         match ray.axes() {
-            [1, 2, 0] => all(ray, points, used, [1, 2, 0]),
-            [2, 1, 0] => all(ray, points, used, [2, 1, 0]),
-            [2, 0, 1] => all(ray, points, used, [2, 0, 1]),
-            [0, 2, 1] => all(ray, points, used, [0, 2, 1]),
-            [0, 1, 2] => all(ray, points, used, [0, 1, 2]),
-            axes => all(ray, points, used, axes),
+            [1, 2, 0] => all(v, ray, points, used, [1, 2, 0]),
+            [2, 1, 0] => all(v, ray, points, used, [2, 1, 0]),
+            [2, 0, 1] => all(v, ray, points, used, [2, 0, 1]),
+            [0, 2, 1] => all(v, ray, points, used, [0, 2, 1]),
+            [0, 1, 2] => all(v, ray, points, used, [0, 1, 2]),
+            axes => all(v, ray, points, used, axes),
         }
     }
 
