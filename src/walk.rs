@@ -299,8 +299,10 @@ impl<D: Displacement> Walker<'_, D> {
     /// nearest first, until the best hit is nearer than the next child's entry. Children small enough are walked; a flat child is one triangle.
     /// `region` is at `depth` below its patch, number `index` of its level.
     fn descend(&mut self, region: Patch, bounds: [f32; 2], top: u32, depth: u32, index: usize) {
-        let mut order: [(f64, usize, [f32; 2], Option<Crossings>); 4] =
-            [(f64::INFINITY, 0, bounds, None); 4];
+        // Entry, child number and bounds of each child, sorted; the shells' crossings stay put
+        // (they are large to move).
+        let mut order: [(f64, usize, [f32; 2]); 4] = [(f64::INFINITY, 0, bounds); 4];
+        let mut shells: [Option<Crossings>; 4] = [None; 4];
         let children = region.children();
         for (c, child) in children.iter().enumerate() {
             order[c].1 = c;
@@ -341,11 +343,12 @@ impl<D: Displacement> Walker<'_, D> {
                 .crossings(&self.ray.line);
             if let Some(t) = self.entry(&crossings) {
                 order[c].0 = t;
-                order[c].3 = Some(crossings);
+                shells[c] = Some(crossings);
             }
         }
-        order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
-        for (t, c, b, crossings) in order {
+        // Ties in order of the children.
+        order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        for (t, c, b) in order {
             let t_hi = self.best.map_or(self.tmax, |h| h.t) as f64;
             if t > t_hi || self.done() {
                 return;
@@ -355,12 +358,12 @@ impl<D: Displacement> Walker<'_, D> {
             if b[0] == b[1] {
                 self.enter(child, depth, index);
                 self.flat();
-            } else if let Some(crossings) = crossings {
+            } else if let Some(crossings) = &shells[c] {
                 if self.mesh.splits(&child) {
                     self.descend(child, b, top, depth, index);
                 } else {
                     self.enter(child, depth, index);
-                    self.intervals(&crossings);
+                    self.intervals(crossings);
                 }
             }
         }
