@@ -125,7 +125,21 @@ fn region_box(
     bounds: [f32; 2],
     rounding: DVec3,
 ) -> (DVec3, DVec3) {
-    let lines = region.corners.map(|g| c.exact_line(&g));
+    corners_box(c, &region.corners, bounds, rounding)
+}
+
+/// The box of the sub-triangle with grid corners `corners` of the triangle `c`, over the
+/// height range `bounds`, padded by `rounding` ([`BaseCorners::rounding`]): it holds every
+/// displaced point of the sub-triangle's grid vertices whose heights lie in `bounds`, so every
+/// point of its microtriangles.
+#[inline]
+pub(crate) fn corners_box(
+    c: &BaseCorners,
+    corners: &[GridVertex; 3],
+    bounds: [f32; 2],
+    rounding: DVec3,
+) -> (DVec3, DVec3) {
+    let lines = corners.map(|g| c.exact_line(&g));
     let (mut lo, mut hi) = (DVec3::INFINITY, DVec3::NEG_INFINITY);
     for (p, n) in &lines {
         for h in bounds {
@@ -142,7 +156,7 @@ fn region_box(
 
 /// Where the line enters the box, if it meets it within `[t0, t1]`: slabs in double precision,
 /// widened by more than their rounding.
-fn box_entry(o: DVec3, d: DVec3, lo: DVec3, hi: DVec3, t0: f64, t1: f64) -> Option<f64> {
+pub(crate) fn box_entry(o: DVec3, d: DVec3, lo: DVec3, hi: DVec3, t0: f64, t1: f64) -> Option<f64> {
     let (mut a, mut b) = (f64::NEG_INFINITY, f64::INFINITY);
     for k in 0..3 {
         // `lo - o` loses the last bits of the larger of the two: widen by as much.
@@ -199,12 +213,16 @@ pub fn trace<D: Displacement>(
 ) -> Option<MicroHit> {
     let patch = mesh.patch(patch_id);
     let corners = mesh.base_corners(patch.prim);
+    // Embree calls this only for rays that met the patch's box ([`patch_box`], the root's
+    // box rounded outward), so the root's box test is not repeated: boxes only cull, every
+    // microtriangle of the patch lying in it, so the answer is the same either way.
     descend(
         mesh,
         &corners,
         &patch,
         mesh.tile(patch_id, 0, 0, &patch),
         mesh.patch_bounds(patch_id),
+        false,
         ray,
         [tmin, tmax],
         query,
@@ -232,6 +250,7 @@ pub(crate) fn trace_region<D: Displacement>(
         region,
         None,
         bounds,
+        true,
         ray,
         [tmin, tmax],
         query,
@@ -239,7 +258,8 @@ pub(crate) fn trace_region<D: Displacement>(
     )
 }
 
-/// [`trace_region`], with the heights of `region` from the cache's tile `tile` when it has one.
+/// [`trace_region`], with the heights of `region` from the cache's tile `tile` when it has one;
+/// `root_box`: whether to test the ray against `region`'s box before visiting it.
 #[allow(clippy::too_many_arguments)]
 fn descend<D: Displacement>(
     mesh: &DisplacedMesh<D>,
@@ -247,6 +267,7 @@ fn descend<D: Displacement>(
     region: &Patch,
     tile: Option<u64>,
     bounds: [f32; 2],
+    root_box: bool,
     ray: &WalkRay,
     [tmin, tmax]: [f32; 2],
     query: Query,
@@ -272,10 +293,11 @@ fn descend<D: Displacement>(
         heights: [0.0; MAX_TILE_VERTICES],
     };
     let root = Region::of(region);
-    let (lo, hi) = region_box(&d.corners, &root, bounds, d.rounding);
-    if d.entry(lo, hi).is_some() {
-        d.visit(root, bounds);
+    if root_box {
+        let (lo, hi) = region_box(&d.corners, &root, bounds, d.rounding);
+        d.entry(lo, hi)?;
     }
+    d.visit(root, bounds);
     d.best
 }
 
@@ -395,7 +417,8 @@ impl<D: Displacement> Descent<'_, D> {
         }
         let mut points = [Vec3::ZERO; SLOTS];
         self.point(&leaf, &mut points);
-        let framed = Framed::new(&self.ray.watertight, &points, leaf.used());
+        let mut framed = Framed::default();
+        framed.fill(&self.ray.watertight, &points, leaf.used());
         let mut tested = 0;
         for c in leaf.cells() {
             tested += 1;

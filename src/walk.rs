@@ -12,13 +12,13 @@
 //! bit-identical data on every triangle sharing it, so neighbouring walks agree on every
 //! decision.
 
-use glam::Vec3;
+use glam::{DVec3, Vec3};
 
 use crate::cache::Lookup;
 use crate::displacement::Displacement;
 use crate::grid::{Cell, GridVertex, across};
 use crate::mesh::{BaseCorners, DisplacedMesh, MAX_TILE_VERTICES};
-use crate::microtriangle::{WatertightRay, normal, refine};
+use crate::microtriangle::{WatertightRay, intersect_framed, normal, refine};
 use crate::patch::Patch;
 use crate::shell::{Crossing, Crossings, Line, intervals};
 
@@ -136,13 +136,15 @@ pub struct WalkStats {
     pub boxes: u64,
 }
 
-/// A grid vertex during a walk: where it is, which side of the ray its line lies on, and its
-/// displaced point.
+/// A grid vertex during a walk: where it is, which side of the ray its line lies on, its
+/// displaced point, and that point in the ray's sheared frame ([`WatertightRay::frame`]),
+/// computed once for all the cells that share the vertex.
 #[derive(Debug, Clone, Copy)]
 struct Vertex {
     g: GridVertex,
     positive: bool,
     point: Vec3,
+    framed: [f64; 3],
 }
 
 /// Where the walk takes the heights of the region it steps through.
@@ -169,6 +171,9 @@ struct Walker<'a, D: Displacement> {
     corners: BaseCorners,
     patch: Patch,
     ray: &'a WalkRay,
+    /// How far displaced points can be from their exact lines' points
+    /// ([`BaseCorners::rounding`]), for the boxes of the hierarchy (zero when it is not used).
+    rounding: DVec3,
     sigma: f64,
     n: i32,
     /// Cells a side of the patch.
@@ -212,6 +217,7 @@ pub fn walk<D: Displacement>(
         corners,
         patch,
         ray,
+        rounding: DVec3::ZERO,
         sigma: mesh.info(patch.prim).sigma as f64,
         n: mesh.n() as i32,
         m: (mesh.n() / mesh.patches_per_side()) as i32,
@@ -237,6 +243,7 @@ pub fn walk<D: Displacement>(
         .crossings(&ray.line);
     if mesh.splits(&patch) {
         if w.entry(&crossings).is_some() {
+            w.rounding = corners.rounding(mesh.info(patch.prim).bounds);
             w.descend(patch, bounds, patch_id, 0, 0);
         }
     } else {
@@ -292,8 +299,10 @@ impl<D: Displacement> Walker<'_, D> {
     /// nearest first, until the best hit is nearer than the next child's entry. Children small enough are walked; a flat child is one triangle.
     /// `region` is at `depth` below its patch, number `index` of its level.
     fn descend(&mut self, region: Patch, bounds: [f32; 2], top: u32, depth: u32, index: usize) {
-        let mut order: [(f64, usize, [f32; 2], Option<Crossings>); 4] =
-            [(f64::INFINITY, 0, bounds, None); 4];
+        // Entry, child number and bounds of each child, sorted; the shells' crossings stay put
+        // (they are large to move).
+        let mut order: [(f64, usize, [f32; 2]); 4] = [(f64::INFINITY, 0, bounds); 4];
+        let mut shells: [Option<Crossings>; 4] = [None; 4];
         let children = region.children();
         for (c, child) in children.iter().enumerate() {
             order[c].1 = c;
@@ -302,7 +311,11 @@ impl<D: Displacement> Walker<'_, D> {
                 Some(b) => b,
                 None => {
                     // Bounds cost more than a shell test: first see whether the ray enters the
-                    // child's shell with its parent's bounds, which contains its own.
+                    // child's box, then its shell, with its parent's bounds, which contain its
+                    // own.
+                    if !self.meets_box(child, bounds) {
+                        continue;
+                    }
                     let loose = self
                         .mesh
                         .region_shell(&self.corners, child, bounds)
@@ -316,6 +329,9 @@ impl<D: Displacement> Walker<'_, D> {
                 }
             };
             order[c].2 = b;
+            if !self.meets_box(child, b) {
+                continue;
+            }
             if b[0] == b[1] {
                 // Flat: its one triangle is tested first, at no cost of ordering.
                 order[c].0 = f64::NEG_INFINITY;
@@ -327,11 +343,12 @@ impl<D: Displacement> Walker<'_, D> {
                 .crossings(&self.ray.line);
             if let Some(t) = self.entry(&crossings) {
                 order[c].0 = t;
-                order[c].3 = Some(crossings);
+                shells[c] = Some(crossings);
             }
         }
-        order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
-        for (t, c, b, crossings) in order {
+        // Ties in order of the children.
+        order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        for (t, c, b) in order {
             let t_hi = self.best.map_or(self.tmax, |h| h.t) as f64;
             if t > t_hi || self.done() {
                 return;
@@ -341,15 +358,28 @@ impl<D: Displacement> Walker<'_, D> {
             if b[0] == b[1] {
                 self.enter(child, depth, index);
                 self.flat();
-            } else if let Some(crossings) = crossings {
+            } else if let Some(crossings) = &shells[c] {
                 if self.mesh.splits(&child) {
                     self.descend(child, b, top, depth, index);
                 } else {
                     self.enter(child, depth, index);
-                    self.intervals(&crossings);
+                    self.intervals(crossings);
                 }
             }
         }
+    }
+
+    /// Whether the ray meets the box of `region` over heights `bounds` within `[tmin, t]`, `t`
+    /// the nearest hit so far or `tmax`: a test cheaper than the shell's, which skips only
+    /// regions none of whose microtriangles the ray can hit there (the box holds them all, as
+    /// for the general route's boxes), so the walk's answer is unchanged.
+    #[inline]
+    fn meets_box(&self, region: &Patch, bounds: [f32; 2]) -> bool {
+        let (lo, hi) =
+            crate::descent::corners_box(&self.corners, &region.corners, bounds, self.rounding);
+        let l = &self.ray.line;
+        let t_hi = self.best.map_or(self.tmax, |h| h.t) as f64;
+        crate::descent::box_entry(l.o, l.d, lo, hi, self.tmin as f64, t_hi).is_some()
     }
 
     /// Makes `region`, at `depth` below the walk's patch and number `index` of its level, the
@@ -410,6 +440,7 @@ impl<D: Displacement> Walker<'_, D> {
             g,
             positive: side >= 0.0,
             point,
+            framed: self.ray.watertight.frame(point),
         }
     }
 
@@ -491,13 +522,9 @@ impl<D: Displacement> Walker<'_, D> {
     fn test(&mut self, a: &Vertex, b: &Vertex, c: &Vertex) {
         self.stats.cells += 1;
         let tmax = self.best.map_or(self.tmax, |h| h.t);
-        // The watertight test decides whether; `refine` says where.
-        if self
-            .ray
-            .watertight
-            .intersect(a.point, b.point, c.point, self.tmin, tmax)
-            .is_none()
-        {
+        // The watertight test decides whether (on the vertices in the ray's frame: the same
+        // answer as `WatertightRay::intersect`, bit for bit); `refine` says where.
+        if intersect_framed(a.framed, b.framed, c.framed, self.tmin, tmax).is_none() {
             return;
         }
         let Some((t, lambda)) = self.refined([a.point, b.point, c.point], tmax) else {
@@ -749,6 +776,7 @@ impl<D: Displacement> Walker<'_, D> {
                             g,
                             positive: false,
                             point,
+                            framed: self.ray.watertight.frame(point),
                         }
                     });
                     self.test(&a, &b, &c);
