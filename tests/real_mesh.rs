@@ -31,6 +31,11 @@ fn check(name: &str, normals: Normals, d: Builtin, n: u32, rays: usize) {
         a.hit_mismatch,
         a.rays
     );
+    assert_eq!(a.unjudged, 0, "{name}: disagreements left unjudged");
+    assert_eq!(
+        a.walk_wrong, 0,
+        "{name}: the walk differs from the brute force: {a:?}"
+    );
     assert!(
         a.same_microtriangle as f64 >= 0.9999 * a.both_hit as f64,
         "{name}: {} of {} common hits on the same microtriangle",

@@ -29,6 +29,13 @@ fn check_spec(scene: &str, spec: scenes::SceneSpec, n: u32, seed: u64) -> Agreem
     );
     // At most 1 in 100,000 rays where one method hits and the other misses.
     assert!(a.hit_mismatch * 100_000 <= a.rays, "hit mismatch: {case}");
+    // Every ray where the two disagree is judged by the double-precision brute force, and the
+    // walk is never the one that is wrong.
+    assert_eq!(a.unjudged, 0, "disagreements left unjudged: {case}");
+    assert_eq!(
+        a.walk_wrong, 0,
+        "the walk differs from the brute force: {case}"
+    );
     // A different microtriangle only on a shared edge, where both t agree to 1e-6 of the scene
     // diagonal. Such ties are decided by single-precision rounding in each method: a hit within
     // about 1e-6 (in barycentric units) of a grid line may go to either cell, which at N = 64 is
