@@ -1,5 +1,5 @@
 //! Walks one ray of `random_rays` through every patch of one base triangle and compares with
-//! brute force over the patch's cells. `cargo run --release --example debug_ray -- obj:/tmp/cube.obj 32 100000 1 24741 9`
+//! brute force over the patch's cells. `cargo run --release --example debug_ray -- obj:cube.obj 32 100000 1 24741 9`
 
 use microwalk::displacement::{Builtin, Fbm};
 use microwalk::mesh::DisplacedMesh;
