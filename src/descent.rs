@@ -20,7 +20,7 @@ use crate::cache::Lookup;
 use crate::displacement::Displacement;
 use crate::grid::{Cell, GridVertex};
 use crate::leaf::{Framed, Leaf, SLOTS, for_each_slot};
-use crate::mesh::{BaseCorners, DisplacedMesh, MAX_TILE_VERTICES};
+use crate::mesh::{BaseCorners, DisplacedMesh, MAX_TILE_CELLS, MAX_TILE_VERTICES};
 use crate::microtriangle::refine;
 use crate::patch::{self, Patch};
 use crate::walk::{MicroHit, Query, WalkRay, WalkStats, cell_barycentrics};
@@ -321,28 +321,69 @@ impl<D: Displacement> Descent<'_, D> {
         self.query == Query::Any && self.best.is_some()
     }
 
-    /// The displaced points of the leaf's grid vertices (slots [`Leaf::used`]) into `out`:
-    /// bit-identical to [`DisplacedMesh::displaced`], with the heights from the patch's tile
-    /// when it is cached (as the walk reads them), loaded on first use.
-    fn point(&mut self, leaf: &Leaf, out: &mut [Vec3; SLOTS]) {
-        if let Some(tile) = self.tile.take() {
-            let count = self.patch.vertex_count();
-            let heights = &mut self.heights[..count];
-            self.ready = match self
-                .mesh
-                .tile_heights(&self.corners, &self.patch, tile, heights)
-            {
-                Lookup::Hit => true,
-                Lookup::Filled => {
-                    self.stats.heights += count as u64;
-                    true
-                }
-                Lookup::Busy => false,
-            };
+    /// Whether `heights` holds the patch's heights (by [`Patch::vertex_number`]): for a patch of
+    /// at most [`MAX_TILE_CELLS`] cells a side they are loaded on first use, from its tile when
+    /// the cache has it, else computed (bit-identical either way); larger patches have none.
+    fn heights_ready(&mut self) -> bool {
+        if self.ready || self.patch.m > MAX_TILE_CELLS {
+            return self.ready;
         }
+        let count = self.patch.vertex_count();
+        let heights = &mut self.heights[..count];
+        let lookup = match self.tile.take() {
+            Some(tile) => self
+                .mesh
+                .tile_heights(&self.corners, &self.patch, tile, heights),
+            None => Lookup::Busy,
+        };
+        match lookup {
+            Lookup::Hit => {}
+            Lookup::Filled => self.stats.heights += count as u64,
+            Lookup::Busy => {
+                self.mesh
+                    .region_heights(&self.corners, &self.patch, heights);
+                self.stats.heights += count as u64;
+            }
+        }
+        self.ready = true;
+        true
+    }
+
+    /// The range of the heights of the grid vertices of the sub-triangle with corners
+    /// `corners`, all of them in the patch, from `heights`: every point of its microtriangles
+    /// lies in its box over this range (see [`corners_box`]), and no tighter range has that.
+    fn heights_range(&self, corners: &[GridVertex; 3]) -> [f32; 2] {
+        let lo = [0, 1, 2].map(|k| corners[0][k].min(corners[1][k]).min(corners[2][k]));
+        let hi = [0, 1, 2].map(|k| corners[0][k].max(corners[1][k]).max(corners[2][k]));
+        let n = self.n as i32;
+        let (mut a, mut b) = (f32::INFINITY, f32::NEG_INFINITY);
+        // The sub-triangle's vertices are the grid vertices within `lo..=hi` on every axis;
+        // each row of the first coordinate is a run of consecutive vertex numbers.
+        for i in lo[0]..=hi[0] {
+            let (j0, j1) = (lo[1].max(n - i - hi[2]), hi[1].min(n - i - lo[2]));
+            if j0 > j1 {
+                continue;
+            }
+            let (x, y) = (
+                self.patch.vertex_number(&[i, j0, n - i - j0]),
+                self.patch.vertex_number(&[i, j1, n - i - j1]),
+            );
+            for &h in &self.heights[x.min(y)..=x.max(y)] {
+                a = a.min(h);
+                b = b.max(h);
+            }
+        }
+        [a, b]
+    }
+
+    /// The displaced points of the leaf's grid vertices (slots [`Leaf::used`]) into `out`:
+    /// bit-identical to [`DisplacedMesh::displaced`], with the heights from the patch's
+    /// [`Self::heights_ready`] where it has them.
+    fn point(&mut self, leaf: &Leaf, out: &mut [Vec3; SLOTS]) {
+        let ready = self.heights_ready();
         for_each_slot(leaf.used(), |s| {
             let g = leaf.vertex(s);
-            out[s] = if self.ready && self.patch.contains(&g) {
+            out[s] = if ready && self.patch.contains(&g) {
                 let h = self.heights[self.patch.vertex_number(&g)];
                 let (base, normal, _) = self.corners.interpolate(&g);
                 base + normal * h
@@ -385,9 +426,12 @@ impl<D: Displacement> Descent<'_, D> {
             // (reaching past it) the parent's.
             if child.corners.iter().all(|g| region.contains(g)) {
                 self.stats.bounds += 1;
-                let b = self
-                    .mesh
-                    .corner_bounds(&self.corners, &child.corners, bounds);
+                let b = if self.heights_ready() {
+                    self.heights_range(&child.corners)
+                } else {
+                    self.mesh
+                        .corner_bounds(&self.corners, &child.corners, bounds)
+                };
                 if b != bounds {
                     let (lo, hi) = region_box(&self.corners, child, b, self.rounding);
                     match self.entry(lo, hi) {

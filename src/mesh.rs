@@ -627,7 +627,7 @@ impl<D: Displacement> DisplacedMesh<D> {
 
     /// The clamped heights of `region`'s grid vertices, computed (a few at a time, which the
     /// displacement may evaluate side by side).
-    fn region_heights(&self, c: &BaseCorners, region: &Patch, out: &mut [f32]) {
+    pub(crate) fn region_heights(&self, c: &BaseCorners, region: &Patch, out: &mut [f32]) {
         const BATCH: usize = 8;
         let nf = self.n as f32;
         let blank = BasePoint {
