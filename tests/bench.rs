@@ -107,6 +107,11 @@ fn walk_pretess_and_grid_rows_trace_the_same_microtriangles() {
                 assert!(!r.stopped_early && r.rays == r.rays_total, "{r:?}");
                 // The CPU clock of the tracing threads is read on Linux.
                 assert!(r.cpu_mrays_per_s.is_some_and(|c| c > 0.0), "{r:?}");
+                // The first trace is one of those the fastest is taken from.
+                assert!(
+                    r.first_trace_ms > 0.0 && r.first_trace_ms >= r.trace_ms,
+                    "{r:?}"
+                );
                 // The same hits (ties on shared edges aside), the same distances.
                 assert!(
                     r.hits.abs_diff(walk.hits) <= r.rays / 1000,
@@ -134,6 +139,7 @@ fn walk_pretess_and_grid_rows_trace_the_same_microtriangles() {
         assert_eq!(ratios.len(), 2);
         assert!(ratios.iter().all(|r| r.throughput_vs_grid.is_some()
             && r.memory_vs_pretess.is_some()
+            && r.first_image_speedup_vs_grid.is_some_and(|x| x > 0.0)
             && r.throughput_vs_pretess_64.is_none()));
         let json = serde_json::to_value(&report).unwrap();
         for key in [
@@ -147,6 +153,7 @@ fn walk_pretess_and_grid_rows_trace_the_same_microtriangles() {
             "rms_rel_t_err",
             "cells_per_ray",
             "height_evals_per_ray",
+            "first_trace_ms",
         ] {
             assert!(json["rows"][0].get(key).is_some(), "{key}");
         }

@@ -387,6 +387,11 @@ pub struct Row {
     pub mrays_per_s: f64,
     /// CPU time of the fastest trace (all threads; the least of the repeats).
     pub trace_cpu_ms: Option<f64>,
+    /// The first trace of the row's rays, wall time: the walk's height cache starts empty
+    /// there, as in a renderer's first frame (build plus this is the time to a first image).
+    pub first_trace_ms: f64,
+    /// CPU time of the first trace (all threads).
+    pub first_trace_cpu_ms: Option<f64>,
     /// Rays per CPU-second times the threads, in millions: the throughput with the threads
     /// never preempted, which on a shared machine wall time does not give.
     pub cpu_mrays_per_s: Option<f64>,
@@ -488,6 +493,11 @@ pub struct Ratios {
     pub build_speedup_vs_pretess: Option<f64>,
     /// Grid's build time over the walk's, same N.
     pub build_speedup_vs_grid: Option<f64>,
+    /// Pretess's time to a first image (build and first trace, wall time) over the walk's,
+    /// same N.
+    pub first_image_speedup_vs_pretess: Option<f64>,
+    /// Grid's time to a first image over the walk's, same N.
+    pub first_image_speedup_vs_grid: Option<f64>,
     /// Walk memory over pretess's, same N.
     pub memory_vs_pretess: Option<f64>,
     /// Walk memory over grid's, same N.
@@ -572,6 +582,8 @@ struct Measured {
     heap_peak_bytes: Option<i64>,
     trace_ms: f64,
     trace_cpu_ms: Option<f64>,
+    first_trace_ms: f64,
+    first_trace_cpu_ms: Option<f64>,
     traced: metrics::Traced,
     cells_per_walk: Option<f64>,
     walks_per_ray: Option<f64>,
@@ -615,6 +627,7 @@ fn measure(
     let traced = metrics::trace_within(&built.scene, rays, budget);
     let mut cpu = cpu0.zip(metrics::process_cpu_time()).map(|(a, b)| b - a);
     let mut elapsed = traced.elapsed;
+    let (first_elapsed, first_cpu) = (elapsed, cpu);
     // Short complete traces are repeated (same rays, same hits) for up to 0.2 s and the
     // fastest kept (wall and CPU time apart).
     let (mut spent, mut repeats) = (elapsed, 1);
@@ -667,6 +680,8 @@ fn measure(
             heap_peak_bytes: built.heap_peak_bytes,
             trace_ms: elapsed.as_secs_f64() * 1e3,
             trace_cpu_ms: cpu.map(|c| c.as_secs_f64() * 1e3),
+            first_trace_ms: first_elapsed.as_secs_f64() * 1e3,
+            first_trace_cpu_ms: first_cpu.map(|c| c.as_secs_f64() * 1e3),
             traced,
             cells_per_walk,
             walks_per_ray,
@@ -960,6 +975,8 @@ pub fn run(
                 trace_ms: m.trace_ms,
                 mrays_per_s: traced as f64 / (m.trace_ms * 1e3),
                 trace_cpu_ms: m.trace_cpu_ms,
+                first_trace_ms: m.first_trace_ms,
+                first_trace_cpu_ms: m.first_trace_cpu_ms,
                 cpu_mrays_per_s: m
                     .trace_cpu_ms
                     .map(|c| traced as f64 * threads as f64 / (c * 1e3)),
@@ -1038,6 +1055,8 @@ pub fn ratios(rows: &[Row]) -> Vec<Ratios> {
         _ => w.mrays_per_s / o.mrays_per_s,
     };
     let build = |w: &Row, o: &Row| o.build_ms / w.build_ms;
+    let image =
+        |w: &Row, o: &Row| (o.build_ms + o.first_trace_ms) / (w.build_ms + w.first_trace_ms);
     let memory = |w: &Row, o: &Row| w.memory_bytes as f64 / o.memory_bytes as f64;
     rows.iter()
         .filter(|r| r.method == Method::Walk)
@@ -1052,6 +1071,8 @@ pub fn ratios(rows: &[Row]) -> Vec<Ratios> {
                 throughput_vs_grid_64: per(Some(w), g64, &speed),
                 build_speedup_vs_pretess: per(Some(w), p, &build),
                 build_speedup_vs_grid: per(Some(w), g, &build),
+                first_image_speedup_vs_pretess: per(Some(w), p, &image),
+                first_image_speedup_vs_grid: per(Some(w), g, &image),
                 memory_vs_pretess: per(Some(w), p, &memory),
                 memory_vs_grid: per(Some(w), g, &memory),
             }
@@ -1213,11 +1234,12 @@ pub fn table(report: &BenchReport) -> String {
         let _ = writeln!(
             s,
             "\nwalk beside Embree (throughput: walk cpu Mrays/s over theirs; build: their build \
-             time over the walk's; memory: the walk's over theirs)"
+             time over the walk's; image: their build and first trace over the walk's; memory: \
+             the walk's over theirs)"
         );
         let _ = writeln!(
             s,
-            "{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
+            "{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
             "N",
             "thr/pre",
             "thr/grid",
@@ -1225,13 +1247,15 @@ pub fn table(report: &BenchReport) -> String {
             "thr/grid64",
             "build/pre",
             "build/grid",
+            "image/pre",
+            "image/grid",
             "mem/pre",
             "mem/grid"
         );
         for r in &report.ratios {
             let _ = writeln!(
                 s,
-                "{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
+                "{:>5} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>10}",
                 r.n,
                 x(r.throughput_vs_pretess),
                 x(r.throughput_vs_grid),
@@ -1239,6 +1263,8 @@ pub fn table(report: &BenchReport) -> String {
                 x(r.throughput_vs_grid_64),
                 x(r.build_speedup_vs_pretess),
                 x(r.build_speedup_vs_grid),
+                x(r.first_image_speedup_vs_pretess),
+                x(r.first_image_speedup_vs_grid),
                 x(r.memory_vs_pretess),
                 x(r.memory_vs_grid)
             );
