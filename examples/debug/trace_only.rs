@@ -2,7 +2,9 @@
 //! over the same rays (the later passes find the heights the first one cached).
 //! `cargo run --release --example trace_only -- terrain 16 20000 [passes] [cache-bytes] [patches-per-side]`
 //! (`CAMERA=1`: the scene camera's rays instead, an image `count` pixels wide at 4:3, as the
-//! bench traces; `PRETESS=1`: trace the same microtriangles pre-tessellated, for comparison)
+//! bench traces; `DIFFUSE=1` with it: one cosine-distributed bounce from each camera hit, as
+//! `bench --rays diffuse`; `PRETESS=1`: trace the same microtriangles pre-tessellated, for
+//! comparison)
 
 use std::sync::Arc;
 
@@ -32,12 +34,20 @@ fn main() -> microwalk::Result<()> {
     } else {
         microwalk::lab::rays::random_rays(&mesh, count, 1)
     };
-    let count = rays.len();
     let scene = if std::env::var("PRETESS").is_ok() {
         pretess_scene(&device, &mesh, 4 << 30)?
     } else {
         walk_scene(&device, &mesh)?
     };
+    let rays = if std::env::var("DIFFUSE").is_ok() {
+        // The bounces of the walk's own hits (the same as pretess's).
+        let hits: Vec<_> = rays.iter().map(|r| scene.intersect1(r)).collect();
+        mesh.reset_cache_counts();
+        microwalk::lab::rays::diffuse_bounces(&rays, &hits, 1)
+    } else {
+        rays
+    };
+    let count = rays.len();
     for _ in 0..passes {
         let hits = rays
             .iter()
