@@ -56,8 +56,9 @@ impl<D: Displacement> DisplacedMeshBuilder<D> {
     /// Patches per side `P` (must divide `N`): each base triangle becomes `P²` Embree
     /// primitives, each with its own shell, so that Embree's BVH skips empty space. The
     /// default ([`auto_per_side`](crate::patch::auto_per_side)) is the largest divisor of `N`
-    /// up to 8 and `N / 2` that keeps the mesh within about a million primitives (`P = 8` up
-    /// to 16,384 triangles, 1 from 262,144). The microtriangles do not change.
+    /// up to 8 (or `N / 64`, where that is more) and `N / 2` that keeps the mesh within about a
+    /// million primitives (`P = 8` up to 16,384 triangles, 1 from 262,144). The microtriangles
+    /// do not change.
     pub fn patches(mut self, per_side: u32) -> Self {
         self.patches = Some(per_side);
         self

@@ -53,17 +53,24 @@ pub(crate) fn cache_slot(levels: u32, depth: u32, index: usize, c: usize) -> Opt
 }
 
 /// The patches per side a mesh of `triangles` base triangles at resolution `N` gets unless
-/// told otherwise: the largest divisor of `N` not above [`MAX_PER_SIDE`] that leaves patches
-/// at least two cells a side and keeps the patches (`triangles x P²`) within
-/// [`PRIMITIVE_BUDGET`]; 1 if none does. Small meshes get many patches (Embree's BVH skips
-/// the empty parts of a triangle's shell); large ones one per triangle, the walk's hierarchy
-/// inside it doing that work instead, so that the build costs what the base mesh does.
+/// told otherwise: the largest divisor of `N` not above [`MAX_PER_SIDE`], or above the fewest
+/// patches a side that keep patches within [`MAX_CACHED_CELLS`] cells a side where that is more,
+/// that leaves patches at least two cells a side and keeps the patches (`triangles x P²`)
+/// within [`PRIMITIVE_BUDGET`]; 1 if none does. Small meshes get many patches (Embree's BVH
+/// skips the empty parts of a triangle's shell, at less cost than the walk's hierarchy, whose
+/// levels below the cached ones compute their bounds on every ray); large ones one per
+/// triangle, the walk's hierarchy inside it doing that work instead, so that the build costs
+/// what the base mesh does.
 pub fn auto_per_side(n: u32, triangles: usize) -> u32 {
-    (1..=MAX_PER_SIDE.min(n / 2))
+    let most = MAX_PER_SIDE.max(n.div_ceil(MAX_CACHED_CELLS as u32));
+    (1..=most.min(n / 2))
         .rev()
         .find(|&p| n.is_multiple_of(p) && triangles as u64 * (p as u64).pow(2) <= PRIMITIVE_BUDGET)
         .unwrap_or(1)
 }
+
+/// Cells a side of the largest patch whose bounds blocks hold every level of its hierarchy.
+pub(crate) const MAX_CACHED_CELLS: i32 = LEAF_CELLS << CACHED_LEVELS;
 
 /// A patch of a base triangle, or a sub-triangle of one (see [`Patch::children`]): a
 /// triangle of the grid whose corners are grid vertices.
@@ -301,6 +308,11 @@ mod tests {
             assert_eq!(n % p, 0);
             assert!(p <= MAX_PER_SIDE && (p == 1 || n / p >= 2));
         }
+        // Past 512, enough patches that no patch splits below its cached levels.
+        assert_eq!(auto_per_side(512, 1), 8);
+        assert_eq!(auto_per_side(1024, 1), 16);
+        assert_eq!(auto_per_side(4096, 1), 64);
+        assert_eq!(split_levels(1024 / 16), CACHED_LEVELS);
         assert_eq!(auto_per_side(64, 1), 8);
         assert_eq!(auto_per_side(7, 1), 1);
         assert_eq!(cached_per_patch(CACHED_LEVELS), MAX_CACHED_PER_PATCH);
@@ -318,12 +330,17 @@ mod tests {
         assert_eq!(auto_per_side(64, 100_000), 2);
         // 48 has the divisor 3: 9 patches.
         assert_eq!(auto_per_side(48, 100_000), 3);
+        // At N = 1024 the terrain gets 256 patches a triangle; at 2048 the budget holds it there.
+        assert_eq!(auto_per_side(1024, 2048), 16);
+        assert_eq!(auto_per_side(2048, 2048), 16);
+        assert_eq!(auto_per_side(1024, 12_288), 8);
         for n in 1..100 {
             for t in [1usize, 1000, 20_000, 300_000, 2_000_000] {
                 let p = auto_per_side(n, t);
                 assert_eq!(n % p, 0);
                 assert!(p == 1 || t as u64 * (p as u64).pow(2) <= PRIMITIVE_BUDGET);
                 assert!(p <= auto_per_side(n, 1));
+                assert!(p <= MAX_PER_SIDE.max(n.div_ceil(MAX_CACHED_CELLS as u32)));
             }
         }
     }

@@ -17,9 +17,18 @@ fn check(scene: &str, n: u32, seed: u64) -> Agreement {
 }
 
 fn check_spec(scene: &str, spec: scenes::SceneSpec, n: u32, seed: u64) -> Agreement {
+    let mesh = DisplacedMesh::new(spec.mesh, n, spec.displacement).unwrap();
+    check_mesh(scene, mesh, seed)
+}
+
+fn check_mesh<D: microwalk::displacement::Displacement>(
+    scene: &str,
+    mesh: DisplacedMesh<D>,
+    seed: u64,
+) -> Agreement {
     let device = Device::new().unwrap();
-    let mesh = Arc::new(DisplacedMesh::new(spec.mesh, n, spec.displacement).unwrap());
-    let a = compare(&device, mesh, RAYS, seed).unwrap();
+    let n = mesh.n();
+    let a = compare(&device, Arc::new(mesh), RAYS, seed).unwrap();
     let case = format!("{scene} N={n} seed={seed}: {a:?}");
     assert_eq!(a.rays, RAYS as u64);
     assert_eq!(a.both_hit + a.both_miss + a.hit_mismatch, a.rays, "{case}");
@@ -88,19 +97,35 @@ fn sphere_agrees_with_pretess() {
 /// their sub-triangles: the same microtriangles, on smaller meshes so that pretess fits.
 #[test]
 fn hierarchy_agrees_with_pretess() {
+    // Patches per side: automatic, or 8 at N = 1024, so that patches of 128 cells a side split
+    // below the levels whose bounds are cached.
     let cases = [
-        ("terrain(4)", scenes::terrain(4), 256),
-        ("terrain(2)", scenes::terrain(2), 1024),
-        ("sphere(1)", scenes::sphere(1), 256),
-        ("sphere(0)", scenes::sphere(0), 512),
+        ("terrain(4)", scenes::terrain(4), 256, None),
+        ("terrain(2)", scenes::terrain(2), 1024, Some(8)),
+        ("sphere(1)", scenes::sphere(1), 256, None),
+        ("sphere(0)", scenes::sphere(0), 512, None),
     ];
-    for (k, (name, spec, n)) in cases.into_iter().enumerate() {
-        let probe = DisplacedMesh::new(spec.mesh.clone(), n, spec.displacement.clone()).unwrap();
-        let patch = probe.patch(0);
+    for (k, (name, spec, n, patches)) in cases.into_iter().enumerate() {
+        let builder = DisplacedMesh::builder(spec.mesh, spec.displacement).resolution(n);
+        let mesh = match patches {
+            Some(p) => builder.patches(p),
+            None => builder,
+        }
+        .build()
+        .unwrap();
+        let patch = mesh.patch(0);
         assert!(
-            probe.splits(&patch),
+            mesh.splits(&patch),
             "{name} N={n} does not exercise the hierarchy"
         );
-        check_spec(name, spec, n, 400 + k as u64);
+        if patches.is_some() {
+            let child = patch.children()[0];
+            let grandchild = child.children()[0];
+            assert!(
+                mesh.splits(&grandchild),
+                "{name} N={n}: the third level's bounds are cached"
+            );
+        }
+        check_mesh(name, mesh, 400 + k as u64);
     }
 }

@@ -237,7 +237,8 @@ struct SceneArgs {
     #[arg(long, default_value_t = 0.05)]
     amp: f32,
     /// The walk's patches per side P (dividing N; default: the automatic choice, P = 8 for
-    /// meshes up to 16,384 triangles, fewer for larger ones).
+    /// meshes up to 16,384 triangles, or N / 64 where that is more and fits, fewer for larger
+    /// ones).
     #[arg(long)]
     patches: Option<u32>,
 }
