@@ -261,13 +261,14 @@ impl HeightMap {
     fn footprint(lo: f32, hi: f32, n: u32) -> (usize, usize) {
         // A small widening covers the rounding of interpolated sample coordinates.
         let pad = 8.0 * EPS * lo.abs().max(hi.abs()).max(1.0);
-        let first = Self::coord(lo - pad, n) as usize;
+        // Coordinates are clamped to [0, n - 1]: `as u32` is their floor.
+        let first = Self::coord(lo - pad, n) as u32;
         // The right-hand neighbour of texel k has weight 0 at x = k exactly (`a + 0·(b − a) = a`),
-        // so the footprint ends at ⌈x_max⌉; `coord` already clamps it to the last texel.
+        // so the footprint ends at ⌈x_max⌉, at most the last texel.
         let x = Self::coord(hi + pad, n);
-        let floor = x as usize;
-        let last = (floor + usize::from((floor as f32) < x)).min(n as usize - 1);
-        (first, last)
+        let floor = x as u32;
+        let last = (floor + u32::from((floor as f32) < x)).min(n - 1);
+        (first as usize, last as usize)
     }
 }
 
