@@ -27,10 +27,12 @@ const IN_MEMORY: &str = "<in-memory texels>";
 ///
 /// Bounds are the min/max of the texels touched by the bilinear footprint of the triangle's uv
 /// bounding box, scaled like the heights; they are exact in the sense that the sampled heights
-/// use the same monotone f32 operations. The min/max over that texel rectangle comes from a
-/// min-max pyramid built with the map (about a third as many entries as texels, each a min and a
-/// max: two thirds of the texels' memory), in a few dozen lookups typically and at most about
-/// the rectangle's perimeter, never a scan of its area (see [`HeightMap::texel_range`]).
+/// use the same monotone f32 operations. The min/max over that texel rectangle is a scan of its
+/// texels when it is small (as for triangles covering a few texels), else comes from a min-max
+/// pyramid built with the map (about a third as many entries as texels, each a min and a max:
+/// two thirds of the texels' memory), in a few dozen loads typically and at most about the
+/// rectangle's perimeter, never a scan of its area (see [`HeightMap::texel_range`]). Nothing is
+/// allocated per query.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HeightMap {
     width: u32,
