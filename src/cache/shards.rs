@@ -3,7 +3,8 @@
 
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
-/// How many shards: threads beyond this share one (correct, only slower).
+/// How many threads get a shard of their own; the others share one more (correct, only
+/// slower).
 const SHARDS: usize = 32;
 
 /// One shard of `K` counters, alone on its cache lines.
@@ -26,27 +27,35 @@ pub struct Shards<const K: usize> {
 impl<const K: usize> Default for Shards<K> {
     fn default() -> Self {
         Shards {
-            shards: (0..SHARDS).map(|_| Shard::default()).collect(),
+            shards: (0..=SHARDS).map(|_| Shard::default()).collect(),
         }
     }
 }
 
-/// This thread's shard number, assigned on first use.
+/// This thread's shard number, assigned on first use: the first [`SHARDS`] threads each own
+/// one, later threads share the last.
 fn shard_index() -> usize {
     static NEXT: AtomicUsize = AtomicUsize::new(0);
     thread_local! {
-        static INDEX: usize = NEXT.fetch_add(1, Ordering::Relaxed) % SHARDS;
+        static INDEX: usize = NEXT.fetch_add(1, Ordering::Relaxed).min(SHARDS);
     }
     INDEX.with(|i| *i)
 }
 
 impl<const K: usize> Shards<K> {
-    /// Adds `values` to this thread's counters.
+    /// Adds `values` to this thread's counters. A shard only its thread writes is added to by a
+    /// plain load and store, without the locked instruction (and its fence) of `fetch_add`.
     #[inline]
     pub fn add(&self, values: [u64; K]) {
-        let shard = &self.shards[shard_index()];
+        let i = shard_index();
+        let shard = &self.shards[i];
         for (c, v) in shard.0.iter().zip(values) {
-            if v != 0 {
+            if v == 0 {
+                continue;
+            }
+            if i < SHARDS {
+                c.store(c.load(Ordering::Relaxed).wrapping_add(v), Ordering::Relaxed);
+            } else {
                 c.fetch_add(v, Ordering::Relaxed);
             }
         }
@@ -63,7 +72,8 @@ impl<const K: usize> Shards<K> {
         total
     }
 
-    /// Sets every count back to zero.
+    /// Sets every count back to zero (while no thread adds: an add under way may restore its
+    /// shard's old count).
     pub fn reset(&self) {
         for s in self.shards.iter() {
             for c in &s.0 {
