@@ -97,13 +97,16 @@ fn sphere_agrees_with_pretess() {
 /// their sub-triangles: the same microtriangles, on smaller meshes so that pretess fits.
 #[test]
 fn hierarchy_agrees_with_pretess() {
-    // Patches per side: automatic, or 8 at N = 1024, so that patches of 128 cells a side split
-    // below the levels whose bounds are cached.
+    // Patches per side: automatic (past N = 512, enough that patches split only within the levels
+    // whose bounds are cached), or 8 at N = 1024, so that patches of 128 cells a side split
+    // below them.
     let cases = [
         ("terrain(4)", scenes::terrain(4), 256, None),
         ("terrain(2)", scenes::terrain(2), 1024, Some(8)),
         ("sphere(1)", scenes::sphere(1), 256, None),
         ("sphere(0)", scenes::sphere(0), 512, None),
+        // The automatic 16 patches a side.
+        ("triangle", scenes::builtin("triangle").unwrap(), 1024, None),
     ];
     for (k, (name, spec, n, patches)) in cases.into_iter().enumerate() {
         let builder = DisplacedMesh::builder(spec.mesh, spec.displacement).resolution(n);
