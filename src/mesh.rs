@@ -510,10 +510,12 @@ impl<D: Displacement> DisplacedMesh<D> {
         self.patch_table = (0..per_side * per_side)
             .map(|i| Patch::from_id(i, per_side, self.n))
             .collect();
-        let bounds: Vec<[f32; 2]> = (0..count as u32)
-            .into_par_iter()
-            .map(|id| self.compute_patch_bounds(id))
-            .collect();
+        let mut bounds = vec![[0.0f32; 2]; count as usize];
+        let per = (per_side * per_side) as usize;
+        bounds
+            .par_chunks_mut(per)
+            .enumerate()
+            .for_each(|(prim, out)| self.compute_patch_bounds_of(prim as u32, out));
         self.patch_bounds = bounds;
         self.route_by_patches()?;
         self.make_cache();
@@ -813,6 +815,34 @@ impl<D: Displacement> DisplacedMesh<D> {
             [a.clamp(lo, hi), b.clamp(lo, hi)]
         } else {
             within
+        }
+    }
+
+    /// The bounds of triangle `prim`'s patches, by patch index, clamped into its triangle's:
+    /// all at once where the displacement can ([`Displacement::grid_bounds`]), else one by one.
+    fn compute_patch_bounds_of(&self, prim: u32, out: &mut [[f32; 2]]) {
+        let triangle = self.info[prim as usize].bounds;
+        if self.per_side == 1 {
+            out[0] = triangle;
+            return;
+        }
+        let [lo, hi] = triangle;
+        if self
+            .displacement
+            .grid_bounds(&self.base_triangle(prim), self.per_side, out)
+        {
+            for b in out.iter_mut() {
+                *b = if b[0] <= b[1] {
+                    [b[0].clamp(lo, hi), b[1].clamp(lo, hi)]
+                } else {
+                    triangle
+                };
+            }
+            return;
+        }
+        let first = prim * out.len() as u32;
+        for (id, b) in (first..).zip(out.iter_mut()) {
+            *b = self.compute_patch_bounds(id);
         }
     }
 

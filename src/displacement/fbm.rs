@@ -373,31 +373,13 @@ impl Fbm {
     }
 }
 
-impl Displacement for Fbm {
-    #[inline]
-    fn height(&self, at: &BasePoint) -> f32 {
-        self.height_at(at.position)
-    }
-
-    fn heights(&self, at: &[BasePoint], out: &mut [f32]) {
-        let mut chunks = at.chunks(LANES);
-        for (c, o) in (&mut chunks).zip(out.chunks_mut(LANES)) {
-            // A short last chunk repeats its last point in the spare lanes.
-            let p = [0, 1, 2].map(|k| std::array::from_fn(|l| c[l.min(c.len() - 1)].position[k]));
-            o.copy_from_slice(&self.lanes_best(&p)[..c.len()]);
-        }
-    }
-
-    fn bounds(&self, t: &BaseTriangle) -> [f32; 2] {
-        let p = t.positions.map(|p| p.as_dvec3());
-        let whole = Region::new(p);
+impl Fbm {
+    /// Bounds from Taylor models of each octave about the centre of the triangle `p` (see
+    /// [`Fbm`]), `whole` its region and `m` its largest coordinate magnitude.
+    fn taylor_bounds(&self, p: &[DVec3; 3], whole: &Region, m: f64) -> [f32; 2] {
+        let p = *p;
+        let whole = *whole;
         let mut subs: Option<[Region; 4]> = None;
-        // Largest coordinate magnitude: scales the rounding of positions and scaled positions.
-        let m = t
-            .positions
-            .iter()
-            .map(|p| p.abs().max_element())
-            .fold(0.0, f32::max) as f64;
         let b = PERLIN_BOUND as f64;
         // Whether an octave reaching this far (noise space) is worth a jet: its Lipschitz or
         // cubic remainder bound stays clearly below the global one.
@@ -516,6 +498,287 @@ impl Displacement for Fbm {
     }
 }
 
+/// The most sub-triangles a side per cell [`Fbm::sampled_grid_bounds`] samples.
+const MAX_GRID_SAMPLE_SIDE: usize = 4;
+
+/// How much wider than the Taylor models' cubic remainders [`Fbm::sampled_grid_bounds`] lets
+/// its curvature term be: its exact maximum on each sub-triangle takes most of it back (the
+/// heights vary much more over a sub-triangle than the curvature term, but at extremes).
+const GRID_RATIO: f64 = 4.0;
+
+impl Fbm {
+    /// Whether every octave's noise coordinates over the triangle (`whole`, largest coordinate
+    /// magnitude `m`) are within [`NOISE_COORD_LIMIT`].
+    fn coordinates_fit(&self, whole: &Region, m: f64) -> bool {
+        let mut f = self.frequency;
+        (0..self.octaves).all(|i| {
+            let ff = (f as f64).abs();
+            f *= self.lacunarity;
+            let reach = ff * whole.r + 32.0 * EPS as f64 * (ff * m + 1.0);
+            let (_, off) = self.octave(i);
+            (whole.centre * ff + off.as_dvec3()).abs().max_element() + reach < NOISE_COORD_LIMIT
+        })
+    }
+
+    /// The sub-triangles a side per cell for [`Fbm::sampled_grid_bounds`] over cells like
+    /// `cell` (a cell's region; largest coordinate magnitude `m`): the fewest whose curvature
+    /// term `½ M (r / k)²` is within [`GRID_RATIO`] times the Taylor models' cubic remainders on
+    /// the cell (what [`Fbm::taylor_bounds`] would pay), if at most [`MAX_GRID_SAMPLE_SIDE`].
+    fn grid_sample_side(&self, cell: &Region, m: f64) -> Option<usize> {
+        let b = PERLIN_BOUND as f64;
+        let (h2, h3) = (PERLIN_HESSIAN as f64, PERLIN_THIRD as f64);
+        let (mut a, mut f) = (self.amplitude, self.frequency);
+        // The sampled bound's Hessian term, and the Taylor models' remainders, the two widest
+        // of those reaching past SPLIT_REACH (the ones split) 8 times smaller.
+        let (mut hess, mut taylor, mut widest) = (0.0, 0.0, [0.0f64; MAX_SPLIT_OCTAVES]);
+        for _ in 0..self.octaves {
+            let (aa, ff) = ((a as f64).abs(), (f as f64).abs());
+            a *= self.gain;
+            f *= self.lacunarity;
+            let delta = 32.0 * EPS as f64 * (ff * m + 1.0);
+            let reach = ff * cell.r + delta;
+            hess += aa * ff * ff * h2;
+            let rem = aa * (h3 * reach.powi(3) / 6.0).min(b);
+            taylor += rem;
+            if reach > SPLIT_REACH
+                && let Some(k) = widest.iter().position(|&w| rem > w)
+            {
+                widest[k..].rotate_right(1);
+                widest[k] = rem;
+            }
+        }
+        let taylor = taylor - widest.iter().sum::<f64>() * (7.0 / 8.0);
+        if hess == 0.0 || cell.r == 0.0 {
+            return Some(1);
+        }
+        // The smallest k with ½ hess (r / k)² ≤ GRID_RATIO taylor.
+        let k = (cell.r * (0.5 * hess / (GRID_RATIO * taylor)).sqrt())
+            .ceil()
+            .max(1.0);
+        (k <= MAX_GRID_SAMPLE_SIDE as f64).then_some(k as usize)
+    }
+}
+
+/// The maximum over the triangle `(s, t) ≥ 0, s + t ≤ 1` of the concave quadratic
+/// `s0 + a1 s + a2 t − ½ (m11 s² + 2 m12 s t + m22 t²)` with `a1 = s1 − s0 + ½ m11`,
+/// `a2 = s2 − s0 + ½ m22` (positive semi-definite `m`): the interior critical point if it is
+/// inside, else the best of the vertices and the edges' critical points.
+fn concave_max(s0: f64, s1: f64, s2: f64, m11: f64, m12: f64, m22: f64) -> f64 {
+    let (a1, a2) = (s1 - s0 + 0.5 * m11, s2 - s0 + 0.5 * m22);
+    let det = m11 * m22 - m12 * m12;
+    if det > 0.0 {
+        let s = (m22 * a1 - m12 * a2) / det;
+        let t = (m11 * a2 - m12 * a1) / det;
+        if s > 0.0 && t > 0.0 && s + t < 1.0 {
+            return s0 + a1 * s + a2 * t - 0.5 * (m11 * s * s + 2.0 * m12 * s * t + m22 * t * t);
+        }
+    }
+    let mut best = s0.max(s1).max(s2);
+    // Along t = 0 and s = 0.
+    for (a, m) in [(a1, m11), (a2, m22)] {
+        if m > 0.0 && a > 0.0 && a < m {
+            best = best.max(s0 + 0.5 * a * a / m);
+        }
+    }
+    // Along s + t = 1 (s = 1 − w, t = w), from the first vertex's value s1.
+    let (slope, curv) = (a2 - a1 + m11 - m12, m11 - 2.0 * m12 + m22);
+    if curv > 0.0 && slope > 0.0 && slope < curv {
+        best = best.max(s1 + 0.5 * slope * slope / curv);
+    }
+    best
+}
+
+impl Fbm {
+    /// [`Displacement::grid_bounds`] from heights sampled on the grid of `k` times `side`
+    /// cells a side over the triangle, shared by the cells. On each of a cell's `k²`
+    /// sub-triangles, Taylor's theorem from a point `x` to each vertex `vⱼ` gives
+    /// `|h(x) − Σ wⱼ h(vⱼ)| ≤ ½ M Σ wⱼ |vⱼ − x|²` (`w` the barycentric weights of `x`,
+    /// `M = Σ |aᵢ| fᵢ²` [`PERLIN_HESSIAN`] a bound on the second directional derivatives), a
+    /// concave (convex) quadratic whose exact maximum (minimum) over the sub-triangle bounds
+    /// the heights there. Widened for the f32 evaluation of the samples and of the heights asked
+    /// for and their points' straying, as [`Fbm::taylor_bounds`]. `None` (then ask `bounds`)
+    /// where a cell would need more than [`MAX_GRID_SAMPLE_SIDE`] sub-triangles a side to be
+    /// about as tight as the Taylor models, far out, or with a NaN sample.
+    fn sampled_grid_bounds(&self, t: &BaseTriangle, side: u32, out: &mut [[f32; 2]]) -> Option<()> {
+        let n = side as usize;
+        if n == 0 || out.len() != n * n {
+            return None;
+        }
+        let p = t.positions.map(|p| p.as_dvec3());
+        let whole = Region::new(p);
+        let m = t
+            .positions
+            .iter()
+            .map(|p| p.abs().max_element())
+            .fold(0.0, f32::max) as f64;
+        // A cell is the triangle scaled by 1 / side: its smallest ball's radius is r / side.
+        if !self.coordinates_fit(&whole, m) {
+            return None;
+        }
+        let cell = Region {
+            r: whole.r / side as f64,
+            ..whole
+        };
+        let k = self.grid_sample_side(&cell, m)?;
+        self.grid_bounds_sampled(&p, &whole, m, side, k, out)
+    }
+
+    /// [`Fbm::sampled_grid_bounds`] with `k` sub-triangles a side per cell.
+    fn grid_bounds_sampled(
+        &self,
+        p: &[DVec3; 3],
+        whole: &Region,
+        m: f64,
+        side: u32,
+        k: usize,
+        out: &mut [[f32; 2]],
+    ) -> Option<()> {
+        let n = side as usize;
+        let big = n * k;
+        let (b, l, h2) = (
+            PERLIN_BOUND as f64,
+            PERLIN_LIPSCHITZ as f64,
+            PERLIN_HESSIAN as f64,
+        );
+        let (mut a, mut f) = (self.amplitude, self.frequency);
+        let (mut hess, mut lip, mut widen, mut total) = (0.0, 0.0, 0.0, 0.0);
+        for _ in 0..self.octaves {
+            let (aa, ff) = ((a as f64).abs(), (f as f64).abs());
+            a *= self.gain;
+            f *= self.lacunarity;
+            let delta = 32.0 * EPS as f64 * (ff * m + 1.0);
+            hess += aa * ff * ff * h2;
+            lip += aa * ff * l;
+            widen += aa * (PERLIN_ROUNDING + l * delta);
+            total += aa * b;
+        }
+        let hess = hess * (1.0 + 1e-9);
+        // The heights at the grid vertices g (Σ g = big) at (g0 p0 + g1 p1 + g2 p2) / big,
+        // rounded to f32, row g1 after row, by g2.
+        let start = |g1: usize| g1 * (big + 1) - g1 * g1.saturating_sub(1) / 2;
+        let count = (big + 1) * (big + 2) / 2;
+        let mut samples = vec![0.0f32; count];
+        let inv = 1.0 / big as f64;
+        let mut lanes = [[0.0f32; LANES]; 3];
+        let mut filled = 0;
+        let mut at = 0;
+        let mut nan = false;
+        let mut flush = |lanes: &[[f32; LANES]; 3], used: usize, at: usize, samples: &mut [f32]| {
+            let h = self.lanes_best(lanes);
+            samples[at..at + used].copy_from_slice(&h[..used]);
+            nan |= h[..used].iter().any(|h| h.is_nan());
+        };
+        for g1 in 0..=big {
+            for g2 in 0..=big - g1 {
+                let g0 = big - g1 - g2;
+                let v = (p[0] * g0 as f64 + p[1] * g1 as f64 + p[2] * g2 as f64) * inv;
+                for (c, x) in lanes.iter_mut().zip(v.to_array()) {
+                    c[filled] = x as f32;
+                }
+                filled += 1;
+                if filled == LANES {
+                    flush(&lanes, LANES, at, &mut samples);
+                    at += LANES;
+                    filled = 0;
+                }
+            }
+        }
+        if filled > 0 {
+            flush(&lanes, filled, at, &mut samples);
+        }
+        if nan {
+            return None;
+        }
+        let sample = |g: [i32; 3]| samples[start(g[1] as usize) + g[2] as usize] as f64;
+        // The sub-triangles' edges (the same quadratic form for both orientations).
+        let (u1, u2) = ((p[1] - p[0]) * inv, (p[2] - p[0]) * inv);
+        let (m11, m12, m22) = (hess * u1.dot(u1), hess * u1.dot(u2), hess * u2.dot(u2));
+        // The f64 grid points are off the exact ones by rounding far below an ulp of `m`: their
+        // sub-triangles cover the triangle up to `gap`, and their edges are within `gap` of u1
+        // and u2, which moves ½ M Σ wⱼ |vⱼ − x|² by at most `bend`.
+        let gap = 1e-14 * (m + whole.r);
+        let umax = u1.length().max(u2.length());
+        let bend = 4.0 * hess * (umax * gap + gap * gap);
+        // The most the bump ½ M Σ wⱼ |vⱼ − x|² can add on a sub-triangle: ½ M ρ² (ρ = r / big).
+        let rho = whole.r * inv + gap;
+        let bump = 0.5 * hess * rho * rho;
+        let slack = (self.octaves as f64 + 2.0) * EPS as f64 * total;
+        let margin = 2.0 * (widen + slack) + lip * gap + bend + 1e-12 * total;
+        let ki = k as i32;
+        for (index, out) in out.iter_mut().enumerate() {
+            let cell = crate::grid::Cell::from_index(index as u32, side);
+            let v = cell.vertices();
+            let corner = v[0].map(|x| x * ki);
+            let step = |j: usize| [0, 1, 2].map(|c| v[j][c] - v[0][c]);
+            let (d1, d2) = (step(1), step(2));
+            let at = |a: i32, b: i32| sample([0, 1, 2].map(|c| corner[c] + a * d1[c] + b * d2[c]));
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for a in 0..=ki {
+                for b in 0..=ki - a {
+                    let s = at(a, b);
+                    lo = lo.min(s);
+                    hi = hi.max(s);
+                }
+            }
+            let (mut top, mut bottom) = (hi, lo);
+            // Sub-triangles: (a, b) with its neighbours along d1 and d2, and (a + 1, b + 1)
+            // with its neighbours back along them; only those that can beat the best so far.
+            let mut visit = |s0: f64, s1: f64, s2: f64| {
+                if s0.max(s1).max(s2) + bump > top {
+                    top = top.max(concave_max(s0, s1, s2, m11, m12, m22));
+                }
+                if s0.min(s1).min(s2) - bump < bottom {
+                    bottom = bottom.min(-concave_max(-s0, -s1, -s2, m11, m12, m22));
+                }
+            };
+            for a in 0..ki {
+                for b in 0..ki - a {
+                    visit(at(a, b), at(a + 1, b), at(a, b + 1));
+                    if a + b + 2 <= ki {
+                        visit(at(a + 1, b + 1), at(a, b + 1), at(a + 1, b));
+                    }
+                }
+            }
+            let lo = (bottom - margin).max(-total - slack);
+            let hi = (top + margin).min(total + slack);
+            *out = [round_down(lo), round_up(hi)];
+        }
+        Some(())
+    }
+}
+
+impl Displacement for Fbm {
+    #[inline]
+    fn height(&self, at: &BasePoint) -> f32 {
+        self.height_at(at.position)
+    }
+
+    fn heights(&self, at: &[BasePoint], out: &mut [f32]) {
+        let mut chunks = at.chunks(LANES);
+        for (c, o) in (&mut chunks).zip(out.chunks_mut(LANES)) {
+            // A short last chunk repeats its last point in the spare lanes.
+            let p = [0, 1, 2].map(|k| std::array::from_fn(|l| c[l.min(c.len() - 1)].position[k]));
+            o.copy_from_slice(&self.lanes_best(&p)[..c.len()]);
+        }
+    }
+
+    fn grid_bounds(&self, t: &BaseTriangle, side: u32, out: &mut [[f32; 2]]) -> bool {
+        self.sampled_grid_bounds(t, side, out).is_some()
+    }
+
+    fn bounds(&self, t: &BaseTriangle) -> [f32; 2] {
+        let p = t.positions.map(|p| p.as_dvec3());
+        let whole = Region::new(p);
+        // Largest coordinate magnitude: scales the rounding of positions and scaled positions.
+        let m = t
+            .positions
+            .iter()
+            .map(|p| p.abs().max_element())
+            .fold(0.0, f32::max) as f64;
+        self.taylor_bounds(&p, &whole, m)
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 
 #[cfg(test)]
@@ -629,5 +892,219 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A small xorshift generator of numbers in [0, 1).
+    fn uniform(seed: u64) -> impl FnMut() -> f64 {
+        let mut x = seed;
+        move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    #[test]
+    fn concave_max_is_the_maximum_over_the_triangle() {
+        let mut rnd = uniform(0x9e37_79b9_7f4a_7c15);
+        for case in 0..3000 {
+            let v = |r: &mut dyn FnMut() -> f64| DVec3::new(r() - 0.5, r() - 0.5, r() - 0.5);
+            let (u1, u2) = (v(&mut rnd), v(&mut rnd));
+            // Curvatures from none to dominant, values from flat to steep.
+            let m = [0.0, 0.1, 1.0, 10.0, 100.0][case % 5];
+            let scale = [0.001, 0.1, 1.0][case % 3];
+            let s = [0, 1, 2].map(|_| (rnd() - 0.5) * scale);
+            let (m11, m12, m22) = (m * u1.dot(u1), m * u1.dot(u2), m * u2.dot(u2));
+            let got = concave_max(s[0], s[1], s[2], m11, m12, m22);
+            let f = |a: f64, b: f64| {
+                s[0] + a * (s[1] - s[0] + 0.5 * m11) + b * (s[2] - s[0] + 0.5 * m22)
+                    - 0.5 * (m11 * a * a + 2.0 * m12 * a * b + m22 * b * b)
+            };
+            let steps = 200;
+            let mut best = f64::NEG_INFINITY;
+            for i in 0..=steps {
+                for j in 0..=steps - i {
+                    best = best.max(f(i as f64 / steps as f64, j as f64 / steps as f64));
+                }
+            }
+            // Never below a sampled value; above the best sample by at most the grid's miss.
+            let tol = 1e-12 * (1.0 + scale + m);
+            assert!(got >= best - tol, "case {case}: {got} below sampled {best}");
+            assert!(
+                got <= best + (m + scale) * 1e-3 + tol,
+                "case {case}: {got} far above sampled {best}"
+            );
+        }
+    }
+
+    /// Base triangles of several sizes (legs `size`), around random centres within `spread`.
+    fn base_triangles(
+        rnd: &mut impl FnMut() -> f64,
+        count: usize,
+        spread: f64,
+        size: f64,
+    ) -> Vec<BaseTriangle> {
+        (0..count)
+            .map(|_| {
+                let mut v = |s: f64| {
+                    Vec3::new(
+                        ((rnd() - 0.5) * s) as f32,
+                        ((rnd() - 0.5) * s) as f32,
+                        ((rnd() - 0.5) * s) as f32,
+                    )
+                };
+                let c = v(2.0 * spread);
+                BaseTriangle {
+                    prim: 0,
+                    positions: [c, c + v(2.0 * size), c + v(2.0 * size)],
+                    uvs: [glam::Vec2::ZERO; 3],
+                }
+            })
+            .collect()
+    }
+
+    /// The point with barycentric coordinates `w` (summing to 1 in f32) interpolated in f32
+    /// from the corners, as the mesh does.
+    fn blend(t: &BaseTriangle, w: [f32; 3]) -> Vec3 {
+        t.positions[0] * w[0] + t.positions[1] * w[1] + t.positions[2] * w[2]
+    }
+
+    #[test]
+    fn grid_bounds_contain_every_height_of_every_cell_and_match_the_taylor_models() {
+        let terrain = Fbm {
+            amplitude: 0.08,
+            frequency: 2.0,
+            octaves: 5,
+            lacunarity: 2.0,
+            gain: 0.5,
+            seed: 7,
+        };
+        let odd = Fbm {
+            amplitude: -0.3,
+            frequency: 7.0,
+            octaves: 7,
+            lacunarity: 1.9,
+            gain: -0.6,
+            seed: 21,
+        };
+        let flat = Fbm {
+            amplitude: 0.5,
+            frequency: 0.3,
+            octaves: 2,
+            lacunarity: 3.0,
+            gain: 0.2,
+            seed: 3,
+        };
+        let mut rnd = uniform(0x2545_f491_4f6c_dd1d);
+        let mut sampled = 0;
+        let mut widths = [0.0f64; 2];
+        for d in [terrain, odd, flat] {
+            for (spread, size, count) in [
+                (1.0, 0.0625, 12),
+                (1.0, 0.01, 8),
+                (3.0, 0.3, 6),
+                (2000.0, 0.05, 4),
+            ] {
+                for t in base_triangles(&mut rnd, count, spread, size) {
+                    for side in [2u32, 4, 8, 16] {
+                        let mut out = vec![[0.0f32; 2]; (side * side) as usize];
+                        if !d.grid_bounds(&t, side, &mut out) {
+                            continue;
+                        }
+                        sampled += 1;
+                        // Every grid vertex of the cell at 8 times the resolution, and random
+                        // points inside: many per cell.
+                        let fine = side * 8;
+                        for (index, &[lo, hi]) in out.iter().enumerate() {
+                            let cell = crate::grid::Cell::from_index(index as u32, side);
+                            let v = cell.vertices();
+                            let check = |w: [f32; 3]| {
+                                let h = d.height_at(blend(&t, w));
+                                assert!(
+                                    lo <= h && h <= hi,
+                                    "{d:?}: {h} outside [{lo}, {hi}] at {w:?} of cell {index} of {side} of {t:?}"
+                                );
+                            };
+                            for a in 0..=8i32 {
+                                for b in 0..=8 - a {
+                                    let g = [0, 1, 2].map(|c| {
+                                        8 * v[0][c]
+                                            + a * (v[1][c] - v[0][c])
+                                            + b * (v[2][c] - v[0][c])
+                                    });
+                                    check(g.map(|x| x as f32 / fine as f32));
+                                }
+                            }
+                            for _ in 0..150 {
+                                let (mut x, mut y) = (rnd(), rnd());
+                                if x + y > 1.0 {
+                                    (x, y) = (1.0 - x, 1.0 - y);
+                                }
+                                let w = [0, 1, 2].map(|c| {
+                                    (v[0][c] as f64 * (1.0 - x - y)
+                                        + v[1][c] as f64 * x
+                                        + v[2][c] as f64 * y)
+                                        / side as f64
+                                });
+                                check(w.map(|w| w as f32));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        assert!(sampled > 100, "only {sampled} grids sampled");
+        // On the terrain scene's patches (right triangles with legs 1/16, 8 patches a side),
+        // at least as tight as the Taylor models on each patch (the mesh's corners).
+        for _ in 0..40 {
+            let c = Vec3::new(rnd() as f32 * 2.0 - 1.0, rnd() as f32 * 2.0 - 1.0, 0.1);
+            let leg = 0.0625;
+            let t = BaseTriangle {
+                prim: 0,
+                positions: [c, c + Vec3::X * leg, c + Vec3::new(leg, leg, 0.02 * leg)],
+                uvs: [glam::Vec2::ZERO; 3],
+            };
+            let mut out = vec![[0.0f32; 2]; 64];
+            assert!(terrain.grid_bounds(&t, 8, &mut out));
+            for (index, &[lo, hi]) in out.iter().enumerate() {
+                let v = crate::grid::Cell::from_index(index as u32, 8).vertices();
+                let sub = BaseTriangle {
+                    positions: v.map(|g| blend(&t, g.map(|x| x as f32 / 8.0))),
+                    ..t
+                };
+                let [a, b] = terrain.bounds(&sub);
+                widths[0] += (hi - lo) as f64;
+                widths[1] += (b - a) as f64;
+            }
+        }
+        let ratio = widths[0] / widths[1];
+        println!("terrain patches: grid bounds {ratio:.3} times as wide as the Taylor models'");
+        assert!(ratio < 1.0, "grid bounds {ratio} times the Taylor models'");
+    }
+
+    #[test]
+    fn grid_bounds_decline_far_out_and_large_cells() {
+        let d = Fbm {
+            amplitude: 1.0,
+            frequency: 1.0,
+            octaves: 6,
+            lacunarity: 2.0,
+            gain: 0.5,
+            seed: 1,
+        };
+        let t = |c: Vec3, s: f32| BaseTriangle {
+            prim: 0,
+            positions: [c, c + Vec3::X * s, c + Vec3::Y * s],
+            uvs: [glam::Vec2::ZERO; 3],
+        };
+        let mut out = vec![[0.0f32; 2]; 4];
+        // Far out (noise coordinates past 2^24): the Taylor models' per-octave fallback.
+        assert!(!d.grid_bounds(&t(Vec3::splat(3e7), 1.0), 2, &mut out));
+        // Cells spanning many lattice cells of the finest octave.
+        assert!(!d.grid_bounds(&t(Vec3::ZERO, 10.0), 2, &mut out));
+        // A wrong length of `out`.
+        assert!(!d.grid_bounds(&t(Vec3::ZERO, 0.01), 3, &mut out));
+        assert!(d.grid_bounds(&t(Vec3::ZERO, 0.01), 2, &mut out));
     }
 }

@@ -55,6 +55,16 @@ pub trait Displacement: Send + Sync + 'static {
     /// lies inside its shell.
     fn bounds(&self, triangle: &BaseTriangle) -> [f32; 2];
 
+    /// Bounds over every cell of the grid of `side` cells a side over a base triangle, at
+    /// once: `out[i]` (`side²` entries) for cell [`crate::grid::Cell::from_index`]`(i, side)`,
+    /// with the same contract as [`Self::bounds`] on that sub-triangle. Returns `false`, and
+    /// leaves `out` alone, where it has nothing better than asking [`Self::bounds`] cell by
+    /// cell (the default); the mesh asks it for its patches.
+    fn grid_bounds(&self, triangle: &BaseTriangle, side: u32, out: &mut [[f32; 2]]) -> bool {
+        let _ = (triangle, side, out);
+        false
+    }
+
     /// The heights at many points: `out[i]` is bit for bit `height(&at[i])`, or NaN where it
     /// is NaN (the slices have one length). Implementations may evaluate several points at once (SIMD); the walk asks
     /// for a tile of grid vertices at a time.
@@ -221,6 +231,15 @@ impl Displacement for Builtin {
             Builtin::Sine(d) => d.bounds(triangle),
             Builtin::Fbm(d) => d.bounds(triangle),
             Builtin::HeightMap(d) => d.bounds(triangle),
+        }
+    }
+
+    fn grid_bounds(&self, triangle: &BaseTriangle, side: u32, out: &mut [[f32; 2]]) -> bool {
+        match self {
+            Builtin::Constant(d) => d.grid_bounds(triangle, side, out),
+            Builtin::Sine(d) => d.grid_bounds(triangle, side, out),
+            Builtin::Fbm(d) => d.grid_bounds(triangle, side, out),
+            Builtin::HeightMap(d) => d.grid_bounds(triangle, side, out),
         }
     }
 
