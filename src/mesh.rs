@@ -914,18 +914,30 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// The axis-aligned box of patch `id`'s shell (which contains its microtriangles); for the
     /// general route, of its corner lines over its bounds.
     pub fn patch_box(&self, id: u32) -> (Vec3, Vec3) {
-        if !self.walks(id) {
+        let patch = self.patch(id);
+        if !self.info[patch.prim as usize].route.walks() {
             return crate::descent::patch_box(self, id);
         }
-        let s = self.patch_shell(id);
-        let (lo, hi) = patch::outward_box(
-            [s.lo, s.hi]
-                .into_iter()
-                .flat_map(|h| (0..3).map(move |i| s.p[i] + h * s.n[i])),
-        );
+        let s = self.patch_shell_of(id, &patch, &self.base_corners(patch.prim));
+        // The box of the corners' lines over the shell's range, rounded outwards (as
+        // `patch::outward_box`, written out: Embree asks for every patch's box as it builds).
+        let (mut lo, mut hi) = (DVec3::INFINITY, DVec3::NEG_INFINITY);
+        for h in [s.lo, s.hi] {
+            for (p, n) in s.p.iter().zip(&s.n) {
+                let q = *p + h * *n;
+                lo = lo.min(q);
+                hi = hi.max(q);
+            }
+        }
+        let down = |v: DVec3| v.to_array().map(round_down);
+        let up = |v: DVec3| v.to_array().map(round_up);
+        let (lo, hi) = (Vec3::from(down(lo)), Vec3::from(up(hi)));
         // As far out as the crossings still count (rounding can put microtriangles there).
-        let reach = glam::DVec3::splat(s.slack);
-        patch::outward_box([lo.as_dvec3() - reach, hi.as_dvec3() + reach])
+        let reach = DVec3::splat(s.slack);
+        (
+            Vec3::from(down(lo.as_dvec3() - reach)),
+            Vec3::from(up(hi.as_dvec3() + reach)),
+        )
     }
 
     /// Decides each triangle's route again now that its patches' bounds are known: the heights
@@ -1311,6 +1323,109 @@ mod tests {
             let ulp = 2.0 * f32::EPSILON as f64 * (lo.abs() + span) as f64;
             assert!((bounds[0] - qa) as f64 <= step + ulp);
             assert!((qb - bounds[1]) as f64 <= step + ulp);
+        }
+    }
+
+    /// A terrain-like height field: `cells²` quads over `[-1, 1]²`, displaced by fbm.
+    fn fbm_terrain(cells: u32, n: u32) -> super::DisplacedMesh<crate::displacement::Fbm> {
+        use glam::{Vec2, Vec3};
+        let mut positions = Vec::new();
+        for j in 0..=cells {
+            for i in 0..=cells {
+                let (x, y) = (
+                    2.0 * i as f32 / cells as f32 - 1.0,
+                    2.0 * j as f32 / cells as f32 - 1.0,
+                );
+                positions.push(Vec3::new(x, y, 0.1 * (1.3 * x).sin() * y));
+            }
+        }
+        let row = cells + 1;
+        let mut triangles = Vec::new();
+        for j in 0..cells {
+            for i in 0..cells {
+                let a = j * row + i;
+                triangles.push([a, a + 1, a + row + 1]);
+                triangles.push([a, a + row + 1, a + row]);
+            }
+        }
+        let data = super::MeshData {
+            normals: vec![Vec3::Z; positions.len()],
+            uvs: Some(vec![Vec2::ZERO; positions.len()]),
+            positions,
+            triangles,
+        };
+        let fbm = crate::displacement::Fbm {
+            amplitude: 0.08,
+            frequency: 2.0,
+            octaves: 5,
+            lacunarity: 2.0,
+            gain: 0.5,
+            seed: 7,
+        };
+        super::DisplacedMesh::new(data, n, fbm).unwrap()
+    }
+
+    #[test]
+    fn patch_bounds_from_the_grid_contain_their_heights_and_boxes_their_shells() {
+        use crate::displacement::Displacement;
+        for (cells, n) in [(8, 64), (4, 16)] {
+            let mesh = fbm_terrain(cells, n);
+            assert!(mesh.patches_per_side() > 1);
+            let per = mesh.patches_per_side().pow(2);
+            for prim in 0..mesh.triangle_count() as u32 {
+                // The displacement's grid bounds are what the mesh keeps, clamped.
+                let mut grid = vec![[0.0f32; 2]; per as usize];
+                assert!(mesh.displacement().grid_bounds(
+                    &mesh.base_triangle(prim),
+                    mesh.patches_per_side(),
+                    &mut grid
+                ));
+                let tri = mesh.info(prim).bounds;
+                let c = mesh.base_corners(prim);
+                for index in 0..per {
+                    let id = prim * per + index;
+                    let [lo, hi] = mesh.patch_bounds(id);
+                    assert_eq!(
+                        [lo, hi],
+                        grid[index as usize].map(|b| b.clamp(tri[0], tri[1]))
+                    );
+                    // Every grid vertex's (unclamped) height lies inside.
+                    let patch = mesh.patch(id);
+                    let (m, v) = (patch.m, patch.corners);
+                    let (d1, d2) = (
+                        [0, 1, 2].map(|k| (v[1][k] - v[0][k]) / m),
+                        [0, 1, 2].map(|k| (v[2][k] - v[0][k]) / m),
+                    );
+                    for a in 0..=m {
+                        for b in 0..=m - a {
+                            let g = [0, 1, 2].map(|k| v[0][k] + a * d1[k] + b * d2[k]);
+                            let (base, _, uv) = c.interpolate(&g);
+                            let h = mesh.displacement().height(&crate::displacement::BasePoint {
+                                prim,
+                                bary: [0.0; 3],
+                                position: base,
+                                uv,
+                            });
+                            assert!(
+                                lo <= h && h <= hi,
+                                "{h} outside [{lo}, {hi}] at {g:?} of patch {id}"
+                            );
+                        }
+                    }
+                    // The box is the shell's corner lines' box, rounded outwards, widened by
+                    // the slack.
+                    let s = mesh.patch_shell(id);
+                    let (blo, bhi) = crate::patch::outward_box(
+                        [s.lo, s.hi]
+                            .into_iter()
+                            .flat_map(|h| (0..3).map(move |i| s.p[i] + h * s.n[i])),
+                    );
+                    let reach = glam::DVec3::splat(s.slack);
+                    let want =
+                        crate::patch::outward_box([blo.as_dvec3() - reach, bhi.as_dvec3() + reach]);
+                    assert_eq!(mesh.patch_box(id), want, "patch {id}");
+                }
+            }
         }
     }
 }

@@ -1,6 +1,8 @@
 //! Times the walk's build phases on a built-in scene: the mesh (bounds of triangles and
 //! patches) and Embree's BVH over the patch boxes, best of `repeats`.
-//! `cargo run --release --example build_time -- terrain 64 [repeats] [threads]`
+//! `cargo run --release --example build_time -- terrain 64 [repeats] [threads]` (`QUALITY=low`,
+//! `medium` or `high`: that Embree build quality; `NOCOMPACT=1`: without compact nodes; `BOXES=1`:
+//! time the patch boxes alone)
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -8,6 +10,23 @@ use std::time::Instant;
 use microwalk::embree::Device;
 use microwalk::lab::compare::walk_scene;
 use microwalk::mesh::DisplacedMesh;
+
+/// CPU time of all this process's threads so far, in ms (Linux).
+fn cpu_ms() -> f64 {
+    let mut ns = 0u64;
+    if let Ok(tasks) = std::fs::read_dir("/proc/self/task") {
+        for t in tasks.flatten() {
+            if let Ok(s) = std::fs::read_to_string(t.path().join("schedstat")) {
+                ns += s
+                    .split_whitespace()
+                    .next()
+                    .and_then(|x| x.parse().ok())
+                    .unwrap_or(0);
+            }
+        }
+    }
+    ns as f64 * 1e-6
+}
 
 fn main() -> microwalk::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -18,11 +37,14 @@ fn main() -> microwalk::Result<()> {
     let spec = microwalk::lab::scenes::builtin(name)?;
     let device = Device::with_config(&format!("threads={threads}"))?;
     let (mut mesh_ms, mut scene_ms) = (f64::INFINITY, f64::INFINITY);
+    let (mut mesh_cpu, mut scene_cpu) = (f64::INFINITY, f64::INFINITY);
     for _ in 0..repeats {
         let data = spec.mesh.clone();
+        let cpu0 = cpu_ms();
         let start = Instant::now();
         let mesh = Arc::new(DisplacedMesh::new(data, n, spec.displacement.clone())?);
         let built = Instant::now();
+        let cpu1 = cpu_ms();
         let scene = match std::env::var("QUALITY").as_deref() {
             Ok(q) => {
                 let mut scene = microwalk::embree::Scene::new(&device)?;
@@ -41,6 +63,9 @@ fn main() -> microwalk::Result<()> {
             Err(_) => walk_scene(&device, &mesh)?,
         };
         let done = Instant::now();
+        let cpu2 = cpu_ms();
+        mesh_cpu = mesh_cpu.min(cpu1 - cpu0);
+        scene_cpu = scene_cpu.min(cpu2 - cpu1);
         if std::env::var("BOXES").is_ok() {
             let t = Instant::now();
             let mut s = 0.0f32;
@@ -56,6 +81,9 @@ fn main() -> microwalk::Result<()> {
         scene_ms = scene_ms.min((done - built).as_secs_f64() * 1e3);
         drop(scene);
     }
-    println!("{name} N = {n}: mesh {mesh_ms:.1} ms, scene {scene_ms:.1} ms (best of {repeats})");
+    println!(
+        "{name} N = {n}: mesh {mesh_ms:.1} ms, scene {scene_ms:.1} ms; CPU time mesh \
+         {mesh_cpu:.1} ms, scene {scene_cpu:.1} ms (best of {repeats})"
+    );
     Ok(())
 }
