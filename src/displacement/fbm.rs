@@ -689,7 +689,6 @@ impl Fbm {
         if nan {
             return None;
         }
-        let sample = |g: [i32; 3]| samples[start(g[1] as usize) + g[2] as usize] as f64;
         // The sub-triangles' edges (the same quadratic form for both orientations).
         let (u1, u2) = ((p[1] - p[0]) * inv, (p[2] - p[0]) * inv);
         let (m11, m12, m22) = (hess * u1.dot(u1), hess * u1.dot(u2), hess * u2.dot(u2));
@@ -705,19 +704,30 @@ impl Fbm {
         let slack = (self.octaves as f64 + 2.0) * EPS as f64 * total;
         let margin = 2.0 * (widen + slack) + lip * gap + bend + 1e-12 * total;
         let ki = k as i32;
+        const SIDE: usize = MAX_GRID_SAMPLE_SIDE + 1;
+        let mut vals = [[0.0f64; SIDE]; SIDE];
         for (index, out) in out.iter_mut().enumerate() {
             let cell = crate::grid::Cell::from_index(index as u32, side);
             let v = cell.vertices();
-            let corner = v[0].map(|x| x * ki);
-            let step = |j: usize| [0, 1, 2].map(|c| v[j][c] - v[0][c]);
-            let (d1, d2) = (step(1), step(2));
-            let at = |a: i32, b: i32| sample([0, 1, 2].map(|c| corner[c] + a * d1[c] + b * d2[c]));
+            // The cell's samples by (a, b): grid vertex k v0 + a (v1 − v0) + b (v2 − v0).
+            let (g1, g2) = (v[0][1] * ki, v[0][2] * ki);
+            let (d1, d2) = (
+                [v[1][1] - v[0][1], v[1][2] - v[0][2]],
+                [v[2][1] - v[0][1], v[2][2] - v[0][2]],
+            );
             let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
             for a in 0..=ki {
                 for b in 0..=ki - a {
-                    let s = at(a, b);
-                    lo = lo.min(s);
-                    hi = hi.max(s);
+                    let q1 = (g1 + a * d1[0] + b * d2[0]) as usize;
+                    let q2 = (g2 + a * d1[1] + b * d2[1]) as usize;
+                    let s = samples[start(q1) + q2] as f64;
+                    vals[a as usize][b as usize] = s;
+                    if s < lo {
+                        lo = s;
+                    }
+                    if s > hi {
+                        hi = s;
+                    }
                 }
             }
             let (mut top, mut bottom) = (hi, lo);
@@ -731,11 +741,11 @@ impl Fbm {
                     bottom = bottom.min(-concave_max(-s0, -s1, -s2, m11, m12, m22));
                 }
             };
-            for a in 0..ki {
-                for b in 0..ki - a {
-                    visit(at(a, b), at(a + 1, b), at(a, b + 1));
-                    if a + b + 2 <= ki {
-                        visit(at(a + 1, b + 1), at(a, b + 1), at(a + 1, b));
+            for a in 0..k {
+                for b in 0..k - a {
+                    visit(vals[a][b], vals[a + 1][b], vals[a][b + 1]);
+                    if a + b + 2 <= k {
+                        visit(vals[a + 1][b + 1], vals[a][b + 1], vals[a + 1][b]);
                     }
                 }
             }
