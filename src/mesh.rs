@@ -968,7 +968,12 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// taken).
     fn triangle_info(&self, t: usize, widest: Option<f64>) -> Result<TriangleInfo> {
         let tri = self.base_triangle(t as u32);
-        let bounds = self.displacement.bounds(&tri);
+        let mut whole = [[0.0f32; 2]];
+        let bounds = if self.displacement.grid_bounds(&tri, 1, &mut whole) {
+            whole[0]
+        } else {
+            self.displacement.bounds(&tri)
+        };
         let [lo, hi] = bounds;
         if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
             return Err(Error::InvalidBounds {
