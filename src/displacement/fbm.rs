@@ -327,13 +327,25 @@ impl Fbm {
         let mut sum = [0.0f32; LANES];
         for i in 0..self.octaves {
             let (seed, off) = self.octave(i);
-            for l in 0..LANES {
-                let q = Vec3::new(
-                    p[0][l] * f + off.x,
-                    p[1][l] * f + off.y,
-                    p[2][l] * f + off.z,
-                );
-                sum[l] += a * perlin(q, seed);
+            let q: [[f32; LANES]; 3] = std::array::from_fn(|k| {
+                let o = off[k];
+                std::array::from_fn(|l| p[k][l] * f + o)
+            });
+            // The same noise, without float-integer conversions where every coordinate allows.
+            let mut small = true;
+            for c in &q {
+                for x in c {
+                    small &= x.abs() < SMALL_COORDINATE;
+                }
+            }
+            if small {
+                for l in 0..LANES {
+                    sum[l] += a * perlin_small(Vec3::new(q[0][l], q[1][l], q[2][l]), seed);
+                }
+            } else {
+                for l in 0..LANES {
+                    sum[l] += a * perlin(Vec3::new(q[0][l], q[1][l], q[2][l]), seed);
+                }
             }
             a *= self.gain;
             f *= self.lacunarity;

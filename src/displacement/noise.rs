@@ -70,9 +70,48 @@ pub(super) fn lerp(a: f32, b: f32, t: f32) -> f32 {
 /// `p` and `seed` ([`perlin_jet`] gives the derivatives).
 #[inline(always)]
 pub fn perlin(p: Vec3, seed: u32) -> f32 {
-    let f = Vec3::new(floor(p.x), floor(p.y), floor(p.z));
+    perlin_in::<false>(p, seed)
+}
+
+/// [`perlin`], bit for bit, for points whose coordinates are below [`SMALL_COORDINATE`] in
+/// magnitude, without conversions between floats and integers that do not vectorize.
+#[inline(always)]
+pub(super) fn perlin_small(p: Vec3, seed: u32) -> f32 {
+    perlin_in::<true>(p, seed)
+}
+
+/// Coordinates below this in magnitude may take [`perlin_small`].
+pub(super) const SMALL_COORDINATE: f32 = 4_194_304.0;
+
+/// `x.floor()` and its value as an `i32` (saturating, as `as` converts). `SMALL`: for
+/// `|x| <` [`SMALL_COORDINATE`] only, in float and bit operations: `x + m − m` with
+/// `m = ±2²³` rounds `x` to an integer exactly, and an integer `f` with `|f| ≤ 2²²` is the
+/// mantissa of `f + 1.5 · 2²³`.
+#[inline(always)]
+fn lattice<const SMALL: bool>(x: f32) -> (f32, i32) {
+    if SMALL {
+        let m = 8_388_608.0f32.copysign(x);
+        let r = (x + m) - m;
+        let f = if r > x { r - 1.0 } else { r };
+        // `x * 0.0` keeps the sign of -0.0.
+        let f = if f == 0.0 { x * 0.0 } else { f };
+        let i = ((f + 12_582_912.0).to_bits() as i32).wrapping_sub(0x4b40_0000);
+        (f, i)
+    } else {
+        let f = floor(x);
+        (f, f as i32)
+    }
+}
+
+#[inline(always)]
+fn perlin_in<const SMALL: bool>(p: Vec3, seed: u32) -> f32 {
+    let ((fx, ix), (fy, iy), (fz, iz)) = (
+        lattice::<SMALL>(p.x),
+        lattice::<SMALL>(p.y),
+        lattice::<SMALL>(p.z),
+    );
+    let f = Vec3::new(fx, fy, fz);
     let (x, y, z) = (p.x - f.x, p.y - f.y, p.z - f.z);
-    let (ix, iy, iz) = (f.x as i32, f.y as i32, f.z as i32);
     let (jx, jy, jz) = (ix.wrapping_add(1), iy.wrapping_add(1), iz.wrapping_add(1));
     let (u, v, w) = (fade(x), fade(y), fade(z));
     let g = |cx: i32, cy: i32, cz: i32, dx: f32, dy: f32, dz: f32| {
@@ -284,6 +323,53 @@ pub fn perlin_jet(p: DVec3, seed: u32) -> NoiseJet {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn small_lattice_cells_are_the_general_ones() {
+        let mut x = 0x9e37_79b9_u32;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            x
+        };
+        let limit = super::SMALL_COORDINATE;
+        let special = [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            0.49999997,
+            -0.49999997,
+            1.0,
+            -1.0,
+            limit.next_down(),
+            -limit.next_down(),
+            limit - 0.5,
+            -limit + 0.5,
+            1e-40,
+            -1e-40,
+        ];
+        let random = (0..400_000).map(|i| {
+            let r = next();
+            match i % 3 {
+                // Any float below the limit, by bits.
+                0 => f32::from_bits(r & 0x4a7f_ffff | r & 0x8000_0000),
+                // Near integers and halves.
+                1 => ((r >> 8) as f32 / 64.0 - 32768.0).next_up(),
+                _ => (r as f32 / u32::MAX as f32 - 0.5) * 2.0 * limit,
+            }
+        });
+        for v in special.into_iter().chain(random) {
+            if !(v.abs() < limit) {
+                continue;
+            }
+            let (f, i) = super::lattice::<true>(v);
+            let (g, j) = super::lattice::<false>(v);
+            assert_eq!((f.to_bits(), i), (g.to_bits(), j), "{v:e}");
+            assert_eq!(f.to_bits(), v.floor().to_bits(), "{v:e}");
+        }
+    }
+
     #[test]
     fn inline_floor_is_the_standard_floor() {
         let mut x = 0x2545_f491_u32;
