@@ -955,7 +955,7 @@ impl<D: Displacement> DisplacedMesh<D> {
                 .iter()
                 .map(|b| b[1] as f64 - b[0] as f64)
                 .fold(0.0, f64::max);
-            self.triangle_info(t, Some(widest))
+            self.triangle_info_within(t, Some(widest), Some(self.info[t].bounds))
         })?;
         Ok(())
     }
@@ -967,12 +967,22 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// of heights over one of its patches, when they are known (else the shell's range is
     /// taken).
     fn triangle_info(&self, t: usize, widest: Option<f64>) -> Result<TriangleInfo> {
+        self.triangle_info_within(t, widest, None)
+    }
+
+    /// [`Self::triangle_info`], with the triangle's bounds if they are known already.
+    fn triangle_info_within(
+        &self,
+        t: usize,
+        widest: Option<f64>,
+        known: Option<[f32; 2]>,
+    ) -> Result<TriangleInfo> {
         let tri = self.base_triangle(t as u32);
         let mut whole = [[0.0f32; 2]];
-        let bounds = if self.displacement.grid_bounds(&tri, 1, &mut whole) {
-            whole[0]
-        } else {
-            self.displacement.bounds(&tri)
+        let bounds = match known {
+            Some(b) => b,
+            None if self.displacement.grid_bounds(&tri, 1, &mut whole) => whole[0],
+            None => self.displacement.bounds(&tri),
         };
         let [lo, hi] = bounds;
         if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
