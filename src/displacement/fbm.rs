@@ -577,17 +577,6 @@ impl Fbm {
 /// inside, else the best of the vertices and the edges' critical points.
 fn concave_max(s0: f64, s1: f64, s2: f64, m11: f64, m12: f64, m22: f64) -> f64 {
     let (a1, a2) = (s1 - s0 + 0.5 * m11, s2 - s0 + 0.5 * m22);
-    // A vertex where the quadratic falls along both edges leaving it is the maximum (it is
-    // concave): the common case, where the samples vary more than the bump bends them.
-    if a1 <= 0.0 && a2 <= 0.0 {
-        return s0;
-    }
-    if a1 >= m11 && a2 - m12 <= a1 - m11 {
-        return s1;
-    }
-    if a2 >= m22 && a1 - m12 <= a2 - m22 {
-        return s2;
-    }
     let det = m11 * m22 - m12 * m12;
     if det > 0.0 {
         let s = (m22 * a1 - m12 * a2) / det;
