@@ -105,6 +105,13 @@ impl Displacement for CDisplacement {
             Kind::Callback(d) => d.bounds(triangle),
         }
     }
+
+    fn grid_bounds(&self, triangle: &BaseTriangle, side: u32, out: &mut [[f32; 2]]) -> bool {
+        match &*self.0 {
+            Kind::Builtin(d) => d.grid_bounds(triangle, side, out),
+            Kind::Callback(d) => d.grid_bounds(triangle, side, out),
+        }
+    }
 }
 
 /// The opaque `mw_displacement`.
