@@ -978,12 +978,7 @@ impl<D: Displacement> DisplacedMesh<D> {
         known: Option<[f32; 2]>,
     ) -> Result<TriangleInfo> {
         let tri = self.base_triangle(t as u32);
-        let mut whole = [[0.0f32; 2]];
-        let bounds = match known {
-            Some(b) => b,
-            None if self.displacement.grid_bounds(&tri, 1, &mut whole) => whole[0],
-            None => self.displacement.bounds(&tri),
-        };
+        let bounds = known.unwrap_or_else(|| self.displacement.bounds(&tri));
         let [lo, hi] = bounds;
         if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
             return Err(Error::InvalidBounds {
