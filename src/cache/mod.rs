@@ -18,7 +18,8 @@
 //! - one thread fills a missing tile, under a try-lock in its tag; others asking meanwhile
 //!   compute what they need themselves rather than wait;
 //! - a filler writes its block only if no thread of the segment's previous lap is still
-//!   writing there and no one has begun its next lap (counted per segment and lap parity); if
+//!   writing there and no one has begun its next lap (one lap at a time writes a segment, its
+//!   writers counted); if
 //!   one may be, it keeps its values to itself, so a slow writer never overwrites a newer block.
 //!
 //! The values are the walk's own (the caller fills a tile with exactly what it would compute),
@@ -340,18 +341,14 @@ impl TileCache {
             }
         };
         let segment = &self.segments[(start / sw) as usize % self.segments.len()];
-        let lap = (start / self.arena_words()) as usize;
-        // Each writer announces itself, then checks: with sequentially consistent counters and
-        // frontier, of two writers of consecutive laps over one segment at least one sees the
-        // other, and that one does not write.
-        segment.writers[lap % 2].fetch_add(1, Ordering::SeqCst);
-        let writing = Writing {
-            counter: &segment.writers[lap % 2],
-        };
+        let lap = start / self.arena_words();
+        // One lap of the ring at a time writes a segment: a writer of another lap still at it
+        // (however long it stalled) makes this one give up. Once in, with sequentially
+        // consistent counters and frontier, a writer that a later lap's allocation has already
+        // passed gives up too, so an older block never overwrites a newer one.
+        let writing = segment.enter(lap)?;
         let next_lap = start - start % sw + self.arena_words();
-        if self.next.load(Ordering::SeqCst) > next_lap
-            || segment.writers[(lap + 1) % 2].load(Ordering::SeqCst) != 0
-        {
+        if self.next.load(Ordering::SeqCst) > next_lap {
             return None;
         }
         segment.words.get_or_init(|| {
@@ -387,8 +384,43 @@ impl TileCache {
 struct Segment {
     /// Allocated on first use.
     words: OnceLock<Box<[AtomicU32]>>,
-    /// Threads writing blocks of the segment, for even and odd laps of the ring.
-    writers: [AtomicU64; 2],
+    /// The lap of the ring whose threads are writing blocks of the segment (above
+    /// [`WRITER_BITS`]) and how many they are (below).
+    writers: AtomicU64,
+}
+
+/// Bits of [`Segment::writers`] that count writers.
+const WRITER_BITS: u32 = 20;
+
+impl Segment {
+    /// Announces a writer of lap `lap`: `None` if threads of another lap are writing.
+    fn enter(&self, lap: u64) -> Option<Writing<'_>> {
+        let count_mask = (1u64 << WRITER_BITS) - 1;
+        let lap = lap & (u64::MAX >> WRITER_BITS);
+        let mut now = self.writers.load(Ordering::SeqCst);
+        loop {
+            let (their_lap, count) = (now >> WRITER_BITS, now & count_mask);
+            if count != 0 && their_lap != lap || count == count_mask {
+                return None;
+            }
+            let next = if count == 0 {
+                lap << WRITER_BITS | 1
+            } else {
+                now + 1
+            };
+            match self
+                .writers
+                .compare_exchange_weak(now, next, Ordering::SeqCst, Ordering::SeqCst)
+            {
+                Ok(_) => {
+                    return Some(Writing {
+                        counter: &self.writers,
+                    });
+                }
+                Err(seen) => now = seen,
+            }
+        }
+    }
 }
 
 /// A writer of a segment's lap, announced until dropped.
@@ -458,6 +490,48 @@ mod tests {
         assert!(r.is_err());
         assert_eq!(c.get_or_fill(3, &mut out, |o| values(3, o)), Lookup::Filled);
         assert_eq!(c.get_or_fill(3, &mut out, |o| values(3, o)), Lookup::Hit);
+    }
+
+    /// A writer that stalls while the ring goes round keeps every later lap out of its segment
+    /// (a writer counted by lap parity let the lap after next in), and once it is done the
+    /// segment is written again.
+    #[test]
+    fn a_writer_stalled_for_laps_keeps_later_laps_out_of_its_segment() {
+        let c = TileCache::new(16_000, 5000, 45).unwrap();
+        let words = HEADER + 45;
+        let (sw, arena) = (c.segment_words, c.arena_words());
+        let segment = |v: u64| (v / sw) % c.segments.len() as u64;
+        let start_of = |cur: u64| {
+            let within = cur % sw;
+            if within + words > sw {
+                cur - within + sw
+            } else {
+                cur
+            }
+        };
+        let (v0, stalled) = c.allocate(words).unwrap();
+        let mut later = [0; 3];
+        while c.next.load(Ordering::Relaxed) < v0 + 4 * arena {
+            let start = start_of(c.next.load(Ordering::Relaxed));
+            let got = c.allocate(words).map(|(v, _)| v);
+            let lap = start / arena;
+            if segment(start) == segment(v0) && lap > v0 / arena {
+                assert_eq!(got, None, "lap {lap} writes over a stalled writer");
+                later[(lap - v0 / arena - 1).min(2) as usize] += 1;
+            } else {
+                assert_eq!(got, Some(start));
+            }
+        }
+        assert!(later.iter().all(|&n| n > 0), "{later:?}");
+        drop(stalled);
+        loop {
+            let start = start_of(c.next.load(Ordering::Relaxed));
+            let got = c.allocate(words).map(|(v, _)| v);
+            assert_eq!(got, Some(start));
+            if segment(start) == segment(v0) {
+                break;
+            }
+        }
     }
 
     #[test]
