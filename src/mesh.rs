@@ -1364,15 +1364,7 @@ mod tests {
             positions,
             triangles,
         };
-        let fbm = crate::displacement::Fbm {
-            amplitude: 0.08,
-            frequency: 2.0,
-            octaves: 5,
-            lacunarity: 2.0,
-            gain: 0.5,
-            seed: 7,
-        };
-        super::DisplacedMesh::new(data, n, fbm).unwrap()
+        super::DisplacedMesh::new(data, n, crate::displacement::Fbm::TERRAIN).unwrap()
     }
 
     #[test]

@@ -831,14 +831,7 @@ fn sub_triangle(t: &BaseTriangle, n: u32, cell: u32) -> (BaseTriangle, [[f32; 3]
 
 #[test]
 fn fbm_bounds_hold_and_are_tight_on_sub_triangles() {
-    let terrain = Fbm {
-        amplitude: 0.08,
-        frequency: 2.0,
-        octaves: 5,
-        lacunarity: 2.0,
-        gain: 0.5,
-        seed: 7,
-    };
+    let terrain = Fbm::TERRAIN;
     let odd = Fbm {
         amplitude: -0.3,
         frequency: 7.0,

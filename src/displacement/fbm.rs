@@ -182,6 +182,16 @@ pub struct Fbm {
 }
 
 impl Fbm {
+    /// The built-in terrain's noise: 5 octaves from 2 cells a unit, 0.08 high.
+    pub const TERRAIN: Fbm = Fbm {
+        amplitude: 0.08,
+        frequency: 2.0,
+        octaves: 5,
+        lacunarity: 2.0,
+        gain: 0.5,
+        seed: 7,
+    };
+
     /// Octave `i`'s seed and offset, hashed from the seed.
     #[inline]
     fn octave(&self, i: u32) -> (u32, Vec3) {
@@ -994,14 +1004,7 @@ mod tests {
 
     #[test]
     fn grid_bounds_contain_every_height_of_every_cell_and_match_the_taylor_models() {
-        let terrain = Fbm {
-            amplitude: 0.08,
-            frequency: 2.0,
-            octaves: 5,
-            lacunarity: 2.0,
-            gain: 0.5,
-            seed: 7,
-        };
+        let terrain = Fbm::TERRAIN;
         let odd = Fbm {
             amplitude: -0.3,
             frequency: 7.0,

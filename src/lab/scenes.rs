@@ -160,14 +160,7 @@ pub fn terrain(cells: u32) -> SceneSpec {
             uvs: Some(uvs),
             triangles,
         },
-        displacement: Builtin::Fbm(Fbm {
-            amplitude: 0.08,
-            frequency: 2.0,
-            octaves: 5,
-            lacunarity: 2.0,
-            gain: 0.5,
-            seed: 7,
-        }),
+        displacement: Builtin::Fbm(Fbm::TERRAIN),
         camera: Camera {
             eye: Vec3::new(-1.6, -1.9, 0.75),
             target: Vec3::new(0.1, 0.1, -0.05),
