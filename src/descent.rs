@@ -648,14 +648,9 @@ mod tests {
                     for i in lo[0].max(0)..hi[0] {
                         for j in lo[1].max(0)..hi[1] {
                             for upper in [false, true] {
-                                let k = n as i32 - 1 - i - j - upper as i32;
-                                let cell = Cell {
-                                    i: i as u32,
-                                    j: j as u32,
-                                    k: k as u32,
-                                    upper,
-                                };
-                                if k >= 0 && cell.vertices().iter().all(|g| r.contains(g)) {
+                                if let Some(cell) = Cell::at(i, j, upper, n)
+                                    && cell.vertices().iter().all(|g| r.contains(g))
+                                {
                                     want.push(cell);
                                 }
                             }

@@ -57,6 +57,41 @@ impl Cell {
         self.i * (2 * n - self.i) + 2 * self.j + self.upper as u32
     }
 
+    /// The cell of row `i`, column `j` of the grid at resolution `n`, lower or `upper` (its `k`
+    /// follows from `i + j + k + 1 + upper = n`); `None` past the grid's far edge.
+    pub fn at(i: i32, j: i32, upper: bool, n: u32) -> Option<Cell> {
+        let k = n as i32 - 1 - i - j - upper as i32;
+        (i >= 0 && j >= 0 && k >= 0).then_some(Cell {
+            i: i as u32,
+            j: j as u32,
+            k: k as u32,
+            upper,
+        })
+    }
+
+    /// The cells of the grid that have grid vertex `g` as a vertex, in a fixed order: the
+    /// three lower ones, then the three upper ones.
+    pub fn around(g: GridVertex) -> impl Iterator<Item = Cell> {
+        let [p, q, r] = g;
+        // Lower cells (i, j, k) with g = (i+1, j, k) etc.; upper ones with g = (i, j+1, k+1) etc.
+        [
+            (p - 1, q, r, false),
+            (p, q - 1, r, false),
+            (p, q, r - 1, false),
+            (p, q - 1, r - 1, true),
+            (p - 1, q, r - 1, true),
+            (p - 1, q - 1, r, true),
+        ]
+        .into_iter()
+        .filter(|&(i, j, k, _)| i >= 0 && j >= 0 && k >= 0)
+        .map(|(i, j, k, upper)| Cell {
+            i: i as u32,
+            j: j as u32,
+            k: k as u32,
+            upper,
+        })
+    }
+
     /// The inverse of [`Cell::index`].
     pub fn from_index(index: u32, n: u32) -> Cell {
         // Row i starts at i (2N - i); find the largest i with that start <= index.
@@ -119,6 +154,35 @@ pub(crate) fn across(x: &GridVertex, y: &GridVertex, z: &GridVertex) -> GridVert
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `Cell::at` names every cell by its row, column and kind, and nothing past the far
+    /// edge; `Cell::around` lists exactly the cells a grid vertex belongs to.
+    #[test]
+    fn cells_at_a_place_and_around_a_vertex() {
+        for n in [1u32, 2, 5, 9] {
+            let cells: Vec<Cell> = (0..n * n).map(|x| Cell::from_index(x, n)).collect();
+            for c in &cells {
+                assert_eq!(Cell::at(c.i as i32, c.j as i32, c.upper, n), Some(*c));
+            }
+            let ni = n as i32;
+            assert_eq!(Cell::at(ni - 1, 0, true, n), None);
+            assert_eq!(Cell::at(-1, 0, false, n), None);
+            for p in 0..=ni {
+                for q in 0..=ni - p {
+                    let g = [p, q, ni - p - q];
+                    let mut want: Vec<Cell> = cells
+                        .iter()
+                        .filter(|c| c.vertices().contains(&g))
+                        .copied()
+                        .collect();
+                    let mut got: Vec<Cell> = Cell::around(g).collect();
+                    want.sort();
+                    got.sort();
+                    assert_eq!(got, want, "N = {n}, {g:?}");
+                }
+            }
+        }
+    }
 
     #[test]
     fn index_is_a_bijection_onto_0_to_n_squared() {

@@ -235,7 +235,7 @@ impl<D: Displacement> Shader<D> {
                 })
             };
             let mut around = DVec3::ZERO;
-            for cell in cells_around(&gt, mesh.n()) {
+            for cell in Cell::around(gt) {
                 let [a, b, c] = cell.vertices().map(|v| point(v).as_dvec3());
                 around += (b - a).cross(c - a) * sigma;
             }
@@ -348,30 +348,6 @@ fn turn(from: DVec3, to: DVec3, v: DVec3) -> DVec3 {
         return v;
     }
     v + w.cross(v) + w.cross(w.cross(v)) / (1.0 + c)
-}
-
-/// The cells of the grid at resolution `n` that have `g` as a vertex, in a fixed order.
-fn cells_around(g: &GridVertex, n: u32) -> impl Iterator<Item = Cell> {
-    let [p, q, r] = *g;
-    // Lower cells (i, j, k) with g = (i+1, j, k) etc.; upper ones with g = (i, j+1, k+1) etc.
-    let candidates = [
-        (p - 1, q, r, false),
-        (p, q - 1, r, false),
-        (p, q, r - 1, false),
-        (p, q - 1, r - 1, true),
-        (p - 1, q, r - 1, true),
-        (p - 1, q - 1, r, true),
-    ];
-    candidates
-        .into_iter()
-        .filter(|&(i, j, k, _)| i >= 0 && j >= 0 && k >= 0)
-        .map(move |(i, j, k, upper)| Cell {
-            i: i as u32,
-            j: j as u32,
-            k: k as u32,
-            upper,
-        })
-        .filter(move |c| c.i + c.j + c.k + 1 + c.upper as u32 == n)
 }
 
 /// The weights of barycentric point `w` (clamped into the triangle) in the cell whose grid

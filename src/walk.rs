@@ -477,26 +477,7 @@ impl<D: Displacement> Walker<'_, D> {
             self.fallback();
         } else {
             for t in 0..count {
-                let [p, q, r] = self.ties[t];
-                // The six cells around (p, q, r): three lower, three upper.
-                let around = [
-                    ([p - 1, q, r], false),
-                    ([p, q - 1, r], false),
-                    ([p, q, r - 1], false),
-                    ([p, q - 1, r - 1], true),
-                    ([p - 1, q, r - 1], true),
-                    ([p - 1, q - 1, r], true),
-                ];
-                for ([i, j, k], upper) in around {
-                    if i < 0 || j < 0 || k < 0 {
-                        continue;
-                    }
-                    let cell = Cell {
-                        i: i as u32,
-                        j: j as u32,
-                        k: k as u32,
-                        upper,
-                    };
+                for cell in Cell::around(self.ties[t]) {
                     let g = cell.vertices();
                     if !g.iter().all(|g| self.patch.contains(g)) {
                         continue;
@@ -756,16 +737,12 @@ impl<D: Displacement> Walker<'_, D> {
         for i in i0..=i1 {
             for j in j0..=j1 {
                 for upper in [false, true] {
-                    let k = n - 1 - i - j - upper as i32;
-                    if k < 0 || (k as f64) > hi[2] || ((k + 1) as f64) < lo[2] {
+                    let Some(cell) = Cell::at(i, j, upper, n as u32) else {
+                        continue;
+                    };
+                    if (cell.k as f64) > hi[2] || ((cell.k + 1) as f64) < lo[2] {
                         continue;
                     }
-                    let cell = Cell {
-                        i: i as u32,
-                        j: j as u32,
-                        k: k as u32,
-                        upper,
-                    };
                     let g = cell.vertices();
                     if !g.iter().all(|g| self.patch.contains(g)) {
                         continue;

@@ -1666,15 +1666,8 @@ pub fn brute_force<D: Displacement>(
             for i in min[0].max(0)..max[0] {
                 for j in min[1].max(0)..max[1] {
                     for upper in [false, true] {
-                        let k = n - 1 - i - j - upper as i32;
-                        if k < 0 {
+                        let Some(cell) = Cell::at(i, j, upper, n as u32) else {
                             continue;
-                        }
-                        let cell = Cell {
-                            i: i as u32,
-                            j: j as u32,
-                            k: k as u32,
-                            upper,
                         };
                         let g = cell.vertices();
                         if !g.iter().all(inside) {
