@@ -80,6 +80,15 @@ fn octave_bounds(jet: &NoiseJet, d: &[DVec3; 3], r: f64, delta: f64) -> OctaveBo
     }
 }
 
+/// The largest coordinate magnitude of the triangle's corners: it scales the rounding of
+/// positions and scaled positions.
+fn largest_coordinate(t: &BaseTriangle) -> f64 {
+    t.positions
+        .iter()
+        .map(|p| p.abs().max_element())
+        .fold(0.0, f32::max) as f64
+}
+
 /// `H x` for a symmetric 3 x 3 matrix.
 #[inline]
 fn mat_vec(h: &[[f64; 3]; 3], x: DVec3) -> DVec3 {
@@ -628,11 +637,7 @@ impl Fbm {
         }
         let p = t.positions.map(|p| p.as_dvec3());
         let whole = Region::new(p);
-        let m = t
-            .positions
-            .iter()
-            .map(|p| p.abs().max_element())
-            .fold(0.0, f32::max) as f64;
+        let m = largest_coordinate(t);
         // A cell is the triangle scaled by 1 / side: its smallest ball's radius is r / side.
         if !self.coordinates_fit(&whole, m) {
             return None;
@@ -801,12 +806,7 @@ impl Displacement for Fbm {
     fn bounds(&self, t: &BaseTriangle) -> [f32; 2] {
         let p = t.positions.map(|p| p.as_dvec3());
         let whole = Region::new(p);
-        // Largest coordinate magnitude: scales the rounding of positions and scaled positions.
-        let m = t
-            .positions
-            .iter()
-            .map(|p| p.abs().max_element())
-            .fold(0.0, f32::max) as f64;
+        let m = largest_coordinate(t);
         self.taylor_bounds(&p, &whole, m)
     }
 }
