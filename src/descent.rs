@@ -16,7 +16,6 @@ use std::sync::OnceLock;
 
 use glam::{DVec3, Vec3};
 
-use crate::cache::Lookup;
 use crate::displacement::Displacement;
 use crate::grid::{Cell, GridVertex};
 use crate::leaf::{Framed, Leaf, SLOTS, for_each_slot};
@@ -330,21 +329,9 @@ impl<D: Displacement> Descent<'_, D> {
         }
         let count = self.patch.vertex_count();
         let heights = &mut self.heights[..count];
-        let lookup = match self.tile.take() {
-            Some(tile) => self
-                .mesh
-                .tile_heights(&self.corners, &self.patch, tile, heights),
-            None => Lookup::Busy,
-        };
-        match lookup {
-            Lookup::Hit => {}
-            Lookup::Filled => self.stats.heights += count as u64,
-            Lookup::Busy => {
-                self.mesh
-                    .region_heights(&self.corners, &self.patch, heights);
-                self.stats.heights += count as u64;
-            }
-        }
+        self.stats.heights += self
+            .mesh
+            .heights_into(&self.corners, &self.patch, self.tile.take(), heights);
         self.ready = true;
         true
     }

@@ -18,6 +18,7 @@ use crate::embree::{Device, Geometry, GeometryKind};
 use crate::error::{Error, Result};
 use crate::ffi;
 use crate::ffi::packet::{Soa, hit, ray};
+use crate::leaf::rows;
 use crate::mesh::DisplacedMesh;
 use crate::panic::FirstPanic;
 use crate::walk::{MicroHit, Query, WalkRay, WalkStats, walk};
@@ -241,7 +242,9 @@ pub fn trace_patch<D: Displacement>(
     if ray.line.o.abs().max_element() > FAR && collapses(ray.line.o, mesh.patch_box(id)) {
         return None;
     }
-    if mesh.walks(id) {
+    if mesh.patch(id).m <= rows::MAX_SIDE {
+        rows::trace_patch(mesh, id, ray, [tmin, tmax], query, stats)
+    } else if mesh.walks(id) {
         walk(mesh, id, ray, tmin, tmax, query, stats)
     } else {
         descent::trace(mesh, id, ray, tmin, tmax, query, stats)

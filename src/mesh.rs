@@ -296,7 +296,37 @@ impl BaseCorners {
             }
         }
     }
+
+    /// Base points and blended normals of [`LANES`] grid vertices at once, given by their
+    /// coordinates `g[k][lane]`: `(base, normal)`, each `[axis][lane]`. [`Self::interpolate`]'s
+    /// values up to the sign of a zero: its interior formula, which gives corners and edge
+    /// points the values of its own cases (a weight of `N / N` is exactly one, a weight of zero
+    /// adds a zero, and a sum of two terms is the same in either order).
+    #[inline(always)]
+    pub(crate) fn lines(&self, g: &[[i32; LANES]; 3]) -> ([[f32; LANES]; 3], [[f32; LANES]; 3]) {
+        let nf = self.n as f32;
+        let mut w = [[0.0; LANES]; 3];
+        for k in 0..3 {
+            for l in 0..LANES {
+                w[k][l] = g[k][l] as f32 / nf;
+            }
+        }
+        let c = &self.c;
+        let (mut p, mut n) = ([[0.0; LANES]; 3], [[0.0; LANES]; 3]);
+        for axis in 0..3 {
+            let (p0, p1, p2) = (c[0].0[axis], c[1].0[axis], c[2].0[axis]);
+            let (n0, n1, n2) = (c[0].1[axis], c[1].1[axis], c[2].1[axis]);
+            for l in 0..LANES {
+                p[axis][l] = p0 * w[0][l] + p1 * w[1][l] + p2 * w[2][l];
+                n[axis][l] = n0 * w[0][l] + n1 * w[1][l] + n2 * w[2][l];
+            }
+        }
+        (p, n)
+    }
 }
+
+/// Grid vertices [`BaseCorners::lines`] takes at once.
+pub(crate) const LANES: usize = 8;
 
 /// `f` of each triangle `0..count`, computed in parallel; on failure the error of the first
 /// failing triangle, as a serial scan finds it (so the error a mesh gets does not depend on
@@ -625,6 +655,29 @@ impl<D: Displacement> DisplacedMesh<D> {
             return Lookup::Filled;
         };
         cache.get_or_fill(tile, out, |out| self.region_heights(c, region, out))
+    }
+
+    /// [`Self::tile_heights`] where `tile` is `Some`, computed where it is not or another
+    /// thread is filling it: how many heights were computed (0 when the cache had them).
+    pub(crate) fn heights_into(
+        &self,
+        c: &BaseCorners,
+        region: &Patch,
+        tile: Option<u64>,
+        out: &mut [f32],
+    ) -> u64 {
+        let lookup = match tile {
+            Some(tile) => self.tile_heights(c, region, tile, out),
+            None => Lookup::Busy,
+        };
+        match lookup {
+            Lookup::Hit => 0,
+            Lookup::Filled => out.len() as u64,
+            Lookup::Busy => {
+                self.region_heights(c, region, out);
+                out.len() as u64
+            }
+        }
     }
 
     /// The clamped heights of `region`'s grid vertices, computed (a few at a time, which the

@@ -134,6 +134,28 @@ impl WatertightRay {
         let (ax, ay, az) = (a(kx), a(ky), a(kz));
         [ax - self.sx * az, ay - self.sy * az, self.sz * az]
     }
+
+    /// [`Self::frame_at`] of `L` points at once, given as `p[axis][lane]`: the same values,
+    /// `[x, y, z]` each by lane.
+    #[inline(always)]
+    pub fn frame_lanes<const L: usize>(
+        &self,
+        p: &[[f32; L]; 3],
+        [kx, ky, kz]: [usize; 3],
+    ) -> [[f64; L]; 3] {
+        debug_assert_eq!([kx, ky, kz], self.axes());
+        let o = [self.o.x, self.o.y, self.o.z];
+        let (px, py, pz) = (&p[kx], &p[ky], &p[kz]);
+        let (ox, oy, oz) = (o[kx], o[ky], o[kz]);
+        let mut f = [[0.0; L]; 3];
+        for l in 0..L {
+            let (ax, ay, az) = (px[l] as f64 - ox, py[l] as f64 - oy, pz[l] as f64 - oz);
+            f[0][l] = ax - self.sx * az;
+            f[1][l] = ay - self.sy * az;
+            f[2][l] = self.sz * az;
+        }
+        f
+    }
 }
 
 /// [`WatertightRay::intersect`] for triangle `(a, b, c)` given by its vertices in the ray's

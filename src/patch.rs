@@ -153,6 +153,15 @@ impl Patch {
         }
     }
 
+    /// The grid vertex at `(a, b)` in its own frame ([`Patch::vertex_number`]'s rows and
+    /// columns): `a` and `b` steps from its limit along the first two coordinates, inwards.
+    #[inline]
+    pub(crate) fn local(&self, a: i32, b: i32) -> GridVertex {
+        let s = if self.upper { -1 } else { 1 };
+        let l = self.limit;
+        [l[0] + s * a, l[1] + s * b, l[2] + s * (self.m - a - b)]
+    }
+
     /// Its grid vertices: `(m + 1)(m + 2) / 2`.
     #[inline]
     pub fn vertex_count(&self) -> usize {

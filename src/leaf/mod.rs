@@ -17,6 +17,8 @@
 //! reports a hit that a vertex test would have rejected. Ruling that out needs each edge's
 //! value, which costs as much as the cells' sign tests themselves.
 
+pub(crate) mod rows;
+
 use glam::Vec3;
 
 use crate::descent::LEAF_SIDE;

@@ -1,0 +1,641 @@
+//! A whole sub-triangle of the grid of at most [`MAX_SIDE`] cells a side (a patch, or a child
+//! of one), every microtriangle of it against one ray: its grid vertices displaced and put in
+//! the ray's frame [`LANES`] at a time, then its cells' watertight sign tests four at a time,
+//! row by row. The cells of a row read their vertices from two rows of the vertex table,
+//! each at consecutive places, so four cells' vertices are three runs of four values.
+//!
+//! Nothing here decides differently from the reference: a vertex's displaced point and its
+//! frame are the values of [`crate::mesh::DisplacedMesh::displaced`] and
+//! [`WatertightRay::frame`] (up to the sign of a zero, which no comparison sees), the sign test
+//! is [`intersect_framed`]'s, and every cell that passes it is tested again by
+//! [`intersect_framed`] itself, then refined, as the walk does. Testing every microtriangle
+//! needs no assumption about the shell, so both routes' patches are traced this way when they
+//! are small enough; it costs less than finding where the ray crosses the patch's shell.
+
+use std::cell::RefCell;
+
+use glam::Vec3;
+
+use crate::displacement::Displacement;
+use crate::grid::Cell;
+use crate::mesh::{BaseCorners, DisplacedMesh, LANES};
+use crate::microtriangle::{WatertightRay, intersect_framed, refine};
+use crate::patch::Patch;
+use crate::walk::{MicroHit, Query, WalkRay, WalkStats, cell_barycentrics};
+
+/// The most cells a side of a sub-triangle traced here.
+pub(crate) const MAX_SIDE: i32 = 8;
+
+/// Grid vertices of a sub-triangle of [`MAX_SIDE`] cells a side.
+const MAX_VERTICES: usize = ((MAX_SIDE + 1) * (MAX_SIDE + 2) / 2) as usize;
+
+/// Cells tested at once.
+const CELLS: usize = 4;
+
+/// Entries of a vertex table: whole batches of [`LANES`], with room for [`CELLS`] values read
+/// from the last vertex on.
+pub(crate) const LEN: usize = (MAX_VERTICES + CELLS - 1).div_ceil(LANES) * LANES;
+
+/// `(row, column)` in its own frame ([`Patch::local`]) of each vertex number of a sub-triangle
+/// of `m` cells a side, by `m`; `(0, 0)` past its last vertex.
+const LOCAL: [[[u8; 2]; LEN]; MAX_SIDE as usize + 1] = {
+    let mut t = [[[0; 2]; LEN]; MAX_SIDE as usize + 1];
+    let mut m = 0;
+    while m <= MAX_SIDE as usize {
+        let mut number = 0;
+        let mut a = 0;
+        while a <= m {
+            let mut b = 0;
+            while b <= m - a {
+                t[m][number] = [a as u8, b as u8];
+                number += 1;
+                b += 1;
+            }
+            a += 1;
+        }
+        m += 1;
+    }
+    t
+};
+
+/// A sub-triangle's heights and displaced points, by vertex number, and the points in the ray's
+/// frame. Past the sub-triangle's vertices its entries hold whatever an earlier one left there:
+/// they fill lanes no cell reads.
+pub(crate) struct Vertices {
+    heights: [f32; LEN],
+    point: [[f32; LEN]; 3],
+    framed: [[f64; LEN]; 3],
+}
+
+thread_local! {
+    /// Each thread's table (which would cost more to clear on every call than to fill).
+    static SCRATCH: RefCell<Vertices> = const { RefCell::new(Vertices::BLANK) };
+}
+
+impl Vertices {
+    const BLANK: Vertices = Vertices {
+        heights: [0.0; LEN],
+        point: [[0.0; LEN]; 3],
+        framed: [[0.0; LEN]; 3],
+    };
+
+    /// Displaces the grid vertices of `region` (of the triangle with corners `corners`) by
+    /// its heights (by vertex number) and puts them in `ray`'s frame.
+    #[inline(always)]
+    fn fill(&mut self, corners: &BaseCorners, region: &Patch, ray: &WatertightRay) {
+        let v = self;
+        let heights = &v.heights;
+        let local = &LOCAL[region.m as usize];
+        let axes = ray.axes();
+        let (origin, s) = (region.local(0, 0), if region.upper { -1 } else { 1 });
+        for start in (0..region.vertex_count()).step_by(LANES) {
+            let mut g = [[0; LANES]; 3];
+            for l in 0..LANES {
+                let [a, b] = local[start + l].map(i32::from);
+                g[0][l] = origin[0] + s * a;
+                g[1][l] = origin[1] + s * b;
+                g[2][l] = origin[2] - s * (a + b);
+            }
+            let (base, normal) = corners.lines(&g);
+            let h: &[f32; LANES] = heights[start..start + LANES].try_into().expect("in the table");
+            let mut p = [[0.0; LANES]; 3];
+            for k in 0..3 {
+                for l in 0..LANES {
+                    p[k][l] = base[k][l] + normal[k][l] * h[l];
+                }
+            }
+            let f = ray.frame_lanes(&p, axes);
+            for k in 0..3 {
+                v.point[k][start..start + LANES].copy_from_slice(&p[k]);
+                v.framed[k][start..start + LANES].copy_from_slice(&f[k]);
+            }
+        }
+    }
+
+    /// Vertex `i`'s displaced point.
+    #[inline]
+    fn point(&self, i: usize) -> Vec3 {
+        Vec3::new(self.point[0][i], self.point[1][i], self.point[2][i])
+    }
+
+    /// Vertex `i` in the ray's frame.
+    #[inline]
+    fn framed(&self, i: usize) -> [f64; 3] {
+        [self.framed[0][i], self.framed[1][i], self.framed[2][i]]
+    }
+
+    /// The hit of the cell in lane `l` of `batch` of `region` (of the triangle with corners
+    /// `corners`, in a grid of `n` cells a side), whose sign test passed, with `t` in `range`:
+    /// the watertight test's answer, refined as the walk refines it.
+    #[cold]
+    #[allow(clippy::too_many_arguments)]
+    fn hit(
+        &self,
+        corners: &BaseCorners,
+        region: &Patch,
+        n: u32,
+        ray: &WalkRay,
+        batch: &Batch,
+        l: u32,
+        [tmin, tmax]: [f32; 2],
+    ) -> Option<MicroHit> {
+        let at = batch.at.map(|i| i as usize + l as usize);
+        let [a, b, c] = at.map(|i| self.framed(i));
+        intersect_framed(a, b, c, tmin, tmax)?;
+        let points = at.map(|i| self.point(i));
+        let line = &ray.line;
+        let (t, lambda) = refine(line.o.as_vec3(), line.d.as_vec3(), points[0], points[1], points[2])?;
+        let t = t as f32;
+        if !(t >= tmin && t <= tmax) {
+            return None;
+        }
+        let (a, b) = (batch.row as i32, (batch.column as u32 + l) as i32);
+        let local = if batch.upper {
+            [(a, b + 1), (a + 1, b), (a + 1, b + 1)]
+        } else {
+            [(a + 1, b), (a, b + 1), (a, b)]
+        };
+        let g = local.map(|(a, b)| region.local(a, b));
+        let cell = Cell::from_vertices(&g, n);
+        let [u, v] = cell_barycentrics(lambda, [&g[0], &g[1], &g[2]], cell, n);
+        Some(MicroHit {
+            prim: corners.prim,
+            t,
+            u,
+            v,
+            cell,
+            points,
+        })
+    }
+
+    /// The cells `(a, b, c)` for `a`, `b` and `c` at vertex numbers `ia + l`, `ib + l` and
+    /// `ic + l` (lanes `l` of [`CELLS`]) that [`intersect_framed`]'s sign test lets through,
+    /// as bits; with AVX2 instructions where `AVX2` (which the caller must ensure the
+    /// processor has).
+    #[inline(always)]
+    fn passing<const AVX2: bool>(&self, ia: usize, ib: usize, ic: usize) -> u32 {
+        #[cfg(target_arch = "x86_64")]
+        if AVX2 {
+            // SAFETY: `AVX2` is set only by `trace_avx2`, which runs once the processor is
+            // known to support AVX2, the only feature `passing_avx2` enables.
+            return unsafe { passing_avx2(&self.framed, [ia, ib, ic]) };
+        }
+        let run = |k: usize, i: usize| -> [f64; CELLS] {
+            self.framed[k][i..i + CELLS].try_into().expect("within the table")
+        };
+        let (ax, ay) = (run(0, ia), run(1, ia));
+        let (bx, by) = (run(0, ib), run(1, ib));
+        let (cx, cy) = (run(0, ic), run(1, ic));
+        let mut bits = 0;
+        for l in 0..CELLS {
+            let u = cx[l] * by[l] - cy[l] * bx[l];
+            let v = ax[l] * cy[l] - ay[l] * cx[l];
+            let w = bx[l] * ay[l] - by[l] * ax[l];
+            let out = ((u < 0.0) | (v < 0.0) | (w < 0.0)) & ((u > 0.0) | (v > 0.0) | (w > 0.0));
+            bits |= (!out as u32) << l;
+        }
+        bits
+    }
+}
+
+/// [`Vertices::passing`] in AVX2 registers: the same products, differences and comparisons,
+/// lane by lane.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn passing_avx2(framed: &[[f64; LEN]; 3], at: [usize; 3]) -> u32 {
+    use std::arch::x86_64::*;
+    let run = |k: usize, i: usize| {
+        let s: &[f64; CELLS] = framed[k][i..i + CELLS].try_into().expect("within the table");
+        _mm256_set_pd(s[3], s[2], s[1], s[0])
+    };
+    let [ia, ib, ic] = at;
+    let (ax, ay) = (run(0, ia), run(1, ia));
+    let (bx, by) = (run(0, ib), run(1, ib));
+    let (cx, cy) = (run(0, ic), run(1, ic));
+    let edge = |px, py, qx, qy| _mm256_sub_pd(_mm256_mul_pd(px, qy), _mm256_mul_pd(py, qx));
+    let (u, v, w) = (edge(cx, cy, bx, by), edge(ax, ay, cx, cy), edge(bx, by, ax, ay));
+    let zero = _mm256_setzero_pd();
+    let lt = |x| _mm256_cmp_pd::<_CMP_LT_OQ>(x, zero);
+    let gt = |x| _mm256_cmp_pd::<_CMP_GT_OQ>(x, zero);
+    let neg = _mm256_or_pd(_mm256_or_pd(lt(u), lt(v)), lt(w));
+    let pos = _mm256_or_pd(_mm256_or_pd(gt(u), gt(v)), gt(w));
+    !(_mm256_movemask_pd(_mm256_and_pd(neg, pos)) as u32) & ((1 << CELLS) - 1)
+}
+
+/// The nearest microtriangle of patch `id` of `mesh`, of at most [`MAX_SIDE`] cells a side,
+/// hit by `ray` with `t` in `[tmin, tmax]` (for [`Query::Any`], the first one found), its
+/// heights from the patch's tile in the cache when it holds them.
+pub(crate) fn trace_patch<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    id: u32,
+    ray: &WalkRay,
+    range: [f32; 2],
+    query: Query,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
+    let patch = mesh.patch(id);
+    let corners = mesh.base_corners(patch.prim);
+    let tile = mesh.tile(id, 0, 0, &patch);
+    let run = |v: &mut Vertices, stats: &mut WalkStats| {
+        let out = &mut v.heights[..patch.vertex_count()];
+        stats.heights += mesh.heights_into(&corners, &patch, tile, out);
+        trace(&corners, &patch, v, mesh.n(), ray, range, query, stats)
+    };
+    SCRATCH.with(|scratch| match scratch.try_borrow_mut() {
+        Ok(mut v) => run(&mut v, stats),
+        // In use further up this thread's stack (a filter function tracing a ray): a table of
+        // its own.
+        Err(_) => {
+            let mut own = Vertices::BLANK;
+            run(&mut own, stats)
+        }
+    })
+}
+
+/// The nearest microtriangle of `region` (at most [`MAX_SIDE`] cells a side, of the triangle
+/// with corners `corners` in a grid of `n` cells a side) hit by `ray` with `t` in
+/// `[tmin, tmax]` (for [`Query::Any`], the first one found), its grid vertices' heights in
+/// `v` (by vertex number).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn trace(
+    corners: &BaseCorners,
+    region: &Patch,
+    v: &mut Vertices,
+    n: u32,
+    ray: &WalkRay,
+    [tmin, tmax]: [f32; 2],
+    query: Query,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the processor supports AVX2, the only feature `trace_avx2` enables.
+        return unsafe { trace_avx2(corners, region, v, n, ray, [tmin, tmax], query, stats) };
+    }
+    trace_lanes::<false>(corners, region, v, n, ray, [tmin, tmax], query, stats)
+}
+
+/// [`trace_lanes`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn trace_avx2(
+    corners: &BaseCorners,
+    region: &Patch,
+    v: &mut Vertices,
+    n: u32,
+    ray: &WalkRay,
+    range: [f32; 2],
+    query: Query,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
+    trace_lanes::<true>(corners, region, v, n, ray, range, query, stats)
+}
+
+/// [`trace`], with whatever vectors the caller is compiled for, and AVX2 instructions for the
+/// cells' sign tests where `AVX2` (set only where the processor has them).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn trace_lanes<const AVX2: bool>(
+    corners: &BaseCorners,
+    region: &Patch,
+    v: &mut Vertices,
+    n: u32,
+    ray: &WalkRay,
+    [tmin, tmax]: [f32; 2],
+    query: Query,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
+    debug_assert!((1..=MAX_SIDE).contains(&region.m));
+    v.fill(corners, region, &ray.watertight);
+    let m = region.m as usize;
+    stats.cells += (m * m) as u64;
+    let mut best: Option<MicroHit> = None;
+    for batch in &BATCHES[m][..BATCH_COUNT[m]] {
+        let [ia, ib, ic] = batch.at.map(usize::from);
+        let mut bits = v.passing::<AVX2>(ia, ib, ic) & batch.lanes as u32;
+        while bits != 0 {
+            let l = bits.trailing_zeros();
+            bits &= bits - 1;
+            let t_hi = best.map_or(tmax, |h| h.t);
+            if let Some(hit) = v.hit(corners, region, n, ray, batch, l, [tmin, t_hi]) {
+                best = Some(hit);
+                if query == Query::Any {
+                    return best;
+                }
+            }
+        }
+    }
+    best
+}
+
+/// Four cells of a row tested at once: the vertex numbers of their first, second and third
+/// vertices in the first lane (the others follow), which lanes are cells, and where the first
+/// is in the region's own frame.
+#[derive(Debug, Clone, Copy)]
+struct Batch {
+    at: [u8; 3],
+    lanes: u8,
+    upper: bool,
+    row: u8,
+    column: u8,
+}
+
+/// The most batches of a region: rows of `m, m - 1, ..., 1` lower and `m - 1, ..., 0` upper
+/// cells, four at a time.
+const MAX_BATCHES: usize = batch_count(MAX_SIDE as usize);
+
+const fn batch_count(m: usize) -> usize {
+    let mut count = 0;
+    let mut a = 0;
+    while a < m {
+        count += (m - a).div_ceil(CELLS) + (m - a - 1).div_ceil(CELLS);
+        a += 1;
+    }
+    count
+}
+
+/// Batches of a region of `m` cells a side, by `m`, row by row, lower cells before upper ones.
+/// In its own frame, row `a` of vertices starts at number `a (2m + 3 - a) / 2`; its lower
+/// cells are `(a+1, b), (a, b+1), (a, b)`, its upper ones `(a, b+1), (a+1, b), (a+1, b+1)`,
+/// the order of `Cell::vertices` (a region pointing the other way mirrors its frame, and with
+/// it which cells are upper).
+const BATCHES: [[Batch; MAX_BATCHES]; MAX_SIDE as usize + 1] = {
+    let blank = Batch {
+        at: [0; 3],
+        lanes: 0,
+        upper: false,
+        row: 0,
+        column: 0,
+    };
+    let mut t = [[blank; MAX_BATCHES]; MAX_SIDE as usize + 1];
+    let mut m = 1;
+    while m <= MAX_SIDE as usize {
+        let (mut k, mut row, mut a) = (0, 0, 0);
+        while a < m {
+            let next = row + m + 1 - a;
+            let mut upper = 0;
+            while upper < 2 {
+                let (count, at) = if upper == 0 {
+                    (m - a, [next, row + 1, row])
+                } else {
+                    (m - a - 1, [row + 1, next, next + 1])
+                };
+                let mut b = 0;
+                while b < count {
+                    let left = if count - b < CELLS { count - b } else { CELLS };
+                    t[m][k] = Batch {
+                        at: [(at[0] + b) as u8, (at[1] + b) as u8, (at[2] + b) as u8],
+                        lanes: (1 << left) - 1,
+                        upper: upper == 1,
+                        row: a as u8,
+                        column: b as u8,
+                    };
+                    k += 1;
+                    b += CELLS;
+                }
+                upper += 1;
+            }
+            row = next;
+            a += 1;
+        }
+        m += 1;
+    }
+    t
+};
+
+/// [`batch_count`] by `m`.
+const BATCH_COUNT: [usize; MAX_SIDE as usize + 1] = {
+    let mut t = [0; MAX_SIDE as usize + 1];
+    let mut m = 0;
+    while m <= MAX_SIDE as usize {
+        t[m] = batch_count(m);
+        m += 1;
+    }
+    t
+};
+
+#[cfg(test)]
+mod tests {
+    use glam::{Vec2, Vec3};
+
+    use super::*;
+    use crate::displacement::Fbm;
+    use crate::mesh::MeshData;
+
+    struct Rng(u64);
+
+    impl Rng {
+        fn next(&mut self) -> f32 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            (self.0 >> 40) as f32 / (1u64 << 24) as f32
+        }
+
+        fn signed(&mut self) -> f32 {
+            self.next() * 2.0 - 1.0
+        }
+
+        fn vec(&mut self) -> Vec3 {
+            Vec3::new(self.signed(), self.signed(), self.signed())
+        }
+    }
+
+    /// Two triangles of a quad far from the origin, with normals tilted every way (past 90
+    /// degrees from the face for `wild`, so that shells fold), displaced by a strong noise.
+    fn mesh(r: &mut Rng, n: u32, per_side: u32, wild: bool) -> DisplacedMesh<Fbm> {
+        let o = Vec3::new(40.0, -3.0, 7.0);
+        let positions = vec![
+            o,
+            o + Vec3::new(1.0, 0.1, 0.0),
+            o + Vec3::new(1.1, 1.0, 0.2),
+            o + Vec3::new(0.0, 0.9, -0.1),
+        ];
+        let tilt = if wild { 1.6 } else { 0.5 };
+        let normals = (0..4).map(|_| Vec3::Z + r.vec() * tilt).collect();
+        let data = MeshData {
+            positions,
+            normals,
+            uvs: Some(vec![Vec2::ZERO; 4]),
+            triangles: vec![[0, 1, 2], [0, 2, 3]],
+        };
+        let fbm = Fbm {
+            amplitude: 0.25,
+            frequency: 3.0,
+            seed: (r.next() * 1000.0) as u32,
+            ..Fbm::TERRAIN
+        };
+        DisplacedMesh::builder(data, fbm)
+            .resolution(n)
+            .patches(per_side)
+            .build()
+            .unwrap()
+    }
+
+    /// The nearest hit (or whether there is one, for `Query::Any`) among the microtriangles of
+    /// `patch`, each tested alone on `surface_vertex`'s points, as the walk tests a cell.
+    fn reference(
+        mesh: &DisplacedMesh<Fbm>,
+        patch: &Patch,
+        ray: &WalkRay,
+        [tmin, tmax]: [f32; 2],
+    ) -> Option<MicroHit> {
+        let n = mesh.n();
+        let mut best: Option<MicroHit> = None;
+        for index in 0..n * n {
+            let cell = Cell::from_index(index, n);
+            let g = cell.vertices();
+            if !g.iter().all(|g| patch.contains(g)) {
+                continue;
+            }
+            let p = g.map(|g| mesh.surface_vertex(patch.prim, &g).point);
+            let t_hi = best.map_or(tmax, |h| h.t);
+            if ray.watertight.intersect(p[0], p[1], p[2], tmin, t_hi).is_none() {
+                continue;
+            }
+            let l = &ray.line;
+            let Some((t, lambda)) = refine(l.o.as_vec3(), l.d.as_vec3(), p[0], p[1], p[2]) else {
+                continue;
+            };
+            let t = t as f32;
+            if !(t >= tmin && t <= t_hi) {
+                continue;
+            }
+            let [u, v] = cell_barycentrics(lambda, [&g[0], &g[1], &g[2]], cell, n);
+            best = Some(MicroHit {
+                prim: patch.prim,
+                t,
+                u,
+                v,
+                cell,
+                points: p,
+            });
+        }
+        best
+    }
+
+    /// A ray at a random cell of `patch`: through one of its vertices, a point of an edge or
+    /// of its inside, nearly along its plane, or anywhere near it.
+    fn ray(r: &mut Rng, mesh: &DisplacedMesh<Fbm>, patch: &Patch) -> WalkRay {
+        let (a, b) = ((r.next() * patch.m as f32) as i32, r.next());
+        let b = (b * (patch.m - a) as f32) as i32;
+        let g = [patch.local(a + 1, b), patch.local(a, b + 1), patch.local(a, b)];
+        let [p, q, s] = g.map(|g| mesh.surface_vertex(patch.prim, &g).point);
+        let (x, y) = (r.next(), r.next());
+        let (x, y) = if x + y > 1.0 { (1.0 - x, 1.0 - y) } else { (x, y) };
+        let target = match (r.next() * 5.0) as u32 {
+            0 => p,
+            1 => p + (q - p) * x,
+            2 => p + (q - p) * x + (s - p) * y,
+            3 => {
+                let normal = (q - p).cross(s - p);
+                let o = p + (q - p) * (-3.0 - x) + normal * (r.signed() * 1e-3);
+                return WalkRay::new(o, p + (s - p) * y - o).unwrap();
+            }
+            _ => p + r.vec() * 0.05,
+        };
+        let o = target + r.vec() * 2.0;
+        WalkRay::new(o, target - o).unwrap()
+    }
+
+    /// Both paths of [`trace`] (AVX2 where the processor has it, and the portable one) find
+    /// the reference's nearest hit, bit for bit, on every side of patch from 1 to
+    /// [`MAX_SIDE`] cells, lower and upper, on tame and folded shells; any-hit queries find
+    /// a hit exactly when there is one; and the table holds `surface_vertex`'s points.
+    #[test]
+    fn same_hits_as_every_microtriangle_tested_alone() {
+        let mut r = Rng(0x2545_f491_4f6c_dd1d);
+        let (mut hits, mut rays, mut ties) = (0, 0, 0);
+        for (n, per_side) in [(8, 1), (14, 2), (12, 3), (16, 4), (40, 8), (36, 6), (12, 6), (6, 6)] {
+            for wild in [false, true] {
+                let mesh = mesh(&mut r, n, per_side, wild);
+                for id in 0..mesh.patch_count() {
+                    let patch = mesh.patch(id);
+                    assert!(patch.m <= MAX_SIDE);
+                    let corners = mesh.base_corners(patch.prim);
+                    let mut v = Vertices::BLANK;
+                    let out = &mut v.heights[..patch.vertex_count()];
+                    mesh.heights_into(&corners, &patch, None, out);
+                    for _ in 0..60 {
+                        let ray = ray(&mut r, &mesh, &patch);
+                        let range = if r.next() < 0.2 {
+                            [r.next() * 2.0, 2.0 + r.next() * 2.0]
+                        } else {
+                            [0.0, f32::INFINITY]
+                        };
+                        let want = reference(&mesh, &patch, &ray, range);
+                        let key = |h: Option<MicroHit>| h.map(|h| (h.t.to_bits(), h.u, h.v, h.cell));
+                        let mut stats = WalkStats::default();
+                        let mut paths = vec![trace_lanes::<false>(
+                            &corners, &patch, &mut v, n, &ray, range, Query::Nearest, &mut stats,
+                        )];
+                        #[cfg(target_arch = "x86_64")]
+                        if std::arch::is_x86_feature_detected!("avx2") {
+                            // SAFETY: the processor supports AVX2.
+                            paths.push(unsafe {
+                                trace_avx2(
+                                    &corners, &patch, &mut v, n, &ray, range, Query::Nearest,
+                                    &mut stats,
+                                )
+                            });
+                        }
+                        // A ray through an edge or vertex hits the cells there at the same `t`:
+                        // the reference (cell order) and the rows (row order) may name different
+                        // ones.
+                        let t = |h: Option<MicroHit>| h.map(|h| h.t.to_bits());
+                        assert_eq!(t(paths[0]), t(want), "N={n} P={per_side} patch {id}");
+                        if key(paths[0]) != key(want) {
+                            ties += 1;
+                        }
+                        for got in &paths[1..] {
+                            assert_eq!(key(*got), key(paths[0]));
+                        }
+                        let any = trace(&corners, &patch, &mut v, n, &ray, range, Query::Any, &mut stats);
+                        assert_eq!(any.is_some(), want.is_some());
+                        hits += want.is_some() as u32;
+                        rays += 1;
+                    }
+                    patch.for_each_vertex(|i, g| {
+                        let sv = mesh.surface_vertex(patch.prim, &g);
+                        assert_eq!(v.point(i), sv.point, "vertex {g:?}");
+                    });
+                }
+            }
+        }
+        // Enough of both answers for the comparison to mean something.
+        assert!(hits > rays / 3 && hits < rays - rays / 10, "{hits} hits of {rays} rays");
+        assert!(ties < hits / 4, "{ties} ties of {hits} hits");
+    }
+
+    /// Each batch's lanes are cells of its row, and every cell of a region is in one batch.
+    #[test]
+    fn batches_cover_each_cell_once() {
+        for m in 1..=MAX_SIDE as usize {
+            let patch = Patch::from_id(0, 1, m as u32);
+            let mut seen = std::collections::HashSet::new();
+            for batch in &BATCHES[m][..BATCH_COUNT[m]] {
+                for l in 0..CELLS {
+                    if batch.lanes & (1 << l) == 0 {
+                        continue;
+                    }
+                    let (a, b) = (batch.row as i32, batch.column as i32 + l as i32);
+                    let local = if batch.upper {
+                        [(a, b + 1), (a + 1, b), (a + 1, b + 1)]
+                    } else {
+                        [(a + 1, b), (a, b + 1), (a, b)]
+                    };
+                    let g = local.map(|(a, b)| patch.local(a, b));
+                    for (k, g) in g.iter().enumerate() {
+                        assert_eq!(patch.vertex_number(g), batch.at[k] as usize + l);
+                    }
+                    let cell = Cell::from_vertices(&g, m as u32);
+                    assert_eq!(cell.vertices(), g);
+                    assert!(seen.insert(cell.index(m as u32)));
+                }
+            }
+            assert_eq!(seen.len(), m * m);
+        }
+    }
+}
