@@ -329,9 +329,9 @@ impl<D: Displacement> Descent<'_, D> {
         }
         let count = self.patch.vertex_count();
         let heights = &mut self.heights[..count];
-        self.stats.heights += self
-            .mesh
-            .heights_into(&self.corners, &self.patch, self.tile.take(), heights);
+        self.stats.heights +=
+            self.mesh
+                .heights_into(&self.corners, &self.patch, self.tile.take(), heights);
         self.ready = true;
         true
     }

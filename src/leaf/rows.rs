@@ -97,7 +97,9 @@ impl Vertices {
                 g[2][l] = origin[2] - s * (a + b);
             }
             let (base, normal) = corners.lines(&g);
-            let h: &[f32; LANES] = heights[start..start + LANES].try_into().expect("in the table");
+            let h: &[f32; LANES] = heights[start..start + LANES]
+                .try_into()
+                .expect("in the table");
             let mut p = [[0.0; LANES]; 3];
             for k in 0..3 {
                 for l in 0..LANES {
@@ -144,7 +146,13 @@ impl Vertices {
         intersect_framed(a, b, c, tmin, tmax)?;
         let points = at.map(|i| self.point(i));
         let line = &ray.line;
-        let (t, lambda) = refine(line.o.as_vec3(), line.d.as_vec3(), points[0], points[1], points[2])?;
+        let (t, lambda) = refine(
+            line.o.as_vec3(),
+            line.d.as_vec3(),
+            points[0],
+            points[1],
+            points[2],
+        )?;
         let t = t as f32;
         if !(t >= tmin && t <= tmax) {
             return None;
@@ -181,7 +189,9 @@ impl Vertices {
             return unsafe { passing_avx2(&self.framed, [ia, ib, ic]) };
         }
         let run = |k: usize, i: usize| -> [f64; CELLS] {
-            self.framed[k][i..i + CELLS].try_into().expect("within the table")
+            self.framed[k][i..i + CELLS]
+                .try_into()
+                .expect("within the table")
         };
         let (ax, ay) = (run(0, ia), run(1, ia));
         let (bx, by) = (run(0, ib), run(1, ib));
@@ -206,7 +216,9 @@ impl Vertices {
 fn passing_avx2(framed: &[[f64; LEN]; 3], at: [usize; 3]) -> u32 {
     use std::arch::x86_64::*;
     let run = |k: usize, i: usize| {
-        let s: &[f64; CELLS] = framed[k][i..i + CELLS].try_into().expect("within the table");
+        let s: &[f64; CELLS] = framed[k][i..i + CELLS]
+            .try_into()
+            .expect("within the table");
         _mm256_set_pd(s[3], s[2], s[1], s[0])
     };
     let [ia, ib, ic] = at;
@@ -214,7 +226,11 @@ fn passing_avx2(framed: &[[f64; LEN]; 3], at: [usize; 3]) -> u32 {
     let (bx, by) = (run(0, ib), run(1, ib));
     let (cx, cy) = (run(0, ic), run(1, ic));
     let edge = |px, py, qx, qy| _mm256_sub_pd(_mm256_mul_pd(px, qy), _mm256_mul_pd(py, qx));
-    let (u, v, w) = (edge(cx, cy, bx, by), edge(ax, ay, cx, cy), edge(bx, by, ax, ay));
+    let (u, v, w) = (
+        edge(cx, cy, bx, by),
+        edge(ax, ay, cx, cy),
+        edge(bx, by, ax, ay),
+    );
     let zero = _mm256_setzero_pd();
     let lt = |x| _mm256_cmp_pd::<_CMP_LT_OQ>(x, zero);
     let gt = |x| _mm256_cmp_pd::<_CMP_GT_OQ>(x, zero);
@@ -492,7 +508,11 @@ mod tests {
             }
             let p = g.map(|g| mesh.surface_vertex(patch.prim, &g).point);
             let t_hi = best.map_or(tmax, |h| h.t);
-            if ray.watertight.intersect(p[0], p[1], p[2], tmin, t_hi).is_none() {
+            if ray
+                .watertight
+                .intersect(p[0], p[1], p[2], tmin, t_hi)
+                .is_none()
+            {
                 continue;
             }
             let l = &ray.line;
@@ -521,10 +541,18 @@ mod tests {
     fn ray(r: &mut Rng, mesh: &DisplacedMesh<Fbm>, patch: &Patch) -> WalkRay {
         let (a, b) = ((r.next() * patch.m as f32) as i32, r.next());
         let b = (b * (patch.m - a) as f32) as i32;
-        let g = [patch.local(a + 1, b), patch.local(a, b + 1), patch.local(a, b)];
+        let g = [
+            patch.local(a + 1, b),
+            patch.local(a, b + 1),
+            patch.local(a, b),
+        ];
         let [p, q, s] = g.map(|g| mesh.surface_vertex(patch.prim, &g).point);
         let (x, y) = (r.next(), r.next());
-        let (x, y) = if x + y > 1.0 { (1.0 - x, 1.0 - y) } else { (x, y) };
+        let (x, y) = if x + y > 1.0 {
+            (1.0 - x, 1.0 - y)
+        } else {
+            (x, y)
+        };
         let target = match (r.next() * 5.0) as u32 {
             0 => p,
             1 => p + (q - p) * x,
@@ -548,7 +576,16 @@ mod tests {
     fn same_hits_as_every_microtriangle_tested_alone() {
         let mut r = Rng(0x2545_f491_4f6c_dd1d);
         let (mut hits, mut rays, mut ties) = (0, 0, 0);
-        for (n, per_side) in [(8, 1), (14, 2), (12, 3), (16, 4), (40, 8), (36, 6), (12, 6), (6, 6)] {
+        for (n, per_side) in [
+            (8, 1),
+            (14, 2),
+            (12, 3),
+            (16, 4),
+            (40, 8),
+            (36, 6),
+            (12, 6),
+            (6, 6),
+        ] {
             for wild in [false, true] {
                 let mesh = mesh(&mut r, n, per_side, wild);
                 for id in 0..mesh.patch_count() {
@@ -566,17 +603,31 @@ mod tests {
                             [0.0, f32::INFINITY]
                         };
                         let want = reference(&mesh, &patch, &ray, range);
-                        let key = |h: Option<MicroHit>| h.map(|h| (h.t.to_bits(), h.u, h.v, h.cell));
+                        let key =
+                            |h: Option<MicroHit>| h.map(|h| (h.t.to_bits(), h.u, h.v, h.cell));
                         let mut stats = WalkStats::default();
                         let mut paths = vec![trace_lanes::<false>(
-                            &corners, &patch, &mut v, n, &ray, range, Query::Nearest, &mut stats,
+                            &corners,
+                            &patch,
+                            &mut v,
+                            n,
+                            &ray,
+                            range,
+                            Query::Nearest,
+                            &mut stats,
                         )];
                         #[cfg(target_arch = "x86_64")]
                         if std::arch::is_x86_feature_detected!("avx2") {
                             // SAFETY: the processor supports AVX2.
                             paths.push(unsafe {
                                 trace_avx2(
-                                    &corners, &patch, &mut v, n, &ray, range, Query::Nearest,
+                                    &corners,
+                                    &patch,
+                                    &mut v,
+                                    n,
+                                    &ray,
+                                    range,
+                                    Query::Nearest,
                                     &mut stats,
                                 )
                             });
@@ -592,7 +643,16 @@ mod tests {
                         for got in &paths[1..] {
                             assert_eq!(key(*got), key(paths[0]));
                         }
-                        let any = trace(&corners, &patch, &mut v, n, &ray, range, Query::Any, &mut stats);
+                        let any = trace(
+                            &corners,
+                            &patch,
+                            &mut v,
+                            n,
+                            &ray,
+                            range,
+                            Query::Any,
+                            &mut stats,
+                        );
                         assert_eq!(any.is_some(), want.is_some());
                         hits += want.is_some() as u32;
                         rays += 1;
@@ -605,7 +665,10 @@ mod tests {
             }
         }
         // Enough of both answers for the comparison to mean something.
-        assert!(hits > rays / 3 && hits < rays - rays / 10, "{hits} hits of {rays} rays");
+        assert!(
+            hits > rays / 3 && hits < rays - rays / 10,
+            "{hits} hits of {rays} rays"
+        );
         assert!(ties < hits / 4, "{ties} ties of {hits} hits");
     }
 
