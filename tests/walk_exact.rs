@@ -97,31 +97,35 @@ fn sphere_agrees_with_pretess() {
 /// their sub-triangles: the same microtriangles, on smaller meshes so that pretess fits.
 #[test]
 fn hierarchy_agrees_with_pretess() {
-    // Patches per side: automatic (past N = 512, enough that patches split only within the levels
-    // whose bounds are cached), or 8 at N = 1024, so that patches of 128 cells a side split
+    // Patches per side: 8 (16 at N = 1024, as many as leave patches that split only within the
+    // levels whose bounds are cached; the automatic choice gives these small meshes patches of
+    // 8 cells, which do not split), or 8 at N = 1024, so that patches of 128 cells a side split
     // below them.
     let cases = [
-        ("terrain(4)", scenes::terrain(4), 256, None),
-        ("terrain(2)", scenes::terrain(2), 1024, Some(8)),
-        ("sphere(1)", scenes::sphere(1), 256, None),
-        ("sphere(0)", scenes::sphere(0), 512, None),
-        // The automatic 16 patches a side.
-        ("triangle", scenes::builtin("triangle").unwrap(), 1024, None),
+        ("terrain(4)", scenes::terrain(4), 256, 8, false),
+        ("terrain(2)", scenes::terrain(2), 1024, 8, true),
+        ("sphere(1)", scenes::sphere(1), 256, 8, false),
+        ("sphere(0)", scenes::sphere(0), 512, 8, false),
+        (
+            "triangle",
+            scenes::builtin("triangle").unwrap(),
+            1024,
+            16,
+            false,
+        ),
     ];
-    for (k, (name, spec, n, patches)) in cases.into_iter().enumerate() {
-        let builder = DisplacedMesh::builder(spec.mesh, spec.displacement).resolution(n);
-        let mesh = match patches {
-            Some(p) => builder.patches(p),
-            None => builder,
-        }
-        .build()
-        .unwrap();
+    for (k, (name, spec, n, patches, deep)) in cases.into_iter().enumerate() {
+        let mesh = DisplacedMesh::builder(spec.mesh, spec.displacement)
+            .resolution(n)
+            .patches(patches)
+            .build()
+            .unwrap();
         let patch = mesh.patch(0);
         assert!(
             mesh.splits(&patch),
             "{name} N={n} does not exercise the hierarchy"
         );
-        if patches.is_some() {
+        if deep {
             let child = patch.children()[0];
             let grandchild = child.children()[0];
             assert!(
