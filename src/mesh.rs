@@ -1238,10 +1238,16 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// [`BaseCorners`]). A walk takes them once and reuses them for every vertex.
     #[inline]
     pub(crate) fn base_corners(&self, prim: u32) -> BaseCorners {
+        let [a, b, c] = self.triangles[prim as usize].map(|i| i as usize);
+        let uv = |i: usize| self.uvs.as_ref().map_or(Vec2::ZERO, |u| u[i]);
         BaseCorners {
             prim,
             n: self.n,
-            c: [0, 1, 2].map(|l| self.corner(prim, l)),
+            c: [
+                (self.positions[a], self.normals[a], uv(a)),
+                (self.positions[b], self.normals[b], uv(b)),
+                (self.positions[c], self.normals[c], uv(c)),
+            ],
             from_second: self.edge_ends[prim as usize],
         }
     }

@@ -56,27 +56,22 @@ pub(crate) fn cache_slot(levels: u32, depth: u32, index: usize, c: usize) -> Opt
 /// The patches per side a mesh of `triangles` base triangles at resolution `N` gets unless
 /// told otherwise, keeping the patches (`triangles x P²`) within [`PRIMITIVE_BUDGET`] and at
 /// least two cells a side: the fewest that make patches of at most [`rows::MAX_SIDE`] cells a
-/// side (traced by testing every microtriangle, [`crate::leaf::rows`], cheaper than a walk), or,
-/// where that is more (or the budget does not hold them), the largest divisor of `N` not above
-/// [`MAX_PER_SIDE`], or above the fewest patches a side that keep patches within
-/// [`MAX_CACHED_CELLS`] cells a side where that is more; 1 if none does. Small meshes get many
-/// patches (Embree's BVH skips the empty parts of a triangle's shell, at less cost than the
-/// walk's hierarchy, whose levels below the cached ones compute their bounds on every ray);
-/// large ones one per triangle, the walk's hierarchy inside it doing that work instead, so that
-/// the build costs what the base mesh does.
+/// side (traced by testing every microtriangle, [`crate::leaf::rows`], cheaper than a walk)
+/// where the budget holds them; else, or where that is more, the largest divisor of `N` not
+/// above [`MAX_PER_SIDE`] or `N / rows::MAX_SIDE`; 1 if none does. Small meshes get many patches
+/// (Embree's BVH skips the empty parts of a triangle's shell at less cost than the walk's
+/// hierarchy inside fewer, larger patches); large ones one per triangle, the walk's hierarchy
+/// inside it doing that work instead, so that the build costs what the base mesh does.
 pub fn auto_per_side(n: u32, triangles: usize) -> u32 {
     let fits =
         |p: u32| n.is_multiple_of(p) && triangles as u64 * (p as u64).pow(2) <= PRIMITIVE_BUDGET;
-    let most = MAX_PER_SIDE.max(n.div_ceil(MAX_CACHED_CELLS as u32));
+    let most = MAX_PER_SIDE.max(n / rows::MAX_SIDE as u32);
     let walked = (1..=most.min(n / 2)).rev().find(|&p| fits(p)).unwrap_or(1);
     let rows = (n.div_ceil(rows::MAX_SIDE as u32)..=n / 2)
         .find(|&p| n.is_multiple_of(p))
         .filter(|&p| fits(p));
     rows.map_or(walked, |p| p.max(walked))
 }
-
-/// Cells a side of the largest patch whose bounds blocks hold every level of its hierarchy.
-pub(crate) const MAX_CACHED_CELLS: i32 = LEAF_CELLS << CACHED_LEVELS;
 
 /// A patch of a base triangle, or a sub-triangle of one (see [`Patch::children`]): a
 /// triangle of the grid whose corners are grid vertices.
@@ -351,10 +346,12 @@ mod tests {
         assert_eq!(auto_per_side(64, 100_000), 2);
         // 48 has the divisor 3: 9 patches.
         assert_eq!(auto_per_side(48, 100_000), 3);
-        // From N = 128 the terrain gets 256 patches a triangle (8 and 16 cells a side at 128
-        // and 256); past that the budget holds it there, and enough patches that no patch
-        // splits below its cached levels.
+        // From N = 128 the terrain gets 256 patches a triangle (8 cells a side at 128, 16 at
+        // 256), where the budget holds it: enough that at N = 1024 no patch splits below its
+        // cached levels.
         assert_eq!(auto_per_side(128, 2048), 16);
+        assert_eq!(auto_per_side(256, 2048), 16);
+        assert_eq!(auto_per_side(512, 2048), 16);
         assert_eq!(auto_per_side(1024, 2048), 16);
         assert_eq!(split_levels(1024 / 16), CACHED_LEVELS);
         assert_eq!(auto_per_side(2048, 2048), 16);
@@ -365,10 +362,7 @@ mod tests {
                 assert_eq!(n % p, 0);
                 assert!(p == 1 || t as u64 * (p as u64).pow(2) <= PRIMITIVE_BUDGET);
                 assert!(p <= auto_per_side(n, 1));
-                assert!(
-                    p <= MAX_PER_SIDE.max(n.div_ceil(MAX_CACHED_CELLS as u32))
-                        || n / p <= rows::MAX_SIDE as u32
-                );
+                assert!(p <= MAX_PER_SIDE.max(n / 8) || n / p <= rows::MAX_SIDE as u32);
             }
         }
     }
