@@ -657,6 +657,15 @@ impl<D: Displacement> DisplacedMesh<D> {
         cache.get_or_fill(tile, out, |out| self.region_heights(c, region, out))
     }
 
+    /// `region`'s heights from tile `tile` of the cache into `out`, if it holds them.
+    #[inline]
+    pub(crate) fn cached_heights(&self, tile: Option<u64>, out: &mut [f32]) -> bool {
+        match (tile, &self.cache) {
+            (Some(tile), Some(cache)) => cache.get(tile, out),
+            _ => false,
+        }
+    }
+
     /// [`Self::tile_heights`] where `tile` is `Some`, computed where it is not or another
     /// thread is filling it: how many heights were computed (0 when the cache had them).
     pub(crate) fn heights_into(

@@ -252,6 +252,29 @@ pub fn walk<D: Displacement>(
     w.best
 }
 
+/// Whether `ray` comes into (or within rounding of) the shell of patch `id`, which is `patch`,
+/// of the triangle with corners `corners`, with `t` in `[tmin, tmax]`: where the walk's
+/// assumptions hold (its triangle [`DisplacedMesh::walks`]), no microtriangle of the patch can
+/// be hit otherwise. A flat patch's shell is not used (see [`Walker::flat`]): it counts as
+/// entered.
+pub(crate) fn enters_shell<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    id: u32,
+    patch: &Patch,
+    corners: &BaseCorners,
+    ray: &WalkRay,
+    [tmin, tmax]: [f32; 2],
+) -> bool {
+    let bounds = mesh.patch_bounds(id);
+    if bounds[0] == bounds[1] {
+        return true;
+    }
+    let crossings = mesh.patch_shell_of(id, patch, corners).crossings(&ray.line);
+    intervals(&crossings)
+        .find(|(_, exit)| exit.is_none_or(|x| x.t >= tmin as f64))
+        .is_some_and(|(entry, _)| entry.t.max(tmin as f64) <= tmax as f64)
+}
+
 impl<D: Displacement> Walker<'_, D> {
     /// Whether the query is answered: any hit will do, and there is one.
     #[inline]

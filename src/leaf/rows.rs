@@ -255,7 +255,16 @@ pub(crate) fn trace_patch<D: Displacement>(
     let tile = mesh.tile(id, 0, 0, &patch);
     let run = |v: &mut Vertices, stats: &mut WalkStats| {
         let out = &mut v.heights[..patch.vertex_count()];
-        stats.heights += mesh.heights_into(&corners, &patch, tile, out);
+        if !mesh.cached_heights(tile, out) {
+            // Heights cost far more than the shell's crossings: where the walk's shell holds
+            // the patch's microtriangles, a ray that passes it by has none to hit, and fills no
+            // tile.
+            if mesh.walks(id) && !crate::walk::enters_shell(mesh, id, &patch, &corners, ray, range)
+            {
+                return None;
+            }
+            stats.heights += mesh.heights_into(&corners, &patch, tile, out);
+        }
         trace(&corners, &patch, v, mesh.n(), ray, range, query, stats)
     };
     SCRATCH.with(|scratch| match scratch.try_borrow_mut() {
