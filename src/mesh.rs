@@ -657,6 +657,12 @@ impl<D: Displacement> DisplacedMesh<D> {
         cache.get_or_fill(tile, out, |out| self.region_heights(c, region, out))
     }
 
+    /// Whether the cache can keep tile `tile` (there is a cache, and a tile).
+    #[inline]
+    pub(crate) fn caches_tile(&self, tile: Option<u64>) -> bool {
+        tile.is_some() && self.cache.is_some()
+    }
+
     /// `region`'s heights from tile `tile` of the cache into `out`, if it holds them.
     #[inline]
     pub(crate) fn cached_heights(&self, tile: Option<u64>, out: &mut [f32]) -> bool {

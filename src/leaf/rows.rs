@@ -256,10 +256,13 @@ pub(crate) fn trace_patch<D: Displacement>(
     let run = |v: &mut Vertices, stats: &mut WalkStats| {
         let out = &mut v.heights[..patch.vertex_count()];
         if !mesh.cached_heights(tile, out) {
-            // Heights cost far more than the shell's crossings: where the walk's shell holds
-            // the patch's microtriangles, a ray that passes it by has none to hit, and fills no
-            // tile.
-            if mesh.walks(id) && !crate::walk::enters_shell(mesh, id, &patch, &corners, ray, range)
+            // Without a cache to keep them, heights cost far more than the shell's crossings:
+            // where the walk's shell holds the patch's microtriangles, a ray that passes it by
+            // has none to hit. (A tile the cache keeps is filled at once: tested by rows on
+            // later rays, a patch costs less time than its crossings.)
+            if !mesh.caches_tile(tile)
+                && mesh.walks(id)
+                && !crate::walk::enters_shell(mesh, id, &patch, &corners, ray, range)
             {
                 return None;
             }
