@@ -212,28 +212,34 @@ impl Framed {
     }
 }
 
+/// A small xorshift generator for the leaves' tests.
+#[cfg(test)]
+pub(crate) struct Rng(pub u64);
+
+#[cfg(test)]
+impl Rng {
+    /// In `[0, 1)`.
+    pub fn next(&mut self) -> f32 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 40) as f32 / (1u64 << 24) as f32
+    }
+
+    /// In `[-1, 1)`.
+    pub fn signed(&mut self) -> f32 {
+        self.next() * 2.0 - 1.0
+    }
+
+    /// Each component in `[-1, 1)`.
+    pub fn vec(&mut self) -> Vec3 {
+        Vec3::new(self.signed(), self.signed(), self.signed())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    struct Rng(u64);
-
-    impl Rng {
-        fn next(&mut self) -> f32 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            (self.0 >> 40) as f32 / (1u64 << 24) as f32
-        }
-
-        fn signed(&mut self) -> f32 {
-            self.next() * 2.0 - 1.0
-        }
-
-        fn vec(&mut self) -> Vec3 {
-            Vec3::new(self.signed(), self.signed(), self.signed())
-        }
-    }
 
     /// A leaf of a grid of `n` cells a side: the cells of the sub-triangle with corners
     /// `lo + (side, 0, 0)`, `lo + (0, side, 0)`, `lo + (0, 0, side)`.

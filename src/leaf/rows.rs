@@ -126,21 +126,17 @@ impl Vertices {
         [self.framed[0][i], self.framed[1][i], self.framed[2][i]]
     }
 
-    /// The hit of the cell in lane `l` of `batch` of `region` (of the triangle with corners
-    /// `corners`, in a grid of `n` cells a side), whose sign test passed, with `t` in `range`:
-    /// the watertight test's answer, refined as the walk refines it.
+    /// The hit of the cell in lane `l` of `batch` of `call`'s region, whose sign test passed,
+    /// with `t` in `[tmin, tmax]`: the watertight test's answer, refined as the walk refines it.
     #[cold]
-    #[allow(clippy::too_many_arguments)]
-    fn hit(
-        &self,
-        corners: &BaseCorners,
-        region: &Patch,
-        n: u32,
-        ray: &WalkRay,
-        batch: &Batch,
-        l: u32,
-        [tmin, tmax]: [f32; 2],
-    ) -> Option<MicroHit> {
+    fn hit(&self, call: &Call, batch: &Batch, l: u32, [tmin, tmax]: [f32; 2]) -> Option<MicroHit> {
+        let Call {
+            corners,
+            region,
+            n,
+            ray,
+            ..
+        } = *call;
         let at = batch.at.map(|i| i as usize + l as usize);
         let [a, b, c] = at.map(|i| self.framed(i));
         intersect_framed(a, b, c, tmin, tmax)?;
@@ -268,7 +264,15 @@ pub(crate) fn trace_patch<D: Displacement>(
             }
             stats.heights += mesh.heights_into(&corners, &patch, tile, out);
         }
-        trace(&corners, &patch, v, mesh.n(), ray, range, query, stats)
+        let call = Call {
+            corners: &corners,
+            region: &patch,
+            n: mesh.n(),
+            ray,
+            range,
+            query,
+        };
+        trace(&call, v, stats)
     };
     SCRATCH.with(|scratch| match scratch.try_borrow_mut() {
         Ok(mut v) => run(&mut v, stats),
@@ -281,60 +285,52 @@ pub(crate) fn trace_patch<D: Displacement>(
     })
 }
 
-/// The nearest microtriangle of `region` (at most [`MAX_SIDE`] cells a side, of the triangle
-/// with corners `corners` in a grid of `n` cells a side) hit by `ray` with `t` in
-/// `[tmin, tmax]` (for [`Query::Any`], the first one found), its grid vertices' heights in
-/// `v` (by vertex number).
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn trace(
-    corners: &BaseCorners,
-    region: &Patch,
-    v: &mut Vertices,
-    n: u32,
-    ray: &WalkRay,
-    [tmin, tmax]: [f32; 2],
-    query: Query,
-    stats: &mut WalkStats,
-) -> Option<MicroHit> {
+/// What [`trace`] is asked: `region` (at most [`MAX_SIDE`] cells a side) of the triangle with
+/// corners `corners`, in a grid of `n` cells a side, against `ray` with `t` in `range`.
+#[derive(Clone, Copy)]
+pub(crate) struct Call<'a> {
+    pub corners: &'a BaseCorners,
+    pub region: &'a Patch,
+    pub n: u32,
+    pub ray: &'a WalkRay,
+    pub range: [f32; 2],
+    pub query: Query,
+}
+
+/// The nearest microtriangle of `call`'s region hit by its ray (for [`Query::Any`], the first
+/// one found), its grid vertices' heights in `v` (by vertex number).
+pub(crate) fn trace(call: &Call, v: &mut Vertices, stats: &mut WalkStats) -> Option<MicroHit> {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the processor supports AVX2, the only feature `trace_avx2` enables.
-        return unsafe { trace_avx2(corners, region, v, n, ray, [tmin, tmax], query, stats) };
+        return unsafe { trace_avx2(call, v, stats) };
     }
-    trace_lanes::<false>(corners, region, v, n, ray, [tmin, tmax], query, stats)
+    trace_lanes::<false>(call, v, stats)
 }
 
 /// [`trace_lanes`] compiled for AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-fn trace_avx2(
-    corners: &BaseCorners,
-    region: &Patch,
-    v: &mut Vertices,
-    n: u32,
-    ray: &WalkRay,
-    range: [f32; 2],
-    query: Query,
-    stats: &mut WalkStats,
-) -> Option<MicroHit> {
-    trace_lanes::<true>(corners, region, v, n, ray, range, query, stats)
+fn trace_avx2(call: &Call, v: &mut Vertices, stats: &mut WalkStats) -> Option<MicroHit> {
+    trace_lanes::<true>(call, v, stats)
 }
 
 /// [`trace`], with whatever vectors the caller is compiled for, and AVX2 instructions for the
 /// cells' sign tests where `AVX2` (set only where the processor has them).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn trace_lanes<const AVX2: bool>(
-    corners: &BaseCorners,
-    region: &Patch,
+    call: &Call,
     v: &mut Vertices,
-    n: u32,
-    ray: &WalkRay,
-    [tmin, tmax]: [f32; 2],
-    query: Query,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
+    let Call {
+        corners,
+        region,
+        ray,
+        range: [tmin, tmax],
+        query,
+        ..
+    } = *call;
     debug_assert!((1..=MAX_SIDE).contains(&region.m));
     v.fill(corners, region, &ray.watertight);
     let m = region.m as usize;
@@ -347,7 +343,7 @@ fn trace_lanes<const AVX2: bool>(
             let l = bits.trailing_zeros();
             bits &= bits - 1;
             let t_hi = best.map_or(tmax, |h| h.t);
-            if let Some(hit) = v.hit(corners, region, n, ray, batch, l, [tmin, t_hi]) {
+            if let Some(hit) = v.hit(call, batch, l, [tmin, t_hi]) {
                 best = Some(hit);
                 if query == Query::Any {
                     return best;
@@ -450,26 +446,8 @@ mod tests {
 
     use super::*;
     use crate::displacement::Fbm;
+    use crate::leaf::Rng;
     use crate::mesh::MeshData;
-
-    struct Rng(u64);
-
-    impl Rng {
-        fn next(&mut self) -> f32 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            (self.0 >> 40) as f32 / (1u64 << 24) as f32
-        }
-
-        fn signed(&mut self) -> f32 {
-            self.next() * 2.0 - 1.0
-        }
-
-        fn vec(&mut self) -> Vec3 {
-            Vec3::new(self.signed(), self.signed(), self.signed())
-        }
-    }
 
     /// Two triangles of a quad far from the origin, with normals tilted every way (past 90
     /// degrees from the face for `wild`, so that shells fold), displaced by a strong noise.
@@ -618,31 +596,20 @@ mod tests {
                         let key =
                             |h: Option<MicroHit>| h.map(|h| (h.t.to_bits(), h.u, h.v, h.cell));
                         let mut stats = WalkStats::default();
-                        let mut paths = vec![trace_lanes::<false>(
-                            &corners,
-                            &patch,
-                            &mut v,
+                        let call = |query| Call {
+                            corners: &corners,
+                            region: &patch,
                             n,
-                            &ray,
+                            ray: &ray,
                             range,
-                            Query::Nearest,
-                            &mut stats,
-                        )];
+                            query,
+                        };
+                        let nearest = call(Query::Nearest);
+                        let mut paths = vec![trace_lanes::<false>(&nearest, &mut v, &mut stats)];
                         #[cfg(target_arch = "x86_64")]
                         if std::arch::is_x86_feature_detected!("avx2") {
                             // SAFETY: the processor supports AVX2.
-                            paths.push(unsafe {
-                                trace_avx2(
-                                    &corners,
-                                    &patch,
-                                    &mut v,
-                                    n,
-                                    &ray,
-                                    range,
-                                    Query::Nearest,
-                                    &mut stats,
-                                )
-                            });
+                            paths.push(unsafe { trace_avx2(&nearest, &mut v, &mut stats) });
                         }
                         // A ray through an edge or vertex hits the cells there at the same `t`:
                         // the reference (cell order) and the rows (row order) may name different
@@ -655,16 +622,7 @@ mod tests {
                         for got in &paths[1..] {
                             assert_eq!(key(*got), key(paths[0]));
                         }
-                        let any = trace(
-                            &corners,
-                            &patch,
-                            &mut v,
-                            n,
-                            &ray,
-                            range,
-                            Query::Any,
-                            &mut stats,
-                        );
+                        let any = trace(&call(Query::Any), &mut v, &mut stats);
                         assert_eq!(any.is_some(), want.is_some());
                         hits += want.is_some() as u32;
                         rays += 1;
