@@ -250,9 +250,10 @@ typedef struct mw_mesh_options {
     uint32_t n;
     /* Patches per side P, dividing N: each triangle becomes P x P Embree primitives, each
      * with its own shell, so that Embree's BVH skips empty space. 0: the automatic choice,
-     * per mesh: the largest divisor of N up to 8 (or N / 64, where that is more) and N / 2
-     * that keeps triangles x P x P within about a million primitives (P = 8 up to 16,384
-     * triangles, 1 from 262,144). */
+     * per mesh, keeping triangles x P x P within about a million primitives: the fewest that
+     * make patches of at most 8 cells a side (each of whose microtriangles is tested) where
+     * they fit, else the largest divisor of N up to 8 or N / 8 that fits (P = 8 at N = 64 up
+     * to 16,384 triangles, 1 from 262,144). */
     uint32_t patches_per_side;
     /* 1: walks descend through a hierarchy of sub-triangles inside large patches (the
      * default); 0: each patch is walked whole, as the paper does. */

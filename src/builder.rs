@@ -55,10 +55,11 @@ impl<D: Displacement> DisplacedMeshBuilder<D> {
 
     /// Patches per side `P` (must divide `N`): each base triangle becomes `P²` Embree
     /// primitives, each with its own shell, so that Embree's BVH skips empty space. The
-    /// default ([`auto_per_side`](crate::patch::auto_per_side)) is the largest divisor of `N`
-    /// up to 8 (or `N / 64`, where that is more) and `N / 2` that keeps the mesh within about a
-    /// million primitives (`P = 8` up to 16,384 triangles, 1 from 262,144). The microtriangles
-    /// do not change.
+    /// default ([`auto_per_side`](crate::patch::auto_per_side)) keeps the mesh within about a
+    /// million primitives: the fewest that make patches of at most 8 cells a side (whose every
+    /// microtriangle is tested, the fastest way through a patch) where that fits, else the
+    /// largest divisor of `N` up to 8 or `N / 8` that does (`P = 8` at `N = 64` up to 16,384
+    /// triangles, 1 from 262,144). The microtriangles do not change.
     pub fn patches(mut self, per_side: u32) -> Self {
         self.patches = Some(per_side);
         self

@@ -236,9 +236,9 @@ struct SceneArgs {
     /// Displacement amplitude (mesh units), for --obj.
     #[arg(long, default_value_t = 0.05)]
     amp: f32,
-    /// The walk's patches per side P (dividing N; default: the automatic choice, P = 8 for
-    /// meshes up to 16,384 triangles, or N / 64 where that is more and fits, fewer for larger
-    /// ones).
+    /// The walk's patches per side P (dividing N; default: the automatic choice, patches of at
+    /// most 8 cells a side where about a million primitives hold them, else up to 8 or N / 8 a
+    /// side that fit: P = 8 at N = 64 for meshes up to 16,384 triangles, fewer for larger ones).
     #[arg(long)]
     patches: Option<u32>,
 }
