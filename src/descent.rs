@@ -9,7 +9,7 @@
 //! do: no assumption about the shell is needed. Sub-triangles are visited nearest box first,
 //! skipping those behind the best hit so far, down to a few cells a side, where every
 //! microtriangle is tested with the walk's own watertight test and refinement, on vertices
-//! from [`DisplacedMesh::displaced`]: the same microtriangles as `pretess`, exact by
+//! from `DisplacedMesh::displaced`: the same microtriangles as `pretess`, exact by
 //! construction.
 
 use std::sync::OnceLock;

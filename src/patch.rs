@@ -55,10 +55,10 @@ pub(crate) fn cache_slot(levels: u32, depth: u32, index: usize, c: usize) -> Opt
 
 /// The patches per side a mesh of `triangles` base triangles at resolution `N` gets unless
 /// told otherwise, keeping the patches (`triangles x P²`) within [`PRIMITIVE_BUDGET`] and at
-/// least two cells a side: the fewest that make patches of at most [`rows::MAX_SIDE`] cells a
-/// side (traced by testing every microtriangle, [`crate::leaf::rows`], cheaper than a walk)
+/// least two cells a side: the fewest that make patches of at most 8 (`rows::MAX_SIDE`) cells a
+/// side (traced by testing every microtriangle, `leaf::rows`, cheaper than a walk)
 /// where the budget holds them; else, or where that is more, the largest divisor of `N` not
-/// above [`MAX_PER_SIDE`] or `N / rows::MAX_SIDE`; 1 if none does. Small meshes get many patches
+/// above 8 (`MAX_PER_SIDE`) or `N / 8`; 1 if none does. Small meshes get many patches
 /// (Embree's BVH skips the empty parts of a triangle's shell at less cost than the walk's
 /// hierarchy inside fewer, larger patches); large ones one per triangle, the walk's hierarchy
 /// inside it doing that work instead, so that the build costs what the base mesh does.

@@ -319,7 +319,7 @@ impl HeightMap {
     /// The smallest and largest 16-bit texel value over columns `i0..=i1` and rows `j0..=j1`
     /// (rows counted from the bottom), exactly, from the min-max pyramid.
     ///
-    /// A small rectangle (at most [`SCAN_CHUNKS`] runs of [`LANES`] texels) is scanned, a row's
+    /// A small rectangle (at most `SCAN_CHUNKS` runs of `LANES` texels) is scanned, a row's
     /// texels side by side. A larger one is split at a pyramid level whose blocks are about a
     /// quarter of its shorter side: the blocks wholly inside it are scanned at that level, and
     /// each block straddling its border contributes the part inside the rectangle, found the
