@@ -17,12 +17,11 @@ use std::sync::OnceLock;
 use glam::{DVec3, Vec3};
 
 use crate::displacement::Displacement;
-use crate::grid::{Cell, GridVertex};
+use crate::grid::GridVertex;
 use crate::leaf::{Framed, Leaf, SLOTS, for_each_slot};
 use crate::mesh::{BaseCorners, DisplacedMesh, MAX_TILE_CELLS, MAX_TILE_VERTICES};
-use crate::microtriangle::refine;
 use crate::patch::{self, Patch};
-use crate::walk::{MicroHit, Query, WalkRay, WalkStats, cell_barycentrics};
+use crate::walk::{MicroHit, Query, WalkRay, WalkStats};
 
 /// Sub-triangles of at most this many cells a side are leaves: each of their microtriangles
 /// is tested.
@@ -458,36 +457,16 @@ impl<D: Displacement> Descent<'_, D> {
                 continue;
             }
             let p = c.slots.map(|s| points[s as usize]);
-            let cell = leaf.cell(c);
-            self.test(cell, &cell.vertices(), p, tmax);
+            let g = leaf.cell(c).vertices();
+            let range = [self.tmin, tmax];
+            if let Some(h) = MicroHit::refined(self.ray, self.patch.prim, g, p, range, self.n) {
+                self.best = Some(h);
+            }
             if self.done() {
                 break;
             }
         }
         self.stats.cells += tested;
-    }
-
-    /// Records the hit of the microtriangle of `cell` (grid vertices `g`, displaced points `p`)
-    /// that the watertight test found with `t` in `[tmin, tmax]`, as the walk does: `refine`
-    /// says where.
-    fn test(&mut self, cell: Cell, g: &[GridVertex; 3], p: [Vec3; 3], tmax: f32) {
-        let line = &self.ray.line;
-        let Some((t, lambda)) = refine(line.o.as_vec3(), line.d.as_vec3(), p[0], p[1], p[2]) else {
-            return;
-        };
-        let t = t as f32;
-        if !(t >= self.tmin && t <= tmax) {
-            return;
-        }
-        let [u, v] = cell_barycentrics(lambda, [&g[0], &g[1], &g[2]], cell, self.n);
-        self.best = Some(MicroHit {
-            prim: self.patch.prim,
-            t,
-            u,
-            v,
-            cell,
-            points: p,
-        });
     }
 }
 
@@ -557,6 +536,7 @@ fn scan_leaf_cells(region: &Region, n: u32) -> Leaf {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::grid::Cell;
 
     /// Every cell of a patch in exactly one leaf, for even and odd sides.
     #[test]

@@ -663,15 +663,6 @@ impl<D: Displacement> DisplacedMesh<D> {
         tile.is_some() && self.cache.is_some()
     }
 
-    /// `region`'s heights from tile `tile` of the cache into `out`, if it holds them.
-    #[inline]
-    pub(crate) fn cached_heights(&self, tile: Option<u64>, out: &mut [f32]) -> bool {
-        match (tile, &self.cache) {
-            (Some(tile), Some(cache)) => cache.get(tile, out),
-            _ => false,
-        }
-    }
-
     /// [`Self::tile_heights`] where `tile` is `Some`, computed where it is not or another
     /// thread is filling it: how many heights were computed (0 when the cache had them).
     pub(crate) fn heights_into(
@@ -1466,28 +1457,19 @@ mod tests {
                         grid[index as usize].map(|b| b.clamp(tri[0], tri[1]))
                     );
                     // Every grid vertex's (unclamped) height lies inside.
-                    let patch = mesh.patch(id);
-                    let (m, v) = (patch.m, patch.corners);
-                    let (d1, d2) = (
-                        [0, 1, 2].map(|k| (v[1][k] - v[0][k]) / m),
-                        [0, 1, 2].map(|k| (v[2][k] - v[0][k]) / m),
-                    );
-                    for a in 0..=m {
-                        for b in 0..=m - a {
-                            let g = [0, 1, 2].map(|k| v[0][k] + a * d1[k] + b * d2[k]);
-                            let (base, _, uv) = c.interpolate(&g);
-                            let h = mesh.displacement().height(&crate::displacement::BasePoint {
-                                prim,
-                                bary: [0.0; 3],
-                                position: base,
-                                uv,
-                            });
-                            assert!(
-                                lo <= h && h <= hi,
-                                "{h} outside [{lo}, {hi}] at {g:?} of patch {id}"
-                            );
-                        }
-                    }
+                    mesh.patch(id).for_each_vertex(|_, g| {
+                        let (base, _, uv) = c.interpolate(&g);
+                        let h = mesh.displacement().height(&crate::displacement::BasePoint {
+                            prim,
+                            bary: [0.0; 3],
+                            position: base,
+                            uv,
+                        });
+                        assert!(
+                            lo <= h && h <= hi,
+                            "{h} outside [{lo}, {hi}] at {g:?} of patch {id}"
+                        );
+                    });
                     // The box is the shell's corner lines' box, rounded outwards, widened by
                     // the slack.
                     let s = mesh.patch_shell(id);

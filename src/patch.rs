@@ -184,13 +184,10 @@ impl Patch {
     /// The grid vertex numbered `index` (the inverse of [`Patch::vertex_number`]), in order:
     /// calls `f(number, vertex)` for every grid vertex of the patch.
     pub fn for_each_vertex(&self, mut f: impl FnMut(usize, GridVertex)) {
-        let s = if self.upper { -1 } else { 1 };
-        let l = self.limit;
         let mut number = 0;
         for a in 0..=self.m {
             for b in 0..=self.m - a {
-                let c = self.m - a - b;
-                f(number, [l[0] + s * a, l[1] + s * b, l[2] + s * c]);
+                f(number, self.local(a, b));
                 number += 1;
             }
         }

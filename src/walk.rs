@@ -81,6 +81,38 @@ pub struct MicroHit {
 }
 
 impl MicroHit {
+    /// The hit of the microtriangle of triangle `prim` (of a grid of `n` cells a side) with
+    /// grid vertices `g` (in [`Cell::vertices`] order) and displaced points `points`, which the
+    /// watertight test found: `t` and weights recomputed in double precision ([`refine`]).
+    /// `None` with `t` outside `[tmin, tmax]`, or for a microtriangle that rounding collapsed to
+    /// a segment or point: it has no inside to hit, and its neighbours cover the surface there.
+    pub(crate) fn refined(
+        ray: &WalkRay,
+        prim: u32,
+        g: [GridVertex; 3],
+        points: [Vec3; 3],
+        [tmin, tmax]: [f32; 2],
+        n: u32,
+    ) -> Option<MicroHit> {
+        let line = &ray.line;
+        let [a, b, c] = points;
+        let (t, lambda) = refine(line.o.as_vec3(), line.d.as_vec3(), a, b, c)?;
+        let t = t as f32;
+        if !(t >= tmin && t <= tmax) {
+            return None;
+        }
+        let cell = Cell::from_vertices(&g, n);
+        let [u, v] = cell_barycentrics(lambda, [&g[0], &g[1], &g[2]], cell, n);
+        Some(MicroHit {
+            prim,
+            t,
+            u,
+            v,
+            cell,
+            points,
+        })
+    }
+
     /// The microtriangle's geometric normal `(b - a) x (c - a)`, unnormalised.
     pub fn normal(&self) -> Vec3 {
         normal(self.points[0], self.points[1], self.points[2])
@@ -270,9 +302,17 @@ pub(crate) fn enters_shell<D: Displacement>(
         return true;
     }
     let crossings = mesh.patch_shell_of(id, patch, corners).crossings(&ray.line);
-    intervals(&crossings)
-        .find(|(_, exit)| exit.is_none_or(|x| x.t >= tmin as f64))
-        .is_some_and(|(entry, _)| entry.t.max(tmin as f64) <= tmax as f64)
+    first_entry(&crossings, tmin, tmax).is_some()
+}
+
+/// Where the ray first enters the shell with these crossings within `[tmin, tmax]`: the
+/// entry's `t` (the ray's start if it starts inside).
+fn first_entry(crossings: &Crossings, tmin: f32, tmax: f32) -> Option<f64> {
+    let (t_lo, t_hi) = (tmin as f64, tmax as f64);
+    intervals(crossings)
+        .find(|(_, exit)| exit.is_none_or(|x| x.t >= t_lo))
+        .map(|(entry, _)| entry.t.max(t_lo))
+        .filter(|&t| t <= t_hi)
 }
 
 impl<D: Displacement> Walker<'_, D> {
@@ -285,14 +325,7 @@ impl<D: Displacement> Walker<'_, D> {
     /// Where the ray first enters the shell with these crossings within `[tmin, t]`, `t` the
     /// nearest hit so far or `tmax`: the entry's `t` (the ray's start if it starts inside).
     fn entry(&self, crossings: &Crossings) -> Option<f64> {
-        let (t_lo, t_hi) = (
-            self.tmin as f64,
-            self.best.map_or(self.tmax, |b| b.t) as f64,
-        );
-        intervals(crossings)
-            .find(|(_, exit)| exit.is_none_or(|x| x.t >= t_lo))
-            .map(|(entry, _)| entry.t.max(t_lo))
-            .filter(|&t| t <= t_hi)
+        first_entry(crossings, self.tmin, self.best.map_or(self.tmax, |b| b.t))
     }
 
     /// Walks every interval of the ray inside the current patch's shell (with these
@@ -531,30 +564,11 @@ impl<D: Displacement> Walker<'_, D> {
         if intersect_framed(a.framed, b.framed, c.framed, self.tmin, tmax).is_none() {
             return;
         }
-        let Some((t, lambda)) = self.refined([a.point, b.point, c.point], tmax) else {
-            return;
-        };
-        let cell = Cell::from_vertices(&[a.g, b.g, c.g], self.n as u32);
-        let [u, v] = cell_barycentrics(lambda, [&a.g, &b.g, &c.g], cell, self.n as u32);
-        self.best = Some(MicroHit {
-            prim: self.prim,
-            t,
-            u,
-            v,
-            cell,
-            points: [a.point, b.point, c.point],
-        });
-    }
-
-    /// `t` (in `[tmin, tmax]`) and barycentric weights of the ray's hit of the triangle `p`,
-    /// which the watertight test found, recomputed in double precision (see [`refine`]).
-    /// `None` outside the range, or for a microtriangle that rounding collapsed to a segment or
-    /// point: it has no inside to hit, and its neighbours cover the surface there.
-    fn refined(&self, p: [Vec3; 3], tmax: f32) -> Option<(f32, [f64; 3])> {
-        let line = &self.ray.line;
-        let (t, l) = refine(line.o.as_vec3(), line.d.as_vec3(), p[0], p[1], p[2])?;
-        let t = t as f32;
-        (t >= self.tmin && t <= tmax).then_some((t, l))
+        let (g, points) = ([a.g, b.g, c.g], [a.point, b.point, c.point]);
+        let range = [self.tmin, tmax];
+        if let Some(h) = MicroHit::refined(self.ray, self.prim, g, points, range, self.n as u32) {
+            self.best = Some(h);
+        }
     }
 
     /// Walks one interval of the ray inside the shell, from its entry to its exit cell.

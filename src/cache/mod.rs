@@ -271,19 +271,6 @@ impl TileCache {
         Lookup::Filled
     }
 
-    /// Tile `tile`'s values into `out`, if the cache holds them (a hit, counted as one); `false`
-    /// otherwise (not counted: the caller then fills the tile with [`Self::get_or_fill`], which
-    /// counts the miss).
-    #[inline]
-    pub fn get<W: Word>(&self, tile: u64, out: &mut [W]) -> bool {
-        let tag = self.tag(self.slot(tile));
-        let hit = tag != BUSY && tag != EMPTY && self.read(tag, tile, out);
-        if hit {
-            self.counts.add([1, 0]);
-        }
-        hit
-    }
-
     /// Word `index` of tile `tile` (whose blocks are `len` words), if the cache holds the tile
     /// (a hit, counted as one); `None` otherwise (not counted: the caller then fills the tile
     /// with [`Self::get_or_fill`], which counts the miss).

@@ -17,11 +17,10 @@ use std::cell::RefCell;
 use glam::Vec3;
 
 use crate::displacement::Displacement;
-use crate::grid::Cell;
 use crate::mesh::{BaseCorners, DisplacedMesh, LANES};
-use crate::microtriangle::{WatertightRay, intersect_framed, refine};
+use crate::microtriangle::{WatertightRay, intersect_framed};
 use crate::patch::Patch;
-use crate::walk::{MicroHit, Query, WalkRay, WalkStats, cell_barycentrics};
+use crate::walk::{MicroHit, Query, WalkRay, WalkStats};
 
 /// The most cells a side of a sub-triangle traced here.
 pub(crate) const MAX_SIDE: i32 = 8;
@@ -141,18 +140,6 @@ impl Vertices {
         let [a, b, c] = at.map(|i| self.framed(i));
         intersect_framed(a, b, c, tmin, tmax)?;
         let points = at.map(|i| self.point(i));
-        let line = &ray.line;
-        let (t, lambda) = refine(
-            line.o.as_vec3(),
-            line.d.as_vec3(),
-            points[0],
-            points[1],
-            points[2],
-        )?;
-        let t = t as f32;
-        if !(t >= tmin && t <= tmax) {
-            return None;
-        }
         let (a, b) = (batch.row as i32, (batch.column as u32 + l) as i32);
         let local = if batch.upper {
             [(a, b + 1), (a + 1, b), (a + 1, b + 1)]
@@ -160,16 +147,7 @@ impl Vertices {
             [(a + 1, b), (a, b + 1), (a, b)]
         };
         let g = local.map(|(a, b)| region.local(a, b));
-        let cell = Cell::from_vertices(&g, n);
-        let [u, v] = cell_barycentrics(lambda, [&g[0], &g[1], &g[2]], cell, n);
-        Some(MicroHit {
-            prim: corners.prim,
-            t,
-            u,
-            v,
-            cell,
-            points,
-        })
+        MicroHit::refined(ray, corners.prim, g, points, [tmin, tmax], n)
     }
 
     /// The cells `(a, b, c)` for `a`, `b` and `c` at vertex numbers `ia + l`, `ib + l` and
@@ -250,20 +228,18 @@ pub(crate) fn trace_patch<D: Displacement>(
     let corners = mesh.base_corners(patch.prim);
     let tile = mesh.tile(id, 0, 0, &patch);
     let run = |v: &mut Vertices, stats: &mut WalkStats| {
-        let out = &mut v.heights[..patch.vertex_count()];
-        if !mesh.cached_heights(tile, out) {
-            // Without a cache to keep them, heights cost far more than the shell's crossings:
-            // where the walk's shell holds the patch's microtriangles, a ray that passes it by
-            // has none to hit. (A tile the cache keeps is filled at once: tested by rows on
-            // later rays, a patch costs less time than its crossings.)
-            if !mesh.caches_tile(tile)
-                && mesh.walks(id)
-                && !crate::walk::enters_shell(mesh, id, &patch, &corners, ray, range)
-            {
-                return None;
-            }
-            stats.heights += mesh.heights_into(&corners, &patch, tile, out);
+        // Without a cache to keep them, heights cost far more than the shell's crossings: where
+        // the walk's shell holds the patch's microtriangles, a ray that passes it by has none to
+        // hit. (A tile the cache keeps is filled at once: tested by rows on later rays, a patch
+        // costs less time than its crossings.)
+        if !mesh.caches_tile(tile)
+            && mesh.walks(id)
+            && !crate::walk::enters_shell(mesh, id, &patch, &corners, ray, range)
+        {
+            return None;
         }
+        let out = &mut v.heights[..patch.vertex_count()];
+        stats.heights += mesh.heights_into(&corners, &patch, tile, out);
         let call = Call {
             corners: &corners,
             region: &patch,
@@ -446,6 +422,7 @@ mod tests {
 
     use super::*;
     use crate::displacement::Fbm;
+    use crate::grid::Cell;
     use crate::leaf::Rng;
     use crate::mesh::MeshData;
 
@@ -505,23 +482,9 @@ mod tests {
             {
                 continue;
             }
-            let l = &ray.line;
-            let Some((t, lambda)) = refine(l.o.as_vec3(), l.d.as_vec3(), p[0], p[1], p[2]) else {
-                continue;
-            };
-            let t = t as f32;
-            if !(t >= tmin && t <= t_hi) {
-                continue;
+            if let Some(h) = MicroHit::refined(ray, patch.prim, g, p, [tmin, t_hi], n) {
+                best = Some(h);
             }
-            let [u, v] = cell_barycentrics(lambda, [&g[0], &g[1], &g[2]], cell, n);
-            best = Some(MicroHit {
-                prim: patch.prim,
-                t,
-                u,
-                v,
-                cell,
-                points: p,
-            });
         }
         best
     }
