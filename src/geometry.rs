@@ -185,7 +185,7 @@ fn first_accepted<D: Displacement>(
     if !(lane.tnear <= lane.tfar) || lane.tnear.is_nan() {
         return None;
     }
-    let walk_ray = WalkRay::new(lane.origin, lane.dir)?;
+    let walk_ray = prepared(lane.origin, lane.dir)?;
     let mut stats = WalkStats::default();
     let mut tmin = lane.tnear;
     let mut found = None;
@@ -211,6 +211,28 @@ fn first_accepted<D: Displacement>(
     }
     state.log.count(&stats, 1, general);
     found
+}
+
+thread_local! {
+    /// The ray this thread prepared last, by its origin's and direction's bits.
+    static LAST_RAY: std::cell::Cell<Option<([u32; 6], WalkRay)>> =
+        const { std::cell::Cell::new(None) };
+}
+
+/// [`WalkRay::new`], prepared once for the several patches Embree asks about one ray.
+#[inline]
+fn prepared(origin: Vec3, dir: Vec3) -> Option<WalkRay> {
+    let o = origin.to_array().map(f32::to_bits);
+    let d = dir.to_array().map(f32::to_bits);
+    let key = [o[0], o[1], o[2], d[0], d[1], d[2]];
+    LAST_RAY.with(|last| match last.get() {
+        Some((k, ray)) if k == key => Some(ray),
+        _ => {
+            let ray = WalkRay::new(origin, dir)?;
+            last.set(Some((key, ray)));
+            Some(ray)
+        }
+    })
 }
 
 /// Origins farther than this from 0 on some axis are checked against [`collapses`].

@@ -13,6 +13,7 @@ use crate::cache::{CacheStats, DEFAULT_CACHE_BYTES, Lookup, TileCache};
 use crate::displacement::{BasePoint, BaseTriangle, Displacement, round_down, round_up};
 use crate::error::{Error, Result};
 use crate::grid::{Cell, GridVertex};
+use crate::leaf::rows;
 use crate::patch::{self, Patch};
 use crate::shell::Shell;
 
@@ -613,7 +614,13 @@ impl<D: Displacement> DisplacedMesh<D> {
         let bounds_blocks = if self.cached_levels > 0 { patches } else { 0 };
         // Blocks of a leaf's heights, else (leaves too large to cache) of bounds only.
         let values = if leaf <= MAX_TILE_CELLS {
-            ((leaf + 1) * (leaf + 2) / 2) as usize
+            // Patches traced child by child keep their children's boxes too.
+            let boxes = if self.leaf_depth == 0 && rows::culls_children(m) {
+                rows::BOX_WORDS
+            } else {
+                0
+            };
+            ((leaf + 1) * (leaf + 2) / 2) as usize + boxes
         } else if bounds_blocks > 0 {
             patch::cached_per_patch(self.cached_levels)
         } else {
@@ -672,16 +679,50 @@ impl<D: Displacement> DisplacedMesh<D> {
         tile: Option<u64>,
         out: &mut [f32],
     ) -> u64 {
-        let lookup = match tile {
-            Some(tile) => self.tile_heights(c, region, tile, out),
-            None => Lookup::Busy,
+        let fill = |out: &mut [f32]| self.region_heights(c, region, out);
+        let computed = match tile {
+            Some(tile) => self.cached_or(tile, out, fill),
+            None => {
+                fill(out);
+                true
+            }
         };
-        match lookup {
-            Lookup::Hit => 0,
-            Lookup::Filled => out.len() as u64,
-            Lookup::Busy => {
-                self.region_heights(c, region, out);
-                out.len() as u64
+        computed as u64 * out.len() as u64
+    }
+
+    /// Values `offset..offset + out.len()` of tile `tile` (of `len` values) from the cache into
+    /// `out`, if it holds them ([`TileCache::get_part`]): whether it did.
+    #[inline]
+    pub(crate) fn cached_part(
+        &self,
+        tile: u64,
+        len: usize,
+        offset: usize,
+        out: &mut [f32],
+    ) -> bool {
+        self.cache
+            .as_ref()
+            .is_some_and(|c| c.get_part(tile, len, offset, out))
+    }
+
+    /// Tile `tile`'s values from the cache into `out`, else computed by `fill` (and cached,
+    /// unless there is no cache or another thread is filling the tile): whether `fill` ran.
+    pub(crate) fn cached_or(
+        &self,
+        tile: u64,
+        out: &mut [f32],
+        mut fill: impl FnMut(&mut [f32]),
+    ) -> bool {
+        match self
+            .cache
+            .as_ref()
+            .map(|c| c.get_or_fill(tile, out, &mut fill))
+        {
+            Some(Lookup::Hit) => false,
+            Some(Lookup::Filled) => true,
+            Some(Lookup::Busy) | None => {
+                fill(out);
+                true
             }
         }
     }

@@ -129,18 +129,23 @@ impl Patch {
     /// its edges' midpoints: the three at its corners (0, 1, 2), then the middle one, which
     /// points the other way. They tile the patch's cells exactly once.
     pub fn children(&self) -> [Patch; 4] {
+        [0, 1, 2, 3].map(|c| self.child(c))
+    }
+
+    /// Child `c` of [`Patch::children`].
+    #[inline(always)]
+    pub fn child(&self, c: usize) -> Patch {
         debug_assert!(self.m % 2 == 0, "children of an odd patch");
-        let [a, b, c] = self.corners;
+        let [a, b, d] = self.corners;
         let mid = |p: GridVertex, q: GridVertex| [0, 1, 2].map(|k| (p[k] + q[k]) / 2);
-        let (ab, bc, ca) = (mid(a, b), mid(b, c), mid(c, a));
-        let h = self.m / 2;
-        let up = self.upper;
-        [
-            Patch::new(self.prim, h, up, [a, ab, ca]),
-            Patch::new(self.prim, h, up, [ab, b, bc]),
-            Patch::new(self.prim, h, up, [ca, bc, c]),
-            Patch::new(self.prim, h, !up, [bc, ca, ab]),
-        ]
+        let (h, up) = (self.m / 2, self.upper);
+        let (upper, corners) = match c {
+            0 => (up, [a, mid(a, b), mid(d, a)]),
+            1 => (up, [mid(a, b), b, mid(b, d)]),
+            2 => (up, [mid(d, a), mid(b, d), d]),
+            _ => (!up, [mid(b, d), mid(d, a), mid(a, b)]),
+        };
+        Patch::new(self.prim, h, upper, corners)
     }
 
     /// Whether grid vertex `g` lies in the patch: a lower patch is where every coordinate is at
@@ -163,6 +168,12 @@ impl Patch {
         [l[0] + s * a, l[1] + s * b, l[2] + s * (self.m - a - b)]
     }
 
+    /// The `(a, b)` in its own frame ([`Patch::local`]) of grid vertex `g`, which it contains.
+    #[inline]
+    pub(crate) fn local_of(&self, g: &GridVertex) -> [usize; 2] {
+        [0, 1].map(|k| (g[k] - self.limit[k]).unsigned_abs() as usize)
+    }
+
     /// Its grid vertices: `(m + 1)(m + 2) / 2`.
     #[inline]
     pub fn vertex_count(&self) -> usize {
@@ -174,8 +185,7 @@ impl Patch {
     /// first coordinate's distance from the limit, then the second's.
     #[inline]
     pub fn vertex_number(&self, g: &GridVertex) -> usize {
-        let d = |k: usize| (g[k] - self.limit[k]).unsigned_abs() as usize;
-        let (a, b) = (d(0), d(1));
+        let [a, b] = self.local_of(g);
         let m = self.m as usize;
         // Rows 0..a hold m + 1, m, ..., m + 2 - a vertices.
         a * (2 * m + 3 - a) / 2 + b

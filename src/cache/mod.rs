@@ -13,8 +13,8 @@
 //!   of words allocated since the cache was made, which serves as the epoch (a block at virtual
 //!   offset `v` is still intact as long as allocation has not gone past `v + arena`);
 //! - lookups take no lock: read the tag, copy the block, then check that allocation has not
-//!   lapped it and that the block's header names the tile asked for (so a lookup never returns
-//!   another tile's data, or data being overwritten);
+//!   lapped it and that the block's header names the tile and the length asked for (so a lookup
+//!   never returns another tile's data, or data being overwritten);
 //! - one thread fills a missing tile, under a try-lock in its tag; others asking meanwhile
 //!   compute what they need themselves rather than wait;
 //! - a filler writes its block only if no thread of the segment's previous lap is still
@@ -95,8 +95,16 @@ impl Word for u32 {
 /// A tag whose tile a thread is filling: the try-lock.
 const BUSY: u64 = u64::MAX - 1;
 
-/// Words of a block's header: the tile's id, as two words.
+/// Words of a block's header: its key ([`key`]), as two words.
 const HEADER: u64 = 2;
+
+/// The key a block of `len` values of tile `tile` is kept under: the tile's id and, in its top
+/// 16 bits, the length, so that a lookup of another length never reads a block as its own.
+#[inline]
+fn key(tile: u64, len: u64) -> u64 {
+    debug_assert!(tile < 1 << 48 && len < 1 << 16, "tile {tile}, {len} values");
+    tile | len << 48
+}
 
 /// What a lookup gave.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -239,7 +247,7 @@ impl TileCache {
         let len = out.len() as u64;
         let at = self.slot(tile);
         let tag = self.tag(at);
-        if tag != BUSY && tag != EMPTY && self.read(tag, tile, out) {
+        if tag != BUSY && tag != EMPTY && self.read(tag, tile, len, 0, out) {
             self.counts.add([1, 0]);
             return Lookup::Hit;
         }
@@ -261,8 +269,9 @@ impl TileCache {
             // Anyone reading this block's old contents sees the allocation above (the fence
             // orders it before these stores), so discards what it read.
             fence(Ordering::Release);
-            block[0].store(tile as u32, Ordering::Relaxed);
-            block[1].store((tile >> 32) as u32, Ordering::Relaxed);
+            let key = key(tile, len);
+            block[0].store(key as u32, Ordering::Relaxed);
+            block[1].store((key >> 32) as u32, Ordering::Relaxed);
             for (w, x) in block[HEADER as usize..].iter().zip(out.iter()) {
                 w.store(x.to_word(), Ordering::Relaxed);
             }
@@ -277,40 +286,53 @@ impl TileCache {
     #[inline]
     pub fn get_word(&self, tile: u64, len: usize, index: usize) -> Option<u32> {
         debug_assert!(index < len);
-        let tag = self.tag(self.slot(tile));
-        if tag == BUSY || tag == EMPTY {
-            return None;
-        }
-        let block = self.block(tag, HEADER + len as u64)?;
-        let id = block[0].load(Ordering::Relaxed) as u64
-            | (block[1].load(Ordering::Relaxed) as u64) << 32;
-        let w = block[HEADER as usize + index].load(Ordering::Relaxed);
-        // As in `read`.
-        fence(Ordering::Acquire);
-        let frontier = self.next.load(Ordering::Relaxed);
-        (id == tile && frontier <= tag + self.arena_words()).then(|| {
+        let mut w = [0u32];
+        let found = self.lookup(tile, len, index, &mut w);
+        if found {
             self.counts.add([1, 0]);
-            w
-        })
+        }
+        found.then_some(w[0])
     }
 
-    /// Copies the block at virtual offset `v` into `out` if it is intact and holds `tile`.
+    /// Words `offset..offset + out.len()` of tile `tile` (whose blocks are `len` words) into
+    /// `out`, if the cache holds the tile: whether it did. A lookup that finds a tile counts as
+    /// a hit, except one past its first word (the rest of a tile found a moment ago); one that
+    /// does not is not counted (the caller then fills the tile with [`Self::get_or_fill`],
+    /// which counts the miss).
     #[inline]
-    fn read<W: Word>(&self, v: u64, tile: u64, out: &mut [W]) -> bool {
-        let len = out.len() as u64;
+    pub fn get_part<W: Word>(&self, tile: u64, len: usize, offset: usize, out: &mut [W]) -> bool {
+        let found = self.lookup(tile, len, offset, out);
+        if found && offset == 0 {
+            self.counts.add([1, 0]);
+        }
+        found
+    }
+
+    /// [`Self::get_part`], counting nothing.
+    #[inline]
+    fn lookup<W: Word>(&self, tile: u64, len: usize, offset: usize, out: &mut [W]) -> bool {
+        debug_assert!(offset + out.len() <= len);
+        let tag = self.tag(self.slot(tile));
+        tag != BUSY && tag != EMPTY && self.read(tag, tile, len as u64, offset, out)
+    }
+
+    /// Copies words `offset..` of the block at virtual offset `v` (of `len` words) into `out`
+    /// if it is intact and holds `tile`.
+    #[inline]
+    fn read<W: Word>(&self, v: u64, tile: u64, len: u64, offset: usize, out: &mut [W]) -> bool {
         let Some(block) = self.block(v, HEADER + len) else {
             return false;
         };
         let id = block[0].load(Ordering::Relaxed) as u64
             | (block[1].load(Ordering::Relaxed) as u64) << 32;
-        for (x, w) in out.iter_mut().zip(&block[HEADER as usize..]) {
+        for (x, w) in out.iter_mut().zip(&block[HEADER as usize + offset..]) {
             *x = W::from_word(w.load(Ordering::Relaxed));
         }
         // If any word read was written by a later allocation's filler, its release fence
         // synchronises with this fence, so the load below sees that allocation.
         fence(Ordering::Acquire);
         let frontier = self.next.load(Ordering::Relaxed);
-        id == tile && frontier <= v + self.arena_words()
+        id == key(tile, len) && frontier <= v + self.arena_words()
     }
 
     /// Bump-allocates `words` within one segment, for writing now: `None` if a block that

@@ -4,6 +4,14 @@
 //! row by row. The cells of a row read their vertices from two rows of the vertex table,
 //! each at consecutive places, so four cells' vertices are three runs of four values.
 //!
+//! A patch of an even number of cells a side, 4 or more, keeps its four children's boxes
+//! ([`Patch::children`]) in its tile before its heights: a ray is tested against the four boxes
+//! and only the children whose box it meets within its interval are traced, nearest first,
+//! until a hit is nearer than the next box (a ray that meets none reads no heights). The boxes
+//! bound the very points the cells are tested on, padded outwards and met within a padded
+//! interval, so no hit is lost. Boxes are computed when the tile is filled, so a patch has them
+//! only where the cache keeps its tile; without, it is traced whole.
+//!
 //! Nothing here decides differently from the reference: a vertex's displaced point and its
 //! frame are the values of [`crate::mesh::DisplacedMesh::displaced`] and
 //! [`WatertightRay::frame`] (up to the sign of a zero, which no comparison sees), the sign test
@@ -20,6 +28,7 @@ use crate::displacement::Displacement;
 use crate::mesh::{BaseCorners, DisplacedMesh, LANES};
 use crate::microtriangle::{WatertightRay, intersect_framed};
 use crate::patch::Patch;
+use crate::shell::Line;
 use crate::walk::{MicroHit, Query, WalkRay, WalkStats};
 
 /// The most cells a side of a sub-triangle traced here.
@@ -34,6 +43,31 @@ const CELLS: usize = 4;
 /// Entries of a vertex table: whole batches of [`LANES`], with room for [`CELLS`] values read
 /// from the last vertex on.
 pub(crate) const LEN: usize = (MAX_VERTICES + CELLS - 1).div_ceil(LANES) * LANES;
+
+/// Children of a patch ([`Patch::children`]).
+const CHILDREN: usize = 4;
+
+/// Words of a tile's children's boxes: their lower corners' x, y and z, then their upper
+/// corners', each coordinate of the four children side by side.
+pub(crate) const BOX_WORDS: usize = 6 * CHILDREN;
+
+/// The most words of a tile: its children's boxes, then the heights of a patch of
+/// [`MAX_SIDE`] cells a side.
+const MAX_TILE: usize = MAX_VERTICES + BOX_WORDS;
+
+/// Grid vertices of a child of a patch of [`MAX_SIDE`] cells a side.
+const CHILD_VERTICES: usize = ((MAX_SIDE / 2 + 1) * (MAX_SIDE / 2 + 2) / 2) as usize;
+
+/// How far (relative to the largest coordinate) a child's box is padded outwards, and (relative
+/// to `t`) the interval in which a ray meets it: far more than single-precision rounding.
+const PAD: f64 = 1.0 / (1u64 << 20) as f64;
+
+/// Whether patches of `m` cells a side keep their children's boxes in their tiles (and are
+/// traced child by child where the cache holds them).
+#[inline]
+pub(crate) fn culls_children(m: i32) -> bool {
+    m % 2 == 0 && (4..=MAX_SIDE).contains(&m)
+}
 
 /// `(row, column)` in its own frame ([`Patch::local`]) of each vertex number of a sub-triangle
 /// of `m` cells a side, by `m`; `(0, 0)` past its last vertex.
@@ -57,6 +91,52 @@ const LOCAL: [[[u8; 2]; LEN]; MAX_SIDE as usize + 1] = {
     t
 };
 
+/// The vertex numbers in a patch of `m` cells a side (by `m`) of the vertices of a child
+/// (by vertex number in the child), for each way a child lies in it: at its frame's origin,
+/// `m / 2` rows along, `m / 2` columns along, or (the middle child) mirrored, `(a, b)` of the
+/// child at `(m/2 - a, m/2 - b)` of the patch.
+const CHILD_AT: [[[u8; CHILD_VERTICES]; CHILDREN]; MAX_SIDE as usize + 1] = {
+    let mut t = [[[0; CHILD_VERTICES]; CHILDREN]; MAX_SIDE as usize + 1];
+    let mut m = 2;
+    while m <= MAX_SIDE as usize {
+        let h = m / 2;
+        let mut way = 0;
+        while way < CHILDREN {
+            let mut i = 0;
+            while i < (h + 1) * (h + 2) / 2 {
+                let [a, b] = LOCAL[h][i];
+                let (a, b) = (a as usize, b as usize);
+                let (a, b) = match way {
+                    0 => (a, b),
+                    1 => (h + a, b),
+                    2 => (a, h + b),
+                    _ => (h - a, h - b),
+                };
+                t[m][way][i] = (a * (2 * m + 3 - a) / 2 + b) as u8;
+                i += 1;
+            }
+            way += 1;
+        }
+        m += 2;
+    }
+    t
+};
+
+/// [`CHILD_AT`] for `child` of `patch`: where each of its vertices is in the patch's table.
+#[inline]
+fn child_at(patch: &Patch, child: &Patch) -> &'static [u8] {
+    let way = if child.upper != patch.upper {
+        3
+    } else {
+        match patch.local_of(&child.local(0, 0)) {
+            [0, 0] => 0,
+            [0, _] => 2,
+            _ => 1,
+        }
+    };
+    &CHILD_AT[patch.m as usize][way][..child.vertex_count()]
+}
+
 /// A sub-triangle's heights and displaced points, by vertex number, and the points in the ray's
 /// frame. Past the sub-triangle's vertices its entries hold whatever an earlier one left there:
 /// they fill lanes no cell reads.
@@ -66,9 +146,22 @@ pub(crate) struct Vertices {
     framed: [[f64; LEN]; 3],
 }
 
+/// A patch's tile and a table of vertices.
+struct Scratch {
+    tile: [f32; MAX_TILE],
+    vertices: Vertices,
+}
+
+impl Scratch {
+    const BLANK: Scratch = Scratch {
+        tile: [0.0; MAX_TILE],
+        vertices: Vertices::BLANK,
+    };
+}
+
 thread_local! {
-    /// Each thread's table (which would cost more to clear on every call than to fill).
-    static SCRATCH: RefCell<Vertices> = const { RefCell::new(Vertices::BLANK) };
+    /// Each thread's tables (which would cost more to clear on every call than to fill).
+    static SCRATCH: RefCell<Scratch> = const { RefCell::new(Scratch::BLANK) };
 }
 
 impl Vertices {
@@ -79,13 +172,13 @@ impl Vertices {
     };
 
     /// Displaces the grid vertices of `region` (of the triangle with corners `corners`) by
-    /// its heights (by vertex number) and puts them in `ray`'s frame.
+    /// its heights (by vertex number) and puts them in `ray`'s frame, if there is one.
     #[inline(always)]
-    fn fill(&mut self, corners: &BaseCorners, region: &Patch, ray: &WatertightRay) {
+    fn fill(&mut self, corners: &BaseCorners, region: &Patch, ray: Option<&WatertightRay>) {
         let v = self;
         let heights = &v.heights;
         let local = &LOCAL[region.m as usize];
-        let axes = ray.axes();
+        let axes = ray.map(|r| (r, r.axes()));
         let (origin, s) = (region.local(0, 0), if region.upper { -1 } else { 1 });
         for start in (0..region.vertex_count()).step_by(LANES) {
             let mut g = [[0; LANES]; 3];
@@ -105,10 +198,14 @@ impl Vertices {
                     p[k][l] = base[k][l] + normal[k][l] * h[l];
                 }
             }
-            let f = ray.frame_lanes(&p, axes);
-            for k in 0..3 {
-                v.point[k][start..start + LANES].copy_from_slice(&p[k]);
-                v.framed[k][start..start + LANES].copy_from_slice(&f[k]);
+            for (point, p) in v.point.iter_mut().zip(&p) {
+                point[start..start + LANES].copy_from_slice(p);
+            }
+            if let Some((ray, axes)) = axes {
+                let f = ray.frame_lanes(&p, axes);
+                for (framed, f) in v.framed.iter_mut().zip(&f) {
+                    framed[start..start + LANES].copy_from_slice(f);
+                }
             }
         }
     }
@@ -215,7 +312,8 @@ fn passing_avx2(framed: &[[f64; LEN]; 3], at: [usize; 3]) -> u32 {
 
 /// The nearest microtriangle of patch `id` of `mesh`, of at most [`MAX_SIDE`] cells a side,
 /// hit by `ray` with `t` in `[tmin, tmax]` (for [`Query::Any`], the first one found), its
-/// heights from the patch's tile in the cache when it holds them.
+/// heights (and its children's boxes, where it [`culls_children`]) from the patch's tile in the
+/// cache when it holds them.
 pub(crate) fn trace_patch<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     id: u32,
@@ -227,7 +325,46 @@ pub(crate) fn trace_patch<D: Displacement>(
     let patch = mesh.patch(id);
     let corners = mesh.base_corners(patch.prim);
     let tile = mesh.tile(id, 0, 0, &patch);
-    let run = |v: &mut Vertices, stats: &mut WalkStats| {
+    let call = Call {
+        corners: &corners,
+        region: &patch,
+        n: mesh.n(),
+        ray,
+        range,
+        query,
+    };
+    let count = patch.vertex_count();
+    let run = |scratch: &mut Scratch, stats: &mut WalkStats| {
+        let Scratch {
+            tile: values,
+            vertices: v,
+        } = scratch;
+        if let Some(tile) = tile.filter(|_| mesh.caches_tile(tile) && culls_children(patch.m)) {
+            // The tile: the children's boxes, then the heights, read only if the ray meets a box.
+            let len = BOX_WORDS + count;
+            let (boxes, heights) = values[..len].split_at_mut(BOX_WORDS);
+            if mesh.cached_part(tile, len, 0, boxes) {
+                let enter = entries(boxes, &ray.line, range);
+                if enter.iter().all(|&e| e == f64::INFINITY) {
+                    return None;
+                }
+                if !mesh.cached_part(tile, len, BOX_WORDS, heights) {
+                    // Overwritten since the boxes were read: the same heights again.
+                    mesh.region_heights(&corners, &patch, heights);
+                    stats.heights += count as u64;
+                }
+                return trace(&call, Some(Children { enter, heights }), v, stats);
+            }
+            let computed = mesh.cached_or(tile, &mut values[..len], |out| {
+                let (boxes, heights) = out.split_at_mut(BOX_WORDS);
+                mesh.region_heights(&corners, &patch, heights);
+                child_boxes(&corners, &patch, heights, boxes, v);
+            });
+            stats.heights += computed as u64 * count as u64;
+            let (boxes, heights) = values[..len].split_at(BOX_WORDS);
+            let enter = entries(boxes, &ray.line, range);
+            return trace(&call, Some(Children { enter, heights }), v, stats);
+        }
         // Without a cache to keep them, heights cost far more than the shell's crossings: where
         // the walk's shell holds the patch's microtriangles, a ray that passes it by has none to
         // hit. (A tile the cache keeps is filled at once: tested by rows on later rays, a patch
@@ -238,27 +375,122 @@ pub(crate) fn trace_patch<D: Displacement>(
         {
             return None;
         }
-        let out = &mut v.heights[..patch.vertex_count()];
+        let out = &mut v.heights[..count];
         stats.heights += mesh.heights_into(&corners, &patch, tile, out);
-        let call = Call {
-            corners: &corners,
-            region: &patch,
-            n: mesh.n(),
-            ray,
-            range,
-            query,
-        };
-        trace(&call, v, stats)
+        trace(&call, None, v, stats)
     };
     SCRATCH.with(|scratch| match scratch.try_borrow_mut() {
-        Ok(mut v) => run(&mut v, stats),
-        // In use further up this thread's stack (a filter function tracing a ray): a table of
+        Ok(mut scratch) => run(&mut scratch, stats),
+        // In use further up this thread's stack (a filter function tracing a ray): tables of
         // its own.
         Err(_) => {
-            let mut own = Vertices::BLANK;
+            let mut own = Scratch::BLANK;
             run(&mut own, stats)
         }
     })
+}
+
+/// Patch `region`'s children's boxes (of the triangle with corners `corners`), its heights
+/// `heights` (by vertex number), into `boxes` ([`BOX_WORDS`]): each box
+/// bounds the child's displaced grid vertices as [`Vertices::fill`] computes them (the points
+/// its cells are tested on), padded outwards by more than [`PAD`] times its largest coordinate.
+/// `v` is a table to work in.
+pub(crate) fn child_boxes(
+    corners: &BaseCorners,
+    region: &Patch,
+    heights: &[f32],
+    boxes: &mut [f32],
+    v: &mut Vertices,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the processor supports AVX2, the only feature `child_boxes_avx2` enables.
+        return unsafe { child_boxes_avx2(corners, region, heights, boxes, v) };
+    }
+    child_boxes_lanes(corners, region, heights, boxes, v)
+}
+
+/// [`child_boxes_lanes`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn child_boxes_avx2(
+    corners: &BaseCorners,
+    region: &Patch,
+    heights: &[f32],
+    boxes: &mut [f32],
+    v: &mut Vertices,
+) {
+    child_boxes_lanes(corners, region, heights, boxes, v)
+}
+
+/// [`child_boxes`], with whatever vectors the caller is compiled for.
+#[inline(always)]
+fn child_boxes_lanes(
+    corners: &BaseCorners,
+    region: &Patch,
+    heights: &[f32],
+    boxes: &mut [f32],
+    v: &mut Vertices,
+) {
+    for c in 0..CHILDREN {
+        let child = region.child(c);
+        for (h, &i) in v.heights.iter_mut().zip(child_at(region, &child)) {
+            *h = heights[i as usize];
+        }
+        // Lanes past the child's vertices are its first vertex again ([`LOCAL`]), with its
+        // height: they leave the bounds as they are.
+        let (count, lanes) = (
+            child.vertex_count(),
+            child.vertex_count().div_ceil(LANES) * LANES,
+        );
+        let first = v.heights[0];
+        v.heights[count..lanes].fill(first);
+        v.fill(corners, &child, None);
+        for k in 0..3 {
+            let (mut lo, mut hi) = ([f32::INFINITY; LANES], [f32::NEG_INFINITY; LANES]);
+            for run in v.point[k][..lanes].chunks_exact(LANES) {
+                for l in 0..LANES {
+                    lo[l] = if run[l] < lo[l] { run[l] } else { lo[l] };
+                    hi[l] = if run[l] > hi[l] { run[l] } else { hi[l] };
+                }
+            }
+            let lo = lo.into_iter().fold(f32::INFINITY, f32::min);
+            let hi = hi.into_iter().fold(f32::NEG_INFINITY, f32::max);
+            // Twice `PAD`, less at most half an ulp of rounding.
+            let pad = lo.abs().max(hi.abs()) * (2.0 * PAD as f32) + f32::MIN_POSITIVE;
+            boxes[k * CHILDREN + c] = lo - pad;
+            boxes[(3 + k) * CHILDREN + c] = hi + pad;
+        }
+    }
+}
+
+/// Where `line` enters each child's box (`boxes`, as [`child_boxes`] lays them out) within
+/// `[tmin, tmax]`, the box's interval padded by [`PAD`]; infinity where it misses it.
+#[inline(always)]
+fn entries(boxes: &[f32], line: &Line, [tmin, tmax]: [f32; 2]) -> [f64; CHILDREN] {
+    let (o, d) = (line.o.to_array(), line.d.to_array());
+    // A zero component's reciprocal as a huge finite one: `0 * r` stays 0, never NaN.
+    let r = d.map(|d| if d == 0.0 { 1e300 } else { 1.0 / d });
+    let (mut near, mut far) = ([f64::NEG_INFINITY; CHILDREN], [f64::INFINITY; CHILDREN]);
+    for k in 0..3 {
+        for c in 0..CHILDREN {
+            let t0 = (boxes[k * CHILDREN + c] as f64 - o[k]) * r[k];
+            let t1 = (boxes[(3 + k) * CHILDREN + c] as f64 - o[k]) * r[k];
+            near[c] = near[c].max(t0.min(t1));
+            far[c] = far[c].min(t0.max(t1));
+        }
+    }
+    let (tmin, tmax) = (tmin as f64, tmax as f64);
+    let mut enter = [f64::INFINITY; CHILDREN];
+    for c in 0..CHILDREN {
+        let lo = near[c] * if near[c] > 0.0 { 1.0 - PAD } else { 1.0 + PAD };
+        let hi = far[c] * if far[c] > 0.0 { 1.0 + PAD } else { 1.0 - PAD };
+        let (lo, hi) = (lo.max(tmin), hi.min(tmax));
+        if lo <= hi {
+            enter[c] = lo;
+        }
+    }
+    enter
 }
 
 /// What [`trace`] is asked: `region` (at most [`MAX_SIDE`] cells a side) of the triangle with
@@ -273,28 +505,103 @@ pub(crate) struct Call<'a> {
     pub query: Query,
 }
 
+/// A patch's heights (by vertex number) and where the ray enters its children's boxes
+/// ([`entries`]).
+#[derive(Clone, Copy)]
+pub(crate) struct Children<'a> {
+    enter: [f64; CHILDREN],
+    heights: &'a [f32],
+}
+
 /// The nearest microtriangle of `call`'s region hit by its ray (for [`Query::Any`], the first
-/// one found), its grid vertices' heights in `v` (by vertex number).
-pub(crate) fn trace(call: &Call, v: &mut Vertices, stats: &mut WalkStats) -> Option<MicroHit> {
+/// one found): with `children`, only the children the ray meets, nearest first; else all of
+/// it, its grid vertices' heights in `v` (by vertex number).
+pub(crate) fn trace(
+    call: &Call,
+    children: Option<Children>,
+    v: &mut Vertices,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the processor supports AVX2, the only feature `trace_avx2` enables.
-        return unsafe { trace_avx2(call, v, stats) };
+        return unsafe { trace_avx2(call, children, v, stats) };
     }
-    trace_lanes::<false>(call, v, stats)
+    trace_lanes::<false>(call, children, v, stats)
 }
 
 /// [`trace_lanes`] compiled for AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn trace_avx2(call: &Call, v: &mut Vertices, stats: &mut WalkStats) -> Option<MicroHit> {
-    trace_lanes::<true>(call, v, stats)
+fn trace_avx2(
+    call: &Call,
+    children: Option<Children>,
+    v: &mut Vertices,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
+    trace_lanes::<true>(call, children, v, stats)
 }
 
 /// [`trace`], with whatever vectors the caller is compiled for, and AVX2 instructions for the
 /// cells' sign tests where `AVX2` (set only where the processor has them).
 #[inline(always)]
 fn trace_lanes<const AVX2: bool>(
+    call: &Call,
+    children: Option<Children>,
+    v: &mut Vertices,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
+    let Some(Children { enter, heights }) = children else {
+        return trace_region::<AVX2>(call, v, stats);
+    };
+    let Call {
+        region,
+        range: [tmin, tmax],
+        query,
+        ..
+    } = *call;
+    // The children met, nearest entry first.
+    let mut order = [0; CHILDREN];
+    let mut met = 0;
+    for c in 0..CHILDREN {
+        if enter[c] < f64::INFINITY {
+            let mut i = met;
+            while i > 0 && enter[order[i - 1]] > enter[c] {
+                order[i] = order[i - 1];
+                i -= 1;
+            }
+            order[i] = c;
+            met += 1;
+        }
+    }
+    let mut best: Option<MicroHit> = None;
+    for &c in &order[..met] {
+        let t_hi = best.map_or(tmax, |h| h.t);
+        if enter[c] > t_hi as f64 {
+            break;
+        }
+        let child = region.child(c);
+        for (h, &i) in v.heights.iter_mut().zip(child_at(region, &child)) {
+            *h = heights[i as usize];
+        }
+        let child_call = Call {
+            region: &child,
+            range: [tmin, t_hi],
+            ..*call
+        };
+        if let Some(hit) = trace_region::<AVX2>(&child_call, v, stats) {
+            best = Some(hit);
+            if query == Query::Any {
+                break;
+            }
+        }
+    }
+    best
+}
+
+/// [`trace_lanes`] of a whole region, its grid vertices' heights in `v`.
+#[inline(always)]
+fn trace_region<const AVX2: bool>(
     call: &Call,
     v: &mut Vertices,
     stats: &mut WalkStats,
@@ -308,7 +615,7 @@ fn trace_lanes<const AVX2: bool>(
         ..
     } = *call;
     debug_assert!((1..=MAX_SIDE).contains(&region.m));
-    v.fill(corners, region, &ray.watertight);
+    v.fill(corners, region, Some(&ray.watertight));
     let m = region.m as usize;
     stats.cells += (m * m) as u64;
     let mut best: Option<MicroHit> = None;
@@ -521,14 +828,17 @@ mod tests {
         WalkRay::new(o, target - o).unwrap()
     }
 
-    /// Both paths of [`trace`] (AVX2 where the processor has it, and the portable one) find
-    /// the reference's nearest hit, bit for bit, on every side of patch from 1 to
-    /// [`MAX_SIDE`] cells, lower and upper, on tame and folded shells; any-hit queries find
-    /// a hit exactly when there is one; and the table holds `surface_vertex`'s points.
+    /// Both paths of [`trace`] (AVX2 where the processor has it, and the portable one), on
+    /// whole patches and child by child where patches keep their children's boxes, find the
+    /// reference's nearest hit, bit for bit, on every side of patch from 1 to [`MAX_SIDE`]
+    /// cells, lower and upper, on tame and folded shells; any-hit queries find a hit exactly
+    /// when there is one; the table holds `surface_vertex`'s points; and the children's boxes
+    /// leave cells out.
     #[test]
     fn same_hits_as_every_microtriangle_tested_alone() {
         let mut r = Rng(0x2545_f491_4f6c_dd1d);
         let (mut hits, mut rays, mut ties) = (0, 0, 0);
+        let (mut whole_cells, mut child_cells) = (0, 0);
         for (n, per_side) in [
             (8, 1),
             (14, 2),
@@ -546,8 +856,15 @@ mod tests {
                     assert!(patch.m <= MAX_SIDE);
                     let corners = mesh.base_corners(patch.prim);
                     let mut v = Vertices::BLANK;
-                    let out = &mut v.heights[..patch.vertex_count()];
-                    mesh.heights_into(&corners, &patch, None, out);
+                    let count = patch.vertex_count();
+                    let mut heights = vec![0.0; count];
+                    mesh.heights_into(&corners, &patch, None, &mut heights);
+                    let culls = culls_children(patch.m);
+                    let mut boxes = [0.0; BOX_WORDS];
+                    if culls {
+                        let mut work = Vertices::BLANK;
+                        child_boxes(&corners, &patch, &heights, &mut boxes, &mut work);
+                    }
                     for _ in 0..60 {
                         let ray = ray(&mut r, &mesh, &patch);
                         let range = if r.next() < 0.2 {
@@ -567,12 +884,36 @@ mod tests {
                             range,
                             query,
                         };
-                        let nearest = call(Query::Nearest);
-                        let mut paths = vec![trace_lanes::<false>(&nearest, &mut v, &mut stats)];
-                        #[cfg(target_arch = "x86_64")]
-                        if std::arch::is_x86_feature_detected!("avx2") {
-                            // SAFETY: the processor supports AVX2.
-                            paths.push(unsafe { trace_avx2(&nearest, &mut v, &mut stats) });
+                        let children = culls.then(|| Children {
+                            enter: entries(&boxes, &ray.line, range),
+                            heights: &heights,
+                        });
+                        // Each trace of children leaves a child's heights in the table.
+                        let mut run = |c: Option<Children>, avx2: bool, query, stats: &mut _| {
+                            v.heights[..count].copy_from_slice(&heights);
+                            let call = call(query);
+                            if avx2 {
+                                #[cfg(target_arch = "x86_64")]
+                                // SAFETY: asked for only where the processor supports AVX2.
+                                return unsafe { trace_avx2(&call, c, &mut v, stats) };
+                            }
+                            trace_lanes::<false>(&call, c, &mut v, stats)
+                        };
+                        let avx2 = cfg!(target_arch = "x86_64")
+                            && std::arch::is_x86_feature_detected!("avx2");
+                        let mut paths = vec![run(None, false, Query::Nearest, &mut stats)];
+                        if avx2 {
+                            paths.push(run(None, true, Query::Nearest, &mut stats));
+                        }
+                        whole_cells += stats.cells;
+                        let mut culled = vec![];
+                        if culls {
+                            let mut stats = WalkStats::default();
+                            culled.push(run(children, false, Query::Nearest, &mut stats));
+                            if avx2 {
+                                culled.push(run(children, true, Query::Nearest, &mut stats));
+                            }
+                            child_cells += stats.cells;
                         }
                         // A ray through an edge or vertex hits the cells there at the same `t`:
                         // the reference (cell order) and the rows (row order) may name different
@@ -585,11 +926,22 @@ mod tests {
                         for got in &paths[1..] {
                             assert_eq!(key(*got), key(paths[0]));
                         }
-                        let any = trace(&call(Query::Any), &mut v, &mut stats);
-                        assert_eq!(any.is_some(), want.is_some());
+                        for got in &culled {
+                            assert_eq!(t(*got), t(want), "N={n} P={per_side} patch {id}, culled");
+                            assert_eq!(key(*got), key(culled[0]));
+                        }
+                        let mut any = vec![run(None, avx2, Query::Any, &mut stats)];
+                        if culls {
+                            any.push(run(children, avx2, Query::Any, &mut stats));
+                        }
+                        for got in any {
+                            assert_eq!(got.is_some(), want.is_some());
+                        }
                         hits += want.is_some() as u32;
                         rays += 1;
                     }
+                    v.heights[..count].copy_from_slice(&heights);
+                    v.fill(&corners, &patch, None);
                     patch.for_each_vertex(|i, g| {
                         let sv = mesh.surface_vertex(patch.prim, &g);
                         assert_eq!(v.point(i), sv.point, "vertex {g:?}");
@@ -603,6 +955,35 @@ mod tests {
             "{hits} hits of {rays} rays"
         );
         assert!(ties < hits / 4, "{ties} ties of {hits} hits");
+        assert!(
+            child_cells > 0 && child_cells < whole_cells / 2,
+            "children tested {child_cells} cells, whole patches {whole_cells}"
+        );
+    }
+
+    /// Each child's vertices are where [`child_at`] says they are in its patch's table, in
+    /// patches of every even side pointing either way.
+    #[test]
+    fn children_vertices_are_their_patch_vertices() {
+        for m in (2..=MAX_SIDE as u32).step_by(2) {
+            let lower = Patch::from_id(0, 1, m);
+            let upper = (0..4)
+                .map(|id| Patch::from_id(id, 2, 2 * m))
+                .find(|p| p.upper)
+                .unwrap();
+            for patch in [lower, upper] {
+                assert_eq!(patch.m, m as i32);
+                for c in 0..CHILDREN {
+                    let child = patch.child(c);
+                    assert_eq!(child, patch.children()[c]);
+                    let at = child_at(&patch, &child);
+                    assert_eq!(at.len(), child.vertex_count());
+                    child.for_each_vertex(|i, g| {
+                        assert_eq!(patch.vertex_number(&g), at[i] as usize, "m {m} child {c}");
+                    });
+                }
+            }
+        }
     }
 
     /// Each batch's lanes are cells of its row, and every cell of a region is in one batch.
