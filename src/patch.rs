@@ -132,20 +132,17 @@ impl Patch {
         [0, 1, 2, 3].map(|c| self.child(c))
     }
 
-    /// Child `c` of [`Patch::children`].
+    /// Child `c` of [`Patch::children`] (its corners picked by table, not by branches).
     #[inline(always)]
     pub fn child(&self, c: usize) -> Patch {
-        debug_assert!(self.m % 2 == 0, "children of an odd patch");
+        debug_assert!(self.m % 2 == 0 && c < 4, "child {c} of an odd patch");
+        /// The corners of each child among the patch's corners and its edges' midpoints.
+        const PICK: [[usize; 3]; 4] = [[0, 3, 5], [3, 1, 4], [5, 4, 2], [4, 5, 3]];
         let [a, b, d] = self.corners;
         let mid = |p: GridVertex, q: GridVertex| [0, 1, 2].map(|k| (p[k] + q[k]) / 2);
-        let (h, up) = (self.m / 2, self.upper);
-        let (upper, corners) = match c {
-            0 => (up, [a, mid(a, b), mid(d, a)]),
-            1 => (up, [mid(a, b), b, mid(b, d)]),
-            2 => (up, [mid(d, a), mid(b, d), d]),
-            _ => (!up, [mid(b, d), mid(d, a), mid(a, b)]),
-        };
-        Patch::new(self.prim, h, upper, corners)
+        let points = [a, b, d, mid(a, b), mid(b, d), mid(d, a)];
+        let corners = PICK[c].map(|i| points[i]);
+        Patch::new(self.prim, self.m / 2, self.upper ^ (c == 3), corners)
     }
 
     /// Whether grid vertex `g` lies in the patch: a lower patch is where every coordinate is at

@@ -125,14 +125,12 @@ const CHILD_AT: [[[u8; CHILD_VERTICES]; CHILDREN]; MAX_SIDE as usize + 1] = {
 /// [`CHILD_AT`] for `child` of `patch`: where each of its vertices is in the patch's table.
 #[inline]
 fn child_at(patch: &Patch, child: &Patch) -> &'static [u8] {
+    // Its origin at (0, 0), (m/2, 0) or (0, m/2) of the patch: way 0, 1 or 2.
+    let [a, b] = patch.local_of(&child.local(0, 0));
     let way = if child.upper != patch.upper {
         3
     } else {
-        match patch.local_of(&child.local(0, 0)) {
-            [0, 0] => 0,
-            [0, _] => 2,
-            _ => 1,
-        }
+        (a != 0) as usize + 2 * (b != 0) as usize
     };
     &CHILD_AT[patch.m as usize][way][..child.vertex_count()]
 }
@@ -454,8 +452,12 @@ fn child_boxes_lanes(
                     hi[l] = if run[l] > hi[l] { run[l] } else { hi[l] };
                 }
             }
-            let lo = lo.into_iter().fold(f32::INFINITY, f32::min);
-            let hi = hi.into_iter().fold(f32::NEG_INFINITY, f32::max);
+            let lo = lo
+                .into_iter()
+                .fold(f32::INFINITY, |a, x| if x < a { x } else { a });
+            let hi = hi
+                .into_iter()
+                .fold(f32::NEG_INFINITY, |a, x| if x > a { x } else { a });
             // Twice `PAD`, less at most half an ulp of rounding.
             let pad = lo.abs().max(hi.abs()) * (2.0 * PAD as f32) + f32::MIN_POSITIVE;
             boxes[k * CHILDREN + c] = lo - pad;
