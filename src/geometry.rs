@@ -266,6 +266,8 @@ pub fn trace_patch<D: Displacement>(
     }
     if mesh.patch(id).m <= rows::MAX_SIDE {
         rows::trace_patch(mesh, id, ray, [tmin, tmax], query, stats)
+    } else if let Some(tiles) = mesh.split_tiles(id) {
+        rows::trace_split(mesh, id, tiles, ray, [tmin, tmax], query, stats)
     } else if mesh.walks(id) {
         walk(mesh, id, ray, tmin, tmax, query, stats)
     } else {

@@ -610,12 +610,17 @@ impl<D: Displacement> DisplacedMesh<D> {
         };
         let leaf = m >> self.leaf_depth;
         let patches = self.patch_count() as u64;
-        self.height_tiles = patches * 4u64.pow(self.leaf_depth);
+        // Patches traced two levels down keep a tile of boxes and one per child.
+        let split = self.leaf_depth == 0 && rows::culls_grandchildren(m);
+        let per_patch = if split { rows::SPLIT_TILES } else { 1 };
+        self.height_tiles = patches * 4u64.pow(self.leaf_depth) * per_patch;
         let bounds_blocks = if self.cached_levels > 0 { patches } else { 0 };
         // Blocks of a leaf's heights, else (leaves too large to cache) of bounds only.
         let values = if leaf <= MAX_TILE_CELLS {
-            // Patches traced child by child keep their children's boxes too.
-            let boxes = if self.leaf_depth == 0 && rows::culls_children(m) {
+            // Patches traced child by child keep their children's boxes too (the largest tile
+            // of a patch traced two levels down is a child's).
+            let leaf = if split { leaf / 2 } else { leaf };
+            let boxes = if self.leaf_depth == 0 && (split || rows::culls_children(m)) {
                 rows::BOX_WORDS
             } else {
                 0
@@ -642,6 +647,17 @@ impl<D: Displacement> DisplacedMesh<D> {
             return None;
         }
         Some(top as u64 * 4u64.pow(self.leaf_depth) + index as u64)
+    }
+
+    /// The first of patch `id`'s tiles (`rows::SPLIT_TILES` of them), if it is traced two
+    /// levels down by `rows::trace_split`: where it [`rows::culls_grandchildren`] and there is a
+    /// cache to keep them.
+    #[inline]
+    pub(crate) fn split_tiles(&self, id: u32) -> Option<u64> {
+        self.cache.as_ref()?;
+        let m = (self.n / self.per_side) as i32;
+        (self.leaf_depth == 0 && rows::culls_grandchildren(m))
+            .then_some(id as u64 * rows::SPLIT_TILES)
     }
 
     /// The clamped heights of `region`'s grid vertices (of the triangle with corners `c`), by

@@ -331,37 +331,9 @@ pub(crate) fn trace_patch<D: Displacement>(
         range,
         query,
     };
-    let count = patch.vertex_count();
-    let run = |scratch: &mut Scratch, stats: &mut WalkStats| {
-        let Scratch {
-            tile: values,
-            vertices: v,
-        } = scratch;
+    with_scratch(|scratch| {
         if let Some(tile) = tile.filter(|_| mesh.caches_tile(tile) && culls_children(patch.m)) {
-            // The tile: the children's boxes, then the heights, read only if the ray meets a box.
-            let len = BOX_WORDS + count;
-            let (boxes, heights) = values[..len].split_at_mut(BOX_WORDS);
-            if mesh.cached_part(tile, len, 0, boxes) {
-                let enter = entries(boxes, &ray.line, range);
-                if enter.iter().all(|&e| e == f64::INFINITY) {
-                    return None;
-                }
-                if !mesh.cached_part(tile, len, BOX_WORDS, heights) {
-                    // Overwritten since the boxes were read: the same heights again.
-                    mesh.region_heights(&corners, &patch, heights);
-                    stats.heights += count as u64;
-                }
-                return trace(&call, Some(Children { enter, heights }), v, stats);
-            }
-            let computed = mesh.cached_or(tile, &mut values[..len], |out| {
-                let (boxes, heights) = out.split_at_mut(BOX_WORDS);
-                mesh.region_heights(&corners, &patch, heights);
-                child_boxes(&corners, &patch, heights, boxes, v);
-            });
-            stats.heights += computed as u64 * count as u64;
-            let (boxes, heights) = values[..len].split_at(BOX_WORDS);
-            let enter = entries(boxes, &ray.line, range);
-            return trace(&call, Some(Children { enter, heights }), v, stats);
+            return trace_tile(mesh, tile, &call, scratch, stats);
         }
         // Without a cache to keep them, heights cost far more than the shell's crossings: where
         // the walk's shell holds the patch's microtriangles, a ray that passes it by has none to
@@ -373,19 +345,177 @@ pub(crate) fn trace_patch<D: Displacement>(
         {
             return None;
         }
-        let out = &mut v.heights[..count];
+        let v = &mut scratch.vertices;
+        let out = &mut v.heights[..patch.vertex_count()];
         stats.heights += mesh.heights_into(&corners, &patch, tile, out);
         trace(&call, None, v, stats)
-    };
+    })
+}
+
+/// `f` of this thread's tables, or of tables of its own where they are in use further up this
+/// thread's stack (a filter function tracing a ray).
+#[inline]
+fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
     SCRATCH.with(|scratch| match scratch.try_borrow_mut() {
-        Ok(mut scratch) => run(&mut scratch, stats),
-        // In use further up this thread's stack (a filter function tracing a ray): tables of
-        // its own.
+        Ok(mut scratch) => f(&mut scratch),
         Err(_) => {
             let mut own = Scratch::BLANK;
-            run(&mut own, stats)
+            f(&mut own)
         }
     })
+}
+
+/// [`trace`] of `call`'s region (one that [`culls_children`]) child by child, its children's
+/// boxes and its heights from tile `tile` of the cache (the boxes first, the heights only if the
+/// ray meets a box), or computed and cached.
+fn trace_tile<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    tile: u64,
+    call: &Call,
+    scratch: &mut Scratch,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
+    let Call {
+        corners,
+        region,
+        ray,
+        range,
+        ..
+    } = *call;
+    let count = region.vertex_count();
+    let Scratch {
+        tile: values,
+        vertices: v,
+    } = scratch;
+    let len = BOX_WORDS + count;
+    let (boxes, heights) = values[..len].split_at_mut(BOX_WORDS);
+    if mesh.cached_part(tile, len, 0, boxes) {
+        let enter = entries(boxes, &ray.line, range);
+        if enter.iter().all(|&e| e == f64::INFINITY) {
+            return None;
+        }
+        if !mesh.cached_part(tile, len, BOX_WORDS, heights) {
+            // Overwritten since the boxes were read: the same heights again.
+            mesh.region_heights(corners, region, heights);
+            stats.heights += count as u64;
+        }
+        return trace(call, Some(Children { enter, heights }), v, stats);
+    }
+    let computed = mesh.cached_or(tile, &mut values[..len], |out| {
+        let (boxes, heights) = out.split_at_mut(BOX_WORDS);
+        mesh.region_heights(corners, region, heights);
+        child_boxes(corners, region, heights, boxes, v);
+    });
+    stats.heights += computed as u64 * count as u64;
+    let (boxes, heights) = values[..len].split_at(BOX_WORDS);
+    let enter = entries(boxes, &ray.line, range);
+    trace(call, Some(Children { enter, heights }), v, stats)
+}
+
+/// Whether patches of `m` cells a side, too large for [`trace_patch`], are traced two levels
+/// down where the cache keeps their tiles ([`trace_split`]): each child as a region that
+/// [`culls_children`].
+#[inline]
+pub(crate) fn culls_grandchildren(m: i32) -> bool {
+    m > MAX_SIDE && m % 2 == 0 && culls_children(m / 2)
+}
+
+/// Tiles of the cache a patch traced by [`trace_split`] keeps: its children's boxes, then
+/// each child's tile.
+pub(crate) const SPLIT_TILES: u64 = 1 + CHILDREN as u64;
+
+/// The nearest microtriangle of patch `id` of `mesh` (one that [`culls_grandchildren`]) hit by
+/// `ray` with `t` in `[tmin, tmax]` (for [`Query::Any`], the first one found), its tiles
+/// `tiles..tiles + SPLIT_TILES` in the cache: the patch's tile holds its children's boxes
+/// (each the union of the child's own children's boxes), and the children the ray meets are
+/// traced nearest first by [`trace_tile`], until a hit is nearer than the next box.
+pub(crate) fn trace_split<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    id: u32,
+    tiles: u64,
+    ray: &WalkRay,
+    range: [f32; 2],
+    query: Query,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
+    let patch = mesh.patch(id);
+    debug_assert!(culls_grandchildren(patch.m));
+    let corners = mesh.base_corners(patch.prim);
+    let mut boxes = [0.0; BOX_WORDS];
+    if !mesh.cached_part(tiles, BOX_WORDS, 0, &mut boxes) {
+        with_scratch(|scratch| {
+            let mut union = [0.0; BOX_WORDS];
+            for c in 0..CHILDREN {
+                let child = patch.child(c);
+                let len = BOX_WORDS + child.vertex_count();
+                let Scratch {
+                    tile: values,
+                    vertices: v,
+                } = &mut *scratch;
+                let computed = mesh.cached_or(tiles + 1 + c as u64, &mut values[..len], |out| {
+                    let (boxes, heights) = out.split_at_mut(BOX_WORDS);
+                    mesh.region_heights(&corners, &child, heights);
+                    child_boxes(&corners, &child, heights, boxes, v);
+                });
+                stats.heights += computed as u64 * child.vertex_count() as u64;
+                for k in 0..3 {
+                    let (lo, hi) = (&values[k * CHILDREN..], &values[(3 + k) * CHILDREN..]);
+                    union[k * CHILDREN + c] =
+                        lo[..CHILDREN].iter().fold(f32::INFINITY, |a, &x| a.min(x));
+                    union[(3 + k) * CHILDREN + c] = hi[..CHILDREN]
+                        .iter()
+                        .fold(f32::NEG_INFINITY, |a, &x| a.max(x));
+                }
+            }
+            mesh.cached_or(tiles, &mut boxes, |out| out.copy_from_slice(&union));
+        });
+    }
+    let enter = entries(&boxes, &ray.line, range);
+    let (order, met) = nearest_first(&enter);
+    let [tmin, tmax] = range;
+    let mut best: Option<MicroHit> = None;
+    for &c in &order[..met] {
+        let t_hi = best.map_or(tmax, |h| h.t);
+        if enter[c] > t_hi as f64 {
+            break;
+        }
+        let child = patch.child(c);
+        let call = Call {
+            corners: &corners,
+            region: &child,
+            n: mesh.n(),
+            ray,
+            range: [tmin, t_hi],
+            query,
+        };
+        let tile = tiles + 1 + c as u64;
+        if let Some(hit) = with_scratch(|scratch| trace_tile(mesh, tile, &call, scratch, stats)) {
+            best = Some(hit);
+            if query == Query::Any {
+                break;
+            }
+        }
+    }
+    best
+}
+
+/// The children whose entry ([`entries`]) is finite, nearest first, and how many.
+#[inline(always)]
+fn nearest_first(enter: &[f64; CHILDREN]) -> ([usize; CHILDREN], usize) {
+    let mut order = [0; CHILDREN];
+    let mut met = 0;
+    for c in 0..CHILDREN {
+        if enter[c] < f64::INFINITY {
+            let mut i = met;
+            while i > 0 && enter[order[i - 1]] > enter[c] {
+                order[i] = order[i - 1];
+                i -= 1;
+            }
+            order[i] = c;
+            met += 1;
+        }
+    }
+    (order, met)
 }
 
 /// Patch `region`'s children's boxes (of the triangle with corners `corners`), its heights
@@ -562,20 +692,7 @@ fn trace_lanes<const AVX2: bool>(
         query,
         ..
     } = *call;
-    // The children met, nearest entry first.
-    let mut order = [0; CHILDREN];
-    let mut met = 0;
-    for c in 0..CHILDREN {
-        if enter[c] < f64::INFINITY {
-            let mut i = met;
-            while i > 0 && enter[order[i - 1]] > enter[c] {
-                order[i] = order[i - 1];
-                i -= 1;
-            }
-            order[i] = c;
-            met += 1;
-        }
-    }
+    let (order, met) = nearest_first(&enter);
     let mut best: Option<MicroHit> = None;
     for &c in &order[..met] {
         let t_hi = best.map_or(tmax, |h| h.t);
@@ -960,6 +1077,66 @@ mod tests {
         assert!(
             child_cells > 0 && child_cells < whole_cells / 2,
             "children tested {child_cells} cells, whole patches {whole_cells}"
+        );
+    }
+
+    /// Patches traced two levels down ([`trace_split`]) find the reference's nearest hit, bit
+    /// for bit, on the pass that fills their tiles and on the passes that read them, with a
+    /// cache that keeps every tile and one that keeps a few; any-hit queries find a hit exactly
+    /// when there is one.
+    #[test]
+    fn split_patches_same_hits_as_every_microtriangle_tested_alone() {
+        let mut r = Rng(0x9e37_79b9_7f4a_7c15);
+        let (mut hits, mut rays) = (0, 0);
+        for (n, per_side) in [(32, 2), (24, 2), (16, 1)] {
+            for (wild, limit) in [(false, 64 << 20), (true, 64 << 20), (false, 7 << 10)] {
+                let mesh = mesh(&mut r, n, per_side, wild).with_cache_bytes(limit);
+                for id in 0..mesh.patch_count() {
+                    let patch = mesh.patch(id);
+                    assert!(culls_grandchildren(patch.m), "m {}", patch.m);
+                    let tiles = mesh.split_tiles(id).expect("a cache");
+                    let batch: Vec<_> = (0..40)
+                        .map(|_| {
+                            let range = if r.next() < 0.2 {
+                                [r.next() * 2.0, 2.0 + r.next() * 2.0]
+                            } else {
+                                [0.0, f32::INFINITY]
+                            };
+                            (ray(&mut r, &mesh, &patch), range)
+                        })
+                        .collect();
+                    for _pass in 0..2 {
+                        for (ray, range) in &batch {
+                            let want = reference(&mesh, &patch, ray, *range);
+                            let mut stats = WalkStats::default();
+                            let trace = |query, stats: &mut WalkStats| {
+                                trace_split(&mesh, id, tiles, ray, *range, query, stats)
+                            };
+                            let got = trace(Query::Nearest, &mut stats);
+                            let t = |h: Option<MicroHit>| h.map(|h| h.t.to_bits());
+                            assert_eq!(t(got), t(want), "N={n} P={per_side} patch {id}");
+                            let any = trace(Query::Any, &mut stats);
+                            assert_eq!(any.is_some(), want.is_some());
+                            hits += want.is_some() as u32;
+                            rays += 1;
+                        }
+                    }
+                }
+                let stats = mesh.cache_stats();
+                assert!(stats.bytes <= limit as u64, "{stats:?}");
+                assert!(stats.hits > 0, "{stats:?}");
+                // The small cache loses tiles and fills them again.
+                let tiles = SPLIT_TILES * mesh.patch_count() as u64;
+                assert_eq!(
+                    limit < 1 << 20,
+                    stats.misses > tiles,
+                    "{stats:?} of {tiles} tiles"
+                );
+            }
+        }
+        assert!(
+            hits > rays / 3 && hits < rays - rays / 10,
+            "{hits} hits of {rays} rays"
         );
     }
 
