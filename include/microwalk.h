@@ -251,7 +251,8 @@ typedef struct mw_mesh_options {
     /* Patches per side P, dividing N: each triangle becomes P x P Embree primitives, each
      * with its own shell, so that Embree's BVH skips empty space. 0: the automatic choice,
      * per mesh, keeping triangles x P x P within about a million primitives: the fewest that
-     * make patches of at most 8 cells a side (each of whose microtriangles is tested) where
+     * make patches of at most 8 cells a side (each of whose microtriangles is tested, as are
+     * those of patches of 12 or 16 cells where the cache keeps their tiles) where
      * they fit, else the largest divisor of N up to 8 or N / 8 that fits (P = 8 at N = 64 up
      * to 16,384 triangles, 1 from 262,144). */
     uint32_t patches_per_side;

@@ -57,7 +57,8 @@ impl<D: Displacement> DisplacedMeshBuilder<D> {
     /// primitives, each with its own shell, so that Embree's BVH skips empty space. The
     /// default ([`auto_per_side`](crate::patch::auto_per_side)) keeps the mesh within about a
     /// million primitives: the fewest that make patches of at most 8 cells a side (whose every
-    /// microtriangle is tested, the fastest way through a patch) where that fits, else the
+    /// microtriangle is tested, the fastest way through a patch; patches of 12 or 16 cells are
+    /// too, two levels down, where the cache keeps their tiles) where that fits, else the
     /// largest divisor of `N` up to 8 or `N / 8` that does (`P = 8` at `N = 64` up to 16,384
     /// triangles, 1 from 262,144). The microtriangles do not change.
     pub fn patches(mut self, per_side: u32) -> Self {
