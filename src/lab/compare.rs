@@ -9,7 +9,7 @@ use serde::Serialize;
 
 use crate::displacement::Displacement;
 use crate::embree::{Device, Hit, Ray, Scene};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::lab::rays;
 use crate::mesh::DisplacedMesh;
 use crate::{geometry, pretess};
@@ -263,6 +263,9 @@ fn merge(a: Agreement, b: Agreement) -> Agreement {
     }
 }
 
+/// The most bytes the comparison's pretess reference may need at the peak of its build.
+pub const PRETESS_BUDGET: u64 = 20 << 30;
+
 /// The whole comparison: build both scenes for `mesh`, shoot `count` seeded rays.
 pub fn compare<D: Displacement>(
     device: &Device,
@@ -300,8 +303,26 @@ pub fn compare_with_progress<D: Displacement>(
         walk = Some(walk_scene(device, &mesh)?);
         Ok(())
     })?;
+    // Refused before it is built when its estimated peak (Embree's BVH and our lists, not only
+    // its buffers) would pass the budget: on a machine of 24 GiB the kernel kills it otherwise.
+    let need = crate::lab::bench::estimate_bytes(
+        crate::lab::bench::Method::Pretess,
+        mesh.triangle_count(),
+        mesh.n(),
+    );
+    if need > PRETESS_BUDGET {
+        return Err(Error::TooLarge {
+            what: format!(
+                "the pretess reference at N = {} of {} triangles (estimated peak)",
+                mesh.n(),
+                mesh.triangle_count()
+            ),
+            bytes: need,
+            budget: PRETESS_BUDGET,
+        });
+    }
     stage("pretess scene", &mut || {
-        pre = Some(pretess_scene(device, &mesh, 16 << 30)?);
+        pre = Some(pretess_scene(device, &mesh, PRETESS_BUDGET)?);
         Ok(())
     })?;
     stage("rays", &mut || {
