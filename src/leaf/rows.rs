@@ -55,8 +55,11 @@ pub(crate) const BOX_WORDS: usize = 6 * CHILDREN;
 /// [`MAX_SIDE`] cells a side.
 const MAX_TILE: usize = MAX_VERTICES + BOX_WORDS;
 
-/// Grid vertices of a child of a patch of [`MAX_SIDE`] cells a side.
-const CHILD_VERTICES: usize = ((MAX_SIDE / 2 + 1) * (MAX_SIDE / 2 + 2) / 2) as usize;
+/// The most cells a side of a patch traced two levels down ([`trace_split`]).
+const SPLIT_SIDE: usize = 2 * MAX_SIDE as usize;
+
+/// Grid vertices of a child of a patch of [`SPLIT_SIDE`] cells a side.
+const CHILD_VERTICES: usize = MAX_VERTICES;
 
 /// How far (relative to the largest coordinate) a child's box is padded outwards, and (relative
 /// to `t`) the interval in which a ray meets it: far more than single-precision rounding.
@@ -95,10 +98,10 @@ const LOCAL: [[[u8; 2]; LEN]; MAX_SIDE as usize + 1] = {
 /// (by vertex number in the child), for each way a child lies in it: at its frame's origin,
 /// `m / 2` rows along, `m / 2` columns along, or (the middle child) mirrored, `(a, b)` of the
 /// child at `(m/2 - a, m/2 - b)` of the patch.
-const CHILD_AT: [[[u8; CHILD_VERTICES]; CHILDREN]; MAX_SIDE as usize + 1] = {
-    let mut t = [[[0; CHILD_VERTICES]; CHILDREN]; MAX_SIDE as usize + 1];
+const CHILD_AT: [[[u8; CHILD_VERTICES]; CHILDREN]; SPLIT_SIDE + 1] = {
+    let mut t = [[[0; CHILD_VERTICES]; CHILDREN]; SPLIT_SIDE + 1];
     let mut m = 2;
-    while m <= MAX_SIDE as usize {
+    while m <= SPLIT_SIDE {
         let h = m / 2;
         let mut way = 0;
         while way < CHILDREN {
@@ -443,6 +446,11 @@ pub(crate) fn trace_split<D: Displacement>(
     let corners = mesh.base_corners(patch.prim);
     let mut boxes = [0.0; BOX_WORDS];
     if !mesh.cached_part(tiles, BOX_WORDS, 0, &mut boxes) {
+        // The patch's heights once, each child's from them.
+        let mut all = [0.0; (SPLIT_SIDE + 1) * (SPLIT_SIDE + 2) / 2];
+        let all = &mut all[..patch.vertex_count()];
+        mesh.region_heights(&corners, &patch, all);
+        stats.heights += all.len() as u64;
         with_scratch(|scratch| {
             let mut union = [0.0; BOX_WORDS];
             for c in 0..CHILDREN {
@@ -452,12 +460,13 @@ pub(crate) fn trace_split<D: Displacement>(
                     tile: values,
                     vertices: v,
                 } = &mut *scratch;
-                let computed = mesh.cached_or(tiles + 1 + c as u64, &mut values[..len], |out| {
+                mesh.cached_or(tiles + 1 + c as u64, &mut values[..len], |out| {
                     let (boxes, heights) = out.split_at_mut(BOX_WORDS);
-                    mesh.region_heights(&corners, &child, heights);
+                    for (h, &i) in heights.iter_mut().zip(child_at(&patch, &child)) {
+                        *h = all[i as usize];
+                    }
                     child_boxes(&corners, &child, heights, boxes, v);
                 });
-                stats.heights += computed as u64 * child.vertex_count() as u64;
                 for k in 0..3 {
                     let (lo, hi) = (&values[k * CHILDREN..], &values[(3 + k) * CHILDREN..]);
                     union[k * CHILDREN + c] =
@@ -1144,7 +1153,7 @@ mod tests {
     /// patches of every even side pointing either way.
     #[test]
     fn children_vertices_are_their_patch_vertices() {
-        for m in (2..=MAX_SIDE as u32).step_by(2) {
+        for m in (2..=SPLIT_SIDE as u32).step_by(2) {
             let lower = Patch::from_id(0, 1, m);
             let upper = (0..4)
                 .map(|id| Patch::from_id(id, 2, 2 * m))
