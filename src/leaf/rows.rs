@@ -480,14 +480,8 @@ pub(crate) fn trace_split<D: Displacement>(
         });
     }
     let enter = entries(&boxes, &ray.line, range);
-    let (order, met) = nearest_first(&enter);
     let [tmin, tmax] = range;
-    let mut best: Option<MicroHit> = None;
-    for &c in &order[..met] {
-        let t_hi = best.map_or(tmax, |h| h.t);
-        if enter[c] > t_hi as f64 {
-            break;
-        }
+    nearest_child(&enter, tmax, query, |c, t_hi| {
         let child = patch.child(c);
         let call = Call {
             corners: &corners,
@@ -498,19 +492,21 @@ pub(crate) fn trace_split<D: Displacement>(
             query,
         };
         let tile = tiles + 1 + c as u64;
-        if let Some(hit) = with_scratch(|scratch| trace_tile(mesh, tile, &call, scratch, stats)) {
-            best = Some(hit);
-            if query == Query::Any {
-                break;
-            }
-        }
-    }
-    best
+        with_scratch(|scratch| trace_tile(mesh, tile, &call, scratch, stats))
+    })
 }
 
-/// The children whose entry ([`entries`]) is finite, nearest first, and how many.
+/// The nearest hit among the children a ray meets (`enter`, from [`entries`]): `hit(c, t_hi)`
+/// finds child `c`'s nearest hit with `t` at most `t_hi`; the children are tried nearest entry
+/// first, each up to the best hit so far, until one's entry is beyond it (for [`Query::Any`],
+/// until one has a hit).
 #[inline(always)]
-fn nearest_first(enter: &[f64; CHILDREN]) -> ([usize; CHILDREN], usize) {
+fn nearest_child(
+    enter: &[f64; CHILDREN],
+    tmax: f32,
+    query: Query,
+    mut hit: impl FnMut(usize, f32) -> Option<MicroHit>,
+) -> Option<MicroHit> {
     let mut order = [0; CHILDREN];
     let mut met = 0;
     for c in 0..CHILDREN {
@@ -524,7 +520,20 @@ fn nearest_first(enter: &[f64; CHILDREN]) -> ([usize; CHILDREN], usize) {
             met += 1;
         }
     }
-    (order, met)
+    let mut best: Option<MicroHit> = None;
+    for &c in &order[..met] {
+        let t_hi = best.map_or(tmax, |h| h.t);
+        if enter[c] > t_hi as f64 {
+            break;
+        }
+        if let Some(h) = hit(c, t_hi) {
+            best = Some(h);
+            if query == Query::Any {
+                break;
+            }
+        }
+    }
+    best
 }
 
 /// Patch `region`'s children's boxes (of the triangle with corners `corners`), its heights
@@ -701,13 +710,7 @@ fn trace_lanes<const AVX2: bool>(
         query,
         ..
     } = *call;
-    let (order, met) = nearest_first(&enter);
-    let mut best: Option<MicroHit> = None;
-    for &c in &order[..met] {
-        let t_hi = best.map_or(tmax, |h| h.t);
-        if enter[c] > t_hi as f64 {
-            break;
-        }
+    nearest_child(&enter, tmax, query, |c, t_hi| {
         let child = region.child(c);
         for (h, &i) in v.heights.iter_mut().zip(child_at(region, &child)) {
             *h = heights[i as usize];
@@ -717,14 +720,8 @@ fn trace_lanes<const AVX2: bool>(
             range: [tmin, t_hi],
             ..*call
         };
-        if let Some(hit) = trace_region::<AVX2>(&child_call, v, stats) {
-            best = Some(hit);
-            if query == Query::Any {
-                break;
-            }
-        }
-    }
-    best
+        trace_region::<AVX2>(&child_call, v, stats)
+    })
 }
 
 /// [`trace_lanes`] of a whole region, its grid vertices' heights in `v`.
