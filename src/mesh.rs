@@ -146,6 +146,9 @@ pub struct DisplacedMesh<D: Displacement> {
     /// The depth below its patch of a walked region of a patch that splits: every such
     /// patch splits as often (see [`Self::splits`]).
     leaf_depth: u32,
+    /// Whether the walk's leaves (below the patches, which split) are traced two levels down
+    /// by `rows::trace_split_region` ([`Self::leaf_split_tiles`]).
+    split_leaves: bool,
 }
 
 /// Cells a side of the largest region whose heights are cached; walks over larger ones (the
@@ -231,6 +234,11 @@ impl BaseCorners {
             .iter()
             .fold(DVec3::ZERO, |m, c| m.max(c.0.as_dvec3().abs()));
         6.0 * 2f64.powi(-24) * (m + DVec3::splat(h))
+    }
+
+    /// The corners' exact lines ([`Self::exact_line`] of the triangle's corners).
+    pub(crate) fn corner_lines(&self) -> [(DVec3, DVec3); 3] {
+        self.c.map(|c| (c.0.as_dvec3(), c.1.as_dvec3()))
     }
 
     /// The exact line of grid point `g` (any integer triple summing to `N`, also outside the
@@ -496,6 +504,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             height_tiles: 0,
             cache_limit: DEFAULT_CACHE_BYTES,
             leaf_depth: 0,
+            split_leaves: false,
         };
         mesh.edge_ends = (0..mesh.triangles.len() as u32)
             .into_par_iter()
@@ -610,8 +619,10 @@ impl<D: Displacement> DisplacedMesh<D> {
         };
         let leaf = m >> self.leaf_depth;
         let patches = self.patch_count() as u64;
-        // Patches traced two levels down keep a tile of boxes and one per child.
-        let split = self.leaf_depth == 0 && rows::culls_grandchildren(m);
+        // Regions traced two levels down (patches, or the hierarchy's leaves) keep a tile of
+        // boxes and one per child.
+        let split = rows::culls_grandchildren(leaf);
+        self.split_leaves = split && self.leaf_depth > 0;
         let per_patch = if split { rows::SPLIT_TILES } else { 1 };
         self.height_tiles = patches * 4u64.pow(self.leaf_depth) * per_patch;
         let bounds_blocks = if self.cached_levels > 0 { patches } else { 0 };
@@ -620,7 +631,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             // Patches traced child by child keep their children's boxes too (the largest tile
             // of a patch traced two levels down is a child's).
             let leaf = if split { leaf / 2 } else { leaf };
-            let boxes = if self.leaf_depth == 0 && (split || rows::culls_children(m)) {
+            let boxes = if split || (self.leaf_depth == 0 && rows::culls_children(m)) {
                 rows::BOX_WORDS
             } else {
                 0
@@ -643,7 +654,10 @@ impl<D: Displacement> DisplacedMesh<D> {
     #[inline]
     pub fn tile(&self, top: u32, depth: u32, index: usize, region: &Patch) -> Option<u64> {
         self.cache.as_ref()?;
-        if region.m > MAX_TILE_CELLS || (depth != 0 && depth != self.leaf_depth) {
+        if region.m > MAX_TILE_CELLS
+            || (depth != 0 && depth != self.leaf_depth)
+            || (depth != 0 && self.split_leaves)
+        {
             return None;
         }
         Some(top as u64 * 4u64.pow(self.leaf_depth) + index as u64)
@@ -658,6 +672,17 @@ impl<D: Displacement> DisplacedMesh<D> {
         let m = (self.n / self.per_side) as i32;
         (self.leaf_depth == 0 && rows::culls_grandchildren(m))
             .then_some(id as u64 * rows::SPLIT_TILES)
+    }
+
+    /// The first of the tiles (`rows::SPLIT_TILES` of them) of leaf `index` of patch `top`'s
+    /// hierarchy, if the walk's leaves are traced two levels down by
+    /// `rows::trace_split_region` (where they [`rows::culls_grandchildren`] and a cache keeps
+    /// them).
+    #[inline]
+    pub(crate) fn leaf_split_tiles(&self, top: u32, index: usize) -> Option<u64> {
+        self.cache.as_ref()?;
+        self.split_leaves
+            .then(|| (top as u64 * 4u64.pow(self.leaf_depth) + index as u64) * rows::SPLIT_TILES)
     }
 
     /// The clamped heights of `region`'s grid vertices (of the triangle with corners `c`), by

@@ -90,6 +90,9 @@ pub struct Patch {
     limit: GridVertex,
 }
 
+/// The corners of each child of [`Patch::children`] among [`Patch::child_points`].
+pub(crate) const CHILD_CORNERS: [[usize; 3]; 4] = [[0, 3, 5], [3, 1, 4], [5, 4, 2], [4, 5, 3]];
+
 impl Patch {
     /// Patch `id` (`prim * P² + cell.index(P)`) of a mesh with `per_side` patches a side at
     /// resolution `n`.
@@ -136,13 +139,18 @@ impl Patch {
     #[inline(always)]
     pub fn child(&self, c: usize) -> Patch {
         debug_assert!(self.m % 2 == 0 && c < 4, "child {c} of an odd patch");
-        /// The corners of each child among the patch's corners and its edges' midpoints.
-        const PICK: [[usize; 3]; 4] = [[0, 3, 5], [3, 1, 4], [5, 4, 2], [4, 5, 3]];
+        let points = self.child_points();
+        let corners = CHILD_CORNERS[c].map(|i| points[i]);
+        Patch::new(self.prim, self.m / 2, self.upper ^ (c == 3), corners)
+    }
+
+    /// The corners of the patch's children: its own corners, then its edges' midpoints (the
+    /// corners of child `c` are `CHILD_CORNERS[c]` of them).
+    #[inline(always)]
+    pub(crate) fn child_points(&self) -> [GridVertex; 6] {
         let [a, b, d] = self.corners;
         let mid = |p: GridVertex, q: GridVertex| [0, 1, 2].map(|k| (p[k] + q[k]) / 2);
-        let points = [a, b, d, mid(a, b), mid(b, d), mid(d, a)];
-        let corners = PICK[c].map(|i| points[i]);
-        Patch::new(self.prim, self.m / 2, self.upper ^ (c == 3), corners)
+        [a, b, d, mid(a, b), mid(b, d), mid(d, a)]
     }
 
     /// Whether grid vertex `g` lies in the patch: a lower patch is where every coordinate is at

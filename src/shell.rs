@@ -416,3 +416,136 @@ mod tests {
         );
     }
 }
+
+/// The ray against the *hulls* of a triangle's regions: a convex volume holding every displaced
+/// point of a region (a sub-triangle of the grid over a height range), cheaper to meet than its
+/// shell ([`Shell::crossings`] solves for bilinear sides).
+///
+/// A region's shell lies in the convex hull of its six corners (`Σ wᵢ (pᵢ + h nᵢ)` is a convex
+/// combination of the `pᵢ + lo nᵢ` and `pᵢ + hi nᵢ`), so in the slab, along any direction,
+/// between the least and greatest projection of those corners. Every region's edges are
+/// parallel to the base triangle's, so four directions serve them all: the base triangle's
+/// normal (its caps) and, for each edge, the normal in the base plane (its sides). The slabs
+/// are as tight as the shell where the normals are nearly parallel. Projections of a grid
+/// point's exact line are affine in the grid point, from the corners' once per ray.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct HullRay {
+    /// Per direction, its dot products with the corners' base points and normals.
+    points: [[f64; 3]; 4],
+    normals: [[f64; 3]; 4],
+    /// Per direction, the ray's origin's projection and the reciprocal of its direction's (0
+    /// where the ray runs along the slab).
+    origin: [f64; 4],
+    inverse: [f64; 4],
+    /// Per direction, how far a displaced point's projection can be from its exact one's, with
+    /// more than this arithmetic's own rounding.
+    pad: [f64; 4],
+    /// Cells a side of the grid.
+    n: f64,
+}
+
+/// A grid point's exact line as [`HullRay`] sees it: per direction, the projections of its base
+/// point and normal.
+pub(crate) type Projected = [[f64; 2]; 4];
+
+impl HullRay {
+    /// The ray `line` against the regions of the triangle whose corners' exact lines (base
+    /// point, blended normal) are `corners`, in a grid of `n` cells a side, displaced points
+    /// being within `rounding` per axis of their exact ones at heights of at most `height` in
+    /// magnitude.
+    pub(crate) fn new(
+        corners: &[(DVec3, DVec3); 3],
+        n: u32,
+        line: &Line,
+        rounding: DVec3,
+        height: f64,
+    ) -> HullRay {
+        let [a, b, c] = corners.map(|l| l.0);
+        let face = (b - a).cross(c - a);
+        let dirs = [
+            face,
+            (b - a).cross(face),
+            (c - b).cross(face),
+            (a - c).cross(face),
+        ];
+        let points = dirs.map(|v| corners.map(|l| v.dot(l.0)));
+        let normals = dirs.map(|v| corners.map(|l| v.dot(l.1)));
+        let origin = dirs.map(|v| v.dot(line.o));
+        let inverse = dirs.map(|v| {
+            let d = v.dot(line.d);
+            if d == 0.0 { 0.0 } else { 1.0 / d }
+        });
+        let pad = std::array::from_fn(|k| {
+            let largest = |x: &[f64; 3]| x.iter().fold(0f64, |m, v| m.max(v.abs()));
+            let scale = origin[k].abs() + largest(&points[k]) + height * largest(&normals[k]);
+            dirs[k].abs().dot(rounding) + 1e-12 * scale
+        });
+        HullRay {
+            points,
+            normals,
+            origin,
+            inverse,
+            pad,
+            n: n as f64,
+        }
+    }
+
+    /// Grid point `g`'s exact line, projected.
+    #[inline(always)]
+    pub(crate) fn project(&self, g: &crate::grid::GridVertex) -> Projected {
+        let w = [
+            g[0] as f64 / self.n,
+            g[1] as f64 / self.n,
+            g[2] as f64 / self.n,
+        ];
+        let mut out = [[0.0; 2]; 4];
+        for (k, o) in out.iter_mut().enumerate() {
+            let (p, m) = (&self.points[k], &self.normals[k]);
+            *o = [
+                w[0] * p[0] + w[1] * p[1] + w[2] * p[2],
+                w[0] * m[0] + w[1] * m[1] + w[2] * m[2],
+            ];
+        }
+        out
+    }
+
+    /// Where the ray enters, within `[t0, t1]`, the hull of the region whose corners are
+    /// `corners` (projected) over heights `bounds`: `None` where it misses it.
+    #[inline]
+    pub(crate) fn entry(
+        &self,
+        corners: [&Projected; 3],
+        bounds: [f32; 2],
+        [t0, t1]: [f64; 2],
+    ) -> Option<f64> {
+        let (lo, hi) = (bounds[0] as f64, bounds[1] as f64);
+        let (mut enter, mut exit) = (f64::NEG_INFINITY, f64::INFINITY);
+        for k in 0..4 {
+            let (mut min, mut max) = (f64::INFINITY, f64::NEG_INFINITY);
+            // Plain comparisons: no value here is NaN.
+            for c in corners {
+                let [p, m] = c[k];
+                let (x, y) = (p + lo * m, p + hi * m);
+                let (x, y) = if x < y { (x, y) } else { (y, x) };
+                min = if x < min { x } else { min };
+                max = if y > max { y } else { max };
+            }
+            let (min, max) = (min - self.pad[k], max + self.pad[k]);
+            let (o, r) = (self.origin[k], self.inverse[k]);
+            if r == 0.0 {
+                if o < min || o > max {
+                    return None;
+                }
+                continue;
+            }
+            let (x, y) = ((min - o) * r, (max - o) * r);
+            let (x, y) = if r > 0.0 { (x, y) } else { (y, x) };
+            enter = if x > enter { x } else { enter };
+            exit = if y < exit { y } else { exit };
+        }
+        let slack = 1e-12 * enter.abs().max(exit.abs());
+        let (enter, exit) = (enter - slack, exit + slack);
+        let (t0p, t1p) = (t0 - 1e-9 * t0.abs(), t1 + 1e-9 * t1.abs());
+        (enter <= exit && exit >= t0p && enter <= t1p).then_some(enter.max(t0))
+    }
+}

@@ -20,7 +20,7 @@ use crate::grid::{Cell, GridVertex, across};
 use crate::mesh::{BaseCorners, DisplacedMesh, MAX_TILE_VERTICES};
 use crate::microtriangle::{WatertightRay, intersect_framed, normal, refine};
 use crate::patch::Patch;
-use crate::shell::{Crossing, Crossings, Line, intervals};
+use crate::shell::{Crossing, Crossings, HullRay, Line, Projected, intervals};
 
 /// A ray as the walk takes it.
 #[derive(Debug, Clone, Copy)]
@@ -222,6 +222,12 @@ struct Walker<'a, D: Displacement> {
     ties: [GridVertex; MAX_TIES],
     tie_count: usize,
     best: Option<MicroHit>,
+    /// Where the hierarchy's leaves are traced by `leaf::rows` from the cache (ordered by their
+    /// boxes, not walked and ordered by their shells): the first of the patch's leaves' tiles,
+    /// leaf `index`'s from `index · rows::SPLIT_TILES` on.
+    rows_leaves: Option<u64>,
+    /// With `rows_leaves`, the ray against the hulls that order the hierarchy's regions.
+    hull: Option<HullRay>,
     stats: &'a mut WalkStats,
 }
 
@@ -263,11 +269,32 @@ pub fn walk<D: Displacement>(
         ties: [[0; 3]; MAX_TIES],
         tie_count: 0,
         best: None,
+        rows_leaves: mesh.leaf_split_tiles(patch_id, 0),
+        hull: None,
         stats,
     };
     let bounds = mesh.patch_bounds(patch_id);
     if bounds[0] == bounds[1] {
         w.flat();
+        return w.best;
+    }
+    if w.rows_leaves.is_some() && mesh.splits(&patch) {
+        // Regions are ordered by their hulls, the patch's first.
+        let heights = mesh.info(patch.prim).bounds;
+        w.rounding = corners.rounding(heights);
+        let height = heights[0].abs().max(heights[1].abs()) as f64;
+        let hull = HullRay::new(
+            &corners.corner_lines(),
+            mesh.n(),
+            &ray.line,
+            w.rounding,
+            height,
+        );
+        w.hull = Some(hull);
+        let [a, b, c] = patch.corners.map(|g| hull.project(&g));
+        if w.hull_entry([&a, &b, &c], bounds).is_some() {
+            w.descend(patch, bounds, patch_id, 0, 0);
+        }
         return w.best;
     }
     let crossings = mesh
@@ -360,9 +387,37 @@ impl<D: Displacement> Walker<'_, D> {
         let mut order: [(f64, usize, [f32; 2]); 4] = [(f64::INFINITY, 0, bounds); 4];
         let mut shells: [Option<Crossings>; 4] = [None; 4];
         let children = region.children();
+        // Where leaves are traced by rows, the children's hulls (no shells) order them.
+        let points = self.hull.map(|h| {
+            let g = region.child_points();
+            let mut out = [[[0.0; 2]; 4]; 6];
+            for (o, g) in out.iter_mut().zip(&g) {
+                *o = h.project(g);
+            }
+            out
+        });
         for (c, child) in children.iter().enumerate() {
             order[c].1 = c;
             let slot = self.mesh.cache_slot(top, depth, index, c);
+            if let Some(points) = &points {
+                let corners = crate::patch::CHILD_CORNERS[c].map(|i| &points[i]);
+                let b = match self.mesh.cached_bounds(top, slot) {
+                    Some(b) => b,
+                    None => {
+                        if self.hull_entry(corners, bounds).is_none() {
+                            continue;
+                        }
+                        self.stats.bounds += 1;
+                        self.mesh
+                            .region_bounds(&self.corners, child, top, bounds, slot)
+                    }
+                };
+                order[c].2 = b;
+                if let Some(t) = self.hull_entry(corners, b) {
+                    order[c].0 = if b[0] == b[1] { f64::NEG_INFINITY } else { t };
+                }
+                continue;
+            }
             let b = match self.mesh.cached_bounds(top, slot) {
                 Some(b) => b,
                 None => {
@@ -406,7 +461,8 @@ impl<D: Displacement> Walker<'_, D> {
         order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         for (t, c, b) in order {
             let t_hi = self.best.map_or(self.tmax, |h| h.t) as f64;
-            if t > t_hi || self.done() {
+            // Children the ray misses sort last, at infinity (which a ray's tmax may be).
+            if t > t_hi || t == f64::INFINITY || self.done() {
                 return;
             }
             let child = children[c];
@@ -414,6 +470,13 @@ impl<D: Displacement> Walker<'_, D> {
             if b[0] == b[1] {
                 self.enter(child, depth, index);
                 self.flat();
+            } else if let Some(first) = self.rows_leaves {
+                if self.mesh.splits(&child) {
+                    self.descend(child, b, top, depth, index);
+                } else {
+                    let tiles = first + index as u64 * crate::leaf::rows::SPLIT_TILES;
+                    self.rows_leaf(&child, tiles);
+                }
             } else if let Some(crossings) = &shells[c] {
                 if self.mesh.splits(&child) {
                     self.descend(child, b, top, depth, index);
@@ -431,11 +494,45 @@ impl<D: Displacement> Walker<'_, D> {
     /// for the general route's boxes), so the walk's answer is unchanged.
     #[inline]
     fn meets_box(&self, region: &Patch, bounds: [f32; 2]) -> bool {
+        self.box_entry(region, bounds).is_some()
+    }
+
+    /// Where the ray enters the box of [`Self::meets_box`], if it does.
+    #[inline]
+    fn box_entry(&self, region: &Patch, bounds: [f32; 2]) -> Option<f64> {
         let (lo, hi) =
             crate::descent::corners_box(&self.corners, &region.corners, bounds, self.rounding);
         let l = &self.ray.line;
         let t_hi = self.best.map_or(self.tmax, |h| h.t) as f64;
-        crate::descent::box_entry(l.o, l.d, lo, hi, self.tmin as f64, t_hi).is_some()
+        crate::descent::box_entry(l.o, l.d, lo, hi, self.tmin as f64, t_hi)
+    }
+
+    /// Where the ray enters the hull ([`HullRay`]) of the region whose corners are `corners`
+    /// (projected), over heights `bounds`, within `[tmin, t]` (`t` the nearest hit so far or
+    /// `tmax`).
+    #[inline]
+    fn hull_entry(&self, corners: [&Projected; 3], bounds: [f32; 2]) -> Option<f64> {
+        let hull = self.hull.as_ref()?;
+        let t_hi = self.best.map_or(self.tmax, |h| h.t) as f64;
+        hull.entry(corners, bounds, [self.tmin as f64, t_hi])
+    }
+
+    /// Traces a leaf of the walk's patch, `region`, by `leaf::rows` from its tiles `tiles..`
+    /// (every microtriangle of the children whose boxes the ray meets).
+    fn rows_leaf(&mut self, region: &Patch, tiles: u64) {
+        let tmax = self.best.map_or(self.tmax, |h| h.t);
+        if let Some(h) = crate::leaf::rows::trace_split_region(
+            self.mesh,
+            &self.corners,
+            region,
+            tiles,
+            self.ray,
+            [self.tmin, tmax],
+            self.query,
+            self.stats,
+        ) {
+            self.best = Some(h);
+        }
     }
 
     /// Makes `region`, at `depth` below the walk's patch and number `index` of its level, the

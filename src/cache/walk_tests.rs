@@ -101,12 +101,13 @@ fn hammer<D: Displacement>(mesh: &DisplacedMesh<D>, limit: usize, lookups: usize
 #[test]
 fn tiles_hold_the_walks_heights_under_contention_and_tiny_limits() {
     let spec = scenes::terrain(8);
-    // N = 64 (tiles are patches) and N = 256 (tiles are the hierarchy's leaves).
-    for n in [64, 256] {
+    // N = 64 (tiles are patches) and N = 320 (tiles are the hierarchy's leaves, of 10 cells
+    // a side: leaves of 12 or 16 are traced two levels down, from tiles of their own).
+    for (n, patches) in [(64, None), (320, Some(8))] {
         for limit in [8 << 10, 64 << 10, 64 << 20] {
-            let mesh = DisplacedMesh::new(spec.mesh.clone(), n, spec.displacement.clone())
-                .unwrap()
-                .with_cache_bytes(limit);
+            let mesh = build(&spec, n, patches).with_cache_bytes(limit);
+            assert!(walked_regions(&mesh, 0).iter().all(|(_, t)| t.is_some()));
+            assert_eq!(mesh.splits(&mesh.patch(0)), n > 64);
             let lookups = 3000;
             let served = hammer(&mesh, limit, lookups);
             // Lookups of a tile another thread is filling (or, with a tiny limit, of one whose

@@ -442,14 +442,30 @@ pub(crate) fn trace_split<D: Displacement>(
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
     let patch = mesh.patch(id);
-    debug_assert!(culls_grandchildren(patch.m));
     let corners = mesh.base_corners(patch.prim);
+    trace_split_region(mesh, &corners, &patch, tiles, ray, range, query, stats)
+}
+
+/// [`trace_split`] of `patch`, a region of the triangle with corners `corners` (a patch, or a
+/// leaf of the walk's hierarchy), its tiles `tiles..tiles + SPLIT_TILES`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn trace_split_region<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    corners: &BaseCorners,
+    patch: &Patch,
+    tiles: u64,
+    ray: &WalkRay,
+    range: [f32; 2],
+    query: Query,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
+    debug_assert!(culls_grandchildren(patch.m));
     let mut boxes = [0.0; BOX_WORDS];
     if !mesh.cached_part(tiles, BOX_WORDS, 0, &mut boxes) {
         // The patch's heights once, each child's from them.
         let mut all = [0.0; (SPLIT_SIDE + 1) * (SPLIT_SIDE + 2) / 2];
         let all = &mut all[..patch.vertex_count()];
-        mesh.region_heights(&corners, &patch, all);
+        mesh.region_heights(corners, patch, all);
         stats.heights += all.len() as u64;
         with_scratch(|scratch| {
             let mut union = [0.0; BOX_WORDS];
@@ -462,10 +478,10 @@ pub(crate) fn trace_split<D: Displacement>(
                 } = &mut *scratch;
                 mesh.cached_or(tiles + 1 + c as u64, &mut values[..len], |out| {
                     let (boxes, heights) = out.split_at_mut(BOX_WORDS);
-                    for (h, &i) in heights.iter_mut().zip(child_at(&patch, &child)) {
+                    for (h, &i) in heights.iter_mut().zip(child_at(patch, &child)) {
                         *h = all[i as usize];
                     }
-                    child_boxes(&corners, &child, heights, boxes, v);
+                    child_boxes(corners, &child, heights, boxes, v);
                 });
                 for k in 0..3 {
                     let (lo, hi) = (&values[k * CHILDREN..], &values[(3 + k) * CHILDREN..]);
@@ -484,7 +500,7 @@ pub(crate) fn trace_split<D: Displacement>(
     nearest_child(&enter, tmax, query, |c, t_hi| {
         let child = patch.child(c);
         let call = Call {
-            corners: &corners,
+            corners,
             region: &child,
             n: mesh.n(),
             ray,
@@ -861,6 +877,11 @@ mod tests {
     /// Two triangles of a quad far from the origin, with normals tilted every way (past 90
     /// degrees from the face for `wild`, so that shells fold), displaced by a strong noise.
     fn mesh(r: &mut Rng, n: u32, per_side: u32, wild: bool) -> DisplacedMesh<Fbm> {
+        tilted_mesh(r, n, per_side, if wild { 1.6 } else { 0.5 })
+    }
+
+    /// [`mesh`] with its normals tilted by up to `tilt` (as a vector added to the face's).
+    fn tilted_mesh(r: &mut Rng, n: u32, per_side: u32, tilt: f32) -> DisplacedMesh<Fbm> {
         let o = Vec3::new(40.0, -3.0, 7.0);
         let positions = vec![
             o,
@@ -868,7 +889,6 @@ mod tests {
             o + Vec3::new(1.1, 1.0, 0.2),
             o + Vec3::new(0.0, 0.9, -0.1),
         ];
-        let tilt = if wild { 1.6 } else { 0.5 };
         let normals = (0..4).map(|_| Vec3::Z + r.vec() * tilt).collect();
         let data = MeshData {
             positions,
@@ -1144,6 +1164,137 @@ mod tests {
             hits > rays / 3 && hits < rays - rays / 10,
             "{hits} hits of {rays} rays"
         );
+    }
+
+    /// Patches that split, traced by the walk's hierarchy down to leaves of 12 or 16 cells
+    /// traced two levels down from the cache (or walked cell to cell without one), find the
+    /// hits of every microtriangle tested alone: cold, warm, and with a cache that loses tiles.
+    #[test]
+    fn walked_patches_with_split_leaves_same_hits_as_every_microtriangle_tested_alone() {
+        let mut r = Rng(0x2545_f491_4f6c_dd1d);
+        let (mut hits, mut rays) = (0, 0);
+        for (n, per_side) in [(64, 2), (96, 2), (128, 2)] {
+            // Normals parallel (both triangles walked), nearly (one walked: this far from the
+            // origin, walls twist past rounding at once) or tilted past 90 degrees (the general
+            // route).
+            let cases = [
+                (0.0, 64 << 20),
+                (0.002, 64 << 20),
+                (1.6, 64 << 20),
+                (0.0, 7 << 10),
+                (0.0, 0),
+            ];
+            for (tilt, limit) in cases {
+                let mesh = tilted_mesh(&mut r, n, per_side, tilt).with_cache_bytes(limit);
+                let walked = mesh.stats().walk;
+                assert_eq!(walked > 0, tilt < 0.01, "{:?}", mesh.stats());
+                for id in 0..mesh.patch_count() {
+                    let patch = mesh.patch(id);
+                    assert!(mesh.splits(&patch), "N={n} P={per_side}");
+                    if limit > 0 && mesh.walks(id) {
+                        assert!(mesh.leaf_split_tiles(id, 0).is_some(), "N={n}");
+                    }
+                    let batch: Vec<_> = (0..25)
+                        .map(|_| {
+                            let range = if r.next() < 0.2 {
+                                [r.next() * 2.0, 2.0 + r.next() * 2.0]
+                            } else {
+                                [0.0, f32::INFINITY]
+                            };
+                            (ray(&mut r, &mesh, &patch), range)
+                        })
+                        .collect();
+                    for _pass in 0..2 {
+                        for (ray, [tmin, tmax]) in &batch {
+                            let want = reference(&mesh, &patch, ray, [*tmin, *tmax]);
+                            let mut stats = WalkStats::default();
+                            let mut trace = |query| {
+                                crate::geometry::trace_patch(
+                                    &mesh, id, ray, *tmin, *tmax, query, &mut stats,
+                                )
+                            };
+                            let got = trace(Query::Nearest);
+                            let t = |h: Option<MicroHit>| h.map(|h| h.t.to_bits());
+                            assert_eq!(
+                                t(got),
+                                t(want),
+                                "N={n} tilt {tilt} limit {limit} patch {id}"
+                            );
+                            let any = trace(Query::Any);
+                            assert_eq!(any.is_some(), want.is_some());
+                            hits += want.is_some() as u32;
+                            rays += 1;
+                        }
+                    }
+                }
+                let stats = mesh.cache_stats();
+                assert!(stats.bytes <= limit as u64, "{stats:?}");
+                assert_eq!(limit > 0 && walked > 0, stats.hits > 0, "{stats:?}");
+            }
+        }
+        assert!(
+            hits > rays / 3 && hits < rays - rays / 10,
+            "{hits} hits of {rays} rays"
+        );
+    }
+
+    /// A region's hull ([`crate::shell::HullRay`]) over the least and greatest of its vertices'
+    /// heights holds every one of its displaced grid vertices: a ray towards one, from any side
+    /// (grazing ones too), enters the hull before it reaches the vertex.
+    #[test]
+    fn hulls_hold_every_displaced_point() {
+        use crate::shell::{HullRay, Line};
+        let mut r = Rng(0x1234_5678_9abc_def1);
+        let mut tested = 0;
+        for tilt in [0.0, 0.002, 0.5, 1.6] {
+            let mesh = tilted_mesh(&mut r, 64, 1, tilt);
+            let n = mesh.n();
+            for prim in 0..2 {
+                let corners = mesh.base_corners(prim);
+                let heights = mesh.info(prim).bounds;
+                let rounding = corners.rounding(heights);
+                let height = heights[0].abs().max(heights[1].abs()) as f64;
+                // The triangle, and one region of each level down to 8 cells a side.
+                let mut regions = vec![mesh.patch(prim)];
+                while regions.last().unwrap().m > 8 {
+                    let last = *regions.last().unwrap();
+                    regions.push(last.child((r.next() * 4.0) as usize));
+                }
+                for region in regions {
+                    let mut points = Vec::new();
+                    region.for_each_vertex(|_, g| points.push(mesh.surface_vertex(prim, &g)));
+                    let lo = points.iter().fold(f32::INFINITY, |m, v| m.min(v.height));
+                    let hi = points
+                        .iter()
+                        .fold(f32::NEG_INFINITY, |m, v| m.max(v.height));
+                    for v in &points {
+                        // From far along a random direction, or nearly along the surface.
+                        let away = if r.next() < 0.5 {
+                            r.vec()
+                        } else {
+                            let normal = v.normal.normalize();
+                            let along = r.vec().reject_from(normal);
+                            along + normal * (r.signed() * 1e-3)
+                        };
+                        let o = v.point + away.normalize() * (0.5 + 4.0 * r.next());
+                        let line = Line {
+                            o: o.as_dvec3(),
+                            d: v.point.as_dvec3() - o.as_dvec3(),
+                        };
+                        let hull =
+                            HullRay::new(&corners.corner_lines(), n, &line, rounding, height);
+                        let c = region.corners.map(|g| hull.project(&g));
+                        let entry = hull.entry([&c[0], &c[1], &c[2]], [lo, hi], [0.0, 1.0]);
+                        assert!(
+                            entry.is_some_and(|t| t <= 1.0),
+                            "tilt {tilt} region {region:?}: {entry:?}"
+                        );
+                        tested += 1;
+                    }
+                }
+            }
+        }
+        assert!(tested > 4000, "{tested}");
     }
 
     /// Each child's vertices are where [`child_at`] says they are in its patch's table, in
