@@ -34,6 +34,7 @@ use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering, fence};
 
 use shards::Shards;
+use strength_reduce::StrengthReducedU64;
 
 /// The cache's footprint and its lookups since it was made (or last reset).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -130,6 +131,11 @@ pub struct TileCache {
     direct: bool,
     segments: Box<[Segment]>,
     segment_words: u64,
+    /// `segment_words` and the number of segments as divisors by multiplication: every lookup
+    /// finds its block's segment and place with them, where a division would cost more than
+    /// the rest of the lookup.
+    by_segment_words: StrengthReducedU64,
+    by_segments: StrengthReducedU64,
     /// The allocation frontier, in virtual words.
     next: AtomicU64,
     /// Bytes of tag pages and segments allocated so far.
@@ -186,6 +192,8 @@ impl TileCache {
             direct,
             segments: (0..count).map(|_| Segment::default()).collect(),
             segment_words: arena_words / count,
+            by_segment_words: StrengthReducedU64::new(arena_words / count),
+            by_segments: StrengthReducedU64::new(count),
             next: AtomicU64::new(0),
             allocated: AtomicU64::new(0),
             counts,
@@ -230,8 +238,8 @@ impl TileCache {
     /// The words at virtual offset `v` (`len` of them, within one segment), if allocated.
     #[inline]
     fn block(&self, v: u64, len: u64) -> Option<&[AtomicU32]> {
-        let seg = (v / self.segment_words) as usize % self.segments.len();
-        let at = (v % self.segment_words) as usize;
+        let (segment, at) = StrengthReducedU64::div_rem(v, self.by_segment_words);
+        let (seg, at) = ((segment % self.by_segments) as usize, at as usize);
         self.segments[seg].words.get()?.get(at..at + len as usize)
     }
 
