@@ -29,6 +29,9 @@ pub struct WalkRay {
     pub line: Line,
     /// The ray prepared for the watertight microtriangle test.
     pub watertight: WatertightRay,
+    /// The reciprocals of the direction's components (a zero's as a huge finite one, so that
+    /// `0 * r` stays 0), for slab tests against boxes.
+    pub(crate) inverse: [f64; 3],
 }
 
 /// Embree's rule for tiny directions: its traversal takes the reciprocal of each direction
@@ -44,12 +47,14 @@ impl WalkRay {
         if !(origin.is_finite() && dir.is_finite() && dir.abs().max_element() >= MIN_DIRECTION) {
             return None;
         }
+        let d = dir.as_dvec3();
         Some(WalkRay {
             line: Line {
                 o: origin.as_dvec3(),
-                d: dir.as_dvec3(),
+                d,
             },
             watertight: WatertightRay::new(origin, dir),
+            inverse: d.to_array().map(|d| if d == 0.0 { 1e300 } else { 1.0 / d }),
         })
     }
 }

@@ -28,7 +28,6 @@ use crate::displacement::Displacement;
 use crate::mesh::{BaseCorners, DisplacedMesh, LANES};
 use crate::microtriangle::{WatertightRay, intersect_framed};
 use crate::patch::Patch;
-use crate::shell::Line;
 use crate::walk::{MicroHit, Query, WalkRay, WalkStats};
 
 /// The most cells a side of a sub-triangle traced here.
@@ -324,20 +323,26 @@ pub(crate) fn trace_patch<D: Displacement>(
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
     let patch = mesh.patch(id);
-    let corners = mesh.base_corners(patch.prim);
     let tile = mesh.tile(id, 0, 0, &patch);
-    let call = Call {
-        corners: &corners,
-        region: &patch,
-        n: mesh.n(),
-        ray,
-        range,
-        query,
-    };
     with_scratch(|scratch| {
         if let Some(tile) = tile.filter(|_| mesh.caches_tile(tile) && culls_children(patch.m)) {
-            return trace_tile(mesh, tile, &call, scratch, stats);
+            // The boxes first: a ray that meets none needs nothing else of the patch.
+            let boxes = tile_boxes(mesh, tile, &patch, ray, range, scratch);
+            if let TileBoxes::Missed = boxes {
+                return None;
+            }
+            let corners = mesh.base_corners(patch.prim);
+            let call = Call {
+                corners: &corners,
+                region: &patch,
+                n: mesh.n(),
+                ray,
+                range,
+                query,
+            };
+            return trace_tile(mesh, tile, &call, boxes, scratch, stats);
         }
+        let corners = mesh.base_corners(patch.prim);
         // Without a cache to keep them, heights cost far more than the shell's crossings: where
         // the walk's shell holds the patch's microtriangles, a ray that passes it by has none to
         // hit. (A tile the cache keeps is filled at once: tested by rows on later rays, a patch
@@ -348,6 +353,14 @@ pub(crate) fn trace_patch<D: Displacement>(
         {
             return None;
         }
+        let call = Call {
+            corners: &corners,
+            region: &patch,
+            n: mesh.n(),
+            ray,
+            range,
+            query,
+        };
         let v = &mut scratch.vertices;
         let out = &mut v.heights[..patch.vertex_count()];
         stats.heights += mesh.heights_into(&corners, &patch, tile, out);
@@ -368,13 +381,47 @@ fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
     })
 }
 
+/// What the boxes of a region's children, from its tile in the cache, say of a ray.
+enum TileBoxes {
+    /// The cache does not hold the tile.
+    Uncached,
+    /// It does, and the ray meets none of the boxes.
+    Missed,
+    /// It does, and the ray enters them here ([`entries`]).
+    Met([f64; CHILDREN]),
+}
+
+/// The boxes of `region`'s children (one that [`culls_children`]) from tile `tile` of the cache
+/// into `scratch`'s tile, tested against `ray` with `t` in `range`.
+fn tile_boxes<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    tile: u64,
+    region: &Patch,
+    ray: &WalkRay,
+    range: [f32; 2],
+    scratch: &mut Scratch,
+) -> TileBoxes {
+    let len = BOX_WORDS + region.vertex_count();
+    let boxes = &mut scratch.tile[..BOX_WORDS];
+    if !mesh.cached_part(tile, len, 0, boxes) {
+        return TileBoxes::Uncached;
+    }
+    let enter = entries(boxes, ray, range);
+    if enter.iter().all(|&e| e == f64::INFINITY) {
+        TileBoxes::Missed
+    } else {
+        TileBoxes::Met(enter)
+    }
+}
+
 /// [`trace`] of `call`'s region (one that [`culls_children`]) child by child, its children's
-/// boxes and its heights from tile `tile` of the cache (the boxes first, the heights only if the
-/// ray meets a box), or computed and cached.
+/// boxes and its heights from tile `tile` of the cache (the boxes first, [`tile_boxes`], the
+/// heights only if the ray meets a box), or computed and cached.
 fn trace_tile<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     tile: u64,
     call: &Call,
+    boxes: TileBoxes,
     scratch: &mut Scratch,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
@@ -391,28 +438,29 @@ fn trace_tile<D: Displacement>(
         vertices: v,
     } = scratch;
     let len = BOX_WORDS + count;
-    let (boxes, heights) = values[..len].split_at_mut(BOX_WORDS);
-    if mesh.cached_part(tile, len, 0, boxes) {
-        let enter = entries(boxes, &ray.line, range);
-        if enter.iter().all(|&e| e == f64::INFINITY) {
-            return None;
+    match boxes {
+        TileBoxes::Missed => None,
+        TileBoxes::Met(enter) => {
+            let heights = &mut values[BOX_WORDS..len];
+            if !mesh.cached_part(tile, len, BOX_WORDS, heights) {
+                // Overwritten since the boxes were read: the same heights again.
+                mesh.region_heights(corners, region, heights);
+                stats.heights += count as u64;
+            }
+            trace(call, Some(Children { enter, heights }), v, stats)
         }
-        if !mesh.cached_part(tile, len, BOX_WORDS, heights) {
-            // Overwritten since the boxes were read: the same heights again.
-            mesh.region_heights(corners, region, heights);
-            stats.heights += count as u64;
+        TileBoxes::Uncached => {
+            let computed = mesh.cached_or(tile, &mut values[..len], |out| {
+                let (boxes, heights) = out.split_at_mut(BOX_WORDS);
+                mesh.region_heights(corners, region, heights);
+                child_boxes(corners, region, heights, boxes, v);
+            });
+            stats.heights += computed as u64 * count as u64;
+            let (boxes, heights) = values[..len].split_at(BOX_WORDS);
+            let enter = entries(boxes, ray, range);
+            trace(call, Some(Children { enter, heights }), v, stats)
         }
-        return trace(call, Some(Children { enter, heights }), v, stats);
     }
-    let computed = mesh.cached_or(tile, &mut values[..len], |out| {
-        let (boxes, heights) = out.split_at_mut(BOX_WORDS);
-        mesh.region_heights(corners, region, heights);
-        child_boxes(corners, region, heights, boxes, v);
-    });
-    stats.heights += computed as u64 * count as u64;
-    let (boxes, heights) = values[..len].split_at(BOX_WORDS);
-    let enter = entries(boxes, &ray.line, range);
-    trace(call, Some(Children { enter, heights }), v, stats)
 }
 
 /// Whether patches of `m` cells a side, too large for [`trace_patch`], are traced two levels
@@ -495,7 +543,7 @@ pub(crate) fn trace_split_region<D: Displacement>(
             mesh.cached_or(tiles, &mut boxes, |out| out.copy_from_slice(&union));
         });
     }
-    let enter = entries(&boxes, &ray.line, range);
+    let enter = entries(&boxes, ray, range);
     let [tmin, tmax] = range;
     nearest_child(&enter, tmax, query, |c, t_hi| {
         let child = patch.child(c);
@@ -508,7 +556,10 @@ pub(crate) fn trace_split_region<D: Displacement>(
             query,
         };
         let tile = tiles + 1 + c as u64;
-        with_scratch(|scratch| trace_tile(mesh, tile, &call, scratch, stats))
+        with_scratch(|scratch| {
+            let boxes = tile_boxes(mesh, tile, &child, ray, call.range, scratch);
+            trace_tile(mesh, tile, &call, boxes, scratch, stats)
+        })
     })
 }
 
@@ -630,13 +681,11 @@ fn child_boxes_lanes(
     }
 }
 
-/// Where `line` enters each child's box (`boxes`, as [`child_boxes`] lays them out) within
+/// Where `ray` enters each child's box (`boxes`, as [`child_boxes`] lays them out) within
 /// `[tmin, tmax]`, the box's interval padded by [`PAD`]; infinity where it misses it.
 #[inline(always)]
-fn entries(boxes: &[f32], line: &Line, [tmin, tmax]: [f32; 2]) -> [f64; CHILDREN] {
-    let (o, d) = (line.o.to_array(), line.d.to_array());
-    // A zero component's reciprocal as a huge finite one: `0 * r` stays 0, never NaN.
-    let r = d.map(|d| if d == 0.0 { 1e300 } else { 1.0 / d });
+fn entries(boxes: &[f32], ray: &WalkRay, [tmin, tmax]: [f32; 2]) -> [f64; CHILDREN] {
+    let (o, r) = (ray.line.o.to_array(), ray.inverse);
     let (mut near, mut far) = ([f64::NEG_INFINITY; CHILDREN], [f64::INFINITY; CHILDREN]);
     for k in 0..3 {
         for c in 0..CHILDREN {
@@ -1030,7 +1079,7 @@ mod tests {
                             query,
                         };
                         let children = culls.then(|| Children {
-                            enter: entries(&boxes, &ray.line, range),
+                            enter: entries(&boxes, &ray, range),
                             heights: &heights,
                         });
                         // Each trace of children leaves a child's heights in the table.
