@@ -445,8 +445,12 @@ pub(crate) struct HullRay {
 }
 
 /// A grid point's exact line as [`HullRay`] sees it: per direction, the projections of its base
-/// point and normal.
-pub(crate) type Projected = [[f64; 2]; 4];
+/// point and normal (direction by direction in lanes, which [`HullRay::entry`] takes together).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Projected {
+    p: [f64; 4],
+    m: [f64; 4],
+}
 
 impl HullRay {
     /// The ray `line` against the regions of the triangle whose corners' exact lines (base
@@ -498,15 +502,11 @@ impl HullRay {
             g[1] as f64 / self.n,
             g[2] as f64 / self.n,
         ];
-        let mut out = [[0.0; 2]; 4];
-        for (k, o) in out.iter_mut().enumerate() {
-            let (p, m) = (&self.points[k], &self.normals[k]);
-            *o = [
-                w[0] * p[0] + w[1] * p[1] + w[2] * p[2],
-                w[0] * m[0] + w[1] * m[1] + w[2] * m[2],
-            ];
+        let dot = |x: &[f64; 3]| w[0] * x[0] + w[1] * x[1] + w[2] * x[2];
+        Projected {
+            p: self.points.each_ref().map(dot),
+            m: self.normals.each_ref().map(dot),
         }
-        out
     }
 
     /// Where the ray enters, within `[t0, t1]`, the hull of the region whose corners are
@@ -519,30 +519,53 @@ impl HullRay {
         [t0, t1]: [f64; 2],
     ) -> Option<f64> {
         let (lo, hi) = (bounds[0] as f64, bounds[1] as f64);
-        let (mut enter, mut exit) = (f64::NEG_INFINITY, f64::INFINITY);
+        // The four directions side by side, in plain comparisons (no value here is NaN) that
+        // compile to vector minima and maxima.
+        let less = |a: f64, b: f64| if a < b { a } else { b };
+        let more = |a: f64, b: f64| if a > b { a } else { b };
+        let span = |c: &Projected, k: usize| {
+            let (x, y) = (c.p[k] + lo * c.m[k], c.p[k] + hi * c.m[k]);
+            (less(x, y), more(x, y))
+        };
+        let mut min = [0.0; 4];
+        let mut max = [0.0; 4];
         for k in 0..4 {
-            let (mut min, mut max) = (f64::INFINITY, f64::NEG_INFINITY);
-            // Plain comparisons: no value here is NaN.
-            for c in corners {
-                let [p, m] = c[k];
-                let (x, y) = (p + lo * m, p + hi * m);
-                let (x, y) = if x < y { (x, y) } else { (y, x) };
-                min = if x < min { x } else { min };
-                max = if y > max { y } else { max };
-            }
-            let (min, max) = (min - self.pad[k], max + self.pad[k]);
-            let (o, r) = (self.origin[k], self.inverse[k]);
-            if r == 0.0 {
-                if o < min || o > max {
-                    return None;
-                }
-                continue;
-            }
-            let (x, y) = ((min - o) * r, (max - o) * r);
-            let (x, y) = if r > 0.0 { (x, y) } else { (y, x) };
-            enter = if x > enter { x } else { enter };
-            exit = if y < exit { y } else { exit };
+            (min[k], max[k]) = span(corners[0], k);
         }
+        for c in &corners[1..] {
+            for k in 0..4 {
+                let (x, y) = span(c, k);
+                min[k] = less(min[k], x);
+                max[k] = more(max[k], y);
+            }
+        }
+        let (mut near, mut far) = ([0.0; 4], [0.0; 4]);
+        let mut outside = [false; 4];
+        for k in 0..4 {
+            let (min, max) = (min[k] - self.pad[k], max[k] + self.pad[k]);
+            let (o, r) = (self.origin[k], self.inverse[k]);
+            let (x, y) = ((min - o) * r, (max - o) * r);
+            let (a, b) = (if r > 0.0 { x } else { y }, if r > 0.0 { y } else { x });
+            // A ray along the slab meets it everywhere or nowhere; a NaN (an infinite
+            // reciprocal times 0) says nothing.
+            let along = r == 0.0;
+            outside[k] = along & ((o < min) | (o > max));
+            near[k] = if a > f64::NEG_INFINITY && !along {
+                a
+            } else {
+                f64::NEG_INFINITY
+            };
+            far[k] = if b < f64::INFINITY && !along {
+                b
+            } else {
+                f64::INFINITY
+            };
+        }
+        if outside.iter().any(|&o| o) {
+            return None;
+        }
+        let enter = more(more(near[0], near[1]), more(near[2], near[3]));
+        let exit = less(less(far[0], far[1]), less(far[2], far[3]));
         let slack = 1e-12 * enter.abs().max(exit.abs());
         let (enter, exit) = (enter - slack, exit + slack);
         let (t0p, t1p) = (t0 - 1e-9 * t0.abs(), t1 + 1e-9 * t1.abs());

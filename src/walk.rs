@@ -393,14 +393,9 @@ impl<D: Displacement> Walker<'_, D> {
         let mut shells: [Option<Crossings>; 4] = [None; 4];
         let children = region.children();
         // Where leaves are traced by rows, the children's hulls (no shells) order them.
-        let points = self.hull.map(|h| {
-            let g = region.child_points();
-            let mut out = [[[0.0; 2]; 4]; 6];
-            for (o, g) in out.iter_mut().zip(&g) {
-                *o = h.project(g);
-            }
-            out
-        });
+        let points = self
+            .hull
+            .map(|h| region.child_points().map(|g| h.project(&g)));
         for (c, child) in children.iter().enumerate() {
             order[c].1 = c;
             let slot = self.mesh.cache_slot(top, depth, index, c);
