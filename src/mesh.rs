@@ -137,7 +137,7 @@ pub struct DisplacedMesh<D: Displacement> {
     hierarchy: bool,
     /// Heights of the regions walks step through, by tile (see [`Self::tile`]), and the
     /// bounds of sub-triangles of patches, a block per patch after the tiles
-    /// ([`Self::cached_bounds`]); `None` when disabled.
+    /// ([`Self::cached_child_bounds`]); `None` when disabled.
     cache: Option<TileCache>,
     /// The tiles of heights: the bounds block of patch `id` is tile `height_tiles + id`.
     height_tiles: u64,
@@ -851,28 +851,34 @@ impl<D: Displacement> DisplacedMesh<D> {
         patch::cache_slot(self.cached_levels, depth, index, c)
     }
 
-    /// The bounds of entry `slot` of patch `top`'s bounds block: from the cache, or the whole
-    /// block computed now and cached (the first walk descending into the patch pays for its
-    /// cached levels at once). `None` without a slot or a cache, or while another thread is
-    /// filling the block: then [`Self::region_bounds`] computes the same value.
+    /// The bounds of the four children of the region at `depth` below patch `top`, number
+    /// `index` of its level, from the patch's bounds block in the cache (one lookup: their
+    /// entries are side by side), or the whole block computed now and cached (the first walk
+    /// descending into the patch pays for its cached levels at once). `None` below the cached
+    /// levels, without a cache, or while another thread is filling the block: then
+    /// [`Self::region_bounds`] computes the same values.
     #[inline]
-    pub(crate) fn cached_bounds(&self, top: u32, slot: Option<usize>) -> Option<[f32; 2]> {
-        let slot = slot?;
+    pub(crate) fn cached_child_bounds(
+        &self,
+        top: u32,
+        depth: u32,
+        index: usize,
+    ) -> Option<[[f32; 2]; 4]> {
+        let first = self.cache_slot(top, depth, index, 0)?;
         let cache = self.cache.as_ref()?;
         let tile = self.height_tiles + top as u64;
         let len = patch::cached_per_patch(self.cached_levels);
-        let q = match cache.get_word(tile, len, slot) {
-            Some(q) => q,
-            None => {
-                let mut block = [0u32; patch::MAX_CACHED_PER_PATCH];
-                let out = &mut block[..len];
-                match cache.get_or_fill(tile, out, |out| self.sub_bounds_block(top, out)) {
-                    Lookup::Hit | Lookup::Filled => out[slot],
-                    Lookup::Busy => return None,
-                }
+        let mut q = [0u32; 4];
+        if !cache.get_words(tile, len, first, &mut q) {
+            let mut block = [0u32; patch::MAX_CACHED_PER_PATCH];
+            let out = &mut block[..len];
+            match cache.get_or_fill(tile, out, |out| self.sub_bounds_block(top, out)) {
+                Lookup::Hit | Lookup::Filled => q.copy_from_slice(&out[first..first + 4]),
+                Lookup::Busy => return None,
             }
-        };
-        Some(dequantize(q, self.patch_bounds(top)))
+        }
+        let range = self.patch_bounds(top);
+        Some(q.map(|q| dequantize(q, range)))
     }
 
     /// Patch `top`'s bounds block: the quantized bounds of its sub-triangles of the cached
@@ -907,8 +913,8 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// The displacement's bounds over `region`, a sub-triangle of patch `top` of the triangle
     /// with corners `c`, clamped into `parent`, the bounds of the region it was split from (both
     /// contain its heights). With a `slot` (from [`Self::cache_slot`], for which
-    /// [`Self::cached_bounds`] gave nothing) they are rounded outwards to 16-bit steps of the
-    /// patch's range, as the cache keeps them, so that a walk sees the same bounds whether
+    /// [`Self::cached_child_bounds`] gave nothing) they are rounded outwards to 16-bit steps of
+    /// the patch's range, as the cache keeps them, so that a walk sees the same bounds whether
     /// the cache held them or not.
     pub(crate) fn region_bounds(
         &self,

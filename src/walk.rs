@@ -396,12 +396,13 @@ impl<D: Displacement> Walker<'_, D> {
         let points = self
             .hull
             .map(|h| region.child_points().map(|g| h.project(&g)));
+        let cached = self.mesh.cached_child_bounds(top, depth, index);
         for (c, child) in children.iter().enumerate() {
             order[c].1 = c;
             let slot = self.mesh.cache_slot(top, depth, index, c);
             if let Some(points) = &points {
                 let corners = crate::patch::CHILD_CORNERS[c].map(|i| &points[i]);
-                let b = match self.mesh.cached_bounds(top, slot) {
+                let b = match cached.map(|b| b[c]) {
                     Some(b) => b,
                     None => {
                         if self.hull_entry(corners, bounds).is_none() {
@@ -418,7 +419,7 @@ impl<D: Displacement> Walker<'_, D> {
                 }
                 continue;
             }
-            let b = match self.mesh.cached_bounds(top, slot) {
+            let b = match cached.map(|b| b[c]) {
                 Some(b) => b,
                 None => {
                     // Bounds cost more than a shell test: first see whether the ray enters the

@@ -293,13 +293,21 @@ impl TileCache {
     /// with [`Self::get_or_fill`], which counts the miss).
     #[inline]
     pub fn get_word(&self, tile: u64, len: usize, index: usize) -> Option<u32> {
-        debug_assert!(index < len);
         let mut w = [0u32];
-        let found = self.lookup(tile, len, index, &mut w);
+        self.get_words(tile, len, index, &mut w).then_some(w[0])
+    }
+
+    /// Words `offset..offset + out.len()` of tile `tile` (whose blocks are `len` words) into
+    /// `out`, if the cache holds the tile (a hit, counted as one); false otherwise (not counted,
+    /// as for [`Self::get_word`]).
+    #[inline]
+    pub fn get_words(&self, tile: u64, len: usize, offset: usize, out: &mut [u32]) -> bool {
+        debug_assert!(offset + out.len() <= len);
+        let found = self.lookup(tile, len, offset, out);
         if found {
             self.counts.add([1, 0]);
         }
-        found.then_some(w[0])
+        found
     }
 
     /// Words `offset..offset + out.len()` of tile `tile` (whose blocks are `len` words) into

@@ -181,7 +181,7 @@ fn bounds_blocks_hold_what_the_walk_computes() {
                             continue;
                         };
                         let lazy = mesh.region_bounds(&c, &child, top, bounds, Some(slot));
-                        let cached = mesh.cached_bounds(top, Some(slot));
+                        let cached = mesh.cached_child_bounds(top, depth, index).map(|b| b[k]);
                         assert_eq!(cached.is_some(), limit > 0);
                         if let Some(b) = cached {
                             assert_eq!(b.map(f32::to_bits), lazy.map(f32::to_bits));
