@@ -258,6 +258,62 @@ pub(crate) fn intervals(
 mod tests {
     use super::*;
 
+    /// The hull's slabs in SSE2 registers give what the scalar form gives, bit for bit, rays
+    /// along a slab and infinite reciprocals included.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn hull_spans_in_sse2_are_the_scalar_ones() {
+        let mut r = crate::leaf::Rng(0x9e37_79b9_7f4a_7c15);
+        let value = |r: &mut crate::leaf::Rng, scale: f64| {
+            let x = r.signed() as f64 * scale;
+            match (r.next() * 16.0) as u32 {
+                0 => 0.0,
+                1 => f64::INFINITY,
+                2 => f64::NEG_INFINITY,
+                _ => x,
+            }
+        };
+        let (mut met, mut missed) = (0, 0);
+        for case in 0..20_000 {
+            let scale = [1e-6, 1.0, 1e3, 1e12][case % 4];
+            let finite = |r: &mut crate::leaf::Rng| r.signed() as f64 * scale;
+            let corner = |r: &mut crate::leaf::Rng| Projected {
+                p: std::array::from_fn(|_| finite(r)),
+                m: std::array::from_fn(|_| finite(r) * 0.1),
+            };
+            let corners = [corner(&mut r), corner(&mut r), corner(&mut r)];
+            let (a, b) = (r.signed(), r.signed());
+            let bounds = [a.min(b), a.max(b)];
+            let mut hull = HullRay {
+                points: [[0.0; 3]; 4],
+                normals: [[0.0; 3]; 4],
+                origin: std::array::from_fn(|_| finite(&mut r)),
+                inverse: [0.0; 4],
+                pad: std::array::from_fn(|_| (r.next() as f64) * scale * 1e-6),
+                n: 1.0,
+            };
+            hull.inverse = std::array::from_fn(|_| value(&mut r, 1.0 / scale));
+            if case % 7 == 0 {
+                // The origin on a slab's face: a zero times an infinite reciprocal.
+                hull.origin[0] = corners[0].p[0] + bounds[0] as f64 * corners[0].m[0];
+            }
+            let c = [&corners[0], &corners[1], &corners[2]];
+            let bits = |s: Option<(f64, f64)>| s.map(|(a, b)| (a.to_bits(), b.to_bits()));
+            // SAFETY: every x86-64 processor has SSE2.
+            let sse2 = unsafe { hull.span_sse2(c, bounds) };
+            assert_eq!(
+                bits(sse2),
+                bits(hull.span_lanes(c, bounds)),
+                "{hull:?} {corners:?}"
+            );
+            match sse2 {
+                Some(_) => met += 1,
+                None => missed += 1,
+            }
+        }
+        assert!(met > 1000 && missed > 1000, "{met} {missed}");
+    }
+
     fn crossing(t: f64, entering: bool, near: bool) -> Crossing {
         Crossing {
             t,
@@ -518,9 +574,32 @@ impl HullRay {
         bounds: [f32; 2],
         [t0, t1]: [f64; 2],
     ) -> Option<f64> {
+        // SAFETY: every x86-64 processor has SSE2, the only feature `span_sse2` enables.
+        #[cfg(target_arch = "x86_64")]
+        let span = unsafe { self.span_sse2(corners, bounds) };
+        #[cfg(not(target_arch = "x86_64"))]
+        let span = self.span_lanes(corners, bounds);
+        let (enter, exit) = span?;
+        let slack = 1e-12 * enter.abs().max(exit.abs());
+        let (enter, exit) = (enter - slack, exit + slack);
+        let (t0p, t1p) = (t0 - 1e-9 * t0.abs(), t1 + 1e-9 * t1.abs());
+        (enter <= exit && exit >= t0p && enter <= t1p).then_some(enter.max(t0))
+    }
+
+    /// Where the ray line enters and leaves the four slabs of the region's hull (before any
+    /// slack), `None` if it runs along one outside it: the four directions side by side, in
+    /// plain comparisons (no value here is NaN but those of an infinite reciprocal times 0,
+    /// which say nothing). [`Self::span_sse2`] computes the same, bit for bit.
+    #[cfg_attr(
+        all(target_arch = "x86_64", not(test)),
+        allow(
+            dead_code,
+            reason = "on x86-64 only the tests run it, against span_sse2"
+        )
+    )]
+    #[inline]
+    fn span_lanes(&self, corners: [&Projected; 3], bounds: [f32; 2]) -> Option<(f64, f64)> {
         let (lo, hi) = (bounds[0] as f64, bounds[1] as f64);
-        // The four directions side by side, in plain comparisons (no value here is NaN) that
-        // compile to vector minima and maxima.
         let less = |a: f64, b: f64| if a < b { a } else { b };
         let more = |a: f64, b: f64| if a > b { a } else { b };
         let span = |c: &Projected, k: usize| {
@@ -540,35 +619,91 @@ impl HullRay {
             }
         }
         let (mut near, mut far) = ([0.0; 4], [0.0; 4]);
-        let mut outside = [false; 4];
+        let mut outside = false;
         for k in 0..4 {
             let (min, max) = (min[k] - self.pad[k], max[k] + self.pad[k]);
             let (o, r) = (self.origin[k], self.inverse[k]);
             let (x, y) = ((min - o) * r, (max - o) * r);
             let (a, b) = (if r > 0.0 { x } else { y }, if r > 0.0 { y } else { x });
-            // A ray along the slab meets it everywhere or nowhere; a NaN (an infinite
-            // reciprocal times 0) says nothing.
+            // A ray along the slab meets it everywhere or nowhere.
             let along = r == 0.0;
-            outside[k] = along & ((o < min) | (o > max));
-            near[k] = if a > f64::NEG_INFINITY && !along {
+            outside |= along & ((o < min) | (o > max));
+            near[k] = if !along && a > f64::NEG_INFINITY {
                 a
             } else {
                 f64::NEG_INFINITY
             };
-            far[k] = if b < f64::INFINITY && !along {
+            far[k] = if !along && b < f64::INFINITY {
                 b
             } else {
                 f64::INFINITY
             };
         }
-        if outside.iter().any(|&o| o) {
-            return None;
+        // Reduced as the vector form pairs them: directions 0 with 2, 1 with 3.
+        let enter = more(more(near[0], near[2]), more(near[1], near[3]));
+        let exit = less(less(far[0], far[2]), less(far[1], far[3]));
+        (!outside).then_some((enter, exit))
+    }
+
+    /// [`Self::span_lanes`] in SSE2 registers (every x86-64 processor has them), directions 0
+    /// and 1 in one, 2 and 3 in the other: the same operations in the same order, `minpd` and
+    /// `maxpd` being `less` and `more` exactly (each gives its second operand unless the first
+    /// is less, or greater).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "sse2")]
+    #[inline]
+    fn span_sse2(&self, corners: [&Projected; 3], bounds: [f32; 2]) -> Option<(f64, f64)> {
+        use std::arch::x86_64::*;
+        let pair = |x: &[f64; 4], h: usize| _mm_set_pd(x[2 * h + 1], x[2 * h]);
+        let (lo, hi) = (_mm_set1_pd(bounds[0] as f64), _mm_set1_pd(bounds[1] as f64));
+        let (neg_inf, inf, zero) = (
+            _mm_set1_pd(f64::NEG_INFINITY),
+            _mm_set1_pd(f64::INFINITY),
+            _mm_setzero_pd(),
+        );
+        let select =
+            |c: __m128d, a: __m128d, b: __m128d| _mm_or_pd(_mm_and_pd(c, a), _mm_andnot_pd(c, b));
+        let mut near = [zero; 2];
+        let mut far = [zero; 2];
+        let mut outside = 0;
+        for h in 0..2 {
+            let span = |c: &Projected| {
+                let (p, m) = (pair(&c.p, h), pair(&c.m, h));
+                let (x, y) = (
+                    _mm_add_pd(p, _mm_mul_pd(lo, m)),
+                    _mm_add_pd(p, _mm_mul_pd(hi, m)),
+                );
+                (_mm_min_pd(x, y), _mm_max_pd(x, y))
+            };
+            let (mut min, mut max) = span(corners[0]);
+            for c in &corners[1..] {
+                let (x, y) = span(c);
+                min = _mm_min_pd(min, x);
+                max = _mm_max_pd(max, y);
+            }
+            let pad = pair(&self.pad, h);
+            let (min, max) = (_mm_sub_pd(min, pad), _mm_add_pd(max, pad));
+            let (o, r) = (pair(&self.origin, h), pair(&self.inverse, h));
+            let (x, y) = (
+                _mm_mul_pd(_mm_sub_pd(min, o), r),
+                _mm_mul_pd(_mm_sub_pd(max, o), r),
+            );
+            let positive = _mm_cmpgt_pd(r, zero);
+            let (a, b) = (select(positive, x, y), select(positive, y, x));
+            let along = _mm_cmpeq_pd(r, zero);
+            let out = _mm_and_pd(along, _mm_or_pd(_mm_cmplt_pd(o, min), _mm_cmpgt_pd(o, max)));
+            outside |= _mm_movemask_pd(out);
+            let (a_ok, b_ok) = (
+                _mm_andnot_pd(along, _mm_cmpgt_pd(a, neg_inf)),
+                _mm_andnot_pd(along, _mm_cmplt_pd(b, inf)),
+            );
+            near[h] = select(a_ok, a, neg_inf);
+            far[h] = select(b_ok, b, inf);
         }
-        let enter = more(more(near[0], near[1]), more(near[2], near[3]));
-        let exit = less(less(far[0], far[1]), less(far[2], far[3]));
-        let slack = 1e-12 * enter.abs().max(exit.abs());
-        let (enter, exit) = (enter - slack, exit + slack);
-        let (t0p, t1p) = (t0 - 1e-9 * t0.abs(), t1 + 1e-9 * t1.abs());
-        (enter <= exit && exit >= t0p && enter <= t1p).then_some(enter.max(t0))
+        // Lanes (0, 1) against (2, 3), then the two lanes: as `span_lanes` reduces them.
+        let (enter, exit) = (_mm_max_pd(near[0], near[1]), _mm_min_pd(far[0], far[1]));
+        let enter = _mm_max_sd(enter, _mm_unpackhi_pd(enter, enter));
+        let exit = _mm_min_sd(exit, _mm_unpackhi_pd(exit, exit));
+        (outside == 0).then_some((_mm_cvtsd_f64(enter), _mm_cvtsd_f64(exit)))
     }
 }
