@@ -132,7 +132,16 @@ impl Patch {
     /// its edges' midpoints: the three at its corners (0, 1, 2), then the middle one, which
     /// points the other way. They tile the patch's cells exactly once.
     pub fn children(&self) -> [Patch; 4] {
-        [0, 1, 2, 3].map(|c| self.child(c))
+        debug_assert!(self.m % 2 == 0, "children of an odd patch");
+        // The midpoints once for the four (a loop, not an array's map, which does not inline).
+        let points = self.child_points();
+        let mut out = [*self; 4];
+        for (c, child) in out.iter_mut().enumerate() {
+            let [i, j, k] = CHILD_CORNERS[c];
+            let corners = [points[i], points[j], points[k]];
+            *child = Patch::new(self.prim, self.m / 2, self.upper ^ (c == 3), corners);
+        }
+        out
     }
 
     /// Child `c` of [`Patch::children`] (its corners picked by table, not by branches).

@@ -508,6 +508,13 @@ pub(crate) struct Projected {
     m: [f64; 4],
 }
 
+impl Projected {
+    pub(crate) const ZERO: Projected = Projected {
+        p: [0.0; 4],
+        m: [0.0; 4],
+    };
+}
+
 impl HullRay {
     /// The ray `line` against the regions of the triangle whose corners' exact lines (base
     /// point, blended normal) are `corners`, in a grid of `n` cells a side, displaced points
@@ -520,7 +527,7 @@ impl HullRay {
         rounding: DVec3,
         height: f64,
     ) -> HullRay {
-        let [a, b, c] = corners.map(|l| l.0);
+        let [a, b, c] = [corners[0].0, corners[1].0, corners[2].0];
         let face = (b - a).cross(c - a);
         let dirs = [
             face,
@@ -528,18 +535,21 @@ impl HullRay {
             (c - b).cross(face),
             (a - c).cross(face),
         ];
-        let points = dirs.map(|v| corners.map(|l| v.dot(l.0)));
-        let normals = dirs.map(|v| corners.map(|l| v.dot(l.1)));
-        let origin = dirs.map(|v| v.dot(line.o));
-        let inverse = dirs.map(|v| {
+        // Loops, not arrays' maps (which do not inline here).
+        let (mut points, mut normals) = ([[0.0; 3]; 4], [[0.0; 3]; 4]);
+        let (mut origin, mut inverse, mut pad) = ([0.0; 4], [0.0; 4], [0.0; 4]);
+        let largest = |x: &[f64; 3]| x.iter().fold(0f64, |m, v| m.max(v.abs()));
+        for (k, v) in dirs.iter().enumerate() {
+            for (l, corner) in corners.iter().enumerate() {
+                points[k][l] = v.dot(corner.0);
+                normals[k][l] = v.dot(corner.1);
+            }
+            origin[k] = v.dot(line.o);
             let d = v.dot(line.d);
-            if d == 0.0 { 0.0 } else { 1.0 / d }
-        });
-        let pad = std::array::from_fn(|k| {
-            let largest = |x: &[f64; 3]| x.iter().fold(0f64, |m, v| m.max(v.abs()));
+            inverse[k] = if d == 0.0 { 0.0 } else { 1.0 / d };
             let scale = origin[k].abs() + largest(&points[k]) + height * largest(&normals[k]);
-            dirs[k].abs().dot(rounding) + 1e-12 * scale
-        });
+            pad[k] = v.abs().dot(rounding) + 1e-12 * scale;
+        }
         HullRay {
             points,
             normals,
@@ -559,10 +569,12 @@ impl HullRay {
             g[2] as f64 / self.n,
         ];
         let dot = |x: &[f64; 3]| w[0] * x[0] + w[1] * x[1] + w[2] * x[2];
-        Projected {
-            p: self.points.each_ref().map(dot),
-            m: self.normals.each_ref().map(dot),
+        let mut out = Projected::ZERO;
+        for k in 0..4 {
+            out.p[k] = dot(&self.points[k]);
+            out.m[k] = dot(&self.normals[k]);
         }
+        out
     }
 
     /// Where the ray enters, within `[t0, t1]`, the hull of the region whose corners are

@@ -296,7 +296,11 @@ pub fn walk<D: Displacement>(
             height,
         );
         w.hull = Some(hull);
-        let [a, b, c] = patch.corners.map(|g| hull.project(&g));
+        let (a, b, c) = (
+            hull.project(&patch.corners[0]),
+            hull.project(&patch.corners[1]),
+            hull.project(&patch.corners[2]),
+        );
         if w.hull_entry([&a, &b, &c], bounds).is_some() {
             w.descend(patch, bounds, patch_id, 0, 0);
         }
@@ -393,9 +397,13 @@ impl<D: Displacement> Walker<'_, D> {
         let mut shells: [Option<Crossings>; 4] = [None; 4];
         let children = region.children();
         // Where leaves are traced by rows, the children's hulls (no shells) order them.
-        let points = self
-            .hull
-            .map(|h| region.child_points().map(|g| h.project(&g)));
+        let points = self.hull.map(|h| {
+            let mut out = [Projected::ZERO; 6];
+            for (o, g) in out.iter_mut().zip(&region.child_points()) {
+                *o = h.project(g);
+            }
+            out
+        });
         let cached = self.mesh.cached_child_bounds(top, depth, index);
         for (c, child) in children.iter().enumerate() {
             order[c].1 = c;
