@@ -380,8 +380,8 @@ pub struct Row {
     pub n: u32,
     /// Build time in milliseconds.
     pub build_ms: f64,
-    /// The fastest of the traces of the row's rays on all cores (traces shorter than 0.2 s
-    /// are repeated, up to 20 times).
+    /// The fastest of the traces of the row's rays on all cores (repeated for 0.2 s, up to 20
+    /// times, and at least twice where the first took under a quarter of the row's time).
     pub trace_ms: f64,
     /// Millions of rays a second, all threads.
     pub mrays_per_s: f64,
@@ -628,10 +628,16 @@ fn measure(
     let mut cpu = cpu0.zip(metrics::process_cpu_time()).map(|(a, b)| b - a);
     let mut elapsed = traced.elapsed;
     let (first_elapsed, first_cpu) = (elapsed, cpu);
-    // Short complete traces are repeated (same rays, same hits) for up to 0.2 s and the
-    // fastest kept (wall and CPU time apart).
+    // Complete traces are repeated (same rays, same hits) and the fastest kept (wall and CPU
+    // time apart): for up to 0.2 s in all, and at least twice where the first took less than a
+    // quarter of the row's time (the walk's first trace fills its cache, which later ones read,
+    // as a renderer's later frames do).
     let (mut spent, mut repeats) = (elapsed, 1);
-    while !traced.stopped_early() && spent.as_secs_f64() < 0.2 && repeats < 20 {
+    let short = elapsed < budget / 4;
+    while !traced.stopped_early()
+        && repeats < 20
+        && (spent.as_secs_f64() < 0.2 || (short && repeats < 3))
+    {
         let cpu0 = metrics::process_cpu_time();
         let (_, again) = metrics::trace(&built.scene, rays);
         let again_cpu = cpu0.zip(metrics::process_cpu_time()).map(|(a, b)| b - a);
