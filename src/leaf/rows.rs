@@ -325,22 +325,11 @@ pub(crate) fn trace_patch<D: Displacement>(
     let patch = mesh.patch(id);
     let tile = mesh.tile(id, 0, 0, &patch);
     with_scratch(|scratch| {
-        if let Some(tile) = tile.filter(|_| mesh.caches_tile(tile) && culls_children(patch.m)) {
-            // The boxes first: a ray that meets none needs nothing else of the patch.
-            let boxes = tile_boxes(mesh, tile, &patch, ray, range, scratch);
-            if let TileBoxes::Missed = boxes {
-                return None;
-            }
-            let corners = mesh.base_corners(patch.prim);
-            let call = Call {
-                corners: &corners,
-                region: &patch,
-                n: mesh.n(),
-                ray,
-                range,
-                query,
-            };
-            return trace_tile(mesh, tile, &call, boxes, scratch, stats);
+        let cached = tile.filter(|_| mesh.caches_tile(tile) && culls_children(patch.m));
+        // The boxes first: a ray that meets none needs nothing else of the patch.
+        let boxes = cached.map(|tile| tile_boxes(mesh, tile, &patch, ray, range, scratch));
+        if let Some(TileBoxes::Missed) = boxes {
+            return None;
         }
         let corners = mesh.base_corners(patch.prim);
         // Without a cache to keep them, heights cost far more than the shell's crossings: where
@@ -361,6 +350,9 @@ pub(crate) fn trace_patch<D: Displacement>(
             range,
             query,
         };
+        if let (Some(tile), Some(boxes)) = (cached, boxes) {
+            return trace_tile(mesh, tile, &call, boxes, scratch, stats);
+        }
         let v = &mut scratch.vertices;
         let out = &mut v.heights[..patch.vertex_count()];
         stats.heights += mesh.heights_into(&corners, &patch, tile, out);
