@@ -40,7 +40,7 @@ enum Command {
     /// oracle).
     ///
     /// How long it takes (measured on 2 cores shared with other work): a full run (every
-    /// method on terrain, 256x192 rays, an 8 GiB budget) 12 minutes, peaking at 6 GB of
+    /// method on terrain, 256x192 rays, an 8 GiB budget) about 5 minutes, peaking at 6 GB of
     /// memory; `--quick --methods walk,pretess,grid` 40 to 70 seconds.
     ///
     /// Progress goes to standard error: a bar on a terminal, else a line per finished row.
