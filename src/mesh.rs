@@ -655,12 +655,11 @@ impl<D: Displacement> DisplacedMesh<D> {
     pub fn tile(&self, top: u32, depth: u32, index: usize, region: &Patch) -> Option<u64> {
         self.cache.as_ref()?;
         if region.m > MAX_TILE_CELLS
-            || (depth != 0 && depth != self.leaf_depth)
-            || (depth != 0 && self.split_leaves)
+            || (depth != 0 && (depth != self.leaf_depth || self.split_leaves))
         {
             return None;
         }
-        Some(top as u64 * 4u64.pow(self.leaf_depth) + index as u64)
+        Some(self.leaf_number(top, index))
     }
 
     /// The first of patch `id`'s tiles (`rows::SPLIT_TILES` of them), if it is traced two
@@ -682,7 +681,14 @@ impl<D: Displacement> DisplacedMesh<D> {
     pub(crate) fn leaf_split_tiles(&self, top: u32, index: usize) -> Option<u64> {
         self.cache.as_ref()?;
         self.split_leaves
-            .then(|| (top as u64 * 4u64.pow(self.leaf_depth) + index as u64) * rows::SPLIT_TILES)
+            .then(|| self.leaf_number(top, index) * rows::SPLIT_TILES)
+    }
+
+    /// Leaf `index` of patch `top`'s hierarchy (the patch itself where it does not split)
+    /// numbered across the mesh's patches.
+    #[inline]
+    fn leaf_number(&self, top: u32, index: usize) -> u64 {
+        top as u64 * 4u64.pow(self.leaf_depth) + index as u64
     }
 
     /// The clamped heights of `region`'s grid vertices (of the triangle with corners `c`), by

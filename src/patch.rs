@@ -137,9 +137,7 @@ impl Patch {
         let points = self.child_points();
         let mut out = [*self; 4];
         for (c, child) in out.iter_mut().enumerate() {
-            let [i, j, k] = CHILD_CORNERS[c];
-            let corners = [points[i], points[j], points[k]];
-            *child = Patch::new(self.prim, self.m / 2, self.upper ^ (c == 3), corners);
+            *child = self.child_among(&points, c);
         }
         out
     }
@@ -148,8 +146,14 @@ impl Patch {
     #[inline(always)]
     pub fn child(&self, c: usize) -> Patch {
         debug_assert!(self.m % 2 == 0 && c < 4, "child {c} of an odd patch");
-        let points = self.child_points();
-        let corners = CHILD_CORNERS[c].map(|i| points[i]);
+        self.child_among(&self.child_points(), c)
+    }
+
+    /// Child `c`, its corners `CHILD_CORNERS[c]` of `points` ([`Patch::child_points`]).
+    #[inline(always)]
+    fn child_among(&self, points: &[GridVertex; 6], c: usize) -> Patch {
+        let [i, j, k] = CHILD_CORNERS[c];
+        let corners = [points[i], points[j], points[k]];
         Patch::new(self.prim, self.m / 2, self.upper ^ (c == 3), corners)
     }
 

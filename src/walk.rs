@@ -227,9 +227,9 @@ struct Walker<'a, D: Displacement> {
     ties: [GridVertex; MAX_TIES],
     tie_count: usize,
     best: Option<MicroHit>,
-    /// Where the hierarchy's leaves are traced by `leaf::rows` from the cache (ordered by their
-    /// boxes, not walked and ordered by their shells): the first of the patch's leaves' tiles,
-    /// leaf `index`'s from `index · rows::SPLIT_TILES` on.
+    /// Where the hierarchy's leaves are traced by `leaf::rows` from the cache (the regions
+    /// ordered by their hulls, not walked and ordered by their shells): the first of the
+    /// patch's leaves' tiles, leaf `index`'s from `index · rows::SPLIT_TILES` on.
     rows_leaves: Option<u64>,
     /// With `rows_leaves`, the ray against the hulls that order the hierarchy's regions.
     hull: Option<HullRay>,
@@ -358,17 +358,23 @@ impl<D: Displacement> Walker<'_, D> {
         self.query == Query::Any && self.best.is_some()
     }
 
+    /// The farthest `t` a hit can still have: the nearest hit's so far, else `tmax`.
+    #[inline]
+    fn t_hi(&self) -> f32 {
+        self.best.map_or(self.tmax, |h| h.t)
+    }
+
     /// Where the ray first enters the shell with these crossings within `[tmin, t]`, `t` the
     /// nearest hit so far or `tmax`: the entry's `t` (the ray's start if it starts inside).
     fn entry(&self, crossings: &Crossings) -> Option<f64> {
-        first_entry(crossings, self.tmin, self.best.map_or(self.tmax, |b| b.t))
+        first_entry(crossings, self.tmin, self.t_hi())
     }
 
     /// Walks every interval of the ray inside the current patch's shell (with these
     /// crossings) that can hold a hit nearer than the best so far.
     fn intervals(&mut self, crossings: &Crossings) {
         for (entry, exit) in intervals(crossings) {
-            let t_hi = self.best.map_or(self.tmax, |b| b.t) as f64;
+            let t_hi = self.t_hi() as f64;
             if entry.t > t_hi || self.done() {
                 break;
             }
@@ -469,7 +475,7 @@ impl<D: Displacement> Walker<'_, D> {
         // Ties in order of the children.
         order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         for (t, c, b) in order {
-            let t_hi = self.best.map_or(self.tmax, |h| h.t) as f64;
+            let t_hi = self.t_hi() as f64;
             // Children the ray misses sort last, at infinity (which a ray's tmax may be).
             if t > t_hi || t == f64::INFINITY || self.done() {
                 return;
@@ -503,17 +509,11 @@ impl<D: Displacement> Walker<'_, D> {
     /// for the general route's boxes), so the walk's answer is unchanged.
     #[inline]
     fn meets_box(&self, region: &Patch, bounds: [f32; 2]) -> bool {
-        self.box_entry(region, bounds).is_some()
-    }
-
-    /// Where the ray enters the box of [`Self::meets_box`], if it does.
-    #[inline]
-    fn box_entry(&self, region: &Patch, bounds: [f32; 2]) -> Option<f64> {
         let (lo, hi) =
             crate::descent::corners_box(&self.corners, &region.corners, bounds, self.rounding);
         let l = &self.ray.line;
-        let t_hi = self.best.map_or(self.tmax, |h| h.t) as f64;
-        crate::descent::box_entry(l.o, l.d, lo, hi, self.tmin as f64, t_hi)
+        let t_hi = self.t_hi() as f64;
+        crate::descent::box_entry(l.o, l.d, lo, hi, self.tmin as f64, t_hi).is_some()
     }
 
     /// Where the ray enters the hull ([`HullRay`]) of the region whose corners are `corners`
@@ -522,14 +522,14 @@ impl<D: Displacement> Walker<'_, D> {
     #[inline]
     fn hull_entry(&self, corners: [&Projected; 3], bounds: [f32; 2]) -> Option<f64> {
         let hull = self.hull.as_ref()?;
-        let t_hi = self.best.map_or(self.tmax, |h| h.t) as f64;
+        let t_hi = self.t_hi() as f64;
         hull.entry(corners, bounds, [self.tmin as f64, t_hi])
     }
 
     /// Traces a leaf of the walk's patch, `region`, by `leaf::rows` from its tiles `tiles..`
     /// (every microtriangle of the children whose boxes the ray meets).
     fn rows_leaf(&mut self, region: &Patch, tiles: u64) {
-        let tmax = self.best.map_or(self.tmax, |h| h.t);
+        let tmax = self.t_hi();
         if let Some(h) = crate::leaf::rows::trace_split_region(
             self.mesh,
             &self.corners,
@@ -664,7 +664,7 @@ impl<D: Displacement> Walker<'_, D> {
     /// Tests the microtriangle of the cell `(a, b, c)` (counter-clockwise).
     fn test(&mut self, a: &Vertex, b: &Vertex, c: &Vertex) {
         self.stats.cells += 1;
-        let tmax = self.best.map_or(self.tmax, |h| h.t);
+        let tmax = self.t_hi();
         // The watertight test decides whether (on the vertices in the ray's frame: the same
         // answer as `WatertightRay::intersect`, bit for bit); `refine` says where.
         if intersect_framed(a.framed, b.framed, c.framed, self.tmin, tmax).is_none() {
@@ -817,7 +817,7 @@ impl<D: Displacement> Walker<'_, D> {
         // Where the ray is within `reach` of the plane, inside [tmin, t of the best hit].
         let line = &self.ray.line;
         let (s0, sd) = ((line.o - a).dot(unit), line.d.dot(unit));
-        let tmax = self.best.map_or(self.tmax, |h| h.t) as f64;
+        let tmax = self.t_hi() as f64;
         let (t0, t1) = if sd == 0.0 {
             if s0.abs() > reach {
                 return;
@@ -918,7 +918,7 @@ impl<D: Displacement> Walker<'_, D> {
             &self.patch.corners,
             self.mesh.info(self.prim).bounds,
         );
-        let tmax = self.best.map_or(self.tmax, |h| h.t);
+        let tmax = self.t_hi();
         if let Some(h) = crate::descent::trace_region(
             self.mesh,
             &self.corners,

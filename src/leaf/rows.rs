@@ -982,6 +982,38 @@ mod tests {
         best
     }
 
+    /// A `t` range for a test ray: mostly the whole ray, a fifth of the time a window.
+    fn t_range(r: &mut Rng) -> [f32; 2] {
+        if r.next() < 0.2 {
+            [r.next() * 2.0, 2.0 + r.next() * 2.0]
+        } else {
+            [0.0, f32::INFINITY]
+        }
+    }
+
+    /// `count` rays at `patch` ([`ray`]), each with its [`t_range`].
+    fn ray_batch(
+        r: &mut Rng,
+        mesh: &DisplacedMesh<Fbm>,
+        patch: &Patch,
+        count: usize,
+    ) -> Vec<(WalkRay, [f32; 2])> {
+        (0..count)
+            .map(|_| {
+                let range = t_range(r);
+                (ray(r, mesh, patch), range)
+            })
+            .collect()
+    }
+
+    /// The rays of a test hit often enough, and miss often enough, to test both.
+    fn assert_some_hit_some_miss(hits: u32, rays: u32) {
+        assert!(
+            hits > rays / 3 && hits < rays - rays / 10,
+            "{hits} hits of {rays} rays"
+        );
+    }
+
     /// A ray at a random cell of `patch`: through one of its vertices, a point of an edge or
     /// of its inside, nearly along its plane, or anywhere near it.
     fn ray(r: &mut Rng, mesh: &DisplacedMesh<Fbm>, patch: &Patch) -> WalkRay {
@@ -1053,11 +1085,7 @@ mod tests {
                     }
                     for _ in 0..60 {
                         let ray = ray(&mut r, &mesh, &patch);
-                        let range = if r.next() < 0.2 {
-                            [r.next() * 2.0, 2.0 + r.next() * 2.0]
-                        } else {
-                            [0.0, f32::INFINITY]
-                        };
+                        let range = t_range(&mut r);
                         let want = reference(&mesh, &patch, &ray, range);
                         let key =
                             |h: Option<MicroHit>| h.map(|h| (h.t.to_bits(), h.u, h.v, h.cell));
@@ -1136,10 +1164,7 @@ mod tests {
             }
         }
         // Enough of both answers for the comparison to mean something.
-        assert!(
-            hits > rays / 3 && hits < rays - rays / 10,
-            "{hits} hits of {rays} rays"
-        );
+        assert_some_hit_some_miss(hits, rays);
         assert!(ties < hits / 4, "{ties} ties of {hits} hits");
         assert!(
             child_cells > 0 && child_cells < whole_cells / 2,
@@ -1162,16 +1187,7 @@ mod tests {
                     let patch = mesh.patch(id);
                     assert!(culls_grandchildren(patch.m), "m {}", patch.m);
                     let tiles = mesh.split_tiles(id).expect("a cache");
-                    let batch: Vec<_> = (0..40)
-                        .map(|_| {
-                            let range = if r.next() < 0.2 {
-                                [r.next() * 2.0, 2.0 + r.next() * 2.0]
-                            } else {
-                                [0.0, f32::INFINITY]
-                            };
-                            (ray(&mut r, &mesh, &patch), range)
-                        })
-                        .collect();
+                    let batch = ray_batch(&mut r, &mesh, &patch, 40);
                     for _pass in 0..2 {
                         for (ray, range) in &batch {
                             let want = reference(&mesh, &patch, ray, *range);
@@ -1201,10 +1217,7 @@ mod tests {
                 );
             }
         }
-        assert!(
-            hits > rays / 3 && hits < rays - rays / 10,
-            "{hits} hits of {rays} rays"
-        );
+        assert_some_hit_some_miss(hits, rays);
     }
 
     /// Patches that split, traced by the walk's hierarchy down to leaves of 12 or 16 cells
@@ -1235,16 +1248,7 @@ mod tests {
                     if limit > 0 && mesh.walks(id) {
                         assert!(mesh.leaf_split_tiles(id, 0).is_some(), "N={n}");
                     }
-                    let batch: Vec<_> = (0..25)
-                        .map(|_| {
-                            let range = if r.next() < 0.2 {
-                                [r.next() * 2.0, 2.0 + r.next() * 2.0]
-                            } else {
-                                [0.0, f32::INFINITY]
-                            };
-                            (ray(&mut r, &mesh, &patch), range)
-                        })
-                        .collect();
+                    let batch = ray_batch(&mut r, &mesh, &patch, 25);
                     for _pass in 0..2 {
                         for (ray, [tmin, tmax]) in &batch {
                             let want = reference(&mesh, &patch, ray, [*tmin, *tmax]);
@@ -1273,10 +1277,7 @@ mod tests {
                 assert_eq!(limit > 0 && walked > 0, stats.hits > 0, "{stats:?}");
             }
         }
-        assert!(
-            hits > rays / 3 && hits < rays - rays / 10,
-            "{hits} hits of {rays} rays"
-        );
+        assert_some_hit_some_miss(hits, rays);
     }
 
     /// A region's hull ([`crate::shell::HullRay`]) over the least and greatest of its vertices'
