@@ -21,6 +21,7 @@ use crate::ffi::packet::{Soa, hit, ray};
 use crate::leaf::rows;
 use crate::mesh::DisplacedMesh;
 use crate::panic::FirstPanic;
+use crate::patch::Patch;
 use crate::walk::{MicroHit, Query, WalkRay, WalkStats, walk};
 
 /// What the callbacks of one displaced geometry did: panics caught and work counted (per
@@ -185,17 +186,19 @@ fn first_accepted<D: Displacement>(
     if !(lane.tnear <= lane.tfar) || lane.tnear.is_nan() {
         return None;
     }
-    let walk_ray = prepared(lane.origin, lane.dir)?;
+    let walk_ray = &prepared(lane.origin, lane.dir)?;
     let mut stats = WalkStats::default();
     let mut tmin = lane.tnear;
     let mut found = None;
-    let general = !state.mesh.walks(prim);
+    let patch = state.mesh.patch(prim);
+    let general = !state.mesh.walks_triangle(patch.prim);
     // Each rejected hit moves tmin strictly forward, so this ends; bound it all the same.
     for _ in 0..1024 {
-        let Some(h) = trace_patch(
+        let Some(h) = trace_patch_of(
             &state.mesh,
             prim,
-            &walk_ray,
+            &patch,
+            walk_ray,
             tmin,
             lane.tfar,
             query,
@@ -261,14 +264,30 @@ pub fn trace_patch<D: Displacement>(
     query: Query,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
+    trace_patch_of(mesh, id, &mesh.patch(id), ray, tmin, tmax, query, stats)
+}
+
+/// [`trace_patch`] of patch `id`, which is `patch`.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn trace_patch_of<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    id: u32,
+    patch: &Patch,
+    ray: &WalkRay,
+    tmin: f32,
+    tmax: f32,
+    query: Query,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
     if ray.line.o.abs().max_element() > FAR && collapses(ray.line.o, mesh.patch_box(id)) {
         return None;
     }
-    if mesh.patch(id).m <= rows::MAX_SIDE {
-        rows::trace_patch(mesh, id, ray, [tmin, tmax], query, stats)
+    if patch.m <= rows::MAX_SIDE {
+        rows::trace_patch(mesh, id, patch, ray, [tmin, tmax], query, stats)
     } else if let Some(tiles) = mesh.split_tiles(id) {
         rows::trace_split(mesh, id, tiles, ray, [tmin, tmax], query, stats)
-    } else if mesh.walks(id) {
+    } else if mesh.walks_triangle(patch.prim) {
         walk(mesh, id, ray, tmin, tmax, query, stats)
     } else {
         descent::trace(mesh, id, ray, tmin, tmax, query, stats)
@@ -313,7 +332,7 @@ unsafe extern "C" fn intersect_callback<D: Displacement>(
                 hits.set_f(hit::NG_Z, i, ng.z);
                 hits.set_f(hit::U, i, h.u);
                 hits.set_f(hit::V, i, h.v);
-                hits.set_u(hit::PRIM_ID, i, state.mesh.patch(args.primID).prim);
+                hits.set_u(hit::PRIM_ID, i, h.prim);
                 hits.set_u(hit::GEOM_ID, i, args.geomID);
                 hits.set_inst_id(i, 0, context.instID[0]);
                 #[cfg(embree_instance_array)]

@@ -9,7 +9,7 @@
 use glam::{DVec3, Vec2, Vec3};
 use rayon::prelude::*;
 
-use crate::cache::{CacheStats, DEFAULT_CACHE_BYTES, Lookup, TileCache};
+use crate::cache::{CacheStats, DEFAULT_CACHE_BYTES, Found, Lookup, TileCache};
 use crate::displacement::{BasePoint, BaseTriangle, Displacement, round_down, round_up};
 use crate::error::{Error, Result};
 use crate::grid::{Cell, GridVertex};
@@ -752,6 +752,13 @@ impl<D: Displacement> DisplacedMesh<D> {
             .is_some_and(|c| c.get_part(tile, len, offset, out))
     }
 
+    /// Tile `tile` (of `len` values) in the cache, to be read in place, if it holds it
+    /// ([`TileCache::find`]).
+    #[inline]
+    pub(crate) fn cached_tile(&self, tile: u64, len: usize) -> Option<Found<'_>> {
+        self.cache.as_ref()?.find(tile, len)
+    }
+
     /// Tile `tile`'s values from the cache into `out`, else computed by `fill` (and cached,
     /// unless there is no cache or another thread is filling the tile): whether `fill` ran.
     pub(crate) fn cached_or(
@@ -1270,7 +1277,13 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// Whether the walk traces patch `id` (else the general route does).
     #[inline]
     pub fn walks(&self, id: u32) -> bool {
-        self.info[self.patch(id).prim as usize].route.walks()
+        self.walks_triangle(self.patch(id).prim)
+    }
+
+    /// Whether the walk traces base triangle `prim`'s patches (else the general route does).
+    #[inline]
+    pub(crate) fn walks_triangle(&self, prim: u32) -> bool {
+        self.info[prim as usize].route.walks()
     }
 
     /// The grid resolution `N`.

@@ -119,6 +119,51 @@ pub enum Lookup {
     Busy,
 }
 
+/// A tile's block in the cache, read in place ([`TileCache::find`]): its words are loaded one
+/// at a time, and another thread may be overwriting them meanwhile, so what was loaded is the
+/// tile's only if [`Found::intact`] says so after the loads.
+#[derive(Debug, Clone, Copy)]
+pub struct Found<'a> {
+    cache: &'a TileCache,
+    /// The block's virtual offset.
+    v: u64,
+    /// Its values (past its header).
+    words: &'a [AtomicU32],
+}
+
+impl Found<'_> {
+    /// Value `i` of the tile, as it is now.
+    #[inline]
+    pub fn word(&self, i: usize) -> u32 {
+        self.words[i].load(Ordering::Relaxed)
+    }
+
+    /// Copies values `offset..` of the tile into `out`, as they are now.
+    #[inline]
+    pub fn copy_to<W: Word>(&self, offset: usize, out: &mut [W]) {
+        for (x, w) in out.iter_mut().zip(&self.words[offset..]) {
+            *x = W::from_word(w.load(Ordering::Relaxed));
+        }
+    }
+
+    /// [`Self::copy_to`], then whether the values were the tile's ([`Self::intact`]).
+    #[inline]
+    fn copy<W: Word>(&self, offset: usize, out: &mut [W]) -> bool {
+        self.copy_to(offset, out);
+        self.intact()
+    }
+
+    /// Whether every word loaded from the block so far was the tile's: allocation has not
+    /// lapped the block since it was found.
+    #[inline]
+    pub fn intact(&self) -> bool {
+        // If any word read was written by a later allocation's filler, its release fence
+        // synchronises with this fence, so the load below sees that allocation.
+        fence(Ordering::Acquire);
+        self.cache.next.load(Ordering::Relaxed) <= self.v + self.cache.arena_words()
+    }
+}
+
 /// A bounded, thread-safe cache of 32-bit values per tile (see the module docs).
 #[derive(Debug)]
 pub struct TileCache {
@@ -200,6 +245,7 @@ impl TileCache {
         })
     }
 
+    #[inline]
     fn arena_words(&self) -> u64 {
         self.segment_words * self.segments.len() as u64
     }
@@ -255,7 +301,10 @@ impl TileCache {
         let len = out.len() as u64;
         let at = self.slot(tile);
         let tag = self.tag(at);
-        if tag != BUSY && tag != EMPTY && self.read(tag, tile, len, 0, out) {
+        if self
+            .found_at(tag, tile, len as usize)
+            .is_some_and(|f| f.copy(0, out))
+        {
             self.counts.add([1, 0]);
             return Lookup::Hit;
         }
@@ -328,27 +377,40 @@ impl TileCache {
     #[inline]
     fn lookup<W: Word>(&self, tile: u64, len: usize, offset: usize, out: &mut [W]) -> bool {
         debug_assert!(offset + out.len() <= len);
-        let tag = self.tag(self.slot(tile));
-        tag != BUSY && tag != EMPTY && self.read(tag, tile, len as u64, offset, out)
+        self.locate(tile, len).is_some_and(|f| f.copy(offset, out))
     }
 
-    /// Copies words `offset..` of the block at virtual offset `v` (of `len` words) into `out`
-    /// if it is intact and holds `tile`.
+    /// Tile `tile`'s block of `len` words, to be read in place, if the cache holds it (a hit,
+    /// counted as one); `None` otherwise (not counted, as for [`Self::get_word`]). What is read
+    /// from it is the tile's only if [`Found::intact`] says so afterwards.
     #[inline]
-    fn read<W: Word>(&self, v: u64, tile: u64, len: u64, offset: usize, out: &mut [W]) -> bool {
-        let Some(block) = self.block(v, HEADER + len) else {
-            return false;
-        };
+    pub fn find(&self, tile: u64, len: usize) -> Option<Found<'_>> {
+        let found = self.locate(tile, len)?;
+        self.counts.add([1, 0]);
+        Some(found)
+    }
+
+    /// [`Self::find`], counting nothing: the block the tag of `tile`'s slot points at, if its
+    /// header names `tile` and `len` (it may be overwritten while it is read: [`Found::intact`]).
+    #[inline]
+    fn locate(&self, tile: u64, len: usize) -> Option<Found<'_>> {
+        self.found_at(self.tag(self.slot(tile)), tile, len)
+    }
+
+    /// The block at `v` (a tag), if it is one whose header names `tile` and `len`.
+    #[inline]
+    fn found_at(&self, v: u64, tile: u64, len: usize) -> Option<Found<'_>> {
+        if v == BUSY || v == EMPTY {
+            return None;
+        }
+        let block = self.block(v, HEADER + len as u64)?;
         let id = block[0].load(Ordering::Relaxed) as u64
             | (block[1].load(Ordering::Relaxed) as u64) << 32;
-        for (x, w) in out.iter_mut().zip(&block[HEADER as usize + offset..]) {
-            *x = W::from_word(w.load(Ordering::Relaxed));
-        }
-        // If any word read was written by a later allocation's filler, its release fence
-        // synchronises with this fence, so the load below sees that allocation.
-        fence(Ordering::Acquire);
-        let frontier = self.next.load(Ordering::Relaxed);
-        id == key(tile, len) && frontier <= v + self.arena_words()
+        (id == key(tile, len as u64)).then(|| Found {
+            cache: self,
+            v,
+            words: &block[HEADER as usize..],
+        })
     }
 
     /// Bump-allocates `words` within one segment, for writing now: `None` if a block that
@@ -615,6 +677,62 @@ mod tests {
             assert_eq!(s.hits + s.misses, 8 * 20_000);
             assert!(total > 8 * 10_000, "{limit}: only {total} served");
             assert!(s.hits > 0, "{limit}: {s:?}");
+        }
+    }
+
+    /// Tiles read in place ([`TileCache::find`]) while other threads fill and overwrite them:
+    /// every read that [`Found::intact`] vouches for is the tile's own.
+    #[test]
+    fn in_place_reads_vouched_intact_are_the_tiles_own() {
+        for limit in [8_000, 64_000] {
+            let c = TileCache::new(limit, 5000, 45).unwrap();
+            let [intact, torn] = std::thread::scope(|scope| {
+                let handles: Vec<_> = (0..8u64)
+                    .map(|th| {
+                        let c = &c;
+                        scope.spawn(move || {
+                            let mut x = 0x2545_f491_u64 + th;
+                            let (mut out, mut want) = ([0.0f32; 45], [0.0f32; 45]);
+                            let mut counts = [0u64; 2];
+                            for _ in 0..20_000 {
+                                x ^= x << 13;
+                                x ^= x >> 7;
+                                x ^= x << 17;
+                                let t = if x.is_multiple_of(4) {
+                                    x % 5000
+                                } else {
+                                    x % 16
+                                };
+                                values(t, &mut want);
+                                let Some(found) = c.find(t, 45) else {
+                                    c.get_or_fill(t, &mut out, |o| values(t, o));
+                                    continue;
+                                };
+                                // Word by word, as the walk reads a child's heights.
+                                for (i, o) in out.iter_mut().enumerate().rev() {
+                                    *o = f32::from_bits(found.word(i));
+                                }
+                                if found.intact() {
+                                    assert_eq!(out, want, "tile {t}, limit {limit}");
+                                    counts[0] += 1;
+                                } else {
+                                    counts[1] += 1;
+                                }
+                            }
+                            counts
+                        })
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| h.join().unwrap())
+                    .fold([0, 0], |a, b| [a[0] + b[0], a[1] + b[1]])
+            });
+            assert!(
+                intact > 10_000,
+                "limit {limit}: {intact} intact, {torn} torn"
+            );
+            assert!(c.stats().bytes <= limit as u64);
         }
     }
 }

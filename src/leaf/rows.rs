@@ -24,6 +24,7 @@ use std::cell::RefCell;
 
 use glam::Vec3;
 
+use crate::cache::Found;
 use crate::displacement::Displacement;
 use crate::mesh::{BaseCorners, DisplacedMesh, LANES};
 use crate::microtriangle::{WatertightRay, intersect_framed};
@@ -317,34 +318,34 @@ fn passing_avx2(framed: &[[f64; LEN]; 3], at: [usize; 3]) -> u32 {
 pub(crate) fn trace_patch<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     id: u32,
+    patch: &Patch,
     ray: &WalkRay,
     range: [f32; 2],
     query: Query,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
-    let patch = mesh.patch(id);
-    let tile = mesh.tile(id, 0, 0, &patch);
+    let tile = mesh.tile(id, 0, 0, patch);
+    let cached = tile.filter(|_| mesh.caches_tile(tile) && culls_children(patch.m));
+    // The boxes first: a ray that meets none needs nothing else of the patch.
+    let boxes = cached.map(|tile| tile_boxes(mesh, tile, patch, ray, range));
+    if let Some(TileBoxes::Missed) = boxes {
+        return None;
+    }
     with_scratch(|scratch| {
-        let cached = tile.filter(|_| mesh.caches_tile(tile) && culls_children(patch.m));
-        // The boxes first: a ray that meets none needs nothing else of the patch.
-        let boxes = cached.map(|tile| tile_boxes(mesh, tile, &patch, ray, range, scratch));
-        if let Some(TileBoxes::Missed) = boxes {
-            return None;
-        }
         let corners = mesh.base_corners(patch.prim);
         // Without a cache to keep them, heights cost far more than the shell's crossings: where
         // the walk's shell holds the patch's microtriangles, a ray that passes it by has none to
         // hit. (A tile the cache keeps is filled at once: tested by rows on later rays, a patch
         // costs less time than its crossings.)
         if !mesh.caches_tile(tile)
-            && mesh.walks(id)
-            && !crate::walk::enters_shell(mesh, id, &patch, &corners, ray, range)
+            && mesh.walks_triangle(patch.prim)
+            && !crate::walk::enters_shell(mesh, id, patch, &corners, ray, range)
         {
             return None;
         }
         let call = Call {
             corners: &corners,
-            region: &patch,
+            region: patch,
             n: mesh.n(),
             ray,
             range,
@@ -355,7 +356,7 @@ pub(crate) fn trace_patch<D: Displacement>(
         }
         let v = &mut scratch.vertices;
         let out = &mut v.heights[..patch.vertex_count()];
-        stats.heights += mesh.heights_into(&corners, &patch, tile, out);
+        stats.heights += mesh.heights_into(&corners, patch, tile, out);
         trace(&call, None, v, stats)
     })
 }
@@ -374,35 +375,39 @@ fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
 }
 
 /// What the boxes of a region's children, from its tile in the cache, say of a ray.
-enum TileBoxes {
-    /// The cache does not hold the tile.
+enum TileBoxes<'a> {
+    /// The cache does not hold the tile (or it was overwritten while its boxes were read).
     Uncached,
     /// It does, and the ray meets none of the boxes.
     Missed,
-    /// It does, and the ray enters them here ([`entries`]).
-    Met([f64; CHILDREN]),
+    /// It does, and the ray enters them here ([`entries`]); the tile, its heights to be read
+    /// in place.
+    Met([f64; CHILDREN], Found<'a>),
 }
 
-/// The boxes of `region`'s children (one that [`culls_children`]) from tile `tile` of the cache
-/// into `scratch`'s tile, tested against `ray` with `t` in `range`.
-fn tile_boxes<D: Displacement>(
-    mesh: &DisplacedMesh<D>,
+/// The boxes of `region`'s children (one that [`culls_children`]), read in place from tile
+/// `tile` of the cache, tested against `ray` with `t` in `range`.
+fn tile_boxes<'a, D: Displacement>(
+    mesh: &'a DisplacedMesh<D>,
     tile: u64,
     region: &Patch,
     ray: &WalkRay,
     range: [f32; 2],
-    scratch: &mut Scratch,
-) -> TileBoxes {
+) -> TileBoxes<'a> {
     let len = BOX_WORDS + region.vertex_count();
-    let boxes = &mut scratch.tile[..BOX_WORDS];
-    if !mesh.cached_part(tile, len, 0, boxes) {
+    let Some(found) = mesh.cached_tile(tile, len) else {
         return TileBoxes::Uncached;
-    }
-    let enter = entries(boxes, ray, range);
-    if enter.iter().all(|&e| e == f64::INFINITY) {
+    };
+    // Copied out first: the box test on plain values runs in vector registers.
+    let mut boxes = [0.0; BOX_WORDS];
+    found.copy_to(0, &mut boxes);
+    let enter = entries(|i| boxes[i], ray, range);
+    if !found.intact() {
+        TileBoxes::Uncached
+    } else if enter.iter().all(|&e| e == f64::INFINITY) {
         TileBoxes::Missed
     } else {
-        TileBoxes::Met(enter)
+        TileBoxes::Met(enter, found)
     }
 }
 
@@ -432,13 +437,14 @@ fn trace_tile<D: Displacement>(
     let len = BOX_WORDS + count;
     match boxes {
         TileBoxes::Missed => None,
-        TileBoxes::Met(enter) => {
-            let heights = &mut values[BOX_WORDS..len];
-            if !mesh.cached_part(tile, len, BOX_WORDS, heights) {
-                // Overwritten since the boxes were read: the same heights again.
-                mesh.region_heights(corners, region, heights);
-                stats.heights += count as u64;
-            }
+        TileBoxes::Met(enter, found) => {
+            // Where the tile is overwritten while a child's heights are read, the child's own
+            // heights are computed (the same values).
+            let compute = |child: &Patch, out: &mut [f32]| mesh.region_heights(corners, child, out);
+            let heights = Heights::Cached {
+                found,
+                compute: &compute,
+            };
             trace(call, Some(Children { enter, heights }), v, stats)
         }
         TileBoxes::Uncached => {
@@ -449,7 +455,8 @@ fn trace_tile<D: Displacement>(
             });
             stats.heights += computed as u64 * count as u64;
             let (boxes, heights) = values[..len].split_at(BOX_WORDS);
-            let enter = entries(boxes, ray, range);
+            let enter = entries(|i| boxes[i], ray, range);
+            let heights = Heights::Values(heights);
             trace(call, Some(Children { enter, heights }), v, stats)
         }
     }
@@ -535,7 +542,7 @@ pub(crate) fn trace_split_region<D: Displacement>(
             mesh.cached_or(tiles, &mut boxes, |out| out.copy_from_slice(&union));
         });
     }
-    let enter = entries(&boxes, ray, range);
+    let enter = entries(|i| boxes[i], ray, range);
     let [tmin, tmax] = range;
     nearest_child(&enter, tmax, query, |c, t_hi| {
         let child = patch.child(c);
@@ -548,10 +555,8 @@ pub(crate) fn trace_split_region<D: Displacement>(
             query,
         };
         let tile = tiles + 1 + c as u64;
-        with_scratch(|scratch| {
-            let boxes = tile_boxes(mesh, tile, &child, ray, call.range, scratch);
-            trace_tile(mesh, tile, &call, boxes, scratch, stats)
-        })
+        let boxes = tile_boxes(mesh, tile, &child, ray, call.range);
+        with_scratch(|scratch| trace_tile(mesh, tile, &call, boxes, scratch, stats))
     })
 }
 
@@ -676,13 +681,13 @@ fn child_boxes_lanes(
 /// Where `ray` enters each child's box (`boxes`, as [`child_boxes`] lays them out) within
 /// `[tmin, tmax]`, the box's interval padded by [`PAD`]; infinity where it misses it.
 #[inline(always)]
-fn entries(boxes: &[f32], ray: &WalkRay, [tmin, tmax]: [f32; 2]) -> [f64; CHILDREN] {
+fn entries(boxes: impl Fn(usize) -> f32, ray: &WalkRay, [tmin, tmax]: [f32; 2]) -> [f64; CHILDREN] {
     let (o, r) = (ray.line.o.to_array(), ray.inverse);
     let (mut near, mut far) = ([f64::NEG_INFINITY; CHILDREN], [f64::INFINITY; CHILDREN]);
     for k in 0..3 {
         for c in 0..CHILDREN {
-            let t0 = (boxes[k * CHILDREN + c] as f64 - o[k]) * r[k];
-            let t1 = (boxes[(3 + k) * CHILDREN + c] as f64 - o[k]) * r[k];
+            let t0 = (boxes(k * CHILDREN + c) as f64 - o[k]) * r[k];
+            let t1 = (boxes((3 + k) * CHILDREN + c) as f64 - o[k]) * r[k];
             near[c] = near[c].max(t0.min(t1));
             far[c] = far[c].min(t0.max(t1));
         }
@@ -712,12 +717,25 @@ pub(crate) struct Call<'a> {
     pub query: Query,
 }
 
-/// A patch's heights (by vertex number) and where the ray enters its children's boxes
-/// ([`entries`]).
+/// A patch's heights and where the ray enters its children's boxes ([`entries`]).
 #[derive(Clone, Copy)]
 pub(crate) struct Children<'a> {
     enter: [f64; CHILDREN],
-    heights: &'a [f32],
+    heights: Heights<'a>,
+}
+
+/// Where a patch's heights are.
+#[derive(Clone, Copy)]
+pub(crate) enum Heights<'a> {
+    /// Here, by vertex number.
+    Values(&'a [f32]),
+    /// In its tile in the cache, after its children's boxes (read in place), and computed by
+    /// `compute` (a region's heights, by vertex number) for a child whose heights were
+    /// overwritten while they were read.
+    Cached {
+        found: Found<'a>,
+        compute: &'a dyn Fn(&Patch, &mut [f32]),
+    },
 }
 
 /// The nearest microtriangle of `call`'s region hit by its ray (for [`Query::Any`], the first
@@ -769,8 +787,22 @@ fn trace_lanes<const AVX2: bool>(
     } = *call;
     nearest_child(&enter, tmax, query, |c, t_hi| {
         let child = region.child(c);
-        for (h, &i) in v.heights.iter_mut().zip(child_at(region, &child)) {
-            *h = heights[i as usize];
+        let at = child_at(region, &child);
+        match heights {
+            Heights::Values(heights) => {
+                for (h, &i) in v.heights.iter_mut().zip(at) {
+                    *h = heights[i as usize];
+                }
+            }
+            Heights::Cached { found, compute } => {
+                for (h, &i) in v.heights.iter_mut().zip(at) {
+                    *h = f32::from_bits(found.word(BOX_WORDS + i as usize));
+                }
+                if !found.intact() {
+                    compute(&child, &mut v.heights[..at.len()]);
+                    stats.heights += at.len() as u64;
+                }
+            }
         }
         let child_call = Call {
             region: &child,
@@ -1099,8 +1131,8 @@ mod tests {
                             query,
                         };
                         let children = culls.then(|| Children {
-                            enter: entries(&boxes, &ray, range),
-                            heights: &heights,
+                            enter: entries(|i| boxes[i], &ray, range),
+                            heights: Heights::Values(&heights),
                         });
                         // Each trace of children leaves a child's heights in the table.
                         let mut run = |c: Option<Children>, avx2: bool, query, stats: &mut _| {
