@@ -401,7 +401,7 @@ fn tile_boxes<'a, D: Displacement>(
     // Copied out first: the box test on plain values runs in vector registers.
     let mut boxes = [0.0; BOX_WORDS];
     found.copy_to(0, &mut boxes);
-    let enter = entries(|i| boxes[i], ray, range);
+    let enter = entries(&boxes, ray, range);
     if !found.intact() {
         TileBoxes::Uncached
     } else if enter.iter().all(|&e| e == f64::INFINITY) {
@@ -455,7 +455,7 @@ fn trace_tile<D: Displacement>(
             });
             stats.heights += computed as u64 * count as u64;
             let (boxes, heights) = values[..len].split_at(BOX_WORDS);
-            let enter = entries(|i| boxes[i], ray, range);
+            let enter = entries(&boxes, ray, range);
             let heights = Heights::Values(heights);
             trace(call, Some(Children { enter, heights }), v, stats)
         }
@@ -542,7 +542,7 @@ pub(crate) fn trace_split_region<D: Displacement>(
             mesh.cached_or(tiles, &mut boxes, |out| out.copy_from_slice(&union));
         });
     }
-    let enter = entries(|i| boxes[i], ray, range);
+    let enter = entries(&boxes, ray, range);
     let [tmin, tmax] = range;
     nearest_child(&enter, tmax, query, |c, t_hi| {
         let child = patch.child(c);
@@ -681,15 +681,35 @@ fn child_boxes_lanes(
 /// Where `ray` enters each child's box (`boxes`, as [`child_boxes`] lays them out) within
 /// `[tmin, tmax]`, the box's interval padded by [`PAD`]; infinity where it misses it.
 #[inline(always)]
-fn entries(boxes: impl Fn(usize) -> f32, ray: &WalkRay, [tmin, tmax]: [f32; 2]) -> [f64; CHILDREN] {
+fn entries(boxes: &[f32], ray: &WalkRay, range: [f32; 2]) -> [f64; CHILDREN] {
+    let boxes: &[f32; BOX_WORDS] = boxes[..BOX_WORDS].try_into().expect("a tile's boxes");
     let (o, r) = (ray.line.o.to_array(), ray.inverse);
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: every x86-64 processor has SSE2, the only feature `entries_sse2` enables.
+    return unsafe { entries_sse2(boxes, o, r, range) };
+    #[cfg(not(target_arch = "x86_64"))]
+    entries_lanes(boxes, o, r, range)
+}
+
+/// [`entries`] of a ray from `o` whose direction's reciprocals are `r`, child by child. The
+/// boxes' corners and the ray are finite, so no value here is NaN, and the lesser and greater
+/// of two are plain comparisons.
+#[cfg_attr(target_arch = "x86_64", allow(dead_code))]
+fn entries_lanes(
+    boxes: &[f32; BOX_WORDS],
+    o: [f64; 3],
+    r: [f64; 3],
+    [tmin, tmax]: [f32; 2],
+) -> [f64; CHILDREN] {
+    let less = |a: f64, b: f64| if a < b { a } else { b };
+    let more = |a: f64, b: f64| if a > b { a } else { b };
     let (mut near, mut far) = ([f64::NEG_INFINITY; CHILDREN], [f64::INFINITY; CHILDREN]);
     for k in 0..3 {
         for c in 0..CHILDREN {
-            let t0 = (boxes(k * CHILDREN + c) as f64 - o[k]) * r[k];
-            let t1 = (boxes((3 + k) * CHILDREN + c) as f64 - o[k]) * r[k];
-            near[c] = near[c].max(t0.min(t1));
-            far[c] = far[c].min(t0.max(t1));
+            let t0 = (boxes[k * CHILDREN + c] as f64 - o[k]) * r[k];
+            let t1 = (boxes[(3 + k) * CHILDREN + c] as f64 - o[k]) * r[k];
+            near[c] = more(near[c], less(t0, t1));
+            far[c] = less(far[c], more(t0, t1));
         }
     }
     let (tmin, tmax) = (tmin as f64, tmax as f64);
@@ -697,10 +717,48 @@ fn entries(boxes: impl Fn(usize) -> f32, ray: &WalkRay, [tmin, tmax]: [f32; 2]) 
     for c in 0..CHILDREN {
         let lo = near[c] * if near[c] > 0.0 { 1.0 - PAD } else { 1.0 + PAD };
         let hi = far[c] * if far[c] > 0.0 { 1.0 + PAD } else { 1.0 - PAD };
-        let (lo, hi) = (lo.max(tmin), hi.min(tmax));
+        let (lo, hi) = (more(lo, tmin), less(hi, tmax));
         if lo <= hi {
             enter[c] = lo;
         }
+    }
+    enter
+}
+
+/// [`entries_lanes`] in SSE2 registers, children 0 and 1 in one, 2 and 3 in the other: the same
+/// operations in the same order, `minpd` and `maxpd` being `less` and `more` exactly.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "sse2")]
+#[inline]
+fn entries_sse2(
+    boxes: &[f32; BOX_WORDS],
+    o: [f64; 3],
+    r: [f64; 3],
+    [tmin, tmax]: [f32; 2],
+) -> [f64; CHILDREN] {
+    use std::arch::x86_64::*;
+    let select =
+        |c: __m128d, a: __m128d, b: __m128d| _mm_or_pd(_mm_and_pd(c, a), _mm_andnot_pd(c, b));
+    let (zero, inf) = (_mm_setzero_pd(), _mm_set1_pd(f64::INFINITY));
+    let (shrink, grow) = (_mm_set1_pd(1.0 - PAD), _mm_set1_pd(1.0 + PAD));
+    let (tmin, tmax) = (_mm_set1_pd(tmin as f64), _mm_set1_pd(tmax as f64));
+    let mut enter = [0.0; CHILDREN];
+    for h in 0..2 {
+        let pair = |i: usize| _mm_set_pd(boxes[i + 2 * h + 1] as f64, boxes[i + 2 * h] as f64);
+        let (mut near, mut far) = (_mm_set1_pd(f64::NEG_INFINITY), inf);
+        for k in 0..3 {
+            let (ok, rk) = (_mm_set1_pd(o[k]), _mm_set1_pd(r[k]));
+            let t0 = _mm_mul_pd(_mm_sub_pd(pair(k * CHILDREN), ok), rk);
+            let t1 = _mm_mul_pd(_mm_sub_pd(pair((3 + k) * CHILDREN), ok), rk);
+            near = _mm_max_pd(near, _mm_min_pd(t0, t1));
+            far = _mm_min_pd(far, _mm_max_pd(t0, t1));
+        }
+        let lo = _mm_mul_pd(near, select(_mm_cmpgt_pd(near, zero), shrink, grow));
+        let hi = _mm_mul_pd(far, select(_mm_cmpgt_pd(far, zero), grow, shrink));
+        let (lo, hi) = (_mm_max_pd(lo, tmin), _mm_min_pd(hi, tmax));
+        let met = select(_mm_cmple_pd(lo, hi), lo, inf);
+        enter[2 * h] = _mm_cvtsd_f64(met);
+        enter[2 * h + 1] = _mm_cvtsd_f64(_mm_unpackhi_pd(met, met));
     }
     enter
 }
@@ -1131,7 +1189,7 @@ mod tests {
                             query,
                         };
                         let children = culls.then(|| Children {
-                            enter: entries(|i| boxes[i], &ray, range),
+                            enter: entries(&boxes, &ray, range),
                             heights: Heights::Values(&heights),
                         });
                         // Each trace of children leaves a child's heights in the table.
@@ -1394,6 +1452,63 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Box entries in SSE2 registers are the scalar ones, bit for bit, over boxes of every
+    /// size and place, rays along axes (huge reciprocals) and ranges that cut boxes short.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn box_entries_in_sse2_are_the_scalar_ones() {
+        let mut r = Rng(0x2545_f491_4f6c_dd1d);
+        let (mut met, mut missed) = (0, 0);
+        for case in 0..20_000 {
+            let scale = [1e-6, 1.0, 1e3, 1e12][case % 4];
+            let mut boxes = [0.0; BOX_WORDS];
+            for c in 0..CHILDREN {
+                for k in 0..3 {
+                    let (a, b) = (r.signed() * scale as f32, r.signed() * scale as f32);
+                    boxes[k * CHILDREN + c] = a.min(b);
+                    boxes[(3 + k) * CHILDREN + c] = a.max(b);
+                }
+            }
+            // Half the rays from within a box (which they meet from `t` = 0 on).
+            let inside = case % 2 == 0;
+            let c = (case / 2) % CHILDREN;
+            let o = std::array::from_fn(|k| {
+                let (lo, hi) = (boxes[k * CHILDREN + c], boxes[(3 + k) * CHILDREN + c]);
+                if inside {
+                    (lo as f64 + hi as f64) / 2.0
+                } else {
+                    r.signed() as f64 * 2.0 * scale
+                }
+            });
+            let inverse = std::array::from_fn(|_| match (r.next() * 8.0) as u32 {
+                0 => 1e300,
+                1 => -1e300,
+                _ => r.signed() as f64 / scale,
+            });
+            let t = [r.next() * 4.0, r.next() * 4.0];
+            let tmin = if inside { 0.0 } else { t[0].min(t[1]) };
+            let range = [
+                tmin,
+                if case % 3 == 0 {
+                    f32::INFINITY
+                } else {
+                    t[0].max(t[1])
+                },
+            ];
+            // SAFETY: every x86-64 processor has SSE2.
+            let sse2 = unsafe { entries_sse2(&boxes, o, inverse, range) };
+            let lanes = entries_lanes(&boxes, o, inverse, range);
+            assert_eq!(
+                sse2.map(f64::to_bits),
+                lanes.map(f64::to_bits),
+                "case {case}"
+            );
+            met += lanes.iter().filter(|e| e.is_finite()).count();
+            missed += lanes.iter().filter(|e| e.is_infinite()).count();
+        }
+        assert!(met > 5_000 && missed > 5_000, "met {met}, missed {missed}");
     }
 
     /// Each batch's lanes are cells of its row, and every cell of a region is in one batch.
