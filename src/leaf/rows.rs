@@ -455,7 +455,7 @@ fn trace_tile<D: Displacement>(
             });
             stats.heights += computed as u64 * count as u64;
             let (boxes, heights) = values[..len].split_at(BOX_WORDS);
-            let enter = entries(&boxes, ray, range);
+            let enter = entries(boxes, ray, range);
             let heights = Heights::Values(heights);
             trace(call, Some(Children { enter, heights }), v, stats)
         }
