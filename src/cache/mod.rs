@@ -12,9 +12,10 @@
 //!   each the *virtual* offset of the tile's block: a count
 //!   of words allocated since the cache was made, which serves as the epoch (a block at virtual
 //!   offset `v` is still intact as long as allocation has not gone past `v + arena`);
-//! - lookups take no lock: read the tag, copy the block, then check that allocation has not
-//!   lapped it and that the block's header names the tile and the length asked for (so a lookup
-//!   never returns another tile's data, or data being overwritten);
+//! - lookups take no lock: read the tag and the block's header (which must name the tile and
+//!   the length asked for), load the words wanted (copied out, or read in place through
+//!   [`Found`]), then check that allocation has not lapped the block since (so a lookup never
+//!   returns another tile's data, or data being overwritten);
 //! - one thread fills a missing tile, under a try-lock in its tag; others asking meanwhile
 //!   compute what they need themselves rather than wait;
 //! - a filler writes its block only if no thread of the segment's previous lap is still
