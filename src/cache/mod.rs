@@ -558,6 +558,21 @@ mod tests {
         }
     }
 
+    /// Tiles of `0..5000` drawn from `seed`: mostly a few hot ones, sometimes any of them.
+    fn random_tiles(seed: u64) -> impl FnMut() -> u64 {
+        let mut x = seed;
+        move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            if x.is_multiple_of(4) {
+                x % 5000
+            } else {
+                x % 16
+            }
+        }
+    }
+
     #[test]
     fn holds_what_fits_and_never_more() {
         let c = TileCache::new(1 << 20, 100, 45).unwrap();
@@ -644,20 +659,12 @@ mod tests {
                     .map(|th| {
                         let c = &c;
                         scope.spawn(move || {
-                            let mut x = 0x9e37_79b9_u64 + th;
+                            let mut tiles = random_tiles(0x9e37_79b9_u64 + th);
                             let mut out = [0.0; 45];
                             let mut want = [0.0; 45];
                             let mut served = 0;
                             for _ in 0..20_000 {
-                                x ^= x << 13;
-                                x ^= x >> 7;
-                                x ^= x << 17;
-                                // Mostly a few hot tiles, sometimes any of them.
-                                let t = if x.is_multiple_of(4) {
-                                    x % 5000
-                                } else {
-                                    x % 16
-                                };
+                                let t = tiles();
                                 values(t, &mut want);
                                 match c.get_or_fill(t, &mut out, |o| values(t, o)) {
                                     Lookup::Hit | Lookup::Filled => {
@@ -692,18 +699,11 @@ mod tests {
                     .map(|th| {
                         let c = &c;
                         scope.spawn(move || {
-                            let mut x = 0x2545_f491_u64 + th;
+                            let mut tiles = random_tiles(0x2545_f491_u64 + th);
                             let (mut out, mut want) = ([0.0f32; 45], [0.0f32; 45]);
                             let mut counts = [0u64; 2];
                             for _ in 0..20_000 {
-                                x ^= x << 13;
-                                x ^= x >> 7;
-                                x ^= x << 17;
-                                let t = if x.is_multiple_of(4) {
-                                    x % 5000
-                                } else {
-                                    x % 16
-                                };
+                                let t = tiles();
                                 values(t, &mut want);
                                 let Some(found) = c.find(t, 45) else {
                                     c.get_or_fill(t, &mut out, |o| values(t, o));
