@@ -560,11 +560,9 @@ mod tests {
 
     /// Tiles of `0..5000` drawn from `seed`: mostly a few hot ones, sometimes any of them.
     fn random_tiles(seed: u64) -> impl FnMut() -> u64 {
-        let mut x = seed;
+        let mut r = crate::leaf::Rng(seed);
         move || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
+            let x = r.bits();
             if x.is_multiple_of(4) {
                 x % 5000
             } else {

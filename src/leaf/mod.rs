@@ -218,12 +218,17 @@ pub(crate) struct Rng(pub u64);
 
 #[cfg(test)]
 impl Rng {
-    /// In `[0, 1)`.
-    pub fn next(&mut self) -> f32 {
+    /// The next 64 bits.
+    pub fn bits(&mut self) -> u64 {
         self.0 ^= self.0 << 13;
         self.0 ^= self.0 >> 7;
         self.0 ^= self.0 << 17;
-        (self.0 >> 40) as f32 / (1u64 << 24) as f32
+        self.0
+    }
+
+    /// In `[0, 1)`.
+    pub fn next(&mut self) -> f32 {
+        (self.bits() >> 40) as f32 / (1u64 << 24) as f32
     }
 
     /// In `[-1, 1)`.
