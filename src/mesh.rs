@@ -737,19 +737,13 @@ impl<D: Displacement> DisplacedMesh<D> {
         computed as u64 * out.len() as u64
     }
 
-    /// Values `offset..offset + out.len()` of tile `tile` (of `len` values) from the cache into
-    /// `out`, if it holds them ([`TileCache::get_part`]): whether it did.
+    /// Tile `tile`'s values (`out.len()` of them) from the cache into `out`, if it holds them
+    /// ([`TileCache::get_words`]): whether it did.
     #[inline]
-    pub(crate) fn cached_part(
-        &self,
-        tile: u64,
-        len: usize,
-        offset: usize,
-        out: &mut [f32],
-    ) -> bool {
+    pub(crate) fn cached_values(&self, tile: u64, out: &mut [f32]) -> bool {
         self.cache
             .as_ref()
-            .is_some_and(|c| c.get_part(tile, len, offset, out))
+            .is_some_and(|c| c.get_words(tile, out.len(), 0, out))
     }
 
     /// Tile `tile` (of `len` values) in the cache, to be read in place, if it holds it

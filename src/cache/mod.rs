@@ -351,8 +351,7 @@ impl TileCache {
     /// `out`, if the cache holds the tile (a hit, counted as one); false otherwise (not counted,
     /// as for [`Self::get_word`]).
     #[inline]
-    pub fn get_words(&self, tile: u64, len: usize, offset: usize, out: &mut [u32]) -> bool {
-        debug_assert!(offset + out.len() <= len);
+    pub fn get_words<W: Word>(&self, tile: u64, len: usize, offset: usize, out: &mut [W]) -> bool {
         let found = self.lookup(tile, len, offset, out);
         if found {
             self.counts.add([1, 0]);
@@ -360,21 +359,7 @@ impl TileCache {
         found
     }
 
-    /// Words `offset..offset + out.len()` of tile `tile` (whose blocks are `len` words) into
-    /// `out`, if the cache holds the tile: whether it did. A lookup that finds a tile counts as
-    /// a hit, except one past its first word (the rest of a tile found a moment ago); one that
-    /// does not is not counted (the caller then fills the tile with [`Self::get_or_fill`],
-    /// which counts the miss).
-    #[inline]
-    pub fn get_part<W: Word>(&self, tile: u64, len: usize, offset: usize, out: &mut [W]) -> bool {
-        let found = self.lookup(tile, len, offset, out);
-        if found && offset == 0 {
-            self.counts.add([1, 0]);
-        }
-        found
-    }
-
-    /// [`Self::get_part`], counting nothing.
+    /// [`Self::get_words`], counting nothing.
     #[inline]
     fn lookup<W: Word>(&self, tile: u64, len: usize, offset: usize, out: &mut [W]) -> bool {
         debug_assert!(offset + out.len() <= len);

@@ -508,7 +508,7 @@ pub(crate) fn trace_split_region<D: Displacement>(
 ) -> Option<MicroHit> {
     debug_assert!(culls_grandchildren(patch.m));
     let mut boxes = [0.0; BOX_WORDS];
-    if !mesh.cached_part(tiles, BOX_WORDS, 0, &mut boxes) {
+    if !mesh.cached_values(tiles, &mut boxes) {
         // The patch's heights once, each child's from them.
         let mut all = [0.0; (SPLIT_SIDE + 1) * (SPLIT_SIDE + 2) / 2];
         let all = &mut all[..patch.vertex_count()];
