@@ -2,7 +2,7 @@
 //! patches) and Embree's BVH over the patch boxes, best of `repeats`.
 //! `cargo run --release --example build_time -- terrain 64 [repeats] [threads]` (`QUALITY=low`,
 //! `medium` or `high`: that Embree build quality; `NOCOMPACT=1`: without compact nodes; `BOXES=1`:
-//! time the patch boxes alone)
+//! time the patch boxes alone; `PATCHES=P`: P patches a side)
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -42,7 +42,11 @@ fn main() -> microwalk::Result<()> {
         let data = spec.mesh.clone();
         let cpu0 = cpu_ms();
         let start = Instant::now();
-        let mesh = Arc::new(DisplacedMesh::new(data, n, spec.displacement.clone())?);
+        let mut builder = DisplacedMesh::builder(data, spec.displacement.clone()).resolution(n);
+        if let Some(p) = std::env::var("PATCHES").ok().and_then(|p| p.parse().ok()) {
+            builder = builder.patches(p);
+        }
+        let mesh = Arc::new(builder.build()?);
         let built = Instant::now();
         let cpu1 = cpu_ms();
         let scene = match std::env::var("QUALITY").as_deref() {

@@ -685,8 +685,14 @@ fn entries(boxes: &[f32], ray: &WalkRay, range: [f32; 2]) -> [f64; CHILDREN] {
     let boxes: &[f32; BOX_WORDS] = boxes[..BOX_WORDS].try_into().expect("a tile's boxes");
     let (o, r) = (ray.line.o.to_array(), ray.inverse);
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: every x86-64 processor has SSE2, the only feature `entries_sse2` enables.
-    return unsafe { entries_sse2(boxes, o, r, range) };
+    {
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the processor supports AVX, the only feature `entries_avx` enables.
+            return unsafe { entries_avx(boxes, o, r, range) };
+        }
+        // SAFETY: every x86-64 processor has SSE2, the only feature `entries_sse2` enables.
+        unsafe { entries_sse2(boxes, o, r, range) }
+    }
     #[cfg(not(target_arch = "x86_64"))]
     entries_lanes(boxes, o, r, range)
 }
@@ -760,6 +766,47 @@ fn entries_sse2(
         enter[2 * h] = _mm_cvtsd_f64(met);
         enter[2 * h + 1] = _mm_cvtsd_f64(_mm_unpackhi_pd(met, met));
     }
+    enter
+}
+
+/// [`entries_lanes`] in AVX registers, the four children in one: the same operations in the
+/// same order as [`entries_sse2`], two lanes at a time there.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+fn entries_avx(
+    boxes: &[f32; BOX_WORDS],
+    o: [f64; 3],
+    r: [f64; 3],
+    [tmin, tmax]: [f32; 2],
+) -> [f64; CHILDREN] {
+    use std::arch::x86_64::*;
+    // `blendv(b, a, c)` takes `a` where `c` is set.
+    let select = |c: __m256d, a: __m256d, b: __m256d| _mm256_blendv_pd(b, a, c);
+    let run = |i: usize| {
+        let four: &[f32; CHILDREN] = boxes[i..i + CHILDREN].try_into().expect("four corners");
+        // SAFETY: `four` is four readable `f32`s; an unaligned load takes any address.
+        _mm256_cvtps_pd(unsafe { _mm_loadu_ps(four.as_ptr()) })
+    };
+    let (zero, inf) = (_mm256_setzero_pd(), _mm256_set1_pd(f64::INFINITY));
+    let (shrink, grow) = (_mm256_set1_pd(1.0 - PAD), _mm256_set1_pd(1.0 + PAD));
+    let (tmin, tmax) = (_mm256_set1_pd(tmin as f64), _mm256_set1_pd(tmax as f64));
+    let (mut near, mut far) = (_mm256_set1_pd(f64::NEG_INFINITY), inf);
+    for k in 0..3 {
+        let (ok, rk) = (_mm256_set1_pd(o[k]), _mm256_set1_pd(r[k]));
+        let t0 = _mm256_mul_pd(_mm256_sub_pd(run(k * CHILDREN), ok), rk);
+        let t1 = _mm256_mul_pd(_mm256_sub_pd(run((3 + k) * CHILDREN), ok), rk);
+        near = _mm256_max_pd(near, _mm256_min_pd(t0, t1));
+        far = _mm256_min_pd(far, _mm256_max_pd(t0, t1));
+    }
+    let positive = |x: __m256d| _mm256_cmp_pd::<_CMP_GT_OQ>(x, zero);
+    let lo = _mm256_mul_pd(near, select(positive(near), shrink, grow));
+    let hi = _mm256_mul_pd(far, select(positive(far), grow, shrink));
+    let (lo, hi) = (_mm256_max_pd(lo, tmin), _mm256_min_pd(hi, tmax));
+    let met = select(_mm256_cmp_pd::<_CMP_LE_OQ>(lo, hi), lo, inf);
+    let mut enter = [0.0; CHILDREN];
+    // SAFETY: `enter` is four writable `f64`s; an unaligned store takes any address.
+    unsafe { _mm256_storeu_pd(enter.as_mut_ptr(), met) };
     enter
 }
 
@@ -1458,7 +1505,7 @@ mod tests {
     /// size and place, rays along axes (huge reciprocals) and ranges that cut boxes short.
     #[cfg(target_arch = "x86_64")]
     #[test]
-    fn box_entries_in_sse2_are_the_scalar_ones() {
+    fn box_entries_in_sse2_and_avx_are_the_scalar_ones() {
         let mut r = Rng(0x2545_f491_4f6c_dd1d);
         let (mut met, mut missed) = (0, 0);
         for case in 0..20_000 {
@@ -1505,6 +1552,15 @@ mod tests {
                 lanes.map(f64::to_bits),
                 "case {case}"
             );
+            if std::arch::is_x86_feature_detected!("avx") {
+                // SAFETY: the processor supports AVX.
+                let avx = unsafe { entries_avx(&boxes, o, inverse, range) };
+                assert_eq!(
+                    avx.map(f64::to_bits),
+                    lanes.map(f64::to_bits),
+                    "case {case}"
+                );
+            }
             met += lanes.iter().filter(|e| e.is_finite()).count();
             missed += lanes.iter().filter(|e| e.is_infinite()).count();
         }
