@@ -6,8 +6,10 @@
 //! - one arena of `limit` bytes, cut into a ring of segments allocated on first use, in which
 //!   tiles are bump-allocated one after another; when the ring is full, allocation wraps around
 //!   and overwrites the oldest segment's tiles;
-//! - a table of 64-bit atomic tags, one per tile (or per hash of tiles, when the mesh has more
-//!   tiles than the table has room for), allocated a page at a time when a tile of the page is
+//! - a table of 64-bit atomic tags, one per tile (or, when the mesh has more tiles than the
+//!   table has room for, a pair of slots per hash of tiles, two-way associative: two tiles
+//!   hashed alike and both in use would otherwise evict each other on every lookup),
+//!   allocated a page at a time when a tile of the page is
 //!   first filled (so a large mesh of which rays reach a corner pays for that corner's tags),
 //!   each the *virtual* offset of the tile's block: a count
 //!   of words allocated since the cache was made, which serves as the epoch (a block at virtual
@@ -205,13 +207,13 @@ impl TileCache {
         }
         // A tag costs 8 bytes against a block's `block_bytes`: with one tag per tile where that
         // takes at most an eighth of the limit, lookups never conflict; else twice as many
-        // hashed slots as blocks fit.
+        // hashed slots as blocks fit, in pairs (two at least).
         let fit = limit / (block_bytes + 16);
         let (slots, direct) = if tiles * 8 <= limit / 8 {
             (tiles, true)
         } else {
             (
-                (2 * fit).max(1).next_power_of_two().min(limit / 64).max(1),
+                (2 * fit).max(1).next_power_of_two().min(limit / 64).max(2),
                 false,
             )
         };
@@ -251,7 +253,9 @@ impl TileCache {
         self.segment_words * self.segments.len() as u64
     }
 
-    /// Tile `tile`'s slot in the tag table: its page and its place in the page.
+    /// Tile `tile`'s first slot in the tag table: its page and its place in the page. A hashed
+    /// tile may be kept in that slot or the other of its even-odd pair ([`Self::other`]), so
+    /// that two tiles hashed alike, both in use, do not evict each other on every lookup.
     #[inline]
     fn slot(&self, tile: u64) -> (usize, usize) {
         let i = if self.direct {
@@ -262,6 +266,17 @@ impl TileCache {
         };
         let i = i as usize;
         (i / PAGE_TAGS, i % PAGE_TAGS)
+    }
+
+    /// The second slot of a tile whose first is `(page, at)`: the other of the pair, in the
+    /// same page (pages hold an even number of tags); the same slot where the table is direct.
+    #[inline]
+    fn other(&self, (page, at): (usize, usize)) -> (usize, usize) {
+        if self.direct {
+            (page, at)
+        } else {
+            (page, at ^ 1)
+        }
     }
 
     /// The tag in slot `(page, at)`: [`EMPTY`] while its page is not allocated.
@@ -300,16 +315,31 @@ impl TileCache {
         fill: impl FnOnce(&mut [W]),
     ) -> Lookup {
         let len = out.len() as u64;
-        let at = self.slot(tile);
-        let tag = self.tag(at);
-        if self
-            .found_at(tag, tile, len as usize)
-            .is_some_and(|f| f.copy(0, out))
+        let first = self.slot(tile);
+        let ways = [first, self.other(first)];
+        let tags = ways.map(|at| self.tag(at));
+        if tags
+            .iter()
+            .take(if self.direct { 1 } else { 2 })
+            .any(|&tag| {
+                self.found_at(tag, tile, len as usize)
+                    .is_some_and(|f| f.copy(0, out))
+            })
         {
             self.counts.add([1, 0]);
             return Lookup::Hit;
         }
         self.counts.add([0, 1]);
+        // The slot of the pair to fill: an empty one, else the one not being filled whose block
+        // is older (the ring overwrites older blocks first).
+        let way = match tags {
+            [EMPTY, _] => 0,
+            [_, EMPTY] => 1,
+            [BUSY, _] => 1,
+            [_, BUSY] => 0,
+            [a, b] => (b < a) as usize,
+        };
+        let (at, tag) = (ways[way], tags[way]);
         let slot = self.tag_slot(at);
         if tag == BUSY
             || slot
@@ -380,7 +410,14 @@ impl TileCache {
     /// header names `tile` and `len` (it may be overwritten while it is read: [`Found::intact`]).
     #[inline]
     fn locate(&self, tile: u64, len: usize) -> Option<Found<'_>> {
-        self.found_at(self.tag(self.slot(tile)), tile, len)
+        let mut at = self.slot(tile);
+        for _ in 0..if self.direct { 1 } else { 2 } {
+            if let Some(found) = self.found_at(self.tag(at), tile, len) {
+                return Some(found);
+            }
+            at = self.other(at);
+        }
+        None
     }
 
     /// The block at `v` (a tag), if it is one whose header names `tile` and `len`.
@@ -577,6 +614,34 @@ mod tests {
         assert!(s.bytes <= 1 << 20, "{s:?}");
         assert!(TileCache::new(0, 100, 45).is_none());
         assert!(TileCache::new(100, 100, 45).is_none());
+    }
+
+    /// Tiles hashed to one slot are kept side by side in its pair: two in use stay cached, a
+    /// third takes the older one's place.
+    #[test]
+    fn tiles_hashed_alike_share_a_pair_of_slots() {
+        let c = TileCache::new(1 << 20, 1 << 40, 16).unwrap();
+        assert!(!c.direct);
+        let alike: Vec<u64> = (0..).filter(|&t| c.slot(t) == c.slot(7)).take(3).collect();
+        let (mut out, mut want) = ([0.0; 16], [0.0; 16]);
+        for &t in &alike[..2] {
+            assert_eq!(c.get_or_fill(t, &mut out, |o| values(t, o)), Lookup::Filled);
+        }
+        for _ in 0..3 {
+            for &t in &alike[..2] {
+                let got = c.get_or_fill(t, &mut out, |_| panic!("tile {t} evicted"));
+                values(t, &mut want);
+                assert_eq!((got, out), (Lookup::Hit, want));
+                assert!(c.find(t, 16).is_some());
+            }
+        }
+        let third = alike[2];
+        assert_eq!(
+            c.get_or_fill(third, &mut out, |o| values(third, o)),
+            Lookup::Filled
+        );
+        let kept = |t: u64| c.find(t, 16).is_some();
+        assert!(kept(third) && !kept(alike[0]) && kept(alike[1]));
     }
 
     #[test]
