@@ -7,6 +7,7 @@
 //! recorded in the geometry's [`CallbackLog`]), and hand every candidate hit to Embree's filter
 //! functions before accepting it.
 
+use std::cell::{Cell, UnsafeCell};
 use std::sync::Arc;
 
 use glam::Vec3;
@@ -186,7 +187,18 @@ fn first_accepted<D: Displacement>(
     if !(lane.tnear <= lane.tfar) || lane.tnear.is_nan() {
         return None;
     }
-    let walk_ray = &prepared(lane.origin, lane.dir)?;
+    let (own, loan);
+    let walk_ray = match Loan::of(lane.origin, lane.dir) {
+        Ok(lent) => {
+            loan = lent;
+            loan.ray()
+        }
+        Err(Lent) => {
+            own = WalkRay::new(lane.origin, lane.dir)?;
+            &own
+        }
+        Err(Untraceable) => return None,
+    };
     let mut stats = WalkStats::default();
     let mut tmin = lane.tnear;
     let mut found = None;
@@ -216,26 +228,82 @@ fn first_accepted<D: Displacement>(
     found
 }
 
-thread_local! {
-    /// The ray this thread prepared last, by its origin's and direction's bits.
-    static LAST_RAY: std::cell::Cell<Option<([u32; 6], WalkRay)>> =
-        const { std::cell::Cell::new(None) };
+/// The ray this thread prepared last ([`Loan`]).
+struct LastRay {
+    /// Its origin's and direction's bits.
+    key: Cell<[u32; 6]>,
+    /// The ray, `None` until one is prepared.
+    ray: UnsafeCell<Option<WalkRay>>,
+    /// Whether `ray` is lent (to a callback further up this thread's stack).
+    lent: Cell<bool>,
 }
 
-/// [`WalkRay::new`], prepared once for the several patches Embree asks about one ray.
-#[inline]
-fn prepared(origin: Vec3, dir: Vec3) -> Option<WalkRay> {
-    let o = origin.to_array().map(f32::to_bits);
-    let d = dir.to_array().map(f32::to_bits);
-    let key = [o[0], o[1], o[2], d[0], d[1], d[2]];
-    LAST_RAY.with(|last| match last.get() {
-        Some((k, ray)) if k == key => Some(ray),
-        _ => {
-            let ray = WalkRay::new(origin, dir)?;
-            last.set(Some((key, ray)));
-            Some(ray)
+thread_local! {
+    static LAST_RAY: LastRay = const {
+        LastRay {
+            key: Cell::new([0; 6]),
+            ray: UnsafeCell::new(None),
+            lent: Cell::new(false),
         }
-    })
+    };
+}
+
+/// This thread's [`LAST_RAY`], lent: the ray in it while the loan lasts.
+struct Loan {
+    last: &'static LastRay,
+}
+
+/// Why no [`Loan`] was made.
+#[derive(Debug)]
+enum NoLoan {
+    /// This thread's ray is lent already (to a callback further up its stack: a filter
+    /// function tracing a ray).
+    Lent,
+    /// [`WalkRay::new`] refuses the ray.
+    Untraceable,
+}
+use NoLoan::{Lent, Untraceable};
+
+impl Loan {
+    /// [`WalkRay::new`]`(origin, dir)`, prepared once for the several patches Embree asks
+    /// about one ray, lent in place.
+    #[inline]
+    fn of(origin: Vec3, dir: Vec3) -> std::result::Result<Loan, NoLoan> {
+        // SAFETY: `LastRay` has no destructor and is initialised by a constant, so its storage
+        // stays valid and unmoved for as long as this thread runs; a `Loan` (not `Send`, its
+        // fields being `Cell`s) is dropped on this thread before the callback returns.
+        let last: &'static LastRay = LAST_RAY.with(|last| unsafe { &*(last as *const LastRay) });
+        if last.lent.get() {
+            return Err(Lent);
+        }
+        let o = origin.to_array().map(f32::to_bits);
+        let d = dir.to_array().map(f32::to_bits);
+        let key = [o[0], o[1], o[2], d[0], d[1], d[2]];
+        // SAFETY: the ray is not lent, so no reference to it is alive (only this thread
+        // reaches it): this is the only one.
+        let slot = unsafe { &mut *last.ray.get() };
+        if slot.is_none() || last.key.get() != key {
+            *slot = Some(WalkRay::new(origin, dir).ok_or(Untraceable)?);
+            last.key.set(key);
+        }
+        last.lent.set(true);
+        Ok(Loan { last })
+    }
+
+    /// The lent ray.
+    #[inline]
+    fn ray(&self) -> &WalkRay {
+        // SAFETY: while the loan lasts (`lent` set, until it is dropped), nothing writes the
+        // slot, which `of` filled.
+        let ray = unsafe { &*self.last.ray.get() };
+        ray.as_ref().expect("a lent ray is prepared")
+    }
+}
+
+impl Drop for Loan {
+    fn drop(&mut self) {
+        self.last.lent.set(false);
+    }
 }
 
 /// Origins farther than this from 0 on some axis are checked against [`collapses`].
@@ -486,4 +554,27 @@ unsafe fn filter_occlusion(
     // SAFETY: `fargs` describes a valid 1-wide ray and hit living on this stack frame.
     unsafe { ffi::rtcInvokeOccludedFilterFromGeometry(args, &fargs) };
     mask == -1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A callback's loan of the prepared ray keeps it: a nested callback on the same thread
+    /// gets none (and prepares its own), and the next one after the loan ends gets its own ray.
+    #[test]
+    fn a_lent_ray_is_kept_until_given_back() {
+        let (a, b) = (Vec3::new(1.0, 2.0, 3.0), Vec3::new(-4.0, 0.5, 2.0));
+        let (da, db) = (Vec3::X, Vec3::new(0.0, 1.0, 1.0));
+        let outer = Loan::of(a, da).expect("a loan");
+        assert!(matches!(Loan::of(b, db), Err(Lent)));
+        assert_eq!(outer.ray().line.o, a.as_dvec3());
+        drop(outer);
+        let next = Loan::of(b, db).expect("a loan");
+        assert_eq!(next.ray().line.o, b.as_dvec3());
+        assert_eq!(next.ray().line.d, db.as_dvec3());
+        drop(next);
+        assert!(matches!(Loan::of(a, Vec3::ZERO), Err(Untraceable)));
+        assert_eq!(Loan::of(a, da).expect("a loan").ray().line.o, a.as_dvec3());
+    }
 }

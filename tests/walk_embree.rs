@@ -150,6 +150,94 @@ fn a_filter_rejecting_front_faces_finds_the_same_back_faces_as_pretess() {
     assert!(through > 2500, "only {through} rays reached a back face");
 }
 
+/// The scene `trace_then_reject_front_faces` traces its probes in, and what they hit.
+type Probed = (Option<Arc<Scene>>, Vec<(Ray, Option<Hit>)>);
+
+thread_local! {
+    static PROBED: std::cell::RefCell<Probed> = const { std::cell::RefCell::new((None, Vec::new())) };
+}
+
+/// A ray other than the one tested (with origin `o` and direction `d`), towards the sphere
+/// (about the origin) from the other side.
+fn probe(o: Vec3, d: Vec3) -> Ray {
+    Ray::new(-o, o + 0.1 * d.normalize() + Vec3::new(0.1, -0.05, 0.02))
+}
+
+/// Traces a probe ray (another walk, on this thread, while the walk that called this filter
+/// holds its prepared ray) for each candidate, then rejects front faces as
+/// `reject_front_faces` does.
+unsafe extern "C" fn trace_then_reject_front_faces(args: *const ffi::RTCFilterFunctionNArguments) {
+    // SAFETY: as in `reject_front_faces`; org is fields 0..3 of the ray.
+    unsafe {
+        let a = &*args;
+        let n = a.N as usize;
+        let ray = a.ray as *const f32;
+        for i in 0..n {
+            if *a.valid.add(i) == 0 {
+                continue;
+            }
+            let o = Vec3::from([0, 1, 2].map(|f| *ray.add(f * n + i)));
+            let d = Vec3::from([4, 5, 6].map(|f| *ray.add(f * n + i)));
+            let probe = probe(o, d);
+            PROBED.with(|p| {
+                let mut p = p.borrow_mut();
+                let hit = p.0.as_ref().expect("a probe scene").intersect1(&probe);
+                p.1.push((probe, hit));
+            });
+        }
+        reject_front_faces(args);
+    }
+}
+
+/// A filter function that traces rays through the walk (nested inside the walk that offered
+/// the hit, on the same thread, which keeps its prepared ray meanwhile) changes neither the
+/// outer hits nor the inner ones.
+#[test]
+fn a_filter_tracing_rays_through_the_walk_changes_no_hit() {
+    let device = Device::new().unwrap();
+    let mesh = sphere(6);
+    let plain = Arc::new(walk_scene(&device, &mesh).unwrap());
+    let rejecting = filtered_scene(
+        &device,
+        user_geometry(&device, mesh.clone()).unwrap(),
+        Some(reject_front_faces),
+    );
+    let probing = filtered_scene(
+        &device,
+        user_geometry(&device, mesh.clone()).unwrap(),
+        Some(trace_then_reject_front_faces),
+    );
+    PROBED.with(|p| p.borrow_mut().0 = Some(plain.clone()));
+    let (centre, radius) = rays::bounding_sphere(&mesh);
+    let mut through = 0;
+    for i in 0..1500 {
+        let a = i as f32 * 2.399;
+        let origin = centre + Vec3::new(a.cos(), a.sin(), 0.3 * (a * 0.7).sin()) * 3.0 * radius;
+        let target = centre + Vec3::new((a * 1.3).sin(), (a * 0.9).cos(), (a * 2.1).sin()) * 0.5;
+        let ray = Ray::new(origin, target - origin);
+        let want = rejecting.intersect1(&ray);
+        assert_eq!(probing.intersect1(&ray), want, "ray {i}");
+        assert_eq!(
+            probing.occluded1(&ray),
+            rejecting.occluded1(&ray),
+            "ray {i}"
+        );
+        through += want.is_some() as usize;
+    }
+    assert!(through > 1200, "only {through} rays reached a back face");
+    let probes = PROBED.with(|p| std::mem::take(&mut p.borrow_mut().1));
+    assert!(probes.len() > 2 * through, "{} probes", probes.len());
+    let hits = probes.iter().filter(|(_, h)| h.is_some()).count();
+    assert!(
+        hits > probes.len() / 4,
+        "{hits} of {} probes hit",
+        probes.len()
+    );
+    for (probe, hit) in &probes {
+        assert_eq!(plain.intersect1(probe), *hit, "{probe:?}");
+    }
+}
+
 fn instanced(device: &Device, object: Scene, xfm: &Affine3A) -> (Scene, u32) {
     let mut inst = Geometry::new(device, GeometryKind::Instance).unwrap();
     inst.set_instanced_scene(Arc::new(object)).unwrap();
