@@ -109,6 +109,15 @@ fn a_filter_rejecting_every_hit_lets_rays_pass_through() {
     }
 }
 
+/// Ray `i` of a spiral of rays from three radii out (about `centre`) towards points within half
+/// a unit of the centre.
+fn towards_the_middle(i: u32, centre: Vec3, radius: f32) -> Ray {
+    let a = i as f32 * 2.399;
+    let origin = centre + Vec3::new(a.cos(), a.sin(), 0.3 * (a * 0.7).sin()) * 3.0 * radius;
+    let target = centre + Vec3::new((a * 1.3).sin(), (a * 0.9).cos(), (a * 2.1).sin()) * 0.5;
+    Ray::new(origin, target - origin)
+}
+
 #[test]
 fn a_filter_rejecting_front_faces_finds_the_same_back_faces_as_pretess() {
     let device = Device::new().unwrap();
@@ -127,10 +136,7 @@ fn a_filter_rejecting_front_faces_finds_the_same_back_faces_as_pretess() {
     let mut through = 0;
     for i in 0..3000 {
         // From outside towards the sphere: the first accepted hit is on the far side.
-        let a = i as f32 * 2.399;
-        let origin = centre + Vec3::new(a.cos(), a.sin(), 0.3 * (a * 0.7).sin()) * 3.0 * radius;
-        let target = centre + Vec3::new((a * 1.3).sin(), (a * 0.9).cos(), (a * 2.1).sin()) * 0.5;
-        let ray = Ray::new(origin, target - origin);
+        let ray = towards_the_middle(i, centre, radius);
         let (w, p) = (walk.intersect1(&ray), pre.intersect1(&ray));
         assert_eq!(
             w.is_some(),
@@ -211,10 +217,7 @@ fn a_filter_tracing_rays_through_the_walk_changes_no_hit() {
     let (centre, radius) = rays::bounding_sphere(&mesh);
     let mut through = 0;
     for i in 0..1500 {
-        let a = i as f32 * 2.399;
-        let origin = centre + Vec3::new(a.cos(), a.sin(), 0.3 * (a * 0.7).sin()) * 3.0 * radius;
-        let target = centre + Vec3::new((a * 1.3).sin(), (a * 0.9).cos(), (a * 2.1).sin()) * 0.5;
-        let ray = Ray::new(origin, target - origin);
+        let ray = towards_the_middle(i, centre, radius);
         let want = rejecting.intersect1(&ray);
         assert_eq!(probing.intersect1(&ray), want, "ray {i}");
         assert_eq!(
