@@ -365,14 +365,30 @@ fn trace_patch_of<D: Displacement>(
 unsafe extern "C" fn intersect_callback<D: Displacement>(
     args: *const ffi::RTCIntersectFunctionNArguments,
 ) {
-    // SAFETY: Embree passes valid arguments for the duration of the call; the user pointer is
-    // our `CallbackState<D>` (see `bounds_callback`); `valid` has `N` entries and `rayhit` is
-    // an `RTCRayHitN` of width `N`.
+    // SAFETY: Embree passes valid arguments for the duration of the call.
     let args = unsafe { &*args };
+    // Single rays (`rtcIntersect1`, the common case) get code for a width known to be 1.
+    // SAFETY: `N` is the arguments' width, as `intersect_lanes` requires.
+    unsafe {
+        if args.N == 1 {
+            intersect_lanes::<D>(args, 1)
+        } else {
+            intersect_lanes::<D>(args, args.N)
+        }
+    }
+}
+
+/// [`intersect_callback`] of `args`, whose width `N` is `n`.
+///
+/// # Safety
+/// `args` are valid arguments Embree passed to [`intersect_callback`], and `n == args.N`.
+#[inline(always)]
+unsafe fn intersect_lanes<D: Displacement>(args: &ffi::RTCIntersectFunctionNArguments, n: u32) {
+    // SAFETY: the user pointer is our `CallbackState<D>` (see `bounds_callback`); `valid` has
+    // `N` entries and `rayhit` is an `RTCRayHitN` of width `N`.
     let state = unsafe { &*(args.geometryUserPtr as *const CallbackState<D>) };
-    let n = args.N as usize;
-    let valid = unsafe { std::slice::from_raw_parts_mut(args.valid, n) };
-    let (rays, hits) = unsafe { Soa::ray_hit(args.rayhit, args.N) };
+    let valid = unsafe { std::slice::from_raw_parts_mut(args.valid, n as usize) };
+    let (rays, hits) = unsafe { Soa::ray_hit(args.rayhit, n) };
     // SAFETY: the context is valid for the call (Embree always passes one).
     let context = unsafe { &*args.context };
     for (i, v) in valid.iter_mut().enumerate() {
@@ -499,12 +515,28 @@ fn filter_args(
 unsafe extern "C" fn occluded_callback<D: Displacement>(
     args: *const ffi::RTCOccludedFunctionNArguments,
 ) {
-    // SAFETY: as in `intersect_callback`, with `ray` an `RTCRayN` of width `N`.
+    // SAFETY: Embree passes valid arguments for the duration of the call.
     let args = unsafe { &*args };
+    // SAFETY: as in `intersect_callback`.
+    unsafe {
+        if args.N == 1 {
+            occluded_lanes::<D>(args, 1)
+        } else {
+            occluded_lanes::<D>(args, args.N)
+        }
+    }
+}
+
+/// [`occluded_callback`] of `args`, whose width `N` is `n`.
+///
+/// # Safety
+/// `args` are valid arguments Embree passed to [`occluded_callback`], and `n == args.N`.
+#[inline(always)]
+unsafe fn occluded_lanes<D: Displacement>(args: &ffi::RTCOccludedFunctionNArguments, n: u32) {
+    // SAFETY: as in `intersect_lanes`, with `ray` an `RTCRayN` of width `N`.
     let state = unsafe { &*(args.geometryUserPtr as *const CallbackState<D>) };
-    let n = args.N as usize;
-    let valid = unsafe { std::slice::from_raw_parts_mut(args.valid, n) };
-    let rays = unsafe { Soa::ray(args.ray, args.N) };
+    let valid = unsafe { std::slice::from_raw_parts_mut(args.valid, n as usize) };
+    let rays = unsafe { Soa::ray(args.ray, n) };
     let context = unsafe { &*args.context };
     for (i, v) in valid.iter_mut().enumerate() {
         if *v != -1 {

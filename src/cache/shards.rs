@@ -34,6 +34,7 @@ impl<const K: usize> Default for Shards<K> {
 
 /// This thread's shard number, assigned on first use: the first [`SHARDS`] threads each own
 /// one, later threads share the last.
+#[inline]
 fn shard_index() -> usize {
     static NEXT: AtomicUsize = AtomicUsize::new(0);
     thread_local! {
