@@ -315,23 +315,16 @@ impl TileCache {
         fill: impl FnOnce(&mut [W]),
     ) -> Lookup {
         let len = out.len() as u64;
-        let first = self.slot(tile);
-        let ways = [first, self.other(first)];
-        let tags = ways.map(|at| self.tag(at));
-        if tags
-            .iter()
-            .take(if self.direct { 1 } else { 2 })
-            .any(|&tag| {
-                self.found_at(tag, tile, len as usize)
-                    .is_some_and(|f| f.copy(0, out))
-            })
-        {
+        if self.lookup(tile, len as usize, 0, out) {
             self.counts.add([1, 0]);
             return Lookup::Hit;
         }
         self.counts.add([0, 1]);
         // The slot of the pair to fill: an empty one, else the one not being filled whose block
         // is older (the ring overwrites older blocks first).
+        let first = self.slot(tile);
+        let ways = [first, self.other(first)];
+        let tags = ways.map(|at| self.tag(at));
         let way = match tags {
             [EMPTY, _] => 0,
             [_, EMPTY] => 1,
