@@ -398,8 +398,10 @@ unsafe fn intersect_lanes<D: Displacement>(args: &ffi::RTCIntersectFunctionNArgu
         *v = 0;
         // SAFETY: i < N.
         let lane = unsafe { read_lane(&rays, i) };
-        let accepted = guarded(&state.log, None, || {
-            first_accepted(state, args.primID, &lane, Query::Nearest, |h| {
+        // The hit is written in place, not returned through the guard (which would copy it).
+        let mut accepted = None;
+        guarded(&state.log, (), || {
+            accepted = first_accepted(state, args.primID, &lane, Query::Nearest, |h| {
                 // SAFETY: builds this lane's candidate as Embree's 1-wide ray and hit, asks
                 // Embree's filters (which may read and write only those), as the Embree
                 // documentation prescribes for user geometry.
@@ -545,13 +547,13 @@ unsafe fn occluded_lanes<D: Displacement>(args: &ffi::RTCOccludedFunctionNArgume
         *v = 0;
         // SAFETY: i < N.
         let lane = unsafe { read_lane(&rays, i) };
-        let occluded = guarded(&state.log, None, || {
+        let occluded = guarded(&state.log, false, || {
             first_accepted(state, args.primID, &lane, Query::Any, |h| {
                 // SAFETY: as for the intersection filter.
                 unsafe { filter_occlusion(args, context, &rays, i, h) }
             })
-        })
-        .is_some();
+            .is_some()
+        });
         if occluded {
             // SAFETY: i < N; tfar = -inf marks an occluded lane.
             unsafe { rays.set_f(ray::TFAR, i, f32::NEG_INFINITY) };

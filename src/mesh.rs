@@ -8,6 +8,7 @@
 
 use glam::{DVec3, Vec2, Vec3};
 use rayon::prelude::*;
+use strength_reduce::StrengthReducedU32;
 
 use crate::cache::{CacheStats, DEFAULT_CACHE_BYTES, Found, Lookup, TileCache};
 use crate::displacement::{BasePoint, BaseTriangle, Displacement, round_down, round_up};
@@ -122,6 +123,8 @@ pub struct DisplacedMesh<D: Displacement> {
     per_side: u32,
     /// The `P²` patches of a triangle, by number (their `prim` is 0).
     patch_table: Vec<Patch>,
+    /// `P²`, for dividing patch ids by multiplications.
+    per_triangle: StrengthReducedU32,
     /// Per triangle, which end each edge is interpolated from (see [`BaseCorners`]).
     edge_ends: Vec<[bool; 3]>,
     /// The displacement's bounds over each patch (clamped into its triangle's), by patch id:
@@ -496,6 +499,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             displacement,
             per_side: 1,
             patch_table: Vec::new(),
+            per_triangle: StrengthReducedU32::new(1),
             edge_ends: Vec::new(),
             patch_bounds: Vec::new(),
             cached_levels: 0,
@@ -550,6 +554,7 @@ impl<D: Displacement> DisplacedMesh<D> {
         self.patch_table = (0..per_side * per_side)
             .map(|i| Patch::from_id(i, per_side, self.n))
             .collect();
+        self.per_triangle = StrengthReducedU32::new(per_side * per_side);
         let mut bounds = vec![[0.0f32; 2]; count as usize];
         let per = (per_side * per_side) as usize;
         bounds
@@ -1022,8 +1027,8 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// Patch `id` (`prim * P² + index`).
     #[inline]
     pub fn patch(&self, id: u32) -> Patch {
-        let per = self.patch_table.len() as u32;
-        self.patch_table[(id % per) as usize].of(id / per)
+        let (prim, index) = StrengthReducedU32::div_rem(id, self.per_triangle);
+        self.patch_table[index as usize].of(prim)
     }
 
     /// The displacement's bounds over patch `id`, clamped into its triangle's.

@@ -162,7 +162,8 @@ impl Patch {
     #[inline(always)]
     pub(crate) fn child_points(&self) -> [GridVertex; 6] {
         let [a, b, d] = self.corners;
-        let mid = |p: GridVertex, q: GridVertex| [0, 1, 2].map(|k| (p[k] + q[k]) / 2);
+        // Coordinates are at least 0: halving is a shift.
+        let mid = |p: GridVertex, q: GridVertex| [0, 1, 2].map(|k| (p[k] + q[k]) >> 1);
         [a, b, d, mid(a, b), mid(b, d), mid(d, a)]
     }
 

@@ -50,13 +50,12 @@ impl<const K: usize> Shards<K> {
     pub fn add(&self, values: [u64; K]) {
         let i = shard_index();
         let shard = &self.shards[i];
-        for (c, v) in shard.0.iter().zip(values) {
-            if v == 0 {
-                continue;
-            }
-            if i < SHARDS {
+        if i < SHARDS {
+            for (c, v) in shard.0.iter().zip(values) {
                 c.store(c.load(Ordering::Relaxed).wrapping_add(v), Ordering::Relaxed);
-            } else {
+            }
+        } else {
+            for (c, v) in shard.0.iter().zip(values) {
                 c.fetch_add(v, Ordering::Relaxed);
             }
         }
