@@ -23,7 +23,7 @@ use crate::leaf::rows;
 use crate::mesh::DisplacedMesh;
 use crate::panic::FirstPanic;
 use crate::patch::Patch;
-use crate::walk::{MicroHit, Query, WalkRay, WalkStats, walk};
+use crate::walk::{HullMemo, MicroHit, Query, WalkRay, WalkStats, walk_with};
 
 /// What the callbacks of one displaced geometry did: panics caught and work counted (per
 /// thread, so that counting never makes the threads tracing it contend).
@@ -187,15 +187,16 @@ fn first_accepted<D: Displacement>(
     if !(lane.tnear <= lane.tfar) || lane.tnear.is_nan() {
         return None;
     }
-    let (own, loan);
-    let walk_ray = match Loan::of(lane.origin, lane.dir) {
+    let (own, mut loan);
+    let (walk_ray, mut memo) = match Loan::of(lane.origin, lane.dir) {
         Ok(lent) => {
             loan = lent;
-            loan.ray()
+            let (ray, memo) = loan.lent();
+            (ray, Some(memo))
         }
         Err(Lent) => {
             own = WalkRay::new(lane.origin, lane.dir)?;
-            &own
+            (&own, None)
         }
         Err(Untraceable) => return None,
     };
@@ -215,6 +216,7 @@ fn first_accepted<D: Displacement>(
             lane.tfar,
             query,
             &mut stats,
+            memo.as_deref_mut(),
         ) else {
             break;
         };
@@ -234,6 +236,8 @@ struct LastRay {
     key: Cell<[u32; 6]>,
     /// The ray, `None` until one is prepared.
     ray: UnsafeCell<Option<WalkRay>>,
+    /// What the walks of the ray prepared per triangle.
+    hull: UnsafeCell<HullMemo>,
     /// Whether `ray` is lent (to a callback further up this thread's stack).
     lent: Cell<bool>,
 }
@@ -243,6 +247,7 @@ thread_local! {
         LastRay {
             key: Cell::new([0; 6]),
             ray: UnsafeCell::new(None),
+            hull: UnsafeCell::new(HullMemo::EMPTY),
             lent: Cell::new(false),
         }
     };
@@ -279,24 +284,26 @@ impl Loan {
         let o = origin.to_array().map(f32::to_bits);
         let d = dir.to_array().map(f32::to_bits);
         let key = [o[0], o[1], o[2], d[0], d[1], d[2]];
-        // SAFETY: the ray is not lent, so no reference to it is alive (only this thread
-        // reaches it): this is the only one.
-        let slot = unsafe { &mut *last.ray.get() };
+        // SAFETY: the ray is not lent, so no reference to it or its memo is alive (only this
+        // thread reaches them): these are the only ones.
+        let (slot, hull) = unsafe { (&mut *last.ray.get(), &mut *last.hull.get()) };
         if slot.is_none() || last.key.get() != key {
             *slot = Some(WalkRay::new(origin, dir).ok_or(Untraceable)?);
+            hull.clear();
             last.key.set(key);
         }
         last.lent.set(true);
         Ok(Loan { last })
     }
 
-    /// The lent ray.
+    /// The lent ray, and what its walks keep per triangle.
     #[inline]
-    fn ray(&self) -> &WalkRay {
-        // SAFETY: while the loan lasts (`lent` set, until it is dropped), nothing writes the
-        // slot, which `of` filled.
-        let ray = unsafe { &*self.last.ray.get() };
-        ray.as_ref().expect("a lent ray is prepared")
+    fn lent(&mut self) -> (&WalkRay, &mut HullMemo) {
+        // SAFETY: while the loan lasts (`lent` set, until it is dropped), nothing else writes
+        // the slot, which `of` filled, or reaches the memo: the memo's one reference is this
+        // one, borrowed from the loan (not `Copy`, and borrowed mutably here).
+        let (ray, hull) = unsafe { (&*self.last.ray.get(), &mut *self.last.hull.get()) };
+        (ray.as_ref().expect("a lent ray is prepared"), hull)
     }
 }
 
@@ -332,10 +339,21 @@ pub fn trace_patch<D: Displacement>(
     query: Query,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
-    trace_patch_of(mesh, id, &mesh.patch(id), ray, tmin, tmax, query, stats)
+    trace_patch_of(
+        mesh,
+        id,
+        &mesh.patch(id),
+        ray,
+        tmin,
+        tmax,
+        query,
+        stats,
+        None,
+    )
 }
 
-/// [`trace_patch`] of patch `id`, which is `patch`.
+/// [`trace_patch`] of patch `id`, which is `patch`, with what earlier walks of `ray` kept in
+/// `memo` where there is one.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn trace_patch_of<D: Displacement>(
@@ -347,6 +365,7 @@ fn trace_patch_of<D: Displacement>(
     tmax: f32,
     query: Query,
     stats: &mut WalkStats,
+    memo: Option<&mut HullMemo>,
 ) -> Option<MicroHit> {
     if ray.line.o.abs().max_element() > FAR && collapses(ray.line.o, mesh.patch_box(id)) {
         return None;
@@ -356,7 +375,7 @@ fn trace_patch_of<D: Displacement>(
     } else if let Some(tiles) = mesh.split_tiles(id) {
         rows::trace_split(mesh, id, tiles, ray, [tmin, tmax], query, stats)
     } else if mesh.walks_triangle(patch.prim) {
-        walk(mesh, id, ray, tmin, tmax, query, stats)
+        walk_with(mesh, id, ray, tmin, tmax, query, stats, memo)
     } else {
         descent::trace(mesh, id, ray, tmin, tmax, query, stats)
     }
@@ -596,19 +615,34 @@ mod tests {
 
     /// A callback's loan of the prepared ray keeps it: a nested callback on the same thread
     /// gets none (and prepares its own), and the next one after the loan ends gets its own ray.
+    /// What walks kept for a ray ([`HullMemo`]) lasts while the ray does.
     #[test]
     fn a_lent_ray_is_kept_until_given_back() {
         let (a, b) = (Vec3::new(1.0, 2.0, 3.0), Vec3::new(-4.0, 0.5, 2.0));
         let (da, db) = (Vec3::X, Vec3::new(0.0, 1.0, 1.0));
-        let outer = Loan::of(a, da).expect("a loan");
+        let mut outer = Loan::of(a, da).expect("a loan");
         assert!(matches!(Loan::of(b, db), Err(Lent)));
-        assert_eq!(outer.ray().line.o, a.as_dvec3());
+        let (ray, memo) = outer.lent();
+        assert_eq!(ray.line.o, a.as_dvec3());
+        let corners = [glam::DVec3::X, glam::DVec3::Y, glam::DVec3::Z].map(|p| (p, p));
+        let line = ray.line;
+        memo.get((7, 3), || {
+            let hull = crate::shell::HullRay::new(&corners, 4, &line, glam::DVec3::ZERO, 1.0);
+            (hull, glam::DVec3::ZERO)
+        });
+        assert!(memo.holds((7, 3)));
         drop(outer);
-        let next = Loan::of(b, db).expect("a loan");
-        assert_eq!(next.ray().line.o, b.as_dvec3());
-        assert_eq!(next.ray().line.d, db.as_dvec3());
+        let mut again = Loan::of(a, da).expect("a loan");
+        assert!(again.lent().1.holds((7, 3)), "the same ray keeps its memo");
+        drop(again);
+        let mut next = Loan::of(b, db).expect("a loan");
+        let (ray, memo) = next.lent();
+        assert_eq!(ray.line.o, b.as_dvec3());
+        assert_eq!(ray.line.d, db.as_dvec3());
+        assert!(!memo.holds((7, 3)), "another ray starts with none");
         drop(next);
         assert!(matches!(Loan::of(a, Vec3::ZERO), Err(Untraceable)));
-        assert_eq!(Loan::of(a, da).expect("a loan").ray().line.o, a.as_dvec3());
+        let mut last = Loan::of(a, da).expect("a loan");
+        assert_eq!(last.lent().0.line.o, a.as_dvec3());
     }
 }

@@ -109,6 +109,9 @@ pub struct MeshStats {
 
 /// A displaced triangle mesh: what the walk traces and `pretess` tessellates.
 pub struct DisplacedMesh<D: Displacement> {
+    /// A number no other mesh of this process has had ([`Self::uid`]), renewed where the
+    /// mesh changes (its patches).
+    uid: u64,
     positions: Vec<Vec3>,
     normals: Vec<Vec3>,
     uvs: Option<Vec<Vec2>>,
@@ -337,6 +340,12 @@ impl BaseCorners {
     }
 }
 
+/// A new [`DisplacedMesh::uid`].
+fn next_uid() -> u64 {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+}
+
 /// Grid vertices [`BaseCorners::lines`] takes at once.
 pub(crate) const LANES: usize = 8;
 
@@ -489,6 +498,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             return Err(e);
         }
         let mut mesh = DisplacedMesh {
+            uid: next_uid(),
             positions,
             normals: unit,
             uvs,
@@ -555,6 +565,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             .map(|i| Patch::from_id(i, per_side, self.n))
             .collect();
         self.per_triangle = StrengthReducedU32::new(per_side * per_side);
+        self.uid = next_uid();
         let mut bounds = vec![[0.0f32; 2]; count as usize];
         let per = (per_side * per_side) as usize;
         bounds
@@ -693,7 +704,7 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// numbered across the mesh's patches.
     #[inline]
     fn leaf_number(&self, top: u32, index: usize) -> u64 {
-        top as u64 * 4u64.pow(self.leaf_depth) + index as u64
+        top as u64 * (1 << (2 * self.leaf_depth)) + index as u64
     }
 
     /// The clamped heights of `region`'s grid vertices (of the triangle with corners `c`), by
@@ -1283,6 +1294,14 @@ impl<D: Displacement> DisplacedMesh<D> {
     #[inline]
     pub(crate) fn walks_triangle(&self, prim: u32) -> bool {
         self.info[prim as usize].route.walks()
+    }
+
+    /// A number that tells this mesh from every other of this process (and from itself before
+    /// a change): what per-thread state kept across calls ([`crate::walk::HullMemo`]) is
+    /// keyed by.
+    #[inline]
+    pub(crate) fn uid(&self) -> u64 {
+        self.uid
     }
 
     /// The grid resolution `N`.

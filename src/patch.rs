@@ -31,8 +31,10 @@ pub(crate) const CACHED_LEVELS: u32 = 2;
 pub(crate) const MAX_CACHED_PER_PATCH: usize = 20;
 
 /// Cache entries per patch for `levels` cached levels: `4 + 16 + ...`.
+#[inline]
 pub(crate) fn cached_per_patch(levels: u32) -> usize {
-    (4usize.pow(levels + 1) - 4) / 3
+    // 4^(levels + 1) by a shift (a power with a variable exponent is a loop).
+    ((1usize << (2 * (levels + 1))) - 4) / 3
 }
 
 /// How many times a patch of `m` cells a side splits before its children are walked.
@@ -48,6 +50,7 @@ pub(crate) fn split_levels(mut m: i32) -> u32 {
 /// Where in a patch's cache entries (of `levels` cached levels) the bounds of child `c` (0..4)
 /// of a region go: the region is at `depth` below the patch (0 for the patch itself) and has
 /// number `index` among the `4^depth` regions of its level. `None` below the cached levels.
+#[inline]
 pub(crate) fn cache_slot(levels: u32, depth: u32, index: usize, c: usize) -> Option<usize> {
     let level = depth + 1;
     (level <= levels).then(|| cached_per_patch(level - 1) + 4 * index + c)
@@ -151,7 +154,7 @@ impl Patch {
 
     /// Child `c`, its corners `CHILD_CORNERS[c]` of `points` ([`Patch::child_points`]).
     #[inline(always)]
-    fn child_among(&self, points: &[GridVertex; 6], c: usize) -> Patch {
+    pub(crate) fn child_among(&self, points: &[GridVertex; 6], c: usize) -> Patch {
         let [i, j, k] = CHILD_CORNERS[c];
         let corners = [points[i], points[j], points[k]];
         Patch::new(self.prim, self.m / 2, self.upper ^ (c == 3), corners)

@@ -258,11 +258,12 @@ pub(crate) fn intervals(
 mod tests {
     use super::*;
 
-    /// The hull's slabs in SSE2 registers give what the scalar form gives, bit for bit, rays
-    /// along a slab and infinite reciprocals included.
+    /// The hull's slabs in SSE2 and AVX registers (where the processor has AVX) give what the
+    /// scalar form gives, bit for bit, rays along a slab and infinite reciprocals included.
     #[cfg(target_arch = "x86_64")]
     #[test]
-    fn hull_spans_in_sse2_are_the_scalar_ones() {
+    fn hull_spans_in_sse2_and_avx_are_the_scalar_ones() {
+        let avx = std::arch::is_x86_feature_detected!("avx");
         let mut r = crate::leaf::Rng(0x9e37_79b9_7f4a_7c15);
         let value = |r: &mut crate::leaf::Rng, scale: f64| {
             let x = r.signed() as f64 * scale;
@@ -301,11 +302,13 @@ mod tests {
             let bits = |s: Option<(f64, f64)>| s.map(|(a, b)| (a.to_bits(), b.to_bits()));
             // SAFETY: every x86-64 processor has SSE2.
             let sse2 = unsafe { hull.span_sse2(c, bounds) };
-            assert_eq!(
-                bits(sse2),
-                bits(hull.span_lanes(c, bounds)),
-                "{hull:?} {corners:?}"
-            );
+            let lanes = bits(hull.span_lanes(c, bounds));
+            assert_eq!(bits(sse2), lanes, "{hull:?} {corners:?}");
+            if avx {
+                // SAFETY: the processor supports AVX.
+                let avx = unsafe { hull.span_avx(c, bounds) };
+                assert_eq!(bits(avx), lanes, "AVX: {hull:?} {corners:?}");
+            }
             match sse2 {
                 Some(_) => met += 1,
                 None => missed += 1,
@@ -509,10 +512,25 @@ pub(crate) struct Projected {
 }
 
 impl Projected {
-    pub(crate) const ZERO: Projected = Projected {
+    const ZERO: Projected = Projected {
         p: [0.0; 4],
         m: [0.0; 4],
     };
+
+    /// The projection of the midpoint of the grid points projected to `self` and `other`: the
+    /// mean of theirs (projections are affine in the grid point). It differs from
+    /// [`HullRay::project`]'s by rounding (an ulp of the largest projection per halving, a few
+    /// dozen over the deepest hierarchy), far below the hull's pad (`1e-12` of it).
+    #[inline(always)]
+    pub(crate) fn midpoint(&self, other: &Projected) -> Projected {
+        // A loop, not an array's map (which does not inline here).
+        let mut out = Projected::ZERO;
+        for k in 0..4 {
+            out.p[k] = (self.p[k] + other.p[k]) * 0.5;
+            out.m[k] = (self.m[k] + other.m[k]) * 0.5;
+        }
+        out
+    }
 }
 
 impl HullRay {
@@ -586,9 +604,14 @@ impl HullRay {
         bounds: [f32; 2],
         [t0, t1]: [f64; 2],
     ) -> Option<f64> {
-        // SAFETY: every x86-64 processor has SSE2, the only feature `span_sse2` enables.
         #[cfg(target_arch = "x86_64")]
-        let span = unsafe { self.span_sse2(corners, bounds) };
+        let span = if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the processor supports AVX, the only feature `span_avx` enables.
+            unsafe { self.span_avx(corners, bounds) }
+        } else {
+            // SAFETY: every x86-64 processor has SSE2, the only feature `span_sse2` enables.
+            unsafe { self.span_sse2(corners, bounds) }
+        };
         #[cfg(not(target_arch = "x86_64"))]
         let span = self.span_lanes(corners, bounds);
         let (enter, exit) = span?;
@@ -606,7 +629,7 @@ impl HullRay {
         all(target_arch = "x86_64", not(test)),
         allow(
             dead_code,
-            reason = "on x86-64 only the tests run it, against span_sse2"
+            reason = "on x86-64 only the tests run it, against span_sse2 and span_avx"
         )
     )]
     #[inline]
@@ -714,6 +737,73 @@ impl HullRay {
         }
         // Lanes (0, 1) against (2, 3), then the two lanes: as `span_lanes` reduces them.
         let (enter, exit) = (_mm_max_pd(near[0], near[1]), _mm_min_pd(far[0], far[1]));
+        let enter = _mm_max_sd(enter, _mm_unpackhi_pd(enter, enter));
+        let exit = _mm_min_sd(exit, _mm_unpackhi_pd(exit, exit));
+        (outside == 0).then_some((_mm_cvtsd_f64(enter), _mm_cvtsd_f64(exit)))
+    }
+
+    /// [`Self::span_sse2`] in AVX registers, the four directions in one: the same operations
+    /// in the same order, two lanes at a time there (`blendv` on a comparison's mask selects
+    /// as its `and`, `andnot` and `or` do).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    #[inline]
+    fn span_avx(&self, corners: [&Projected; 3], bounds: [f32; 2]) -> Option<(f64, f64)> {
+        use std::arch::x86_64::*;
+        // SAFETY: `x` is four readable `f64`s; an unaligned load takes any address.
+        let load = |x: &[f64; 4]| unsafe { _mm256_loadu_pd(x.as_ptr()) };
+        let (lo, hi) = (
+            _mm256_set1_pd(bounds[0] as f64),
+            _mm256_set1_pd(bounds[1] as f64),
+        );
+        let (neg_inf, inf, zero) = (
+            _mm256_set1_pd(f64::NEG_INFINITY),
+            _mm256_set1_pd(f64::INFINITY),
+            _mm256_setzero_pd(),
+        );
+        // `blendv(b, a, c)` takes `a` where `c` is set.
+        let select = |c: __m256d, a: __m256d, b: __m256d| _mm256_blendv_pd(b, a, c);
+        let span = |c: &Projected| {
+            let (p, m) = (load(&c.p), load(&c.m));
+            let (x, y) = (
+                _mm256_add_pd(p, _mm256_mul_pd(lo, m)),
+                _mm256_add_pd(p, _mm256_mul_pd(hi, m)),
+            );
+            (_mm256_min_pd(x, y), _mm256_max_pd(x, y))
+        };
+        let (mut min, mut max) = span(corners[0]);
+        for c in &corners[1..] {
+            let (x, y) = span(c);
+            min = _mm256_min_pd(min, x);
+            max = _mm256_max_pd(max, y);
+        }
+        let pad = load(&self.pad);
+        let (min, max) = (_mm256_sub_pd(min, pad), _mm256_add_pd(max, pad));
+        let (o, r) = (load(&self.origin), load(&self.inverse));
+        let (x, y) = (
+            _mm256_mul_pd(_mm256_sub_pd(min, o), r),
+            _mm256_mul_pd(_mm256_sub_pd(max, o), r),
+        );
+        let positive = _mm256_cmp_pd::<_CMP_GT_OQ>(r, zero);
+        let (a, b) = (select(positive, x, y), select(positive, y, x));
+        let along = _mm256_cmp_pd::<_CMP_EQ_OQ>(r, zero);
+        let out = _mm256_and_pd(
+            along,
+            _mm256_or_pd(
+                _mm256_cmp_pd::<_CMP_LT_OQ>(o, min),
+                _mm256_cmp_pd::<_CMP_GT_OQ>(o, max),
+            ),
+        );
+        let outside = _mm256_movemask_pd(out);
+        let (a_ok, b_ok) = (
+            _mm256_andnot_pd(along, _mm256_cmp_pd::<_CMP_GT_OQ>(a, neg_inf)),
+            _mm256_andnot_pd(along, _mm256_cmp_pd::<_CMP_LT_OQ>(b, inf)),
+        );
+        let (near, far) = (select(a_ok, a, neg_inf), select(b_ok, b, inf));
+        // Lanes (0, 1) against (2, 3), then the two lanes: as `span_sse2` reduces them.
+        let halves = |x: __m256d| (_mm256_castpd256_pd128(x), _mm256_extractf128_pd::<1>(x));
+        let ((n01, n23), (f01, f23)) = (halves(near), halves(far));
+        let (enter, exit) = (_mm_max_pd(n01, n23), _mm_min_pd(f01, f23));
         let enter = _mm_max_sd(enter, _mm_unpackhi_pd(enter, enter));
         let exit = _mm_min_sd(exit, _mm_unpackhi_pd(exit, exit));
         (outside == 0).then_some((_mm_cvtsd_f64(enter), _mm_cvtsd_f64(exit)))

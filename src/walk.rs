@@ -19,7 +19,7 @@ use crate::displacement::Displacement;
 use crate::grid::{Cell, GridVertex, across};
 use crate::mesh::{BaseCorners, DisplacedMesh, MAX_TILE_VERTICES};
 use crate::microtriangle::{WatertightRay, intersect_framed, normal, refine};
-use crate::patch::Patch;
+use crate::patch::{CHILD_CORNERS, Patch};
 use crate::shell::{Crossing, Crossings, HullRay, Line, Projected, intervals};
 
 /// A ray as the walk takes it.
@@ -232,8 +232,48 @@ struct Walker<'a, D: Displacement> {
     /// patch's leaves' tiles, leaf `index`'s from `index · rows::SPLIT_TILES` on.
     rows_leaves: Option<u64>,
     /// With `rows_leaves`, the ray against the hulls that order the hierarchy's regions.
-    hull: Option<HullRay>,
+    hull: Option<&'a HullRay>,
     stats: &'a mut WalkStats,
+}
+
+/// What a walk prepares per base triangle and ray for the hulls of its patch's hierarchy, kept
+/// by the caller for the next walk of the same ray: Embree asks about several patches of one
+/// triangle for a ray. Its owner keeps it for one ray and [`HullMemo::clear`]s it for the
+/// next.
+#[derive(Debug, Default)]
+pub(crate) struct HullMemo {
+    /// The mesh ([`DisplacedMesh::uid`]) and triangle it was made for, the hull ray and the
+    /// displaced points' rounding ([`BaseCorners::rounding`]).
+    entry: Option<((u64, u32), (HullRay, DVec3))>,
+}
+
+impl HullMemo {
+    pub(crate) const EMPTY: HullMemo = HullMemo { entry: None };
+
+    /// Forgets what it holds (the ray changed).
+    #[inline]
+    pub(crate) fn clear(&mut self) {
+        self.entry = None;
+    }
+
+    /// Whether it holds what was made for `key`.
+    #[cfg(test)]
+    pub(crate) fn holds(&self, key: (u64, u32)) -> bool {
+        self.entry.as_ref().is_some_and(|(k, _)| *k == key)
+    }
+
+    /// What it holds for `key`, made by `make` unless it holds it already.
+    #[inline]
+    pub(crate) fn get(
+        &mut self,
+        key: (u64, u32),
+        make: impl FnOnce() -> (HullRay, DVec3),
+    ) -> &(HullRay, DVec3) {
+        if self.entry.as_ref().is_none_or(|(k, _)| *k != key) {
+            self.entry = Some((key, make()));
+        }
+        &self.entry.as_ref().expect("filled above").1
+    }
 }
 
 /// The nearest microtriangle of patch `patch_id` (see [`crate::patch`]) hit by `ray` with `t`
@@ -247,6 +287,23 @@ pub fn walk<D: Displacement>(
     query: Query,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
+    walk_with(mesh, patch_id, ray, tmin, tmax, query, stats, None)
+}
+
+/// [`walk`], with what an earlier walk of `ray` prepared in `memo` where there is one (and
+/// what this one prepares kept there).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn walk_with<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    patch_id: u32,
+    ray: &WalkRay,
+    tmin: f32,
+    tmax: f32,
+    query: Query,
+    stats: &mut WalkStats,
+    memo: Option<&mut HullMemo>,
+) -> Option<MicroHit> {
+    let own;
     let patch = mesh.patch(patch_id);
     let corners = mesh.base_corners(patch.prim);
     let mut w = Walker {
@@ -285,16 +342,22 @@ pub fn walk<D: Displacement>(
     }
     if w.rows_leaves.is_some() && mesh.splits(&patch) {
         // Regions are ordered by their hulls, the patch's first.
-        let heights = mesh.info(patch.prim).bounds;
-        w.rounding = corners.rounding(heights);
-        let height = heights[0].abs().max(heights[1].abs()) as f64;
-        let hull = HullRay::new(
-            &corners.corner_lines(),
-            mesh.n(),
-            &ray.line,
-            w.rounding,
-            height,
-        );
+        let make = || {
+            let heights = mesh.info(patch.prim).bounds;
+            let rounding = corners.rounding(heights);
+            let height = heights[0].abs().max(heights[1].abs()) as f64;
+            let lines = corners.corner_lines();
+            let hull = HullRay::new(&lines, mesh.n(), &ray.line, rounding, height);
+            (hull, rounding)
+        };
+        let (hull, rounding) = match memo {
+            Some(memo) => memo.get((mesh.uid(), patch.prim), make),
+            None => {
+                own = make();
+                &own
+            }
+        };
+        w.rounding = *rounding;
         w.hull = Some(hull);
         let (a, b, c) = (
             hull.project(&patch.corners[0]),
@@ -302,7 +365,7 @@ pub fn walk<D: Displacement>(
             hull.project(&patch.corners[2]),
         );
         if w.hull_entry([&a, &b, &c], bounds).is_some() {
-            w.descend(patch, bounds, patch_id, 0, 0);
+            w.descend(patch, bounds, patch_id, 0, 0, Some([&a, &b, &c]));
         }
         return w.best;
     }
@@ -312,7 +375,7 @@ pub fn walk<D: Displacement>(
     if mesh.splits(&patch) {
         if w.entry(&crossings).is_some() {
             w.rounding = corners.rounding(mesh.info(patch.prim).bounds);
-            w.descend(patch, bounds, patch_id, 0, 0);
+            w.descend(patch, bounds, patch_id, 0, 0, None);
         }
     } else {
         w.intervals(&crossings);
@@ -395,27 +458,35 @@ impl<D: Displacement> Walker<'_, D> {
     /// children (bounds from patch `top`'s cache for the first levels, else computed now, for
     /// children whose shell with `region`'s bounds the ray enters) and visits those it enters,
     /// nearest first, until the best hit is nearer than the next child's entry. Children small enough are walked; a flat child is one triangle.
-    /// `region` is at `depth` below its patch, number `index` of its level.
-    fn descend(&mut self, region: Patch, bounds: [f32; 2], top: u32, depth: u32, index: usize) {
+    /// `region` is at `depth` below its patch, number `index` of its level; where leaves are
+    /// traced by rows, `projected` are its corners projected for its hull ([`HullRay`]).
+    fn descend(
+        &mut self,
+        region: Patch,
+        bounds: [f32; 2],
+        top: u32,
+        depth: u32,
+        index: usize,
+        projected: Option<[&Projected; 3]>,
+    ) {
         // Entry, child number and bounds of each child, sorted; the shells' crossings stay put
         // (they are large to move).
         let mut order: [(f64, usize, [f32; 2]); 4] = [(f64::INFINITY, 0, bounds); 4];
         let mut shells: [Option<Crossings>; 4] = [None; 4];
-        let children = region.children();
-        // Where leaves are traced by rows, the children's hulls (no shells) order them.
-        let points = self.hull.map(|h| {
-            let mut out = [Projected::ZERO; 6];
-            for (o, g) in out.iter_mut().zip(&region.child_points()) {
-                *o = h.project(g);
-            }
-            out
-        });
+        // The children are made as they are needed (most are not visited).
+        let child_points = region.child_points();
+        // Where leaves are traced by rows, the children's hulls (no shells) order them: the
+        // corners of the children ([`Patch::child_points`]) projected, each midpoint's
+        // projection the mean of its ends' ([`Projected::midpoint`]).
+        let points =
+            projected.map(|[a, b, c]| [*a, *b, *c, a.midpoint(b), b.midpoint(c), c.midpoint(a)]);
         let cached = self.mesh.cached_child_bounds(top, depth, index);
-        for (c, child) in children.iter().enumerate() {
+        for c in 0..4 {
+            let child = || region.child_among(&child_points, c);
             order[c].1 = c;
             let slot = self.mesh.cache_slot(top, depth, index, c);
             if let Some(points) = &points {
-                let corners = crate::patch::CHILD_CORNERS[c].map(|i| &points[i]);
+                let corners = CHILD_CORNERS[c].map(|i| &points[i]);
                 let b = match cached.map(|b| b[c]) {
                     Some(b) => b,
                     None => {
@@ -424,7 +495,7 @@ impl<D: Displacement> Walker<'_, D> {
                         }
                         self.stats.bounds += 1;
                         self.mesh
-                            .region_bounds(&self.corners, child, top, bounds, slot)
+                            .region_bounds(&self.corners, &child(), top, bounds, slot)
                     }
                 };
                 order[c].2 = b;
@@ -433,6 +504,7 @@ impl<D: Displacement> Walker<'_, D> {
                 }
                 continue;
             }
+            let child = &child();
             let b = match cached.map(|b| b[c]) {
                 Some(b) => b,
                 None => {
@@ -480,21 +552,22 @@ impl<D: Displacement> Walker<'_, D> {
             if t > t_hi || t == f64::INFINITY || self.done() {
                 return;
             }
-            let child = children[c];
+            let child = region.child_among(&child_points, c);
             let (depth, index) = (depth + 1, 4 * index + c);
             if b[0] == b[1] {
                 self.enter(child, depth, index);
                 self.flat();
             } else if let Some(first) = self.rows_leaves {
                 if self.mesh.splits(&child) {
-                    self.descend(child, b, top, depth, index);
+                    let corners = points.as_ref().map(|p| CHILD_CORNERS[c].map(|i| &p[i]));
+                    self.descend(child, b, top, depth, index, corners);
                 } else {
                     let tiles = first + index as u64 * crate::leaf::rows::SPLIT_TILES;
                     self.rows_leaf(&child, tiles);
                 }
             } else if let Some(crossings) = &shells[c] {
                 if self.mesh.splits(&child) {
-                    self.descend(child, b, top, depth, index);
+                    self.descend(child, b, top, depth, index, None);
                 } else {
                     self.enter(child, depth, index);
                     self.intervals(crossings);

@@ -396,3 +396,42 @@ fn a_panic_in_a_callback_reports_no_hit_and_is_recorded() {
         assert!(h.t > 3.0, "{h:?}");
     }
 }
+
+/// What the walk prepares per triangle for a ray is kept on its thread while Embree asks about
+/// the triangle's other patches for the same ray: a ray traced through one mesh and at once
+/// through another (the same triangles at another resolution: the same triangle is often the
+/// last of one and the first of the other) gets each mesh's own hits, as when the meshes are
+/// traced one after the other. Both meshes' patches split (128 cells a side), so the
+/// hierarchy's hulls order their regions.
+#[test]
+fn a_ray_traced_through_two_meshes_in_turn_gets_each_ones_hits() {
+    let device = Device::new().unwrap();
+    let spec = scenes::builtin("terrain").unwrap();
+    let at = |n: u32, patches: u32| {
+        let mesh = DisplacedMesh::builder(spec.mesh.clone(), spec.displacement.clone())
+            .resolution(n)
+            .patches(patches)
+            .build()
+            .unwrap();
+        assert!(mesh.splits(&mesh.patch(0)));
+        Arc::new(mesh)
+    };
+    let (a, b) = (at(1024, 8), at(512, 4));
+    let rays = rays::random_rays(&a, 3000, 5);
+    let (a, b) = (
+        walk_scene(&device, &a).unwrap(),
+        walk_scene(&device, &b).unwrap(),
+    );
+    let in_turn: Vec<_> = rays
+        .iter()
+        .map(|r| (a.intersect1(r), b.intersect1(r)))
+        .collect();
+    let apart: Vec<_> = rays.iter().map(|r| a.intersect1(r)).collect();
+    let apart = apart.into_iter().zip(rays.iter().map(|r| b.intersect1(r)));
+    let mut both = 0;
+    for (i, (turn, apart)) in in_turn.iter().zip(apart).enumerate() {
+        assert_eq!(*turn, apart, "ray {i}");
+        both += (turn.0.is_some() && turn.1.is_some()) as usize;
+    }
+    assert!(both > rays.len() / 4, "only {both} rays hit both meshes");
+}
