@@ -286,8 +286,8 @@ mod tests {
             let (a, b) = (r.signed(), r.signed());
             let bounds = [a.min(b), a.max(b)];
             let mut hull = HullRay {
-                points: [[0.0; 3]; 4],
-                normals: [[0.0; 3]; 4],
+                points: [[0.0; 4]; 3],
+                normals: [[0.0; 4]; 3],
                 origin: std::array::from_fn(|_| finite(&mut r)),
                 inverse: [0.0; 4],
                 pad: std::array::from_fn(|_| (r.next() as f64) * scale * 1e-6),
@@ -489,9 +489,10 @@ mod tests {
 /// point's exact line are affine in the grid point, from the corners' once per ray.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct HullRay {
-    /// Per direction, its dot products with the corners' base points and normals.
-    points: [[f64; 3]; 4],
-    normals: [[f64; 3]; 4],
+    /// Per corner, its base point's and normal's dot products with each direction (the
+    /// directions side by side, as [`Projected`] holds them).
+    points: [[f64; 4]; 3],
+    normals: [[f64; 4]; 3],
     /// Per direction, the ray's origin's projection and the reciprocal of its direction's (0
     /// where the ray runs along the slab).
     origin: [f64; 4],
@@ -554,18 +555,18 @@ impl HullRay {
             (a - c).cross(face),
         ];
         // Loops, not arrays' maps (which do not inline here).
-        let (mut points, mut normals) = ([[0.0; 3]; 4], [[0.0; 3]; 4]);
+        let (mut points, mut normals) = ([[0.0; 4]; 3], [[0.0; 4]; 3]);
         let (mut origin, mut inverse, mut pad) = ([0.0; 4], [0.0; 4], [0.0; 4]);
-        let largest = |x: &[f64; 3]| x.iter().fold(0f64, |m, v| m.max(v.abs()));
+        let largest = |x: &[[f64; 4]; 3], k: usize| x.iter().fold(0f64, |m, v| m.max(v[k].abs()));
         for (k, v) in dirs.iter().enumerate() {
             for (l, corner) in corners.iter().enumerate() {
-                points[k][l] = v.dot(corner.0);
-                normals[k][l] = v.dot(corner.1);
+                points[l][k] = v.dot(corner.0);
+                normals[l][k] = v.dot(corner.1);
             }
             origin[k] = v.dot(line.o);
             let d = v.dot(line.d);
             inverse[k] = if d == 0.0 { 0.0 } else { 1.0 / d };
-            let scale = origin[k].abs() + largest(&points[k]) + height * largest(&normals[k]);
+            let scale = origin[k].abs() + largest(&points, k) + height * largest(&normals, k);
             pad[k] = v.abs().dot(rounding) + 1e-12 * scale;
         }
         HullRay {
@@ -586,11 +587,12 @@ impl HullRay {
             g[1] as f64 / self.n,
             g[2] as f64 / self.n,
         ];
-        let dot = |x: &[f64; 3]| w[0] * x[0] + w[1] * x[1] + w[2] * x[2];
+        // Direction by direction in lanes.
+        let (p, m) = (&self.points, &self.normals);
         let mut out = Projected::ZERO;
         for k in 0..4 {
-            out.p[k] = dot(&self.points[k]);
-            out.m[k] = dot(&self.normals[k]);
+            out.p[k] = w[0] * p[0][k] + w[1] * p[1][k] + w[2] * p[2][k];
+            out.m[k] = w[0] * m[0][k] + w[1] * m[1][k] + w[2] * m[2][k];
         }
         out
     }
