@@ -134,9 +134,9 @@ pub struct DisplacedMesh<D: Displacement> {
     /// `P²` pairs of floats per base triangle.
     patch_bounds: Vec<[f32; 2]>,
     /// The levels of sub-triangles below each patch ([`Patch::children`]) whose bounds are
-    /// rounded to 16-bit steps of the patch's range ([`quantize`]) and kept in the cache, a
-    /// block of 4 entries per patch for one level, 20 for two, filled when a walk first
-    /// descends into the patch: as many as patches split, at most [`patch::CACHED_LEVELS`].
+    /// kept in the cache, a block of 4 pairs of floats per patch for one level, 20 for two,
+    /// filled when a walk first descends into the patch: as many as patches split, at most
+    /// [`patch::CACHED_LEVELS`].
     /// Deeper levels are computed on the fly.
     cached_levels: u32,
     /// Whether walks descend into sub-triangles of large patches (see [`Self::splits`]).
@@ -167,28 +167,6 @@ pub const MAX_TILE_VERTICES: usize = ((MAX_TILE_CELLS + 1) * (MAX_TILE_CELLS + 2
 /// Walls twisting by more than this many times the rounding of displaced points (how far
 /// microtriangles reach out of their cells' columns) send a triangle to the general route.
 const TWIST_THRESHOLD: f64 = 1.0;
-
-/// Steps of a quantized bound over its patch's range.
-const STEPS: f64 = 65534.0;
-
-/// Bounds `b` inside their patch's bounds `range`, as 16-bit steps of the range rounded
-/// outwards (lower in the high half), so that [`dequantize`] gives bounds containing `b`.
-fn quantize(b: [f32; 2], range: [f32; 2]) -> u32 {
-    let (lo, span) = (range[0] as f64, range[1] as f64 - range[0] as f64);
-    let step = |x: f32, up: bool| {
-        let s = (x as f64 - lo) / span * STEPS;
-        (if up { s.ceil() } else { s.floor() }).clamp(0.0, STEPS) as u32
-    };
-    step(b[0], false) << 16 | step(b[1], true)
-}
-
-/// The bounds [`quantize`] stored, rounded outwards to `f32` and clamped into `range`.
-fn dequantize(q: u32, range: [f32; 2]) -> [f32; 2] {
-    let (lo, span) = (range[0] as f64, range[1] as f64 - range[0] as f64);
-    let at = |k: u32| lo + span * (k as f64 / STEPS);
-    let (fa, fb) = (round_down(at(q >> 16)), round_up(at(q & 0xffff)));
-    [fa.clamp(range[0], range[1]), fb.clamp(range[0], range[1])]
-}
 
 /// Where on the mesh a hit lies: see [`DisplacedMesh::locate`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -654,7 +632,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             };
             ((leaf + 1) * (leaf + 2) / 2) as usize + boxes
         } else if bounds_blocks > 0 {
-            patch::cached_per_patch(self.cached_levels)
+            2 * patch::cached_per_patch(self.cached_levels)
         } else {
             self.cache = None;
             return;
@@ -887,74 +865,58 @@ impl<D: Displacement> DisplacedMesh<D> {
         depth: u32,
         index: usize,
     ) -> Option<[[f32; 2]; 4]> {
-        let first = self.cache_slot(top, depth, index, 0)?;
+        let first = 2 * self.cache_slot(top, depth, index, 0)?;
         let cache = self.cache.as_ref()?;
         let tile = self.height_tiles + top as u64;
-        let len = patch::cached_per_patch(self.cached_levels);
-        let mut q = [0u32; 4];
-        if !cache.get_words(tile, len, first, &mut q) {
-            let mut block = [0u32; patch::MAX_CACHED_PER_PATCH];
+        let len = 2 * patch::cached_per_patch(self.cached_levels);
+        let mut b = [0f32; 8];
+        if !cache.get_words(tile, len, first, &mut b) {
+            let mut block = [0f32; 2 * patch::MAX_CACHED_PER_PATCH];
             let out = &mut block[..len];
             match cache.get_or_fill(tile, out, |out| self.sub_bounds_block(top, out)) {
-                Lookup::Hit | Lookup::Filled => q.copy_from_slice(&out[first..first + 4]),
+                Lookup::Hit | Lookup::Filled => b.copy_from_slice(&out[first..first + 8]),
                 Lookup::Busy => return None,
             }
         }
-        let range = self.patch_bounds(top);
-        Some(q.map(|q| dequantize(q, range)))
+        Some([0, 1, 2, 3].map(|c| [b[2 * c], b[2 * c + 1]]))
     }
 
-    /// Patch `top`'s bounds block: the quantized bounds of its sub-triangles of the cached
-    /// levels, each within its parent's (dequantized) bounds, as [`Self::region_bounds`]
-    /// computes them one by one.
-    fn sub_bounds_block(&self, top: u32, out: &mut [u32]) {
+    /// Patch `top`'s bounds block: the bounds of its sub-triangles of the cached levels (lower
+    /// then upper, by [`patch::cache_slot`]), each within its parent's, as
+    /// [`Self::region_bounds`] computes them one by one.
+    fn sub_bounds_block(&self, top: u32, out: &mut [f32]) {
         fn visit<D: Displacement>(
             mesh: &DisplacedMesh<D>,
             c: &BaseCorners,
             region: &Patch,
             bounds: [f32; 2],
-            range: [f32; 2],
             (depth, index): (u32, usize),
-            out: &mut [u32],
+            out: &mut [f32],
         ) {
             for (k, child) in region.children().iter().enumerate() {
                 let Some(slot) = patch::cache_slot(mesh.cached_levels, depth, index, k) else {
                     return;
                 };
-                let q = quantize(mesh.bounds_within(c, child, bounds), range);
-                out[slot] = q;
-                let b = dequantize(q, range);
-                visit(mesh, c, child, b, range, (depth + 1, 4 * index + k), out);
+                let b = mesh.bounds_within(c, child, bounds);
+                out[2 * slot..2 * slot + 2].copy_from_slice(&b);
+                visit(mesh, c, child, b, (depth + 1, 4 * index + k), out);
             }
         }
         let patch = self.patch(top);
-        let range = self.patch_bounds(top);
         let c = self.base_corners(patch.prim);
-        visit(self, &c, &patch, range, range, (0, 0), out);
+        visit(self, &c, &patch, self.patch_bounds(top), (0, 0), out);
     }
 
-    /// The displacement's bounds over `region`, a sub-triangle of patch `top` of the triangle
-    /// with corners `c`, clamped into `parent`, the bounds of the region it was split from (both
-    /// contain its heights). With a `slot` (from [`Self::cache_slot`], for which
-    /// [`Self::cached_child_bounds`] gave nothing) they are rounded outwards to 16-bit steps of
-    /// the patch's range, as the cache keeps them, so that a walk sees the same bounds whether
-    /// the cache held them or not.
+    /// The displacement's bounds over `region`, a sub-triangle of the triangle with corners
+    /// `c`, clamped into `parent`, the bounds of the region it was split from (both contain its
+    /// heights): what [`Self::cached_child_bounds`] gives where the cache holds them.
     pub(crate) fn region_bounds(
         &self,
         c: &BaseCorners,
         region: &Patch,
-        top: u32,
         parent: [f32; 2],
-        slot: Option<usize>,
     ) -> [f32; 2] {
-        let bounds = self.bounds_within(c, region, parent);
-        match slot {
-            Some(_) => {
-                let range = self.patch_bounds(top);
-                dequantize(quantize(bounds, range), range)
-            }
-            None => bounds,
-        }
+        self.bounds_within(c, region, parent)
     }
 
     /// The displacement's bounds over `region` (of the triangle with corners `c`) clamped into
@@ -1494,35 +1456,6 @@ mod tests {
                 let text = e.to_string();
                 assert!(text.contains("bounds of triangle 0 are invalid"), "{text}");
             }
-        }
-    }
-
-    #[test]
-    fn quantized_bounds_contain_the_bounds() {
-        let mut x = 0x9e37_79b9_u32;
-        let mut next = || {
-            x ^= x << 13;
-            x ^= x >> 17;
-            x ^= x << 5;
-            x as f32 / u32::MAX as f32
-        };
-        for _ in 0..100_000 {
-            let (lo, span) = ((next() - 0.5) * 10.0, next() * next() * 3.0);
-            let range = [lo, lo + span];
-            let (a, b) = (lo + span * next(), lo + span * next());
-            let bounds = [a.min(b).max(range[0]), a.max(b).min(range[1])];
-            let q = super::quantize(bounds, range);
-            let [qa, qb] = super::dequantize(q, range);
-            assert!(
-                qa <= bounds[0] && qb >= bounds[1],
-                "{bounds:?} in {range:?}: {qa} {qb}"
-            );
-            assert!(qa >= range[0] && qb <= range[1]);
-            // At most a step wider, and an f32 rounding.
-            let step = span as f64 / super::STEPS;
-            let ulp = 2.0 * f32::EPSILON as f64 * (lo.abs() + span) as f64;
-            assert!((bounds[0] - qa) as f64 <= step + ulp);
-            assert!((qb - bounds[1]) as f64 <= step + ulp);
         }
     }
 

@@ -484,7 +484,6 @@ impl<D: Displacement> Walker<'_, D> {
         for c in 0..4 {
             let child = || region.child_among(&child_points, c);
             order[c].1 = c;
-            let slot = self.mesh.cache_slot(top, depth, index, c);
             if let Some(points) = &points {
                 let corners = CHILD_CORNERS[c].map(|i| &points[i]);
                 let b = match cached.map(|b| b[c]) {
@@ -494,8 +493,7 @@ impl<D: Displacement> Walker<'_, D> {
                             continue;
                         }
                         self.stats.bounds += 1;
-                        self.mesh
-                            .region_bounds(&self.corners, &child(), top, bounds, slot)
+                        self.mesh.region_bounds(&self.corners, &child(), bounds)
                     }
                 };
                 order[c].2 = b;
@@ -522,8 +520,7 @@ impl<D: Displacement> Walker<'_, D> {
                         continue;
                     }
                     self.stats.bounds += 1;
-                    self.mesh
-                        .region_bounds(&self.corners, child, top, bounds, slot)
+                    self.mesh.region_bounds(&self.corners, child, bounds)
                 }
             };
             order[c].2 = b;

@@ -27,7 +27,8 @@
 //!
 //! The values are the walk's own (the caller fills a tile with exactly what it would compute),
 //! so what the cache holds never changes a result, only what it costs. They are 32-bit words
-//! ([`Word`]): heights (`f32`) or, for the hierarchy inside patches, quantized bounds (`u32`).
+//! ([`Word`]): heights, children's boxes and, for the hierarchy inside patches, height bounds
+//! (all `f32`).
 
 pub mod shards;
 #[cfg(all(test, feature = "lab"))]

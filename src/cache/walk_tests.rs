@@ -177,10 +177,10 @@ fn bounds_blocks_hold_what_the_walk_computes() {
                 let mut seen = 0;
                 while let Some((region, bounds, depth, index)) = stack.pop() {
                     for (k, child) in region.children().into_iter().enumerate() {
-                        let Some(slot) = mesh.cache_slot(top, depth, index, k) else {
+                        if mesh.cache_slot(top, depth, index, k).is_none() {
                             continue;
-                        };
-                        let lazy = mesh.region_bounds(&c, &child, top, bounds, Some(slot));
+                        }
+                        let lazy = mesh.region_bounds(&c, &child, bounds);
                         let cached = mesh.cached_child_bounds(top, depth, index).map(|b| b[k]);
                         assert_eq!(cached.is_some(), limit > 0);
                         if let Some(b) = cached {
