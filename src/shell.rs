@@ -476,6 +476,16 @@ mod tests {
     }
 }
 
+/// Where a ray whose line is in a hull from `enter` to `exit` (its slabs' [`HullRay::span_lanes`])
+/// enters it within `[t0, t1]`, with slack for the rounding of both: `None` if it does not.
+#[inline(always)]
+fn within((enter, exit): (f64, f64), [t0, t1]: [f64; 2]) -> Option<f64> {
+    let slack = 1e-12 * enter.abs().max(exit.abs());
+    let (enter, exit) = (enter - slack, exit + slack);
+    let (t0p, t1p) = (t0 - 1e-9 * t0.abs(), t1 + 1e-9 * t1.abs());
+    (enter <= exit && exit >= t0p && enter <= t1p).then_some(enter.max(t0))
+}
+
 /// The ray against the *hulls* of a triangle's regions: a convex volume holding every displaced
 /// point of a region (a sub-triangle of the grid over a height range), cheaper to meet than its
 /// shell ([`Shell::crossings`] solves for bilinear sides).
@@ -604,23 +614,32 @@ impl HullRay {
         &self,
         corners: [&Projected; 3],
         bounds: [f32; 2],
-        [t0, t1]: [f64; 2],
+        range: [f64; 2],
     ) -> Option<f64> {
         #[cfg(target_arch = "x86_64")]
-        let span = if std::arch::is_x86_feature_detected!("avx") {
-            // SAFETY: the processor supports AVX, the only feature `span_avx` enables.
-            unsafe { self.span_avx(corners, bounds) }
-        } else {
+        {
+            if std::arch::is_x86_feature_detected!("avx") {
+                // SAFETY: the processor supports AVX, the only feature `entry_avx` enables.
+                return unsafe { self.entry_avx(corners, bounds, range) };
+            }
             // SAFETY: every x86-64 processor has SSE2, the only feature `span_sse2` enables.
-            unsafe { self.span_sse2(corners, bounds) }
-        };
+            within(unsafe { self.span_sse2(corners, bounds) }?, range)
+        }
         #[cfg(not(target_arch = "x86_64"))]
-        let span = self.span_lanes(corners, bounds);
-        let (enter, exit) = span?;
-        let slack = 1e-12 * enter.abs().max(exit.abs());
-        let (enter, exit) = (enter - slack, exit + slack);
-        let (t0p, t1p) = (t0 - 1e-9 * t0.abs(), t1 + 1e-9 * t1.abs());
-        (enter <= exit && exit >= t0p && enter <= t1p).then_some(enter.max(t0))
+        within(self.span_lanes(corners, bounds)?, range)
+    }
+
+    /// [`Self::entry`] by [`Self::span_avx`], in one function compiled for AVX (a call and its
+    /// returned pair fewer).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    fn entry_avx(
+        &self,
+        corners: [&Projected; 3],
+        bounds: [f32; 2],
+        range: [f64; 2],
+    ) -> Option<f64> {
+        within(self.span_avx(corners, bounds)?, range)
     }
 
     /// Where the ray line enters and leaves the four slabs of the region's hull (before any
