@@ -7,8 +7,8 @@
 //!   tiles are bump-allocated one after another; when the ring is full, allocation wraps around
 //!   and overwrites the oldest segment's tiles;
 //! - a table of 64-bit atomic tags, one per tile (or, when the mesh has more tiles than the
-//!   table has room for, a pair of slots per hash of tiles, two-way associative: two tiles
-//!   hashed alike and both in use would otherwise evict each other on every lookup),
+//!   table has room for, a group of four slots per hash of tiles, four-way associative:
+//!   tiles hashed alike and all in use would otherwise evict each other on every lookup),
 //!   allocated a page at a time when a tile of the page is
 //!   first filled (so a large mesh of which rays reach a corner pays for that corner's tags),
 //!   each the *virtual* offset of the tile's block: a count
@@ -66,6 +66,10 @@ const EMPTY: u64 = u64::MAX;
 
 /// Tags in a page of the tag table (4 KiB).
 const PAGE_TAGS: usize = 512;
+
+/// Slots a hashed tile may be kept in: an aligned group of this many (a power of two dividing
+/// [`PAGE_TAGS`], 32 bytes of tags).
+const WAYS: usize = 4;
 
 /// A value the cache holds: any 32-bit word, kept bit for bit.
 pub trait Word: Copy {
@@ -208,13 +212,17 @@ impl TileCache {
         }
         // A tag costs 8 bytes against a block's `block_bytes`: with one tag per tile where that
         // takes at most an eighth of the limit, lookups never conflict; else twice as many
-        // hashed slots as blocks fit, in pairs (two at least).
+        // hashed slots as blocks fit, in groups of four (four at least).
         let fit = limit / (block_bytes + 16);
         let (slots, direct) = if tiles * 8 <= limit / 8 {
             (tiles, true)
         } else {
             (
-                (2 * fit).max(1).next_power_of_two().min(limit / 64).max(2),
+                (2 * fit)
+                    .max(1)
+                    .next_power_of_two()
+                    .min(limit / 64)
+                    .max(WAYS as u64),
                 false,
             )
         };
@@ -255,8 +263,9 @@ impl TileCache {
     }
 
     /// Tile `tile`'s first slot in the tag table: its page and its place in the page. A hashed
-    /// tile may be kept in that slot or the other of its even-odd pair ([`Self::other`]), so
-    /// that two tiles hashed alike, both in use, do not evict each other on every lookup.
+    /// tile may be kept in that slot or another of its aligned group of [`WAYS`]
+    /// ([`Self::way`]), so that tiles hashed alike, all in use, do not evict each other on
+    /// every lookup.
     #[inline]
     fn slot(&self, tile: u64) -> (usize, usize) {
         let i = if self.direct {
@@ -269,15 +278,17 @@ impl TileCache {
         (i / PAGE_TAGS, i % PAGE_TAGS)
     }
 
-    /// The second slot of a tile whose first is `(page, at)`: the other of the pair, in the
-    /// same page (pages hold an even number of tags); the same slot where the table is direct.
+    /// Slot `k` (of [`Self::ways`]) of a tile whose first is `(page, at)`: the first itself
+    /// for `k = 0`, else another of its group, in the same page (pages hold whole groups).
     #[inline]
-    fn other(&self, (page, at): (usize, usize)) -> (usize, usize) {
-        if self.direct {
-            (page, at)
-        } else {
-            (page, at ^ 1)
-        }
+    fn way(&self, (page, at): (usize, usize), k: usize) -> (usize, usize) {
+        (page, at ^ k)
+    }
+
+    /// The slots a tile may be kept in: one where the table is direct, else [`WAYS`].
+    #[inline]
+    fn ways(&self) -> usize {
+        if self.direct { 1 } else { WAYS }
     }
 
     /// The tag in slot `(page, at)`: [`EMPTY`] while its page is not allocated.
@@ -321,24 +332,28 @@ impl TileCache {
             return Lookup::Hit;
         }
         self.counts.add([0, 1]);
-        // The slot of the pair to fill: an empty one, else the one not being filled whose block
-        // is older (the ring overwrites older blocks first).
+        // The slot of the group to fill: the first empty one, else the one not being filled
+        // whose block is oldest (the ring overwrites older blocks first).
         let first = self.slot(tile);
-        let ways = [first, self.other(first)];
-        let tags = ways.map(|at| self.tag(at));
-        let way = match tags {
-            [EMPTY, _] => 0,
-            [_, EMPTY] => 1,
-            [BUSY, _] => 1,
-            [_, BUSY] => 0,
-            [a, b] => (b < a) as usize,
+        let mut pick: Option<((usize, usize), u64)> = None;
+        for k in 0..self.ways() {
+            let at = self.way(first, k);
+            let tag = self.tag(at);
+            if tag == EMPTY {
+                pick = Some((at, tag));
+                break;
+            }
+            if tag != BUSY && pick.is_none_or(|(_, t)| tag < t) {
+                pick = Some((at, tag));
+            }
+        }
+        let Some((at, tag)) = pick else {
+            return Lookup::Busy;
         };
-        let (at, tag) = (ways[way], tags[way]);
         let slot = self.tag_slot(at);
-        if tag == BUSY
-            || slot
-                .compare_exchange(tag, BUSY, Ordering::Acquire, Ordering::Relaxed)
-                .is_err()
+        if slot
+            .compare_exchange(tag, BUSY, Ordering::Acquire, Ordering::Relaxed)
+            .is_err()
         {
             return Lookup::Busy;
         }
@@ -404,14 +419,8 @@ impl TileCache {
     /// header names `tile` and `len` (it may be overwritten while it is read: [`Found::intact`]).
     #[inline]
     fn locate(&self, tile: u64, len: usize) -> Option<Found<'_>> {
-        let mut at = self.slot(tile);
-        for _ in 0..if self.direct { 1 } else { 2 } {
-            if let Some(found) = self.found_at(self.tag(at), tile, len) {
-                return Some(found);
-            }
-            at = self.other(at);
-        }
-        None
+        let first = self.slot(tile);
+        (0..self.ways()).find_map(|k| self.found_at(self.tag(self.way(first, k)), tile, len))
     }
 
     /// The block at `v` (a tag), if it is one whose header names `tile` and `len`.
@@ -610,32 +619,33 @@ mod tests {
         assert!(TileCache::new(100, 100, 45).is_none());
     }
 
-    /// Tiles hashed to one slot are kept side by side in its pair: two in use stay cached, a
-    /// third takes the older one's place.
+    /// Tiles hashed to one slot are kept side by side in its group: four in use stay cached,
+    /// a fifth takes the oldest one's place.
     #[test]
-    fn tiles_hashed_alike_share_a_pair_of_slots() {
+    fn tiles_hashed_alike_share_a_group_of_slots() {
         let c = TileCache::new(1 << 20, 1 << 40, 16).unwrap();
         assert!(!c.direct);
-        let alike: Vec<u64> = (0..).filter(|&t| c.slot(t) == c.slot(7)).take(3).collect();
+        let alike: Vec<u64> = (0..).filter(|&t| c.slot(t) == c.slot(7)).take(5).collect();
         let (mut out, mut want) = ([0.0; 16], [0.0; 16]);
-        for &t in &alike[..2] {
+        for &t in &alike[..WAYS] {
             assert_eq!(c.get_or_fill(t, &mut out, |o| values(t, o)), Lookup::Filled);
         }
         for _ in 0..3 {
-            for &t in &alike[..2] {
+            for &t in &alike[..WAYS] {
                 let got = c.get_or_fill(t, &mut out, |_| panic!("tile {t} evicted"));
                 values(t, &mut want);
                 assert_eq!((got, out), (Lookup::Hit, want));
                 assert!(c.find(t, 16).is_some());
             }
         }
-        let third = alike[2];
+        let fifth = alike[WAYS];
         assert_eq!(
-            c.get_or_fill(third, &mut out, |o| values(third, o)),
+            c.get_or_fill(fifth, &mut out, |o| values(fifth, o)),
             Lookup::Filled
         );
         let kept = |t: u64| c.find(t, 16).is_some();
-        assert!(kept(third) && !kept(alike[0]) && kept(alike[1]));
+        assert!(kept(fifth) && !kept(alike[0]));
+        assert!(alike[1..WAYS].iter().all(|&t| kept(t)));
     }
 
     #[test]
