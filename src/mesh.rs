@@ -632,7 +632,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             };
             ((leaf + 1) * (leaf + 2) / 2) as usize + boxes
         } else if bounds_blocks > 0 {
-            2 * patch::cached_per_patch(self.cached_levels)
+            self.bounds_block_words()
         } else {
             self.cache = None;
             return;
@@ -857,7 +857,7 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// entries are side by side), or the whole block computed now and cached (the first walk
     /// descending into the patch pays for its cached levels at once). `None` below the cached
     /// levels, without a cache, or while another thread is filling the block: then
-    /// [`Self::region_bounds`] computes the same values.
+    /// [`Self::bounds_within`] computes the same values.
     #[inline]
     pub(crate) fn cached_child_bounds(
         &self,
@@ -868,7 +868,7 @@ impl<D: Displacement> DisplacedMesh<D> {
         let first = 2 * self.cache_slot(top, depth, index, 0)?;
         let cache = self.cache.as_ref()?;
         let tile = self.height_tiles + top as u64;
-        let len = 2 * patch::cached_per_patch(self.cached_levels);
+        let len = self.bounds_block_words();
         let mut b = [0f32; 8];
         if !cache.get_words(tile, len, first, &mut b) {
             let mut block = [0f32; 2 * patch::MAX_CACHED_PER_PATCH];
@@ -881,9 +881,16 @@ impl<D: Displacement> DisplacedMesh<D> {
         Some([0, 1, 2, 3].map(|c| [b[2 * c], b[2 * c + 1]]))
     }
 
+    /// Words of a patch's bounds block: a pair of floats for each sub-triangle of the cached
+    /// levels (by [`patch::cache_slot`]).
+    #[inline]
+    fn bounds_block_words(&self) -> usize {
+        2 * patch::cached_per_patch(self.cached_levels)
+    }
+
     /// Patch `top`'s bounds block: the bounds of its sub-triangles of the cached levels (lower
     /// then upper, by [`patch::cache_slot`]), each within its parent's, as
-    /// [`Self::region_bounds`] computes them one by one.
+    /// [`Self::bounds_within`] computes them one by one.
     fn sub_bounds_block(&self, top: u32, out: &mut [f32]) {
         fn visit<D: Displacement>(
             mesh: &DisplacedMesh<D>,
@@ -907,22 +914,16 @@ impl<D: Displacement> DisplacedMesh<D> {
         visit(self, &c, &patch, self.patch_bounds(top), (0, 0), out);
     }
 
-    /// The displacement's bounds over `region`, a sub-triangle of the triangle with corners
-    /// `c`, clamped into `parent`, the bounds of the region it was split from (both contain its
-    /// heights): what [`Self::cached_child_bounds`] gives where the cache holds them.
-    pub(crate) fn region_bounds(
+    /// The displacement's bounds over `region` (of the triangle with corners `c`) clamped into
+    /// `within`, bounds known to contain its heights (those of the region it was split from);
+    /// `within` itself if the displacement's are not a range. For a sub-triangle of a patch's
+    /// cached levels, what [`Self::cached_child_bounds`] gives where the cache holds them.
+    pub(crate) fn bounds_within(
         &self,
         c: &BaseCorners,
         region: &Patch,
-        parent: [f32; 2],
+        within: [f32; 2],
     ) -> [f32; 2] {
-        self.bounds_within(c, region, parent)
-    }
-
-    /// The displacement's bounds over `region` (of the triangle with corners `c`) clamped into
-    /// `within`, bounds known to contain its heights; `within` itself if the displacement's
-    /// are not a range.
-    fn bounds_within(&self, c: &BaseCorners, region: &Patch, within: [f32; 2]) -> [f32; 2] {
         self.corner_bounds(c, &region.corners, within)
     }
 

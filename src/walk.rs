@@ -493,7 +493,7 @@ impl<D: Displacement> Walker<'_, D> {
                             continue;
                         }
                         self.stats.bounds += 1;
-                        self.mesh.region_bounds(&self.corners, &child(), bounds)
+                        self.mesh.bounds_within(&self.corners, &child(), bounds)
                     }
                 };
                 order[c].2 = b;
@@ -520,7 +520,7 @@ impl<D: Displacement> Walker<'_, D> {
                         continue;
                     }
                     self.stats.bounds += 1;
-                    self.mesh.region_bounds(&self.corners, child, bounds)
+                    self.mesh.bounds_within(&self.corners, child, bounds)
                 }
             };
             order[c].2 = b;

@@ -180,7 +180,7 @@ fn bounds_blocks_hold_what_the_walk_computes() {
                         if mesh.cache_slot(top, depth, index, k).is_none() {
                             continue;
                         }
-                        let lazy = mesh.region_bounds(&c, &child, bounds);
+                        let lazy = mesh.bounds_within(&c, &child, bounds);
                         let cached = mesh.cached_child_bounds(top, depth, index).map(|b| b[k]);
                         assert_eq!(cached.is_some(), limit > 0);
                         if let Some(b) = cached {
