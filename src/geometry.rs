@@ -372,7 +372,7 @@ fn trace_patch_of<D: Displacement>(
     }
     if patch.m <= rows::MAX_SIDE {
         rows::trace_patch(mesh, id, patch, ray, [tmin, tmax], query, stats)
-    } else if let Some(tiles) = mesh.split_tiles(id) {
+    } else if let Some(tiles) = mesh.split_tile(id) {
         rows::trace_split(mesh, id, tiles, ray, [tmin, tmax], query, stats)
     } else if mesh.walks_triangle(patch.prim) {
         walk_with(mesh, id, ray, tmin, tmax, query, stats, memo)

@@ -153,7 +153,7 @@ pub struct DisplacedMesh<D: Displacement> {
     /// patch splits as often (see [`Self::splits`]).
     leaf_depth: u32,
     /// Whether the walk's leaves (below the patches, which split) are traced two levels down
-    /// by `rows::trace_split_region` ([`Self::leaf_split_tiles`]).
+    /// by `rows::trace_split_region` ([`Self::leaf_split_tile`]).
     split_leaves: bool,
 }
 
@@ -613,19 +613,18 @@ impl<D: Displacement> DisplacedMesh<D> {
         };
         let leaf = m >> self.leaf_depth;
         let patches = self.patch_count() as u64;
-        // Regions traced two levels down (patches, or the hierarchy's leaves) keep a tile of
-        // boxes and one per child.
+        // Regions traced two levels down (patches, or the hierarchy's leaves) keep one split
+        // block each.
         let split = rows::culls_grandchildren(leaf);
         self.split_leaves = split && self.leaf_depth > 0;
-        let per_patch = if split { rows::SPLIT_TILES } else { 1 };
-        self.height_tiles = patches * 4u64.pow(self.leaf_depth) * per_patch;
+        self.height_tiles = patches * 4u64.pow(self.leaf_depth);
         let bounds_blocks = if self.cached_levels > 0 { patches } else { 0 };
         // Blocks of a leaf's heights, else (leaves too large to cache) of bounds only.
-        let values = if leaf <= MAX_TILE_CELLS {
-            // Patches traced child by child keep their children's boxes too (the largest tile
-            // of a patch traced two levels down is a child's).
-            let leaf = if split { leaf / 2 } else { leaf };
-            let boxes = if split || (self.leaf_depth == 0 && rows::culls_children(m)) {
+        let values = if split {
+            rows::split_block_words(leaf)
+        } else if leaf <= MAX_TILE_CELLS {
+            // Patches traced child by child keep their children's boxes too.
+            let boxes = if self.leaf_depth == 0 && rows::culls_children(m) {
                 rows::BOX_WORDS
             } else {
                 0
@@ -656,26 +655,23 @@ impl<D: Displacement> DisplacedMesh<D> {
         Some(self.leaf_number(top, index))
     }
 
-    /// The first of patch `id`'s tiles (`rows::SPLIT_TILES` of them), if it is traced two
-    /// levels down by `rows::trace_split`: where it [`rows::culls_grandchildren`] and there is a
-    /// cache to keep them.
+    /// The tile of patch `id`'s split block, if it is traced two levels down by
+    /// `rows::trace_split`: where it [`rows::culls_grandchildren`] and there is a cache to keep
+    /// the block.
     #[inline]
-    pub(crate) fn split_tiles(&self, id: u32) -> Option<u64> {
+    pub(crate) fn split_tile(&self, id: u32) -> Option<u64> {
         self.cache.as_ref()?;
         let m = (self.n / self.per_side) as i32;
-        (self.leaf_depth == 0 && rows::culls_grandchildren(m))
-            .then_some(id as u64 * rows::SPLIT_TILES)
+        (self.leaf_depth == 0 && rows::culls_grandchildren(m)).then_some(id as u64)
     }
 
-    /// The first of the tiles (`rows::SPLIT_TILES` of them) of leaf `index` of patch `top`'s
-    /// hierarchy, if the walk's leaves are traced two levels down by
-    /// `rows::trace_split_region` (where they [`rows::culls_grandchildren`] and a cache keeps
-    /// them).
+    /// The tile of the split block of leaf `index` of patch `top`'s hierarchy, if the walk's
+    /// leaves are traced two levels down by `rows::trace_split_region` (where they
+    /// [`rows::culls_grandchildren`] and a cache keeps them).
     #[inline]
-    pub(crate) fn leaf_split_tiles(&self, top: u32, index: usize) -> Option<u64> {
+    pub(crate) fn leaf_split_tile(&self, top: u32, index: usize) -> Option<u64> {
         self.cache.as_ref()?;
-        self.split_leaves
-            .then(|| self.leaf_number(top, index) * rows::SPLIT_TILES)
+        self.split_leaves.then(|| self.leaf_number(top, index))
     }
 
     /// Leaf `index` of patch `top`'s hierarchy (the patch itself where it does not split)
@@ -731,13 +727,13 @@ impl<D: Displacement> DisplacedMesh<D> {
         computed as u64 * out.len() as u64
     }
 
-    /// Tile `tile`'s values (`out.len()` of them) from the cache into `out`, if it holds them
-    /// ([`TileCache::get_words`]): whether it did.
+    /// Starts bringing the tag of tile `tile` into the processor's caches, for a lookup soon
+    /// ([`TileCache::prefetch_tag`]).
     #[inline]
-    pub(crate) fn cached_values(&self, tile: u64, out: &mut [f32]) -> bool {
-        self.cache
-            .as_ref()
-            .is_some_and(|c| c.get_words(tile, out.len(), 0, out))
+    pub(crate) fn prefetch_tag(&self, tile: u64) {
+        if let Some(c) = &self.cache {
+            c.prefetch_tag(tile);
+        }
     }
 
     /// Tile `tile` (of `len` values) in the cache, to be read in place, if it holds it
@@ -835,7 +831,13 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// walking it whole: it is more than [`patch::LEAF_CELLS`] cells a side (and even).
     #[inline]
     pub fn splits(&self, region: &Patch) -> bool {
-        self.hierarchy && region.m > patch::LEAF_CELLS && region.m % 2 == 0
+        self.splits_cells(region.m)
+    }
+
+    /// [`Self::splits`] of a region of `m` cells a side.
+    #[inline]
+    pub(crate) fn splits_cells(&self, m: i32) -> bool {
+        self.hierarchy && m > patch::LEAF_CELLS && m % 2 == 0
     }
 
     /// The entry in patch `top`'s bounds block of child `c` of the region at `depth` below
@@ -867,8 +869,12 @@ impl<D: Displacement> DisplacedMesh<D> {
     ) -> Option<[[f32; 2]; 4]> {
         let first = 2 * self.cache_slot(top, depth, index, 0)?;
         let cache = self.cache.as_ref()?;
-        let tile = self.height_tiles + top as u64;
+        let tile = self.bounds_tile(top);
         let len = self.bounds_block_words();
+        if depth == 0 {
+            // The deeper levels' entries are read next: all the block's lines at once.
+            cache.prefetch_block(tile, len);
+        }
         let mut b = [0f32; 8];
         if !cache.get_words(tile, len, first, &mut b) {
             let mut block = [0f32; 2 * patch::MAX_CACHED_PER_PATCH];
@@ -879,6 +885,12 @@ impl<D: Displacement> DisplacedMesh<D> {
             }
         }
         Some([0, 1, 2, 3].map(|c| [b[2 * c], b[2 * c + 1]]))
+    }
+
+    /// The tile of patch `top`'s bounds block.
+    #[inline]
+    pub(crate) fn bounds_tile(&self, top: u32) -> u64 {
+        self.height_tiles + top as u64
     }
 
     /// Words of a patch's bounds block: a pair of floats for each sub-triangle of the cached

@@ -228,8 +228,8 @@ struct Walker<'a, D: Displacement> {
     tie_count: usize,
     best: Option<MicroHit>,
     /// Where the hierarchy's leaves are traced by `leaf::rows` from the cache (the regions
-    /// ordered by their hulls, not walked and ordered by their shells): the first of the
-    /// patch's leaves' tiles, leaf `index`'s from `index · rows::SPLIT_TILES` on.
+    /// ordered by their hulls, not walked and ordered by their shells): the tile of the
+    /// patch's first leaf's split block, leaf `index`'s `index` on.
     rows_leaves: Option<u64>,
     /// With `rows_leaves`, the ray against the hulls that order the hierarchy's regions.
     hull: Option<&'a HullRay>,
@@ -331,7 +331,7 @@ pub(crate) fn walk_with<D: Displacement>(
         ties: [[0; 3]; MAX_TIES],
         tie_count: 0,
         best: None,
-        rows_leaves: mesh.leaf_split_tiles(patch_id, 0),
+        rows_leaves: mesh.leaf_split_tile(patch_id, 0),
         hull: None,
         stats,
     };
@@ -341,6 +341,9 @@ pub(crate) fn walk_with<D: Displacement>(
         return w.best;
     }
     if w.rows_leaves.is_some() && mesh.splits(&patch) {
+        // The bounds block is read first, once the hull ray is ready.
+        let tile = mesh.bounds_tile(patch_id);
+        mesh.prefetch_tag(tile);
         // Regions are ordered by their hulls, the patch's first.
         let make = || {
             let heights = mesh.info(patch.prim).bounds;
@@ -543,6 +546,18 @@ impl<D: Displacement> Walker<'_, D> {
         }
         // Ties in order of the children.
         order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        if let Some(first) = self
+            .rows_leaves
+            .filter(|_| !self.mesh.splits_cells(region.m / 2))
+        {
+            // The tags of the leaves the ray may visit, all asked for at once.
+            let t_hi = self.t_hi() as f64;
+            for &(t, c, _) in &order {
+                if t <= t_hi && t < f64::INFINITY {
+                    self.mesh.prefetch_tag(first + (4 * index + c) as u64);
+                }
+            }
+        }
         for (t, c, b) in order {
             let t_hi = self.t_hi() as f64;
             // Children the ray misses sort last, at infinity (which a ray's tmax may be).
@@ -559,8 +574,7 @@ impl<D: Displacement> Walker<'_, D> {
                     let corners = points.as_ref().map(|p| CHILD_CORNERS[c].map(|i| &p[i]));
                     self.descend(child, b, top, depth, index, corners);
                 } else {
-                    let tiles = first + index as u64 * crate::leaf::rows::SPLIT_TILES;
-                    self.rows_leaf(&child, tiles);
+                    self.rows_leaf(&child, first + index as u64);
                 }
             } else if let Some(crossings) = &shells[c] {
                 if self.mesh.splits(&child) {

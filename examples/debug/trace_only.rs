@@ -48,12 +48,29 @@ fn main() -> microwalk::Result<()> {
         rays
     };
     let count = rays.len();
-    for _ in 0..passes {
+    let mut best = f64::INFINITY;
+    for pass in 0..passes {
+        let start = std::time::Instant::now();
         let hits = rays
             .iter()
-            .filter(|r| scene.intersect1(r).is_some())
+            .filter(|r| {
+                if std::env::var_os("TWICE").is_some() {
+                    std::hint::black_box(scene.intersect1(r));
+                }
+                scene.intersect1(r).is_some()
+            })
             .count();
-        println!("{hits} hits of {count}; cache {:?}", mesh.cache_stats());
+        let ns = start.elapsed().as_nanos() as f64 / count as f64;
+        if pass > 0 {
+            best = best.min(ns);
+        }
+        println!(
+            "{hits} hits of {count}; {ns:.0} ns a ray; cache {:?}",
+            mesh.cache_stats()
+        );
+    }
+    if passes > 1 {
+        println!("fastest warm pass: {best:.0} ns a ray");
     }
     Ok(())
 }

@@ -139,7 +139,7 @@ pub struct Found<'a> {
     words: &'a [AtomicU32],
 }
 
-impl Found<'_> {
+impl<'a> Found<'a> {
     /// Value `i` of the tile, as it is now.
     #[inline]
     pub fn word(&self, i: usize) -> u32 {
@@ -152,6 +152,23 @@ impl Found<'_> {
         for (x, w) in out.iter_mut().zip(&self.words[offset..]) {
             *x = W::from_word(w.load(Ordering::Relaxed));
         }
+    }
+
+    /// Values `offset..offset + len` of the tile, read in place as a block of their own (intact
+    /// as long as the whole block is).
+    #[inline]
+    pub fn part(&self, offset: usize, len: usize) -> Found<'a> {
+        Found {
+            words: &self.words[offset..offset + len],
+            ..*self
+        }
+    }
+
+    /// Starts bringing values `offset..offset + len` of the tile into the processor's caches,
+    /// to be read soon: a hint, which changes no value read.
+    #[inline]
+    pub fn prefetch(&self, offset: usize, len: usize) {
+        prefetch_lines(&self.words[offset..offset + len]);
     }
 
     /// [`Self::copy_to`], then whether the values were the tile's ([`Self::intact`]).
@@ -415,6 +432,33 @@ impl TileCache {
         Some(found)
     }
 
+    /// Starts bringing the tags of `tile`'s slots into the processor's caches, for a lookup of
+    /// the tile soon: a hint, which changes no value read.
+    #[inline]
+    pub fn prefetch_tag(&self, tile: u64) {
+        let (page, at) = self.slot(tile);
+        if let Some(p) = self.tags[page].get() {
+            // A group's slots are 32 aligned bytes, in one cache line.
+            prefetch(&p[at]);
+        }
+    }
+
+    /// Starts bringing the block of `len` words that a tag of `tile`'s slots points at into
+    /// the processor's caches (its tags are read now: best after [`Self::prefetch_tag`]).
+    #[inline]
+    pub fn prefetch_block(&self, tile: u64, len: usize) {
+        let first = self.slot(tile);
+        for k in 0..self.ways() {
+            let v = self.tag(self.way(first, k));
+            if v == BUSY || v == EMPTY {
+                continue;
+            }
+            if let Some(block) = self.block(v, HEADER + len as u64) {
+                prefetch_lines(block);
+            }
+        }
+    }
+
     /// [`Self::find`], counting nothing: the block the tag of `tile`'s slot points at, if its
     /// header names `tile` and `len` (it may be overwritten while it is read: [`Found::intact`]).
     #[inline]
@@ -502,6 +546,32 @@ impl TileCache {
     /// Forgets the hit and miss counts.
     pub fn reset_counts(&self) {
         self.counts.reset();
+    }
+}
+
+/// Asks the processor to bring the cache line holding `x` into its caches.
+#[inline(always)]
+fn prefetch<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch is a hint: it never faults, writes nothing and changes no value a load
+    // returns (SSE, which it needs, is part of x86-64); `x` is a live reference anyway.
+    unsafe {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        _mm_prefetch::<_MM_HINT_T0>((x as *const T).cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x;
+}
+
+/// [`prefetch`] of every cache line `words` lie in.
+#[inline(always)]
+fn prefetch_lines(words: &[AtomicU32]) {
+    // A line holds 16 words: one word of each 16 from the first, then the last.
+    for w in words.iter().step_by(16) {
+        prefetch(w);
+    }
+    if let Some(last) = words.last() {
+        prefetch(last);
     }
 }
 

@@ -150,12 +150,14 @@ pub(crate) struct Vertices {
 /// A patch's tile and a table of vertices.
 struct Scratch {
     tile: [f32; MAX_TILE],
+    split: [f32; MAX_SPLIT_BLOCK],
     vertices: Vertices,
 }
 
 impl Scratch {
     const BLANK: Scratch = Scratch {
         tile: [0.0; MAX_TILE],
+        split: [0.0; MAX_SPLIT_BLOCK],
         vertices: Vertices::BLANK,
     };
 }
@@ -352,7 +354,7 @@ pub(crate) fn trace_patch<D: Displacement>(
             query,
         };
         if let (Some(tile), Some(boxes)) = (cached, boxes) {
-            return trace_tile(mesh, tile, &call, boxes, scratch, stats);
+            return trace_tile(mesh, Some(tile), &call, boxes, scratch, stats);
         }
         let v = &mut scratch.vertices;
         let out = &mut v.heights[..patch.vertex_count()];
@@ -395,9 +397,14 @@ fn tile_boxes<'a, D: Displacement>(
     range: [f32; 2],
 ) -> TileBoxes<'a> {
     let len = BOX_WORDS + region.vertex_count();
-    let Some(found) = mesh.cached_tile(tile, len) else {
-        return TileBoxes::Uncached;
-    };
+    match mesh.cached_tile(tile, len) {
+        Some(found) => found_boxes(found, ray, range),
+        None => TileBoxes::Uncached,
+    }
+}
+
+/// [`tile_boxes`] of a tile found in the cache.
+fn found_boxes<'a>(found: Found<'a>, ray: &WalkRay, range: [f32; 2]) -> TileBoxes<'a> {
     // Copied out first: the box test on plain values runs in vector registers.
     let mut boxes = [0.0; BOX_WORDS];
     found.copy_to(0, &mut boxes);
@@ -412,11 +419,12 @@ fn tile_boxes<'a, D: Displacement>(
 }
 
 /// [`trace`] of `call`'s region (one that [`culls_children`]) child by child, its children's
-/// boxes and its heights from tile `tile` of the cache (the boxes first, [`tile_boxes`], the
-/// heights only if the ray meets a box), or computed and cached.
+/// boxes and its heights from its tile in the cache (the boxes first, [`tile_boxes`], the
+/// heights only if the ray meets a box), or computed and cached as tile `tile` (not cached
+/// where `tile` is `None`: a child's tile within a split block).
 fn trace_tile<D: Displacement>(
     mesh: &DisplacedMesh<D>,
-    tile: u64,
+    tile: Option<u64>,
     call: &Call,
     boxes: TileBoxes,
     scratch: &mut Scratch,
@@ -433,6 +441,7 @@ fn trace_tile<D: Displacement>(
     let Scratch {
         tile: values,
         vertices: v,
+        ..
     } = scratch;
     let len = BOX_WORDS + count;
     match boxes {
@@ -448,11 +457,18 @@ fn trace_tile<D: Displacement>(
             trace(call, Some(Children { enter, heights }), v, stats)
         }
         TileBoxes::Uncached => {
-            let computed = mesh.cached_or(tile, &mut values[..len], |out| {
+            let mut fill = |out: &mut [f32]| {
                 let (boxes, heights) = out.split_at_mut(BOX_WORDS);
                 mesh.region_heights(corners, region, heights);
                 child_boxes(corners, region, heights, boxes, v);
-            });
+            };
+            let computed = match tile {
+                Some(tile) => mesh.cached_or(tile, &mut values[..len], fill),
+                None => {
+                    fill(&mut values[..len]);
+                    true
+                }
+            };
             stats.heights += computed as u64 * count as u64;
             let (boxes, heights) = values[..len].split_at(BOX_WORDS);
             let enter = entries(boxes, ray, range);
@@ -470,19 +486,32 @@ pub(crate) fn culls_grandchildren(m: i32) -> bool {
     m > MAX_SIDE && m % 2 == 0 && culls_children(m / 2)
 }
 
-/// Tiles of the cache a patch traced by [`trace_split`] keeps: its children's boxes, then
-/// each child's tile.
-pub(crate) const SPLIT_TILES: u64 = 1 + CHILDREN as u64;
+/// Words of the split block of a region of `m` cells a side ([`split_block`]).
+#[inline]
+pub(crate) fn split_block_words(m: i32) -> usize {
+    BOX_WORDS + CHILDREN * child_tile_words(m)
+}
+
+/// Words of the tile of a child of a region of `m` cells a side within its split block.
+#[inline]
+fn child_tile_words(m: i32) -> usize {
+    let h = (m / 2) as usize;
+    BOX_WORDS + (h + 1) * (h + 2) / 2
+}
+
+/// The most words of a split block.
+const MAX_SPLIT_BLOCK: usize = BOX_WORDS + CHILDREN * MAX_TILE;
 
 /// The nearest microtriangle of patch `id` of `mesh` (one that [`culls_grandchildren`]) hit by
-/// `ray` with `t` in `[tmin, tmax]` (for [`Query::Any`], the first one found), its tiles
-/// `tiles..tiles + SPLIT_TILES` in the cache: the patch's tile holds its children's boxes
-/// (each the union of the child's own children's boxes), and the children the ray meets are
-/// traced nearest first by [`trace_tile`], until a hit is nearer than the next box.
+/// `ray` with `t` in `[tmin, tmax]` (for [`Query::Any`], the first one found), its split block
+/// in tile `tile` of the cache ([`split_block`]): the ray is tested against the patch's
+/// children's boxes (each the union of the child's own children's boxes), and the children it
+/// meets are traced nearest first as [`trace_tile`] traces a tile, until a hit is nearer than
+/// the next box.
 pub(crate) fn trace_split<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     id: u32,
-    tiles: u64,
+    tile: u64,
     ray: &WalkRay,
     range: [f32; 2],
     query: Query,
@@ -490,74 +519,111 @@ pub(crate) fn trace_split<D: Displacement>(
 ) -> Option<MicroHit> {
     let patch = mesh.patch(id);
     let corners = mesh.base_corners(patch.prim);
-    trace_split_region(mesh, &corners, &patch, tiles, ray, range, query, stats)
+    trace_split_region(mesh, &corners, &patch, tile, ray, range, query, stats)
 }
 
 /// [`trace_split`] of `patch`, a region of the triangle with corners `corners` (a patch, or a
-/// leaf of the walk's hierarchy), its tiles `tiles..tiles + SPLIT_TILES`.
+/// leaf of the walk's hierarchy), its split block in tile `tile`.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn trace_split_region<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     corners: &BaseCorners,
     patch: &Patch,
-    tiles: u64,
+    tile: u64,
     ray: &WalkRay,
     range: [f32; 2],
     query: Query,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
     debug_assert!(culls_grandchildren(patch.m));
-    let mut boxes = [0.0; BOX_WORDS];
-    if !mesh.cached_values(tiles, &mut boxes) {
-        // The patch's heights once, each child's from them.
-        let mut all = [0.0; (SPLIT_SIDE + 1) * (SPLIT_SIDE + 2) / 2];
-        let all = &mut all[..patch.vertex_count()];
-        mesh.region_heights(corners, patch, all);
-        stats.heights += all.len() as u64;
-        with_scratch(|scratch| {
-            let mut union = [0.0; BOX_WORDS];
-            for c in 0..CHILDREN {
-                let child = patch.child(c);
-                let len = BOX_WORDS + child.vertex_count();
-                let Scratch {
-                    tile: values,
-                    vertices: v,
-                } = &mut *scratch;
-                mesh.cached_or(tiles + 1 + c as u64, &mut values[..len], |out| {
-                    let (boxes, heights) = out.split_at_mut(BOX_WORDS);
-                    for (h, &i) in heights.iter_mut().zip(child_at(patch, &child)) {
-                        *h = all[i as usize];
-                    }
-                    child_boxes(corners, &child, heights, boxes, v);
-                });
-                for k in 0..3 {
-                    let (lo, hi) = (&values[k * CHILDREN..], &values[(3 + k) * CHILDREN..]);
-                    union[k * CHILDREN + c] =
-                        lo[..CHILDREN].iter().fold(f32::INFINITY, |a, &x| a.min(x));
-                    union[(3 + k) * CHILDREN + c] = hi[..CHILDREN]
-                        .iter()
-                        .fold(f32::NEG_INFINITY, |a, &x| a.max(x));
+    let part = child_tile_words(patch.m);
+    let len = split_block_words(patch.m);
+    let [tmin, tmax] = range;
+    if let Some(found) = mesh.cached_tile(tile, len) {
+        let mut boxes = [0.0; BOX_WORDS];
+        found.copy_to(0, &mut boxes);
+        let enter = entries(&boxes, ray, range);
+        if found.intact() {
+            // The tiles of the children the ray meets, all asked for at once.
+            for (c, &e) in enter.iter().enumerate() {
+                if e < f64::INFINITY {
+                    found.prefetch(BOX_WORDS + c * part, part);
                 }
             }
-            mesh.cached_or(tiles, &mut boxes, |out| out.copy_from_slice(&union));
-        });
+            return nearest_child(&enter, tmax, query, |c, t_hi| {
+                let child = patch.child(c);
+                let call = Call {
+                    corners,
+                    region: &child,
+                    n: mesh.n(),
+                    ray,
+                    range: [tmin, t_hi],
+                    query,
+                };
+                let boxes = found_boxes(found.part(BOX_WORDS + c * part, part), ray, call.range);
+                with_scratch(|scratch| trace_tile(mesh, None, &call, boxes, scratch, stats))
+            });
+        }
     }
-    let enter = entries(&boxes, ray, range);
-    let [tmin, tmax] = range;
-    nearest_child(&enter, tmax, query, |c, t_hi| {
-        let child = patch.child(c);
-        let call = Call {
-            corners,
-            region: &child,
-            n: mesh.n(),
-            ray,
-            range: [tmin, t_hi],
-            query,
-        };
-        let tile = tiles + 1 + c as u64;
-        let boxes = tile_boxes(mesh, tile, &child, ray, call.range);
-        with_scratch(|scratch| trace_tile(mesh, tile, &call, boxes, scratch, stats))
+    with_scratch(|scratch| {
+        let Scratch {
+            split, vertices: v, ..
+        } = &mut *scratch;
+        let block = &mut split[..len];
+        let computed = mesh.cached_or(tile, block, |out| split_block(mesh, corners, patch, out, v));
+        stats.heights += computed as u64 * patch.vertex_count() as u64;
+        let enter = entries(&block[..BOX_WORDS], ray, range);
+        nearest_child(&enter, tmax, query, |c, t_hi| {
+            let child = patch.child(c);
+            let call = Call {
+                corners,
+                region: &child,
+                n: mesh.n(),
+                ray,
+                range: [tmin, t_hi],
+                query,
+            };
+            let (boxes, heights) = block[BOX_WORDS + c * part..][..part].split_at(BOX_WORDS);
+            let enter = entries(boxes, ray, call.range);
+            let heights = Heights::Values(heights);
+            trace(&call, Some(Children { enter, heights }), v, stats)
+        })
     })
+}
+
+/// The split block of `patch` (of the triangle with corners `c`, a region that
+/// [`culls_grandchildren`]) into `out` ([`split_block_words`] of them): its children's boxes
+/// (each the union of the child's own four, laid out as a tile's), then each child's tile (its
+/// children's boxes, then its heights), from the patch's heights computed once.
+fn split_block<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    c: &BaseCorners,
+    patch: &Patch,
+    out: &mut [f32],
+    v: &mut Vertices,
+) {
+    let mut all = [0.0; (SPLIT_SIDE + 1) * (SPLIT_SIDE + 2) / 2];
+    let all = &mut all[..patch.vertex_count()];
+    mesh.region_heights(c, patch, all);
+    let (union, tiles) = out.split_at_mut(BOX_WORDS);
+    for (i, values) in tiles
+        .chunks_exact_mut(child_tile_words(patch.m))
+        .enumerate()
+    {
+        let child = patch.child(i);
+        let (boxes, heights) = values.split_at_mut(BOX_WORDS);
+        for (h, &at) in heights.iter_mut().zip(child_at(patch, &child)) {
+            *h = all[at as usize];
+        }
+        child_boxes(c, &child, heights, boxes, v);
+        for k in 0..3 {
+            let (lo, hi) = (&boxes[k * CHILDREN..], &boxes[(3 + k) * CHILDREN..]);
+            union[k * CHILDREN + i] = lo[..CHILDREN].iter().fold(f32::INFINITY, |a, &x| a.min(x));
+            union[(3 + k) * CHILDREN + i] = hi[..CHILDREN]
+                .iter()
+                .fold(f32::NEG_INFINITY, |a, &x| a.max(x));
+        }
+    }
 }
 
 /// The nearest hit among the children a ray meets (`enter`, from [`entries`]): `hit(c, t_hi)`
@@ -1318,15 +1384,19 @@ mod tests {
         let mut r = Rng(0x9e37_79b9_7f4a_7c15);
         let (mut hits, mut rays) = (0, 0);
         for (n, per_side) in [(32, 2), (24, 2), (16, 1)] {
-            for (wild, limit) in [(false, 64 << 20), (true, 64 << 20), (false, 7 << 10)] {
+            for (wild, limit) in [(false, 64 << 20), (true, 64 << 20), (false, 8 << 10)] {
                 let mesh = mesh(&mut r, n, per_side, wild).with_cache_bytes(limit);
-                for id in 0..mesh.patch_count() {
-                    let patch = mesh.patch(id);
-                    assert!(culls_grandchildren(patch.m), "m {}", patch.m);
-                    let tiles = mesh.split_tiles(id).expect("a cache");
-                    let batch = ray_batch(&mut r, &mesh, &patch, 40);
-                    for _pass in 0..2 {
-                        for (ray, range) in &batch {
+                let batches: Vec<_> = (0..mesh.patch_count())
+                    .map(|id| ray_batch(&mut r, &mesh, &mesh.patch(id), 40))
+                    .collect();
+                // The patches in turn, so that the small cache keeps some blocks of the first
+                // pass and loses others.
+                for _pass in 0..2 {
+                    for (id, batch) in (0..).zip(&batches) {
+                        let patch = mesh.patch(id);
+                        assert!(culls_grandchildren(patch.m), "m {}", patch.m);
+                        let tiles = mesh.split_tile(id).expect("a cache");
+                        for (ray, range) in batch {
                             let want = reference(&mesh, &patch, ray, *range);
                             let mut stats = WalkStats::default();
                             let trace = |query, stats: &mut WalkStats| {
@@ -1346,7 +1416,7 @@ mod tests {
                 assert!(stats.bytes <= limit as u64, "{stats:?}");
                 assert!(stats.hits > 0, "{stats:?}");
                 // The small cache loses tiles and fills them again.
-                let tiles = SPLIT_TILES * mesh.patch_count() as u64;
+                let tiles = mesh.patch_count() as u64;
                 assert_eq!(
                     limit < 1 << 20,
                     stats.misses > tiles,
@@ -1372,7 +1442,7 @@ mod tests {
                 (0.0, 64 << 20),
                 (0.002, 64 << 20),
                 (1.6, 64 << 20),
-                (0.0, 7 << 10),
+                (0.0, 8 << 10),
                 (0.0, 0),
             ];
             for (tilt, limit) in cases {
@@ -1383,7 +1453,7 @@ mod tests {
                     let patch = mesh.patch(id);
                     assert!(mesh.splits(&patch), "N={n} P={per_side}");
                     if limit > 0 && mesh.walks(id) {
-                        assert!(mesh.leaf_split_tiles(id, 0).is_some(), "N={n}");
+                        assert!(mesh.leaf_split_tile(id, 0).is_some(), "N={n}");
                     }
                     let batch = ray_batch(&mut r, &mesh, &patch, 25);
                     for _pass in 0..2 {
