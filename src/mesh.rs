@@ -877,14 +877,25 @@ impl<D: Displacement> DisplacedMesh<D> {
         }
         let mut b = [0f32; 8];
         if !cache.get_words(tile, len, first, &mut b) {
-            let mut block = [0f32; 2 * patch::MAX_CACHED_PER_PATCH];
-            let out = &mut block[..len];
-            match cache.get_or_fill(tile, out, |out| self.sub_bounds_block(top, out)) {
-                Lookup::Hit | Lookup::Filled => b.copy_from_slice(&out[first..first + 8]),
-                Lookup::Busy => return None,
-            }
+            b = self.fill_bounds_block(cache, top, first)?;
         }
         Some([0, 1, 2, 3].map(|c| [b[2 * c], b[2 * c + 1]]))
+    }
+
+    /// [`Self::cached_child_bounds`] where the cache does not hold patch `top`'s bounds block:
+    /// the block computed and cached, its words `first..first + 8` returned (`None` while
+    /// another thread fills it). Out of line: the common path stays short.
+    #[cold]
+    #[inline(never)]
+    fn fill_bounds_block(&self, cache: &TileCache, top: u32, first: usize) -> Option<[f32; 8]> {
+        let mut block = [0f32; 2 * patch::MAX_CACHED_PER_PATCH];
+        let out = &mut block[..self.bounds_block_words()];
+        match cache.get_or_fill(self.bounds_tile(top), out, |out| {
+            self.sub_bounds_block(top, out)
+        }) {
+            Lookup::Hit | Lookup::Filled => out[first..first + 8].try_into().ok(),
+            Lookup::Busy => None,
+        }
     }
 
     /// The tile of patch `top`'s bounds block.

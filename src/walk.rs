@@ -544,8 +544,17 @@ impl<D: Displacement> Walker<'_, D> {
                 shells[c] = Some(crossings);
             }
         }
-        // Ties in order of the children.
-        order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        // Nearest first, ties in order of the children: an insertion sort of four (the ones
+        // before `i` are sorted, and of lower child numbers), in less code than a general sort.
+        for i in 1..4 {
+            let x = order[i];
+            let mut j = i;
+            while j > 0 && order[j - 1].0.total_cmp(&x.0).is_gt() {
+                order[j] = order[j - 1];
+                j -= 1;
+            }
+            order[j] = x;
+        }
         if let Some(first) = self
             .rows_leaves
             .filter(|_| !self.mesh.splits_cells(region.m / 2))

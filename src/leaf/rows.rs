@@ -565,6 +565,28 @@ pub(crate) fn trace_split_region<D: Displacement>(
             });
         }
     }
+    trace_split_computed(mesh, corners, patch, tile, ray, range, query, stats)
+}
+
+/// [`trace_split_region`] where the cache does not hold the region's split block (or it was
+/// overwritten while its boxes were read): the block computed, and cached where there is room,
+/// its children traced from it. Out of line: the common path stays short.
+#[cold]
+#[inline(never)]
+#[allow(clippy::too_many_arguments)]
+fn trace_split_computed<D: Displacement>(
+    mesh: &DisplacedMesh<D>,
+    corners: &BaseCorners,
+    patch: &Patch,
+    tile: u64,
+    ray: &WalkRay,
+    range: [f32; 2],
+    query: Query,
+    stats: &mut WalkStats,
+) -> Option<MicroHit> {
+    let part = child_tile_words(patch.m);
+    let len = split_block_words(patch.m);
+    let [tmin, tmax] = range;
     with_scratch(|scratch| {
         let Scratch {
             split, vertices: v, ..
