@@ -3,13 +3,13 @@
 //! `cargo run --release --example trace_only -- terrain 16 20000 [passes] [cache-bytes] [patches-per-side]`
 //! (`CAMERA=1`: the scene camera's rays instead, an image `count` pixels wide at 4:3, as the
 //! bench traces; `DIFFUSE=1` with it: one cosine-distributed bounce from each camera hit, as
-//! `bench --rays diffuse`; `PRETESS=1`: trace the same microtriangles pre-tessellated, for
+//! `bench --rays diffuse`; `PRETESS=1`: trace the same microtriangles pre-tessellated (Embree's default flags, as the bench's `pretess`), for
 //! comparison)
 
 use std::sync::Arc;
 
 use microwalk::embree::Device;
-use microwalk::lab::compare::{pretess_scene, walk_scene};
+use microwalk::lab::compare::{pretess_scene_with_flags, walk_scene};
 use microwalk::mesh::DisplacedMesh;
 
 fn main() -> microwalk::Result<()> {
@@ -20,7 +20,11 @@ fn main() -> microwalk::Result<()> {
     let passes: usize = args.get(4).and_then(|s| s.parse().ok()).unwrap_or(1);
     let spec = microwalk::lab::scenes::builtin(name)?;
     let camera = spec.camera;
-    let device = Device::with_config("threads=1")?;
+    let device = if std::env::var_os("DEVICE_DEFAULT").is_some() {
+        Device::new()?
+    } else {
+        Device::with_config("threads=1")?
+    };
     let mut mesh = DisplacedMesh::new(spec.mesh, n, spec.displacement)?;
     if let Some(p) = args.get(6).and_then(|s| s.parse().ok()) {
         mesh = mesh.with_patches(p)?;
@@ -35,7 +39,7 @@ fn main() -> microwalk::Result<()> {
         microwalk::lab::rays::random_rays(&mesh, count, 1)
     };
     let scene = if std::env::var("PRETESS").is_ok() {
-        pretess_scene(&device, &mesh, 4 << 30)?
+        pretess_scene_with_flags(&device, &mesh, 4 << 30, microwalk::ffi::RTC_SCENE_FLAG_NONE)?
     } else {
         walk_scene(&device, &mesh)?
     };
@@ -48,18 +52,50 @@ fn main() -> microwalk::Result<()> {
         rays
     };
     let count = rays.len();
+    let twice = std::env::var_os("TWICE").is_some();
+    let threads: usize = std::env::var("THREADS")
+        .ok()
+        .and_then(|t| t.parse().ok())
+        .unwrap_or(1);
     let mut best = f64::INFINITY;
     for pass in 0..passes {
         let start = std::time::Instant::now();
-        let hits = rays
-            .iter()
-            .filter(|r| {
-                if std::env::var_os("TWICE").is_some() {
-                    std::hint::black_box(scene.intersect1(r));
-                }
-                scene.intersect1(r).is_some()
+        let trace = |rays: &[microwalk::embree::Ray]| {
+            rays.iter()
+                .filter(|r| {
+                    if twice {
+                        std::hint::black_box(scene.intersect1(r));
+                    }
+                    scene.intersect1(r).is_some()
+                })
+                .count()
+        };
+        let hits = if std::env::var_os("RAYON").is_some() {
+            let (hits, _) = microwalk::lab::metrics::trace(&scene, &rays);
+            hits.iter().filter(|h| h.is_some()).count()
+        } else if threads > 1 {
+            // Chunks of 256 rays taken in turn by the threads, as the bench's trace does.
+            let next = std::sync::atomic::AtomicUsize::new(0);
+            std::thread::scope(|s| {
+                let workers: Vec<_> = (0..threads)
+                    .map(|_| {
+                        s.spawn(|| {
+                            let mut hits = 0;
+                            loop {
+                                let at = next.fetch_add(256, std::sync::atomic::Ordering::Relaxed);
+                                if at >= rays.len() {
+                                    return hits;
+                                }
+                                hits += trace(&rays[at..(at + 256).min(rays.len())]);
+                            }
+                        })
+                    })
+                    .collect();
+                workers.into_iter().map(|w| w.join().unwrap()).sum()
             })
-            .count();
+        } else {
+            trace(&rays)
+        };
         let ns = start.elapsed().as_nanos() as f64 / count as f64;
         if pass > 0 {
             best = best.min(ns);
