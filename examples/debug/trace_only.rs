@@ -1,10 +1,18 @@
 //! Traces seeded random rays with the walk only (for profiling with callgrind), `passes` times
-//! over the same rays (the later passes find the heights the first one cached).
+//! over the same rays (the later passes find the heights the first one cached), and prints each
+//! pass's time a ray, the fastest warm pass's, and (on standard error) the build's two parts.
 //! `cargo run --release --example trace_only -- terrain 16 20000 [passes] [cache-bytes] [patches-per-side]`
-//! (`CAMERA=1`: the scene camera's rays instead, an image `count` pixels wide at 4:3, as the
-//! bench traces; `DIFFUSE=1` with it: one cosine-distributed bounce from each camera hit, as
-//! `bench --rays diffuse`; `PRETESS=1`: trace the same microtriangles pre-tessellated (Embree's default flags, as the bench's `pretess`), for
-//! comparison)
+//!
+//! - `CAMERA=1`: the scene camera's rays instead, an image `count` pixels wide at 4:3, as the
+//!   bench traces; `DIFFUSE=1` with it: one cosine-distributed bounce from each camera hit, as
+//!   `bench --rays diffuse`;
+//! - `PRETESS=1`: the same microtriangles pre-tessellated (Embree's default flags, as the
+//!   bench's `pretess`), for comparison;
+//! - `TWICE=1`: each ray traced twice in a row (the second finds what it reads in the
+//!   processor's caches: the difference from one trace is the time spent waiting on memory);
+//! - `THREADS=T`: T threads taking chunks of 256 rays in turn; `RAYON=1`: the bench's own
+//!   trace (`lab::metrics::trace`); `DEVICE_DEFAULT=1`: Embree's default device (all threads
+//!   for the build) instead of one thread.
 
 use std::sync::Arc;
 
@@ -25,6 +33,7 @@ fn main() -> microwalk::Result<()> {
     } else {
         Device::with_config("threads=1")?
     };
+    let built = std::time::Instant::now();
     let mut mesh = DisplacedMesh::new(spec.mesh, n, spec.displacement)?;
     if let Some(p) = args.get(6).and_then(|s| s.parse().ok()) {
         mesh = mesh.with_patches(p)?;
@@ -38,11 +47,17 @@ fn main() -> microwalk::Result<()> {
     } else {
         microwalk::lab::rays::random_rays(&mesh, count, 1)
     };
+    let meshed = built.elapsed();
     let scene = if std::env::var("PRETESS").is_ok() {
         pretess_scene_with_flags(&device, &mesh, 4 << 30, microwalk::ffi::RTC_SCENE_FLAG_NONE)?
     } else {
         walk_scene(&device, &mesh)?
     };
+    eprintln!(
+        "mesh built in {:.1} ms, scene in {:.1} ms",
+        meshed.as_secs_f64() * 1e3,
+        (built.elapsed() - meshed).as_secs_f64() * 1e3
+    );
     let rays = if std::env::var("DIFFUSE").is_ok() {
         // The bounces of the walk's own hits (the same as pretess's).
         let hits: Vec<_> = rays.iter().map(|r| scene.intersect1(r)).collect();
