@@ -307,27 +307,15 @@ pub(crate) fn walk_with<D: Displacement>(
     let patch = mesh.patch(patch_id);
     let corners = mesh.base_corners(patch.prim);
     let bounds = mesh.patch_bounds(patch_id);
+    let flat = bounds[0] == bounds[1];
     let rows_leaves = mesh.leaf_split_tile(patch_id, 0);
-    let walker = Start {
-        mesh,
-        patch_id,
-        patch,
-        corners,
-        ray,
-        range: [tmin, tmax],
-        query,
-        rows_leaves,
-    };
-    if bounds[0] == bounds[1] {
-        let mut w = walker.walker(stats);
-        w.flat();
-        return w.best;
-    }
-    if rows_leaves.is_some() && mesh.splits(&patch) {
+    // Where leaves are traced by rows, regions are ordered by their hulls, the patch's first:
+    // a ray that misses the patch's hull (as about half of those Embree sends do) needs no
+    // walker.
+    let (mut hull_route, mut projected) = (None, [Projected::ZERO; 3]);
+    if !flat && rows_leaves.is_some() && mesh.splits(&patch) {
         // The bounds block is read first, once the hull ray is ready.
-        let tile = mesh.bounds_tile(patch_id);
-        mesh.prefetch_tag(tile);
-        // Regions are ordered by their hulls, the patch's first.
+        mesh.prefetch_tag(mesh.bounds_tile(patch_id));
         let make = || {
             let heights = mesh.info(patch.prim).bounds;
             let rounding = corners.rounding(heights);
@@ -343,21 +331,56 @@ pub(crate) fn walk_with<D: Displacement>(
                 &own
             }
         };
-        let (a, b, c) = (
+        // Projected one by one (an array's `map` is not inlined here).
+        projected = [
             hull.project(&patch.corners[0]),
             hull.project(&patch.corners[1]),
             hull.project(&patch.corners[2]),
-        );
-        // A ray that misses the patch's hull (as about half of those Embree sends do) needs no
-        // walker.
-        hull.entry([&a, &b, &c], bounds, [tmin as f64, tmax as f64])?;
-        let mut w = walker.walker(stats);
-        w.rounding = *rounding;
-        w.hull = Some(hull);
-        w.descend(patch, bounds, patch_id, 0, 0, Some([&a, &b, &c]));
+        ];
+        let [a, b, c] = &projected;
+        hull.entry([a, b, c], bounds, [tmin as f64, tmax as f64])?;
+        hull_route = Some((hull, *rounding));
+    }
+    let mut w = Walker {
+        mesh,
+        prim: patch.prim,
+        top: patch_id,
+        source: mesh
+            .tile(patch_id, 0, 0, &patch)
+            .map_or(Heights::Computed, Heights::Tile),
+        heights: [0.0; MAX_TILE_VERTICES],
+        corners,
+        patch,
+        ray,
+        rounding: DVec3::ZERO,
+        sigma: mesh.info(patch.prim).sigma as f64,
+        n: mesh.n() as i32,
+        m: (mesh.n() / mesh.patches_per_side()) as i32,
+        tmin,
+        tmax,
+        query,
+        // |side| is |d| |n| times the distance of the ray from the vertex's line (at most, for
+        // skew lines); |n| <= 1 for blends of unit normals, displaced points are within
+        // `rounding` of their lines, and twice that covers the lines of interior grid points.
+        tie: 2.0 * mesh.info(patch.prim).rounding as f64 * ray.line.d.length(),
+        ties: [[0; 3]; MAX_TIES],
+        tie_count: 0,
+        best: None,
+        rows_leaves,
+        hull: None,
+        stats,
+    };
+    if flat {
+        w.flat();
         return w.best;
     }
-    let mut w = walker.walker(stats);
+    if let Some((hull, rounding)) = hull_route {
+        w.rounding = rounding;
+        w.hull = Some(hull);
+        let [a, b, c] = &projected;
+        w.descend(patch, bounds, patch_id, 0, 0, Some([a, b, c]));
+        return w.best;
+    }
     let crossings = mesh
         .patch_shell_of(patch_id, &patch, &corners)
         .crossings(&ray.line);
@@ -370,65 +393,6 @@ pub(crate) fn walk_with<D: Displacement>(
         w.intervals(&crossings);
     }
     w.best
-}
-
-/// What a walk of a patch starts from, to make its [`Walker`] once it is needed.
-struct Start<'a, D: Displacement> {
-    mesh: &'a DisplacedMesh<D>,
-    patch_id: u32,
-    patch: Patch,
-    corners: BaseCorners,
-    ray: &'a WalkRay,
-    range: [f32; 2],
-    query: Query,
-    rows_leaves: Option<u64>,
-}
-
-impl<'a, D: Displacement> Start<'a, D> {
-    /// The walker of the patch, at its start.
-    #[inline]
-    fn walker(&self, stats: &'a mut WalkStats) -> Walker<'a, D> {
-        let Start {
-            mesh,
-            patch_id,
-            patch,
-            corners,
-            ray,
-            range: [tmin, tmax],
-            query,
-            rows_leaves,
-        } = *self;
-        Walker {
-            mesh,
-            prim: patch.prim,
-            top: patch_id,
-            source: mesh
-                .tile(patch_id, 0, 0, &patch)
-                .map_or(Heights::Computed, Heights::Tile),
-            heights: [0.0; MAX_TILE_VERTICES],
-            corners,
-            patch,
-            ray,
-            rounding: DVec3::ZERO,
-            sigma: mesh.info(patch.prim).sigma as f64,
-            n: mesh.n() as i32,
-            m: (mesh.n() / mesh.patches_per_side()) as i32,
-            tmin,
-            tmax,
-            query,
-            // |side| is |d| |n| times the distance of the ray from the vertex's line (at most,
-            // for skew lines); |n| <= 1 for blends of unit normals, displaced points are within
-            // `rounding` of their lines, and twice that covers the lines of interior grid
-            // points.
-            tie: 2.0 * mesh.info(patch.prim).rounding as f64 * ray.line.d.length(),
-            ties: [[0; 3]; MAX_TIES],
-            tie_count: 0,
-            best: None,
-            rows_leaves,
-            hull: None,
-            stats,
-        }
-    }
 }
 
 /// Whether `ray` comes into (or within rounding of) the shell of patch `id`, which is `patch`,

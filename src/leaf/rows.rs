@@ -538,7 +538,14 @@ pub(crate) fn trace_split_region<D: Displacement>(
     debug_assert!(culls_grandchildren(patch.m));
     let part = child_tile_words(patch.m);
     let len = split_block_words(patch.m);
-    let [tmin, tmax] = range;
+    let call = Call {
+        corners,
+        region: patch,
+        n: mesh.n(),
+        ray,
+        range,
+        query,
+    };
     if let Some(found) = mesh.cached_tile(tile, len) {
         let mut boxes = [0.0; BOX_WORDS];
         found.copy_to(0, &mut boxes);
@@ -550,43 +557,39 @@ pub(crate) fn trace_split_region<D: Displacement>(
                     found.prefetch(BOX_WORDS + c * part, part);
                 }
             }
-            return nearest_child(&enter, tmax, query, |c, t_hi| {
+            return nearest_child(&enter, range[1], query, |c, t_hi| {
                 let child = patch.child(c);
-                let call = Call {
-                    corners,
-                    region: &child,
-                    n: mesh.n(),
-                    ray,
-                    range: [tmin, t_hi],
-                    query,
-                };
+                let call = call.child(&child, t_hi);
                 let boxes = found_boxes(found.part(BOX_WORDS + c * part, part), ray, call.range);
                 with_scratch(|scratch| trace_tile(mesh, None, &call, boxes, scratch, stats))
             });
         }
     }
-    trace_split_computed(mesh, corners, patch, tile, ray, range, query, stats)
+    trace_split_computed(mesh, &call, tile, stats)
 }
 
-/// [`trace_split_region`] where the cache does not hold the region's split block (or it was
-/// overwritten while its boxes were read): the block computed, and cached where there is room,
-/// its children traced from it. Out of line: the common path stays short.
+/// [`trace_split_region`] of `call`'s region where the cache does not hold its split block
+/// (tile `tile`), or it was overwritten while its boxes were read: the block computed, and
+/// cached where there is room, its children traced from it. Out of line: the common path stays
+/// short.
 #[cold]
 #[inline(never)]
-#[allow(clippy::too_many_arguments)]
 fn trace_split_computed<D: Displacement>(
     mesh: &DisplacedMesh<D>,
-    corners: &BaseCorners,
-    patch: &Patch,
+    call: &Call,
     tile: u64,
-    ray: &WalkRay,
-    range: [f32; 2],
-    query: Query,
     stats: &mut WalkStats,
 ) -> Option<MicroHit> {
+    let Call {
+        corners,
+        region: patch,
+        ray,
+        range,
+        query,
+        ..
+    } = *call;
     let part = child_tile_words(patch.m);
     let len = split_block_words(patch.m);
-    let [tmin, tmax] = range;
     with_scratch(|scratch| {
         let Scratch {
             split, vertices: v, ..
@@ -595,16 +598,9 @@ fn trace_split_computed<D: Displacement>(
         let computed = mesh.cached_or(tile, block, |out| split_block(mesh, corners, patch, out, v));
         stats.heights += computed as u64 * patch.vertex_count() as u64;
         let enter = entries(&block[..BOX_WORDS], ray, range);
-        nearest_child(&enter, tmax, query, |c, t_hi| {
+        nearest_child(&enter, range[1], query, |c, t_hi| {
             let child = patch.child(c);
-            let call = Call {
-                corners,
-                region: &child,
-                n: mesh.n(),
-                ray,
-                range: [tmin, t_hi],
-                query,
-            };
+            let call = call.child(&child, t_hi);
             let (boxes, heights) = block[BOX_WORDS + c * part..][..part].split_at(BOX_WORDS);
             let enter = entries(boxes, ray, call.range);
             let heights = Heights::Values(heights);
@@ -898,8 +894,9 @@ fn entries_avx(
     enter
 }
 
-/// What [`trace`] is asked: `region` (at most [`MAX_SIDE`] cells a side) of the triangle with
-/// corners `corners`, in a grid of `n` cells a side, against `ray` with `t` in `range`.
+/// What [`trace`] is asked: `region` (at most [`MAX_SIDE`] cells a side, or, for a region
+/// traced two levels down, the call its children's are made from) of the triangle with corners
+/// `corners`, in a grid of `n` cells a side, against `ray` with `t` in `range`.
 #[derive(Clone, Copy)]
 pub(crate) struct Call<'a> {
     pub corners: &'a BaseCorners,
@@ -908,6 +905,18 @@ pub(crate) struct Call<'a> {
     pub ray: &'a WalkRay,
     pub range: [f32; 2],
     pub query: Query,
+}
+
+impl Call<'_> {
+    /// The same call for `child`, a child of its region, with `t` up to `t_hi`.
+    #[inline]
+    fn child<'b>(&'b self, child: &'b Patch, t_hi: f32) -> Call<'b> {
+        Call {
+            region: child,
+            range: [self.range[0], t_hi],
+            ..*self
+        }
+    }
 }
 
 /// A patch's heights and where the ray enters its children's boxes ([`entries`]).
@@ -974,7 +983,7 @@ fn trace_lanes<const AVX2: bool>(
     };
     let Call {
         region,
-        range: [tmin, tmax],
+        range: [_, tmax],
         query,
         ..
     } = *call;
@@ -997,12 +1006,7 @@ fn trace_lanes<const AVX2: bool>(
                 }
             }
         }
-        let child_call = Call {
-            region: &child,
-            range: [tmin, t_hi],
-            ..*call
-        };
-        trace_region::<AVX2>(&child_call, v, stats)
+        trace_region::<AVX2>(&call.child(&child, t_hi), v, stats)
     })
 }
 
