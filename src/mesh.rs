@@ -16,7 +16,7 @@ use crate::error::{Error, Result};
 use crate::grid::{Cell, GridVertex};
 use crate::leaf::rows;
 use crate::patch::{self, Patch};
-use crate::shell::Shell;
+use crate::shell::{HullFrame, SLAB_WORDS, Shell};
 
 /// The largest grid resolution: `N²` microtriangle indices must fit in a `u32`.
 pub const MAX_N: u32 = 32768;
@@ -317,6 +317,9 @@ impl BaseCorners {
         (p, n)
     }
 }
+
+/// The most words of a patch's bounds block ([`DisplacedMesh::bounds_block_words`]).
+const MAX_BOUNDS_BLOCK: usize = (8 + 4 * SLAB_WORDS) * patch::MAX_CACHED_PER_PATCH / 4;
 
 /// A new [`DisplacedMesh::uid`].
 fn next_uid() -> u64 {
@@ -867,7 +870,56 @@ impl<D: Displacement> DisplacedMesh<D> {
         depth: u32,
         index: usize,
     ) -> Option<[[f32; 2]; 4]> {
-        let first = 2 * self.cache_slot(top, depth, index, 0)?;
+        let mut b = [0f32; 8];
+        self.cached_siblings(top, depth, index, &mut b)?;
+        Some([0, 1, 2, 3].map(|c| [b[2 * c], b[2 * c + 1]]))
+    }
+
+    /// Patch `top`'s bounds block, to be read in place ([`Found::intact`] after), where the
+    /// walk orders the hierarchy by hulls ([`Self::leaf_split_tile`]) and the block keeps the
+    /// slabs ([`HullFrame::slabs`]) of its sub-triangles: looked up, or filled now. `None`
+    /// otherwise, without a cache, or where the cache does not hold the block (another thread
+    /// is filling it, or it has no room for it).
+    #[inline]
+    pub(crate) fn hull_block(&self, top: u32) -> Option<Found<'_>> {
+        if !self.split_leaves || self.cached_levels == 0 {
+            return None;
+        }
+        let cache = self.cache.as_ref()?;
+        let (tile, len) = (self.bounds_tile(top), self.bounds_block_words());
+        cache
+            .find(tile, len)
+            .or_else(|| self.fill_hull_block(cache, top))
+    }
+
+    /// [`Self::hull_block`] where the cache does not hold it: filled, then looked up again.
+    #[cold]
+    #[inline(never)]
+    fn fill_hull_block<'a>(&'a self, cache: &'a TileCache, top: u32) -> Option<Found<'a>> {
+        let mut block = [0f32; MAX_BOUNDS_BLOCK];
+        let words = &mut block[..self.bounds_block_words()];
+        let tile = self.bounds_tile(top);
+        match cache.get_or_fill(tile, words, |words| self.sub_bounds_block(top, words)) {
+            Lookup::Busy => None,
+            Lookup::Hit | Lookup::Filled => cache.find(tile, words.len()),
+        }
+    }
+
+    /// Where in a bounds block the entries of the children of the region at `depth`, number
+    /// `index` of its level, begin: their bounds (a pair of floats each), then, in a
+    /// [`Self::hull_block`], their slabs. `None` below the cached levels.
+    #[inline]
+    pub(crate) fn siblings_at(&self, depth: u32, index: usize) -> Option<usize> {
+        Some(self.sibling_words() * (self.cache_slot(0, depth, index, 0)? / 4))
+    }
+
+    /// The first `out.len()` words of the entries in patch `top`'s bounds block of the
+    /// children of the region at `depth`, number `index` of its level (their bounds, then
+    /// their slabs where the block keeps them), read or filled as
+    /// [`Self::cached_child_bounds`] says.
+    #[inline]
+    fn cached_siblings(&self, top: u32, depth: u32, index: usize, out: &mut [f32]) -> Option<()> {
+        let first = self.siblings_at(depth, index)?;
         let cache = self.cache.as_ref()?;
         let tile = self.bounds_tile(top);
         let len = self.bounds_block_words();
@@ -875,25 +927,33 @@ impl<D: Displacement> DisplacedMesh<D> {
             // The deeper levels' entries are read next: all the block's lines at once.
             cache.prefetch_block(tile, len);
         }
-        let mut b = [0f32; 8];
-        if !cache.get_words(tile, len, first, &mut b) {
-            b = self.fill_bounds_block(cache, top, first)?;
+        if !cache.get_words(tile, len, first, out) {
+            self.fill_bounds_block(cache, top, first, out)?;
         }
-        Some([0, 1, 2, 3].map(|c| [b[2 * c], b[2 * c + 1]]))
+        Some(())
     }
 
-    /// [`Self::cached_child_bounds`] where the cache does not hold patch `top`'s bounds block:
-    /// the block computed and cached, its words `first..first + 8` returned (`None` while
-    /// another thread fills it). Out of line: the common path stays short.
+    /// [`Self::cached_siblings`] where the cache does not hold patch `top`'s bounds block:
+    /// the block computed and cached, its words from `first` on written to `out` (`None`
+    /// while another thread fills it). Out of line: the common path stays short.
     #[cold]
     #[inline(never)]
-    fn fill_bounds_block(&self, cache: &TileCache, top: u32, first: usize) -> Option<[f32; 8]> {
-        let mut block = [0f32; 2 * patch::MAX_CACHED_PER_PATCH];
-        let out = &mut block[..self.bounds_block_words()];
-        match cache.get_or_fill(self.bounds_tile(top), out, |out| {
-            self.sub_bounds_block(top, out)
+    fn fill_bounds_block(
+        &self,
+        cache: &TileCache,
+        top: u32,
+        first: usize,
+        out: &mut [f32],
+    ) -> Option<()> {
+        let mut block = [0f32; MAX_BOUNDS_BLOCK];
+        let words = &mut block[..self.bounds_block_words()];
+        match cache.get_or_fill(self.bounds_tile(top), words, |words| {
+            self.sub_bounds_block(top, words)
         }) {
-            Lookup::Hit | Lookup::Filled => out[first..first + 8].try_into().ok(),
+            Lookup::Hit | Lookup::Filled => {
+                out.copy_from_slice(&words[first..first + out.len()]);
+                Some(())
+            }
             Lookup::Busy => None,
         }
     }
@@ -904,11 +964,18 @@ impl<D: Displacement> DisplacedMesh<D> {
         self.height_tiles + top as u64
     }
 
-    /// Words of a patch's bounds block: a pair of floats for each sub-triangle of the cached
-    /// levels (by [`patch::cache_slot`]).
+    /// Words of a patch's bounds block: for each group of four siblings of the cached levels
+    /// (by [`patch::cache_slot`]), their [`Self::sibling_words`].
     #[inline]
     fn bounds_block_words(&self) -> usize {
-        2 * patch::cached_per_patch(self.cached_levels)
+        self.sibling_words() * patch::cached_per_patch(self.cached_levels) / 4
+    }
+
+    /// Words of four siblings' entries in a bounds block: a pair of floats each (their bounds),
+    /// then, where the walk orders the hierarchy by hulls, their slabs.
+    #[inline]
+    fn sibling_words(&self) -> usize {
+        8 + if self.split_leaves { 4 * SLAB_WORDS } else { 0 }
     }
 
     /// Patch `top`'s bounds block: the bounds of its sub-triangles of the cached levels (lower
@@ -918,6 +985,7 @@ impl<D: Displacement> DisplacedMesh<D> {
         fn visit<D: Displacement>(
             mesh: &DisplacedMesh<D>,
             c: &BaseCorners,
+            frame: Option<&HullFrame>,
             region: &Patch,
             bounds: [f32; 2],
             (depth, index): (u32, usize),
@@ -928,13 +996,29 @@ impl<D: Displacement> DisplacedMesh<D> {
                     return;
                 };
                 let b = mesh.bounds_within(c, child, bounds);
-                out[2 * slot..2 * slot + 2].copy_from_slice(&b);
-                visit(mesh, c, child, b, (depth + 1, 4 * index + k), out);
+                let at = mesh.sibling_words() * (slot / 4);
+                out[at + 2 * k..at + 2 * k + 2].copy_from_slice(&b);
+                if let Some(frame) = frame {
+                    let slabs = at + 8 + SLAB_WORDS * k;
+                    out[slabs..slabs + SLAB_WORDS].copy_from_slice(&frame.slabs(&child.corners, b));
+                }
+                visit(mesh, c, frame, child, b, (depth + 1, 4 * index + k), out);
             }
         }
         let patch = self.patch(top);
         let c = self.base_corners(patch.prim);
-        visit(self, &c, &patch, self.patch_bounds(top), (0, 0), out);
+        let frame = self
+            .split_leaves
+            .then(|| HullFrame::new(&c.corner_lines(), self.n));
+        visit(
+            self,
+            &c,
+            frame.as_ref(),
+            &patch,
+            self.patch_bounds(top),
+            (0, 0),
+            out,
+        );
     }
 
     /// The displacement's bounds over `region` (of the triangle with corners `c`) clamped into

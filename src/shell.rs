@@ -259,7 +259,8 @@ mod tests {
     use super::*;
 
     /// The hull's slabs in SSE2 and AVX registers (where the processor has AVX) give what the
-    /// scalar form gives, bit for bit, rays along a slab and infinite reciprocals included.
+    /// scalar form gives, bit for bit, rays along a slab and infinite reciprocals included; and
+    /// so do slabs kept in single precision ([`HullRay::slab_entries`]).
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn hull_spans_in_sse2_and_avx_are_the_scalar_ones() {
@@ -274,7 +275,7 @@ mod tests {
                 _ => x,
             }
         };
-        let (mut met, mut missed) = (0, 0);
+        let (mut met, mut missed, mut slabs_met) = (0, 0, 0);
         for case in 0..20_000 {
             let scale = [1e-6, 1.0, 1e3, 1e12][case % 4];
             let finite = |r: &mut crate::leaf::Rng| r.signed() as f64 * scale;
@@ -290,6 +291,7 @@ mod tests {
                 normals: [[0.0; 4]; 3],
                 origin: std::array::from_fn(|_| finite(&mut r)),
                 inverse: [0.0; 4],
+                origin_rel: std::array::from_fn(|_| finite(&mut r)),
                 pad: std::array::from_fn(|_| (r.next() as f64) * scale * 1e-6),
                 n: 1.0,
             };
@@ -313,8 +315,27 @@ mod tests {
                 Some(_) => met += 1,
                 None => missed += 1,
             }
+            // Slabs kept in single precision, met from the origin relative to them.
+            let slabs: [f32; 4 * SLAB_WORDS] = std::array::from_fn(|i| {
+                let x = finite(&mut r) as f32;
+                if i % SLAB_WORDS < 4 { x } else { x.abs() + x }
+            });
+            let range = if case % 2 == 0 {
+                [-f64::MAX, f64::MAX]
+            } else {
+                [finite(&mut r).min(0.0), finite(&mut r).abs()]
+            };
+            let entries = |e: [Option<f64>; 4]| e.map(|e| e.map(f64::to_bits));
+            let lanes = entries(hull.slab_entries_lanes(&slabs, range));
+            if avx {
+                // SAFETY: the processor supports AVX.
+                let avx = unsafe { hull.slab_entries_avx(&slabs, range) };
+                assert_eq!(entries(avx), lanes, "slabs, AVX: {hull:?} {slabs:?}");
+            }
+            slabs_met += lanes.iter().filter(|e| e.is_some()).count();
         }
         assert!(met > 1000 && missed > 1000, "{met} {missed}");
+        assert!(slabs_met > 1000 && slabs_met < 70_000, "{slabs_met}");
     }
 
     fn crossing(t: f64, entering: bool, near: bool) -> Crossing {
@@ -507,6 +528,9 @@ pub(crate) struct HullRay {
     /// where the ray runs along the slab).
     origin: [f64; 4],
     inverse: [f64; 4],
+    /// Per direction, the origin's projection less the first corner's base point's: where
+    /// [`HullFrame::slabs`] measure from.
+    origin_rel: [f64; 4],
     /// Per direction, how far a displaced point's projection can be from its exact one's, with
     /// more than this arithmetic's own rounding.
     pad: [f64; 4],
@@ -528,21 +552,96 @@ impl Projected {
         p: [0.0; 4],
         m: [0.0; 4],
     };
+}
 
-    /// The projection of the midpoint of the grid points projected to `self` and `other`: the
-    /// mean of theirs (projections are affine in the grid point). It differs from
-    /// [`HullRay::project`]'s by rounding (an ulp of the largest projection per halving, a few
-    /// dozen over the deepest hierarchy), far below the hull's pad (`1e-12` of it).
-    #[inline(always)]
-    pub(crate) fn midpoint(&self, other: &Projected) -> Projected {
-        // A loop, not an array's map (which does not inline here).
-        let mut out = Projected::ZERO;
+/// Words of a region's slabs ([`HullFrame::slabs`]).
+pub(crate) const SLAB_WORDS: usize = 8;
+
+/// The half of a [`HullRay`] that does not depend on the ray: the four directions, and per
+/// corner of the triangle its exact line's projections on them. A region's slabs follow from
+/// them alone ([`HullFrame::slabs`]), so they can be computed once and kept.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct HullFrame {
+    dirs: [DVec3; 4],
+    points: [[f64; 4]; 3],
+    normals: [[f64; 4]; 3],
+    n: f64,
+}
+
+impl HullFrame {
+    /// The frame of the triangle whose corners' exact lines are `corners`, in a grid of `n`
+    /// cells a side.
+    pub(crate) fn new(corners: &[(DVec3, DVec3); 3], n: u32) -> HullFrame {
+        let [a, b, c] = [corners[0].0, corners[1].0, corners[2].0];
+        let face = (b - a).cross(c - a);
+        let dirs = [
+            face,
+            (b - a).cross(face),
+            (c - b).cross(face),
+            (a - c).cross(face),
+        ];
+        let (mut points, mut normals) = ([[0.0; 4]; 3], [[0.0; 4]; 3]);
+        for (k, v) in dirs.iter().enumerate() {
+            for (l, corner) in corners.iter().enumerate() {
+                points[l][k] = v.dot(corner.0);
+                normals[l][k] = v.dot(corner.1);
+            }
+        }
+        HullFrame {
+            dirs,
+            points,
+            normals,
+            n: n as f64,
+        }
+    }
+
+    /// The slabs of the hull of the region with grid corners `corners` over heights `bounds`:
+    /// per direction the least, then per direction the greatest projection of its six corners
+    /// (those [`HullRay::entry`] takes the extremes of), less the triangle's first corner's base
+    /// point's, rounded outwards to single precision. [`HullRay::slab_entries`] meets them.
+    pub(crate) fn slabs(
+        &self,
+        corners: &[crate::grid::GridVertex; 3],
+        bounds: [f32; 2],
+    ) -> [f32; SLAB_WORDS] {
+        let (lo, hi) = (bounds[0] as f64, bounds[1] as f64);
+        let c = corners.map(|g| project(&self.points, &self.normals, self.n, &g));
+        let mut out = [0.0; SLAB_WORDS];
         for k in 0..4 {
-            out.p[k] = (self.p[k] + other.p[k]) * 0.5;
-            out.m[k] = (self.m[k] + other.m[k]) * 0.5;
+            let (mut min, mut max) = (f64::INFINITY, f64::NEG_INFINITY);
+            for p in &c {
+                for h in [lo, hi] {
+                    let x = p.p[k] + h * p.m[k];
+                    min = min.min(x);
+                    max = max.max(x);
+                }
+            }
+            let from = self.points[0][k];
+            out[k] = crate::displacement::round_down(min - from);
+            out[4 + k] = crate::displacement::round_up(max - from);
         }
         out
     }
+}
+
+/// Grid point `g`'s exact line projected, from the projections of the corners' (`points`,
+/// `normals`) in a grid of `n` cells a side: affine in the grid point.
+#[inline(always)]
+fn project(
+    points: &[[f64; 4]; 3],
+    normals: &[[f64; 4]; 3],
+    n: f64,
+    g: &crate::grid::GridVertex,
+) -> Projected {
+    let w = [g[0] as f64 / n, g[1] as f64 / n, g[2] as f64 / n];
+    // Direction by direction in lanes.
+    let (p, m) = (points, normals);
+    let mut out = Projected::ZERO;
+    for k in 0..4 {
+        out.p[k] = w[0] * p[0][k] + w[1] * p[1][k] + w[2] * p[2][k];
+        out.m[k] = w[0] * m[0][k] + w[1] * m[1][k] + w[2] * m[2][k];
+    }
+    out
 }
 
 impl HullRay {
@@ -557,24 +656,19 @@ impl HullRay {
         rounding: DVec3,
         height: f64,
     ) -> HullRay {
-        let [a, b, c] = [corners[0].0, corners[1].0, corners[2].0];
-        let face = (b - a).cross(c - a);
-        let dirs = [
-            face,
-            (b - a).cross(face),
-            (c - b).cross(face),
-            (a - c).cross(face),
-        ];
+        let HullFrame {
+            dirs,
+            points,
+            normals,
+            n,
+        } = HullFrame::new(corners, n);
         // Loops, not arrays' maps (which do not inline here).
-        let (mut points, mut normals) = ([[0.0; 4]; 3], [[0.0; 4]; 3]);
         let (mut origin, mut inverse, mut pad) = ([0.0; 4], [0.0; 4], [0.0; 4]);
+        let mut origin_rel = [0.0; 4];
         let largest = |x: &[[f64; 4]; 3], k: usize| x.iter().fold(0f64, |m, v| m.max(v[k].abs()));
         for (k, v) in dirs.iter().enumerate() {
-            for (l, corner) in corners.iter().enumerate() {
-                points[l][k] = v.dot(corner.0);
-                normals[l][k] = v.dot(corner.1);
-            }
             origin[k] = v.dot(line.o);
+            origin_rel[k] = origin[k] - points[0][k];
             let d = v.dot(line.d);
             inverse[k] = if d == 0.0 { 0.0 } else { 1.0 / d };
             let scale = origin[k].abs() + largest(&points, k) + height * largest(&normals, k);
@@ -585,27 +679,16 @@ impl HullRay {
             normals,
             origin,
             inverse,
+            origin_rel,
             pad,
-            n: n as f64,
+            n,
         }
     }
 
     /// Grid point `g`'s exact line, projected.
     #[inline(always)]
     pub(crate) fn project(&self, g: &crate::grid::GridVertex) -> Projected {
-        let w = [
-            g[0] as f64 / self.n,
-            g[1] as f64 / self.n,
-            g[2] as f64 / self.n,
-        ];
-        // Direction by direction in lanes.
-        let (p, m) = (&self.points, &self.normals);
-        let mut out = Projected::ZERO;
-        for k in 0..4 {
-            out.p[k] = w[0] * p[0][k] + w[1] * p[1][k] + w[2] * p[2][k];
-            out.m[k] = w[0] * m[0][k] + w[1] * m[1][k] + w[2] * m[2][k];
-        }
-        out
+        project(&self.points, &self.normals, self.n, g)
     }
 
     /// Where the ray enters, within `[t0, t1]`, the hull of the region whose corners are
@@ -643,6 +726,69 @@ impl HullRay {
         within(self.span_avx(corners, bounds)?, range)
     }
 
+    /// Where the ray enters, within `range`, the hulls of four regions whose slabs
+    /// ([`HullFrame::slabs`], of this ray's triangle) are `slabs`, one after another: `None`
+    /// for those it misses. The same test as [`Self::entry`]'s, on slabs computed before.
+    #[inline]
+    pub(crate) fn slab_entries(
+        &self,
+        slabs: &[f32; 4 * SLAB_WORDS],
+        range: [f64; 2],
+    ) -> [Option<f64>; 4] {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the processor supports AVX, the only feature `slab_entries_avx` enables.
+            return unsafe { self.slab_entries_avx(slabs, range) };
+        }
+        self.slab_entries_lanes(slabs, range)
+    }
+
+    /// [`Self::slab_entries`] in plain arithmetic.
+    #[inline]
+    fn slab_entries_lanes(
+        &self,
+        slabs: &[f32; 4 * SLAB_WORDS],
+        range: [f64; 2],
+    ) -> [Option<f64>; 4] {
+        let mut out = [None; 4];
+        for (c, s) in slabs.chunks_exact(SLAB_WORDS).enumerate() {
+            let (mut min, mut max) = ([0.0; 4], [0.0; 4]);
+            for k in 0..4 {
+                (min[k], max[k]) = (s[k] as f64, s[4 + k] as f64);
+            }
+            out[c] = self
+                .slab_span_lanes(min, max, &self.origin_rel)
+                .and_then(|span| within(span, range));
+        }
+        out
+    }
+
+    /// [`Self::slab_entries_lanes`] in AVX registers, bit for bit.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    fn slab_entries_avx(&self, slabs: &[f32; 4 * SLAB_WORDS], range: [f64; 2]) -> [Option<f64>; 4] {
+        use std::arch::x86_64::*;
+        let (o, s) = (self.origin_rel.as_ptr(), slabs.as_ptr());
+        let mut out = [None; 4];
+        for (c, out) in out.iter_mut().enumerate() {
+            // SAFETY: `origin_rel` is four readable `f64`s, and child `c`'s slabs are the
+            // eight readable `f32`s from `c * SLAB_WORDS` (c < 4); unaligned loads take any
+            // address.
+            let (o, min, max) = unsafe {
+                let at = s.add(c * SLAB_WORDS);
+                (
+                    _mm256_loadu_pd(o),
+                    _mm256_cvtps_pd(_mm_loadu_ps(at)),
+                    _mm256_cvtps_pd(_mm_loadu_ps(at.add(4))),
+                )
+            };
+            if let Some(span) = self.slab_span_avx(min, max, o) {
+                *out = within(span, range);
+            }
+        }
+        out
+    }
+
     /// Where the ray line enters and leaves the four slabs of the region's hull (before any
     /// slack), `None` if it runs along one outside it: the four directions side by side, in
     /// plain comparisons (no value here is NaN but those of an infinite reciprocal times 0,
@@ -675,11 +821,25 @@ impl HullRay {
                 max[k] = more(max[k], y);
             }
         }
+        self.slab_span_lanes(min, max, &self.origin)
+    }
+
+    /// The tail of [`Self::span_lanes`]: where the ray line, from `origin` (per direction),
+    /// enters and leaves the slabs from `min` to `max` widened by the pad.
+    #[inline]
+    fn slab_span_lanes(
+        &self,
+        min: [f64; 4],
+        max: [f64; 4],
+        origin: &[f64; 4],
+    ) -> Option<(f64, f64)> {
+        let less = |a: f64, b: f64| if a < b { a } else { b };
+        let more = |a: f64, b: f64| if a > b { a } else { b };
         let (mut near, mut far) = ([0.0; 4], [0.0; 4]);
         let mut outside = false;
         for k in 0..4 {
             let (min, max) = (min[k] - self.pad[k], max[k] + self.pad[k]);
-            let (o, r) = (self.origin[k], self.inverse[k]);
+            let (o, r) = (origin[k], self.inverse[k]);
             let (x, y) = ((min - o) * r, (max - o) * r);
             let (a, b) = (if r > 0.0 { x } else { y }, if r > 0.0 { y } else { x });
             // A ray along the slab meets it everywhere or nowhere.
@@ -778,13 +938,6 @@ impl HullRay {
             _mm256_set1_pd(bounds[0] as f64),
             _mm256_set1_pd(bounds[1] as f64),
         );
-        let (neg_inf, inf, zero) = (
-            _mm256_set1_pd(f64::NEG_INFINITY),
-            _mm256_set1_pd(f64::INFINITY),
-            _mm256_setzero_pd(),
-        );
-        // `blendv(b, a, c)` takes `a` where `c` is set.
-        let select = |c: __m256d, a: __m256d, b: __m256d| _mm256_blendv_pd(b, a, c);
         let span = |c: &Projected| {
             let (p, m) = (load(&c.p), load(&c.m));
             let (x, y) = (
@@ -799,9 +952,33 @@ impl HullRay {
             min = _mm256_min_pd(min, x);
             max = _mm256_max_pd(max, y);
         }
+        self.slab_span_avx(min, max, load(&self.origin))
+    }
+
+    /// The tail of [`Self::span_avx`], as [`Self::slab_span_lanes`]: the same operations in
+    /// the same order.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    #[inline]
+    fn slab_span_avx(
+        &self,
+        min: std::arch::x86_64::__m256d,
+        max: std::arch::x86_64::__m256d,
+        o: std::arch::x86_64::__m256d,
+    ) -> Option<(f64, f64)> {
+        use std::arch::x86_64::*;
+        // SAFETY: `x` is four readable `f64`s; an unaligned load takes any address.
+        let load = |x: &[f64; 4]| unsafe { _mm256_loadu_pd(x.as_ptr()) };
+        let (neg_inf, inf, zero) = (
+            _mm256_set1_pd(f64::NEG_INFINITY),
+            _mm256_set1_pd(f64::INFINITY),
+            _mm256_setzero_pd(),
+        );
+        // `blendv(b, a, c)` takes `a` where `c` is set.
+        let select = |c: __m256d, a: __m256d, b: __m256d| _mm256_blendv_pd(b, a, c);
         let pad = load(&self.pad);
         let (min, max) = (_mm256_sub_pd(min, pad), _mm256_add_pd(max, pad));
-        let (o, r) = (load(&self.origin), load(&self.inverse));
+        let r = load(&self.inverse);
         let (x, y) = (
             _mm256_mul_pd(_mm256_sub_pd(min, o), r),
             _mm256_mul_pd(_mm256_sub_pd(max, o), r),

@@ -14,13 +14,13 @@
 
 use glam::{DVec3, Vec3};
 
-use crate::cache::Lookup;
+use crate::cache::{Found, Lookup};
 use crate::displacement::Displacement;
 use crate::grid::{Cell, GridVertex, across};
 use crate::mesh::{BaseCorners, DisplacedMesh, MAX_TILE_VERTICES};
 use crate::microtriangle::{WatertightRay, intersect_framed, normal, refine};
-use crate::patch::{CHILD_CORNERS, Patch};
-use crate::shell::{Crossing, Crossings, HullRay, Line, Projected, intervals};
+use crate::patch::Patch;
+use crate::shell::{Crossing, Crossings, HullRay, Line, SLAB_WORDS, intervals};
 
 /// A ray as the walk takes it.
 #[derive(Debug, Clone, Copy)]
@@ -233,6 +233,8 @@ struct Walker<'a, D: Displacement> {
     rows_leaves: Option<u64>,
     /// With `rows_leaves`, the ray against the hulls that order the hierarchy's regions.
     hull: Option<&'a HullRay>,
+    /// With `hull`, the patch's bounds block holding its cached levels' slabs, read in place.
+    hull_block: Option<Found<'a>>,
     stats: &'a mut WalkStats,
 }
 
@@ -312,7 +314,7 @@ pub(crate) fn walk_with<D: Displacement>(
     // Where leaves are traced by rows, regions are ordered by their hulls, the patch's first:
     // a ray that misses the patch's hull (as about half of those Embree sends do) needs no
     // walker.
-    let (mut hull_route, mut projected) = (None, [Projected::ZERO; 3]);
+    let mut hull_route = None;
     if !flat && rows_leaves.is_some() && mesh.splits(&patch) {
         // The bounds block is read first, once the hull ray is ready.
         mesh.prefetch_tag(mesh.bounds_tile(patch_id));
@@ -332,13 +334,12 @@ pub(crate) fn walk_with<D: Displacement>(
             }
         };
         // Projected one by one (an array's `map` is not inlined here).
-        projected = [
+        let [a, b, c] = [
             hull.project(&patch.corners[0]),
             hull.project(&patch.corners[1]),
             hull.project(&patch.corners[2]),
         ];
-        let [a, b, c] = &projected;
-        hull.entry([a, b, c], bounds, [tmin as f64, tmax as f64])?;
+        hull.entry([&a, &b, &c], bounds, [tmin as f64, tmax as f64])?;
         hull_route = Some((hull, *rounding));
     }
     let mut w = Walker {
@@ -368,6 +369,7 @@ pub(crate) fn walk_with<D: Displacement>(
         best: None,
         rows_leaves,
         hull: None,
+        hull_block: None,
         stats,
     };
     if flat {
@@ -377,8 +379,8 @@ pub(crate) fn walk_with<D: Displacement>(
     if let Some((hull, rounding)) = hull_route {
         w.rounding = rounding;
         w.hull = Some(hull);
-        let [a, b, c] = &projected;
-        w.descend(patch, bounds, patch_id, 0, 0, Some([a, b, c]));
+        w.hull_block = mesh.hull_block(patch_id);
+        w.descend(patch, bounds, patch_id, 0, 0);
         return w.best;
     }
     let crossings = mesh
@@ -387,7 +389,7 @@ pub(crate) fn walk_with<D: Displacement>(
     if mesh.splits(&patch) {
         if w.entry(&crossings).is_some() {
             w.rounding = corners.rounding(mesh.info(patch.prim).bounds);
-            w.descend(patch, bounds, patch_id, 0, 0, None);
+            w.descend(patch, bounds, patch_id, 0, 0);
         }
     } else {
         w.intervals(&crossings);
@@ -469,88 +471,97 @@ impl<D: Displacement> Walker<'_, D> {
     /// The hierarchy inside a patch: tests the ray against the shells of `region`'s four
     /// children (bounds from patch `top`'s cache for the first levels, else computed now, for
     /// children whose shell with `region`'s bounds the ray enters) and visits those it enters,
-    /// nearest first, until the best hit is nearer than the next child's entry. Children small enough are walked; a flat child is one triangle.
-    /// `region` is at `depth` below its patch, number `index` of its level; where leaves are
-    /// traced by rows, `projected` are its corners projected for its hull ([`HullRay`]).
-    fn descend(
-        &mut self,
-        region: Patch,
-        bounds: [f32; 2],
-        top: u32,
-        depth: u32,
-        index: usize,
-        projected: Option<[&Projected; 3]>,
-    ) {
+    /// nearest first, until the best hit is nearer than the next child's entry. Children small
+    /// enough are walked; a flat child is one triangle. Where leaves are traced by rows, the
+    /// children's hulls ([`HullRay`]) order them instead of their shells: from their slabs in
+    /// the patch's bounds block for the cached levels, else from their corners.
+    /// `region` is at `depth` below its patch, number `index` of its level.
+    fn descend(&mut self, region: Patch, bounds: [f32; 2], top: u32, depth: u32, index: usize) {
         // Entry, child number and bounds of each child, sorted; the shells' crossings stay put
         // (they are large to move).
         let mut order: [(f64, usize, [f32; 2]); 4] = [(f64::INFINITY, 0, bounds); 4];
         let mut shells: [Option<Crossings>; 4] = [None; 4];
         // The children are made as they are needed (most are not visited).
         let child_points = region.child_points();
-        // Where leaves are traced by rows, the children's hulls (no shells) order them: the
-        // corners of the children ([`Patch::child_points`]) projected, each midpoint's
-        // projection the mean of its ends' ([`Projected::midpoint`]).
-        let points =
-            projected.map(|[a, b, c]| [*a, *b, *c, a.midpoint(b), b.midpoint(c), c.midpoint(a)]);
-        let cached = self.mesh.cached_child_bounds(top, depth, index);
-        for c in 0..4 {
-            let child = || region.child_among(&child_points, c);
-            order[c].1 = c;
-            if let Some(points) = &points {
-                let corners = CHILD_CORNERS[c].map(|i| &points[i]);
-                let b = match cached.map(|b| b[c]) {
-                    Some(b) => b,
-                    None => {
-                        if self.hull_entry(corners, bounds).is_none() {
-                            continue;
-                        }
-                        self.stats.bounds += 1;
-                        self.mesh.bounds_within(&self.corners, &child(), bounds)
+        let entered = |t: f64, b: [f32; 2]| if b[0] == b[1] { f64::NEG_INFINITY } else { t };
+        if let Some(hull) = self.hull {
+            let range = [self.tmin as f64, self.t_hi() as f64];
+            let block = self.hull_block.zip(self.mesh.siblings_at(depth, index));
+            let slabbed = block.and_then(|(found, at)| {
+                let mut words = [0f32; 8 + 4 * SLAB_WORDS];
+                found.copy_to(at, &mut words);
+                let entries = hull.slab_entries(words[8..].try_into().expect("slabs"), range);
+                let cached = [0, 1, 2, 3].map(|c| [words[2 * c], words[2 * c + 1]]);
+                found.intact().then_some((cached, entries))
+            });
+            if let Some((cached, entries)) = slabbed {
+                for c in 0..4 {
+                    order[c].1 = c;
+                    order[c].2 = cached[c];
+                    if let Some(t) = entries[c] {
+                        order[c].0 = entered(t, cached[c]);
                     }
-                };
-                order[c].2 = b;
-                if let Some(t) = self.hull_entry(corners, b) {
-                    order[c].0 = if b[0] == b[1] { f64::NEG_INFINITY } else { t };
                 }
-                continue;
-            }
-            let child = &child();
-            let b = match cached.map(|b| b[c]) {
-                Some(b) => b,
-                None => {
-                    // Bounds cost more than a shell test: first see whether the ray enters the
-                    // child's box, then its shell, with its parent's bounds, which contain its
-                    // own.
-                    if !self.meets_box(child, bounds) {
-                        continue;
-                    }
-                    let loose = self
-                        .mesh
-                        .region_shell(&self.corners, child, bounds)
-                        .crossings(&self.ray.line);
-                    if self.entry(&loose).is_none() {
+            } else {
+                for (c, entry) in order.iter_mut().enumerate() {
+                    entry.1 = c;
+                    let child = region.child_among(&child_points, c);
+                    let [a, b, d] = child.corners.map(|g| hull.project(&g));
+                    let corners = [&a, &b, &d];
+                    // Bounds cost more than a hull: first the hull with the parent's bounds.
+                    if hull.entry(corners, bounds, range).is_none() {
                         continue;
                     }
                     self.stats.bounds += 1;
-                    self.mesh.bounds_within(&self.corners, child, bounds)
+                    let b = self.mesh.bounds_within(&self.corners, &child, bounds);
+                    entry.2 = b;
+                    if let Some(t) = hull.entry(corners, b, range) {
+                        entry.0 = entered(t, b);
+                    }
                 }
-            };
-            order[c].2 = b;
-            if !self.meets_box(child, b) {
-                continue;
             }
-            if b[0] == b[1] {
-                // Flat: its one triangle is tested first, at no cost of ordering.
-                order[c].0 = f64::NEG_INFINITY;
-                continue;
-            }
-            let crossings = self
-                .mesh
-                .region_shell(&self.corners, child, b)
-                .crossings(&self.ray.line);
-            if let Some(t) = self.entry(&crossings) {
-                order[c].0 = t;
-                shells[c] = Some(crossings);
+        } else {
+            let cached = self.mesh.cached_child_bounds(top, depth, index);
+            for c in 0..4 {
+                order[c].1 = c;
+                let child = &region.child_among(&child_points, c);
+                let b = match cached.map(|b| b[c]) {
+                    Some(b) => b,
+                    None => {
+                        // Bounds cost more than a shell test: first see whether the ray enters
+                        // the child's box, then its shell, with its parent's bounds, which
+                        // contain its own.
+                        if !self.meets_box(child, bounds) {
+                            continue;
+                        }
+                        let loose = self
+                            .mesh
+                            .region_shell(&self.corners, child, bounds)
+                            .crossings(&self.ray.line);
+                        if self.entry(&loose).is_none() {
+                            continue;
+                        }
+                        self.stats.bounds += 1;
+                        self.mesh.bounds_within(&self.corners, child, bounds)
+                    }
+                };
+                order[c].2 = b;
+                if !self.meets_box(child, b) {
+                    continue;
+                }
+                if b[0] == b[1] {
+                    // Flat: its one triangle is tested first, at no cost of ordering.
+                    order[c].0 = f64::NEG_INFINITY;
+                    continue;
+                }
+                let crossings = self
+                    .mesh
+                    .region_shell(&self.corners, child, b)
+                    .crossings(&self.ray.line);
+                if let Some(t) = self.entry(&crossings) {
+                    order[c].0 = t;
+                    shells[c] = Some(crossings);
+                }
             }
         }
         // Nearest first, ties in order of the children: an insertion sort of four (the ones
@@ -563,6 +574,18 @@ impl<D: Displacement> Walker<'_, D> {
                 j -= 1;
             }
             order[j] = x;
+        }
+        if let Some(found) = self.hull_block {
+            // The entries of the children the ray may visit, in the bounds block.
+            let t_hi = self.t_hi() as f64;
+            for &(t, c, _) in &order {
+                if t <= t_hi
+                    && t < f64::INFINITY
+                    && let Some(at) = self.mesh.siblings_at(depth + 1, 4 * index + c)
+                {
+                    found.prefetch(at, 8 + 4 * SLAB_WORDS);
+                }
+            }
         }
         if let Some(first) = self
             .rows_leaves
@@ -589,14 +612,13 @@ impl<D: Displacement> Walker<'_, D> {
                 self.flat();
             } else if let Some(first) = self.rows_leaves {
                 if self.mesh.splits(&child) {
-                    let corners = points.as_ref().map(|p| CHILD_CORNERS[c].map(|i| &p[i]));
-                    self.descend(child, b, top, depth, index, corners);
+                    self.descend(child, b, top, depth, index);
                 } else {
                     self.rows_leaf(&child, first + index as u64);
                 }
             } else if let Some(crossings) = &shells[c] {
                 if self.mesh.splits(&child) {
-                    self.descend(child, b, top, depth, index, None);
+                    self.descend(child, b, top, depth, index);
                 } else {
                     self.enter(child, depth, index);
                     self.intervals(crossings);
@@ -616,16 +638,6 @@ impl<D: Displacement> Walker<'_, D> {
         let l = &self.ray.line;
         let t_hi = self.t_hi() as f64;
         crate::descent::box_entry(l.o, l.d, lo, hi, self.tmin as f64, t_hi).is_some()
-    }
-
-    /// Where the ray enters the hull ([`HullRay`]) of the region whose corners are `corners`
-    /// (projected), over heights `bounds`, within `[tmin, t]` (`t` the nearest hit so far or
-    /// `tmax`).
-    #[inline]
-    fn hull_entry(&self, corners: [&Projected; 3], bounds: [f32; 2]) -> Option<f64> {
-        let hull = self.hull.as_ref()?;
-        let t_hi = self.t_hi() as f64;
-        hull.entry(corners, bounds, [self.tmin as f64, t_hi])
     }
 
     /// Traces a leaf of the walk's patch, `region`, by `leaf::rows` from its tiles `tiles..`

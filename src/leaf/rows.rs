@@ -1564,6 +1564,16 @@ mod tests {
                             entry.is_some_and(|t| t <= 1.0),
                             "tilt {tilt} region {region:?}: {entry:?}"
                         );
+                        // The same hull from its slabs kept in single precision.
+                        let frame = crate::shell::HullFrame::new(&corners.corner_lines(), n);
+                        let slabs = frame.slabs(&region.corners, [lo, hi]);
+                        let four: [f32; 4 * crate::shell::SLAB_WORDS] =
+                            std::array::from_fn(|i| slabs[i % crate::shell::SLAB_WORDS]);
+                        let entries = hull.slab_entries(&four, [0.0, 1.0]);
+                        assert!(
+                            entries.iter().all(|e| e.is_some_and(|t| t <= 1.0)),
+                            "slabs: tilt {tilt} region {region:?}: {entries:?}"
+                        );
                         tested += 1;
                     }
                 }
