@@ -177,6 +177,7 @@ unsafe fn read_lane(r: &Soa, i: usize) -> Lane {
 /// Walks `prim` for one lane and offers hits to `accept` (nearest first for
 /// [`Query::Nearest`]) until it takes one. After a rejected hit the walk resumes just behind
 /// it. Returns the accepted hit.
+#[inline(always)]
 fn first_accepted<D: Displacement>(
     state: &CallbackState<D>,
     prim: u32,
@@ -355,7 +356,7 @@ pub fn trace_patch<D: Displacement>(
 /// [`trace_patch`] of patch `id`, which is `patch`, with what earlier walks of `ray` kept in
 /// `memo` where there is one.
 #[allow(clippy::too_many_arguments)]
-#[inline]
+#[inline(always)]
 fn trace_patch_of<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     id: u32,

@@ -317,6 +317,7 @@ fn passing_avx2(framed: &[[f64; LEN]; 3], at: [usize; 3]) -> u32 {
 /// hit by `ray` with `t` in `[tmin, tmax]` (for [`Query::Any`], the first one found), its
 /// heights (and its children's boxes, where it [`culls_children`]) from the patch's tile in the
 /// cache when it holds them.
+#[inline(always)]
 pub(crate) fn trace_patch<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     id: u32,
@@ -422,6 +423,7 @@ fn found_boxes<'a>(found: Found<'a>, ray: &WalkRay, range: [f32; 2]) -> TileBoxe
 /// boxes and its heights from its tile in the cache (the boxes first, [`tile_boxes`], the
 /// heights only if the ray meets a box), or computed and cached as tile `tile` (not cached
 /// where `tile` is `None`: a child's tile within a split block).
+#[inline(always)]
 fn trace_tile<D: Displacement>(
     mesh: &DisplacedMesh<D>,
     tile: Option<u64>,
