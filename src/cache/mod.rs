@@ -7,7 +7,7 @@
 //!   tiles are bump-allocated one after another; when the ring is full, allocation wraps around
 //!   and overwrites the oldest segment's tiles;
 //! - a table of 64-bit atomic tags, one per tile (or, when the mesh has more tiles than the
-//!   table has room for, a group of four slots per hash of tiles, four-way associative:
+//!   table has room for, a group of eight slots per hash of tiles, eight-way associative:
 //!   tiles hashed alike and all in use would otherwise evict each other on every lookup),
 //!   allocated a page at a time when a tile of the page is
 //!   first filled (so a large mesh of which rays reach a corner pays for that corner's tags),
@@ -68,8 +68,8 @@ const EMPTY: u64 = u64::MAX;
 const PAGE_TAGS: usize = 512;
 
 /// Slots a hashed tile may be kept in: an aligned group of this many (a power of two dividing
-/// [`PAGE_TAGS`], 32 bytes of tags).
-const WAYS: usize = 4;
+/// [`PAGE_TAGS`], 64 bytes of tags).
+const WAYS: usize = 8;
 
 /// A value the cache holds: any 32-bit word, kept bit for bit.
 pub trait Word: Copy {
@@ -229,7 +229,7 @@ impl TileCache {
         }
         // A tag costs 8 bytes against a block's `block_bytes`: with one tag per tile where that
         // takes at most an eighth of the limit, lookups never conflict; else twice as many
-        // hashed slots as blocks fit, in groups of four (four at least).
+        // hashed slots as blocks fit, in groups of eight (eight at least).
         let fit = limit / (block_bytes + 16);
         let (slots, direct) = if tiles * 8 <= limit / 8 {
             (tiles, true)
@@ -689,13 +689,16 @@ mod tests {
         assert!(TileCache::new(100, 100, 45).is_none());
     }
 
-    /// Tiles hashed to one slot are kept side by side in its group: four in use stay cached,
-    /// a fifth takes the oldest one's place.
+    /// Tiles hashed to one slot are kept side by side in its group: as many in use as it has
+    /// slots stay cached, one more takes the oldest one's place.
     #[test]
     fn tiles_hashed_alike_share_a_group_of_slots() {
         let c = TileCache::new(1 << 20, 1 << 40, 16).unwrap();
         assert!(!c.direct);
-        let alike: Vec<u64> = (0..).filter(|&t| c.slot(t) == c.slot(7)).take(5).collect();
+        let alike: Vec<u64> = (0..)
+            .filter(|&t| c.slot(t) == c.slot(7))
+            .take(WAYS + 1)
+            .collect();
         let (mut out, mut want) = ([0.0; 16], [0.0; 16]);
         for &t in &alike[..WAYS] {
             assert_eq!(c.get_or_fill(t, &mut out, |o| values(t, o)), Lookup::Filled);
