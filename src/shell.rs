@@ -275,7 +275,7 @@ mod tests {
                 _ => x,
             }
         };
-        let (mut met, mut missed, mut slabs_met) = (0, 0, 0);
+        let (mut met, mut missed, mut slabs_met, mut regions_met) = (0, 0, 0, 0);
         for case in 0..20_000 {
             let scale = [1e-6, 1.0, 1e3, 1e12][case % 4];
             let finite = |r: &mut crate::leaf::Rng| r.signed() as f64 * scale;
@@ -333,9 +333,34 @@ mod tests {
                 assert_eq!(entries(avx), lanes, "slabs, AVX: {hull:?} {slabs:?}");
             }
             slabs_met += lanes.iter().filter(|e| e.is_some()).count();
+            // A region's corners projected in registers, as `project` projects them.
+            hull.points = std::array::from_fn(|_| std::array::from_fn(|_| finite(&mut r)));
+            hull.normals = std::array::from_fn(|_| std::array::from_fn(|_| finite(&mut r)));
+            hull.n = (1 + (r.next() * 4096.0) as u32) as f64;
+            let grid = |r: &mut crate::leaf::Rng| {
+                let (i, j) = (r.next() as f64 * hull.n, r.next() as f64 * hull.n);
+                let (i, j) = (i.min(hull.n - j) as i32, j as i32);
+                [hull.n as i32 - i - j, i, j]
+            };
+            let region = [grid(&mut r), grid(&mut r), grid(&mut r)];
+            let [a, b, c] = region.map(|g| hull.project(&g));
+            let lanes = hull
+                .span_lanes([&a, &b, &c], bounds)
+                .and_then(|span| within(span, range));
+            if avx {
+                // SAFETY: the processor supports AVX.
+                let avx = unsafe { hull.region_entry_avx(&region, bounds, range) };
+                assert_eq!(
+                    avx.map(f64::to_bits),
+                    lanes.map(f64::to_bits),
+                    "region, AVX"
+                );
+            }
+            regions_met += usize::from(lanes.is_some());
         }
         assert!(met > 1000 && missed > 1000, "{met} {missed}");
         assert!(slabs_met > 1000 && slabs_met < 70_000, "{slabs_met}");
+        assert!(regions_met > 500 && regions_met < 19_500, "{regions_met}");
     }
 
     fn crossing(t: f64, entering: bool, near: bool) -> Crossing {
@@ -726,6 +751,63 @@ impl HullRay {
         within(self.span_avx(corners, bounds)?, range)
     }
 
+    /// [`Self::entry`] of the region whose grid corners are `corners`: their projections
+    /// made here (in AVX registers where the processor has them), bit for bit those of
+    /// [`Self::project`].
+    #[inline]
+    pub(crate) fn region_entry(
+        &self,
+        corners: &[crate::grid::GridVertex; 3],
+        bounds: [f32; 2],
+        range: [f64; 2],
+    ) -> Option<f64> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the processor supports AVX, the only feature `region_entry_avx` enables.
+            return unsafe { self.region_entry_avx(corners, bounds, range) };
+        }
+        // Projected one by one (an array's `map` is not inlined here).
+        let [a, b, c] = [
+            self.project(&corners[0]),
+            self.project(&corners[1]),
+            self.project(&corners[2]),
+        ];
+        self.entry([&a, &b, &c], bounds, range)
+    }
+
+    /// [`Self::region_entry`] in AVX registers: [`project`]'s sums in its order, then
+    /// [`Self::span_avx`]'s operations.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    fn region_entry_avx(
+        &self,
+        corners: &[crate::grid::GridVertex; 3],
+        bounds: [f32; 2],
+        range: [f64; 2],
+    ) -> Option<f64> {
+        use std::arch::x86_64::*;
+        // SAFETY: `x` is four readable `f64`s; an unaligned load takes any address.
+        let load = |x: &[f64; 4]| unsafe { _mm256_loadu_pd(x.as_ptr()) };
+        let (p, m) = (
+            self.points.map(|x| load(&x)),
+            self.normals.map(|x| load(&x)),
+        );
+        let project = |g: &crate::grid::GridVertex| {
+            let w = [0, 1, 2].map(|i| _mm256_set1_pd(g[i] as f64 / self.n));
+            let sum = |x: &[__m256d; 3]| {
+                let first = _mm256_add_pd(_mm256_mul_pd(w[0], x[0]), _mm256_mul_pd(w[1], x[1]));
+                _mm256_add_pd(first, _mm256_mul_pd(w[2], x[2]))
+            };
+            (sum(&p), sum(&m))
+        };
+        let projected = [
+            project(&corners[0]),
+            project(&corners[1]),
+            project(&corners[2]),
+        ];
+        within(self.corner_span_avx(projected, bounds)?, range)
+    }
+
     /// Where the ray enters, within `range`, the hulls of four regions whose slabs
     /// ([`HullFrame::slabs`], of this ray's triangle) are `slabs`, one after another: `None`
     /// for those it misses. The same test as [`Self::entry`]'s, on slabs computed before.
@@ -934,12 +1016,26 @@ impl HullRay {
         use std::arch::x86_64::*;
         // SAFETY: `x` is four readable `f64`s; an unaligned load takes any address.
         let load = |x: &[f64; 4]| unsafe { _mm256_loadu_pd(x.as_ptr()) };
+        self.corner_span_avx(corners.map(|c| (load(&c.p), load(&c.m))), bounds)
+    }
+
+    /// [`Self::span_avx`] of corners projected in registers (point, normal).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    #[inline]
+    fn corner_span_avx(
+        &self,
+        corners: [(std::arch::x86_64::__m256d, std::arch::x86_64::__m256d); 3],
+        bounds: [f32; 2],
+    ) -> Option<(f64, f64)> {
+        use std::arch::x86_64::*;
+        // SAFETY: `x` is four readable `f64`s; an unaligned load takes any address.
+        let load = |x: &[f64; 4]| unsafe { _mm256_loadu_pd(x.as_ptr()) };
         let (lo, hi) = (
             _mm256_set1_pd(bounds[0] as f64),
             _mm256_set1_pd(bounds[1] as f64),
         );
-        let span = |c: &Projected| {
-            let (p, m) = (load(&c.p), load(&c.m));
+        let span = |(p, m): (__m256d, __m256d)| {
             let (x, y) = (
                 _mm256_add_pd(p, _mm256_mul_pd(lo, m)),
                 _mm256_add_pd(p, _mm256_mul_pd(hi, m)),
@@ -948,7 +1044,7 @@ impl HullRay {
         };
         let (mut min, mut max) = span(corners[0]);
         for c in &corners[1..] {
-            let (x, y) = span(c);
+            let (x, y) = span(*c);
             min = _mm256_min_pd(min, x);
             max = _mm256_max_pd(max, y);
         }

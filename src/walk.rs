@@ -333,13 +333,7 @@ pub(crate) fn walk_with<D: Displacement>(
                 &own
             }
         };
-        // Projected one by one (an array's `map` is not inlined here).
-        let [a, b, c] = [
-            hull.project(&patch.corners[0]),
-            hull.project(&patch.corners[1]),
-            hull.project(&patch.corners[2]),
-        ];
-        hull.entry([&a, &b, &c], bounds, [tmin as f64, tmax as f64])?;
+        hull.region_entry(&patch.corners, bounds, [tmin as f64, tmax as f64])?;
         hull_route = Some((hull, *rounding));
     }
     let mut w = Walker {
