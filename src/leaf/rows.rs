@@ -58,9 +58,6 @@ const MAX_TILE: usize = MAX_VERTICES + BOX_WORDS;
 /// The most cells a side of a patch traced two levels down ([`trace_split`]).
 const SPLIT_SIDE: usize = 2 * MAX_SIDE as usize;
 
-/// Grid vertices of a child of a patch of [`SPLIT_SIDE`] cells a side.
-const CHILD_VERTICES: usize = MAX_VERTICES;
-
 /// How far (relative to the largest coordinate) a child's box is padded outwards, and (relative
 /// to `t`) the interval in which a ray meets it: far more than single-precision rounding.
 const PAD: f64 = 1.0 / (1u64 << 20) as f64;
@@ -98,8 +95,8 @@ const LOCAL: [[[u8; 2]; LEN]; MAX_SIDE as usize + 1] = {
 /// (by vertex number in the child), for each way a child lies in it: at its frame's origin,
 /// `m / 2` rows along, `m / 2` columns along, or (the middle child) mirrored, `(a, b)` of the
 /// child at `(m/2 - a, m/2 - b)` of the patch.
-const CHILD_AT: [[[u8; CHILD_VERTICES]; CHILDREN]; SPLIT_SIDE + 1] = {
-    let mut t = [[[0; CHILD_VERTICES]; CHILDREN]; SPLIT_SIDE + 1];
+const CHILD_AT: [[[u8; LEN]; CHILDREN]; SPLIT_SIDE + 1] = {
+    let mut t = [[[0; LEN]; CHILDREN]; SPLIT_SIDE + 1];
     let mut m = 2;
     while m <= SPLIT_SIDE {
         let h = m / 2;
@@ -128,6 +125,12 @@ const CHILD_AT: [[[u8; CHILD_VERTICES]; CHILDREN]; SPLIT_SIDE + 1] = {
 /// [`CHILD_AT`] for `child` of `patch`: where each of its vertices is in the patch's table.
 #[inline]
 fn child_at(patch: &Patch, child: &Patch) -> &'static [u8] {
+    &child_at_lanes(patch, child)[..child.vertex_count()]
+}
+
+/// [`child_at`] up to a whole number of [`LANES`], vertex 0 of the patch past the child's.
+#[inline]
+fn child_at_lanes(patch: &Patch, child: &Patch) -> &'static [u8] {
     // Its origin at (0, 0), (m/2, 0) or (0, m/2) of the patch: way 0, 1 or 2.
     let [a, b] = patch.local_of(&child.local(0, 0));
     let way = if child.upper != patch.upper {
@@ -135,7 +138,7 @@ fn child_at(patch: &Patch, child: &Patch) -> &'static [u8] {
     } else {
         (a != 0) as usize + 2 * (b != 0) as usize
     };
-    &CHILD_AT[patch.m as usize][way][..child.vertex_count()]
+    &CHILD_AT[patch.m as usize][way][..child.vertex_count().div_ceil(LANES) * LANES]
 }
 
 /// A sub-triangle's heights and displaced points, by vertex number, and the points in the ray's
@@ -991,20 +994,30 @@ fn trace_lanes<const AVX2: bool>(
     } = *call;
     nearest_child(&enter, tmax, query, |c, t_hi| {
         let child = region.child(c);
-        let at = child_at(region, &child);
+        // Whole lanes (the ones past the child's vertices are read but not used), in loops of
+        // a fixed length.
+        let at = child_at_lanes(region, &child);
+        let lanes = v.heights[..at.len()]
+            .chunks_exact_mut(LANES)
+            .zip(at.chunks_exact(LANES));
         match heights {
             Heights::Values(heights) => {
-                for (h, &i) in v.heights.iter_mut().zip(at) {
-                    *h = heights[i as usize];
+                for (h, at) in lanes {
+                    for l in 0..LANES {
+                        h[l] = heights[at[l] as usize];
+                    }
                 }
             }
             Heights::Cached { found, compute } => {
-                for (h, &i) in v.heights.iter_mut().zip(at) {
-                    *h = f32::from_bits(found.word(BOX_WORDS + i as usize));
+                for (h, at) in lanes {
+                    for l in 0..LANES {
+                        h[l] = f32::from_bits(found.word(BOX_WORDS + at[l] as usize));
+                    }
                 }
                 if !found.intact() {
-                    compute(&child, &mut v.heights[..at.len()]);
-                    stats.heights += at.len() as u64;
+                    let count = child.vertex_count();
+                    compute(&child, &mut v.heights[..count]);
+                    stats.heights += count as u64;
                 }
             }
         }
