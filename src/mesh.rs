@@ -897,12 +897,8 @@ impl<D: Displacement> DisplacedMesh<D> {
     #[inline(never)]
     fn fill_hull_block<'a>(&'a self, cache: &'a TileCache, top: u32) -> Option<Found<'a>> {
         let mut block = [0f32; MAX_BOUNDS_BLOCK];
-        let words = &mut block[..self.bounds_block_words()];
-        let tile = self.bounds_tile(top);
-        match cache.get_or_fill(tile, words, |words| self.sub_bounds_block(top, words)) {
-            Lookup::Busy => None,
-            Lookup::Hit | Lookup::Filled => cache.find(tile, words.len()),
-        }
+        let words = self.fill_block(cache, top, &mut block)?;
+        cache.find(self.bounds_tile(top), words.len())
     }
 
     /// Where in a bounds block the entries of the children of the region at `depth`, number
@@ -946,14 +942,24 @@ impl<D: Displacement> DisplacedMesh<D> {
         out: &mut [f32],
     ) -> Option<()> {
         let mut block = [0f32; MAX_BOUNDS_BLOCK];
+        let words = self.fill_block(cache, top, &mut block)?;
+        out.copy_from_slice(&words[first..first + out.len()]);
+        Some(())
+    }
+
+    /// Patch `top`'s bounds block, found in the cache or computed (and cached where there is
+    /// room) in `block`: its words, `None` while another thread fills it.
+    fn fill_block<'b>(
+        &self,
+        cache: &TileCache,
+        top: u32,
+        block: &'b mut [f32; MAX_BOUNDS_BLOCK],
+    ) -> Option<&'b [f32]> {
         let words = &mut block[..self.bounds_block_words()];
         match cache.get_or_fill(self.bounds_tile(top), words, |words| {
             self.sub_bounds_block(top, words)
         }) {
-            Lookup::Hit | Lookup::Filled => {
-                out.copy_from_slice(&words[first..first + out.len()]);
-                Some(())
-            }
+            Lookup::Hit | Lookup::Filled => Some(words),
             Lookup::Busy => None,
         }
     }

@@ -573,7 +573,7 @@ pub(crate) struct Projected {
 
 impl Projected {
     /// Zero in every lane (a placeholder until a projection is written).
-    pub(crate) const ZERO: Projected = Projected {
+    const ZERO: Projected = Projected {
         p: [0.0; 4],
         m: [0.0; 4],
     };
