@@ -94,11 +94,21 @@ pub fn walk_cell<D: Displacement>(mesh: &DisplacedMesh<D>, hit: &Hit) -> (u32, c
     (hit.prim_id, mesh.locate(hit.prim_id, hit.u, hit.v).cell)
 }
 
-/// A committed scene holding `mesh` traced by the walk.
+/// A committed scene holding `mesh` traced by the walk, with Embree's default scene flags (what
+/// a renderer picks for speed, as for pretess and grid).
 pub fn walk_scene<D: Displacement>(device: &Device, mesh: &Arc<DisplacedMesh<D>>) -> Result<Scene> {
+    walk_scene_with_flags(device, mesh, crate::ffi::RTC_SCENE_FLAG_NONE)
+}
+
+/// [`walk_scene`] with scene `flags`. With `RTC_SCENE_FLAG_COMPACT` Embree builds a 4-wide BVH
+/// over the patches rather than an 8-wide one: less memory on large meshes, slower to traverse.
+pub fn walk_scene_with_flags<D: Displacement>(
+    device: &Device,
+    mesh: &Arc<DisplacedMesh<D>>,
+    flags: crate::ffi::RTCSceneFlags,
+) -> Result<Scene> {
     let mut scene = Scene::new(device)?;
-    // Compact nodes: the BVH over the patch boxes is most of the walk's memory.
-    scene.set_flags(crate::ffi::RTC_SCENE_FLAG_COMPACT);
+    scene.set_flags(flags);
     scene.attach(geometry::user_geometry(device, mesh.clone())?)?;
     scene.commit()?;
     Ok(scene)
