@@ -1,6 +1,7 @@
 //! `bench`: the ways of getting a displaced surface into Embree, side by side on the same
-//! scene and the same rays: `walk` (ours, at grid resolution N, and `walk-flat`, without the
-//! patch hierarchy), `pretess` (the walk's microtriangles as plain Embree triangles, with
+//! scene and the same rays: `walk` (ours, at grid resolution N, in a scene with Embree's compact
+//! flag; `walk-default`, with its default flags; and `walk-flat`, without the patch
+//! hierarchy), `pretess` (the walk's microtriangles as plain Embree triangles, with
 //! Embree's default scene flags: what a user picks for speed), `pretess-robust` (the same in
 //! Embree's robust mode), `grid` (the same points in Embree's grid primitive,
 //! [`crate::lab::grid_prim`]) and `subdiv` (Embree's displaced subdivision at tessellation
@@ -44,6 +45,10 @@ use crate::mesh::DisplacedMesh;
 pub enum Method {
     /// The walk of this crate.
     Walk,
+    /// The walk in a scene with Embree's default flags (its 8-wide BVH over the patches, where
+    /// `walk` has `RTC_SCENE_FLAG_COMPACT` and a 4-wide one).
+    #[serde(rename = "walk-default")]
+    WalkDefault,
     /// The walk without patches (the paper's walk over whole triangles, to measure what the
     /// patch hierarchy gains).
     #[serde(rename = "walk-flat")]
@@ -62,8 +67,9 @@ pub enum Method {
 
 impl Method {
     /// Every method, in the order the bench runs them.
-    pub const ALL: [Method; 6] = [
+    pub const ALL: [Method; 7] = [
         Method::Walk,
+        Method::WalkDefault,
         Method::WalkFlat,
         Method::Pretess,
         Method::PretessRobust,
@@ -75,6 +81,7 @@ impl Method {
     pub fn name(self) -> &'static str {
         match self {
             Method::Walk => "walk",
+            Method::WalkDefault => "walk-default",
             Method::WalkFlat => "walk-flat",
             Method::Pretess => "pretess",
             Method::PretessRobust => "pretess-robust",
@@ -84,7 +91,7 @@ impl Method {
     }
 
     fn is_walk(self) -> bool {
-        matches!(self, Method::Walk | Method::WalkFlat)
+        matches!(self, Method::Walk | Method::WalkDefault | Method::WalkFlat)
     }
 }
 
@@ -139,7 +146,9 @@ pub fn estimate_bytes(method: Method, triangles: usize, n: u32) -> u64 {
     match method {
         // Measured (terrain, terrain-big): about 110 bytes a patch (Embree's BVH over them,
         // their bounds) and 180 a base triangle.
-        Method::Walk => t * (180 + 110 * (crate::patch::auto_per_side(n, triangles) as u64).pow(2)),
+        Method::Walk | Method::WalkDefault => {
+            t * (180 + 110 * (crate::patch::auto_per_side(n, triangles) as u64).pow(2))
+        }
         Method::WalkFlat => t * 300,
         Method::Pretess | Method::PretessRobust => {
             // Measured on Embree 4.3.3 (terrain, N = 4..64): Embree's peak is 6 times the
@@ -225,7 +234,7 @@ pub fn build_with_patches(
     let start = Instant::now();
     let mesh_n = if method == Method::Subdiv { 1 } else { n };
     let (per_side, hierarchy) = match method {
-        Method::Walk => (patches, true),
+        Method::Walk | Method::WalkDefault => (patches, true),
         Method::WalkFlat => (Some(1), false),
         _ => (None, true),
     };
@@ -239,10 +248,15 @@ pub fn build_with_patches(
     .build()?;
     let mut walk_mesh = None;
     let scene = match method {
-        Method::Walk | Method::WalkFlat => {
+        Method::Walk | Method::WalkDefault | Method::WalkFlat => {
             let mesh = Arc::new(mesh);
             walk_mesh = Some(mesh.clone());
-            compare::walk_scene(device, &mesh)?
+            let flags = if method == Method::WalkDefault {
+                ffi::RTC_SCENE_FLAG_NONE
+            } else {
+                ffi::RTC_SCENE_FLAG_COMPACT
+            };
+            compare::walk_scene_with_flags(device, &mesh, flags)?
         }
         Method::Pretess | Method::PretessRobust => {
             let flags = if method == Method::Pretess {
@@ -811,7 +825,7 @@ pub fn run(
     let mut plan: Vec<(Method, u32)> = Vec::new();
     for &m in &config.methods {
         let ns = match m {
-            Method::Walk | Method::WalkFlat => &config.walk_ns,
+            Method::Walk | Method::WalkDefault | Method::WalkFlat => &config.walk_ns,
             Method::Pretess | Method::PretessRobust | Method::Grid => &config.pretess_ns,
             Method::Subdiv => continue,
         };
