@@ -165,6 +165,40 @@ fn walk_pretess_and_grid_rows_trace_the_same_microtriangles() {
     }
 }
 
+/// Rows whose traces take turns report what rows traced back to back report, but their times:
+/// the same rows in the same order, the same hits and errors, the same walk counters.
+#[test]
+fn rows_in_turns_measure_what_rows_back_to_back_measure() {
+    let spec = scenes::builtin("terrain").unwrap();
+    let device = Device::new().unwrap();
+    let config = bench::BenchConfig {
+        methods: vec![
+            Method::Walk,
+            Method::WalkDefault,
+            Method::Pretess,
+            Method::Grid,
+        ],
+        ..small_config()
+    };
+    let turns = bench::run(&device, &spec, &config, &mut |_| {}).unwrap();
+    let alone = bench::BenchConfig {
+        back_to_back: true,
+        ..config
+    };
+    let alone = bench::run(&device, &spec, &alone, &mut |_| {}).unwrap();
+    assert!(!turns.back_to_back && alone.back_to_back);
+    assert_eq!(turns.rows.len(), alone.rows.len());
+    for (a, b) in turns.rows.iter().zip(&alone.rows) {
+        assert_eq!((a.method, a.n), (b.method, b.n));
+        assert_eq!((a.hits, a.rays), (b.hits, b.rays), "{a:?}");
+        assert_eq!(a.mismatch_frac, b.mismatch_frac, "{a:?}");
+        assert_eq!(a.rms_rel_t_err, b.rms_rel_t_err, "{a:?}");
+        assert_eq!(a.cells_per_walk, b.cells_per_walk, "{a:?}");
+    }
+    assert!(bench::table(&turns).contains("in turns"));
+    assert!(bench::table(&alone).contains("back to back"));
+}
+
 #[test]
 fn a_row_out_of_time_stops_early_and_says_so() {
     let spec = scenes::builtin("terrain").unwrap();

@@ -13,7 +13,8 @@
 //!   processor's caches: the difference from one trace is the time spent waiting on memory);
 //! - `THREADS=T`: T threads taking chunks of 256 rays in turn; `RAYON=1`: the bench's own
 //!   trace (`lab::metrics::trace`); `DEVICE_DEFAULT=1`: Embree's default device (all threads
-//!   for the build) instead of one thread.
+//!   for the build) instead of one thread; `FLUSH_MIB=M`: M MiB read and written between
+//!   passes (other work pushing the traces' data out of the processor's caches).
 
 use std::sync::Arc;
 
@@ -75,8 +76,21 @@ fn main() -> microwalk::Result<()> {
         .ok()
         .and_then(|t| t.parse().ok())
         .unwrap_or(1);
+    // Other work between passes, as a renderer's shading: this many MiB read and written.
+    let mut other: Vec<u64> = vec![
+        0;
+        std::env::var("FLUSH_MIB")
+            .ok()
+            .and_then(|m| m.parse::<usize>().ok())
+            .unwrap_or(0)
+            << 17
+    ];
     let mut best = f64::INFINITY;
     for pass in 0..passes {
+        for (i, w) in other.iter_mut().enumerate() {
+            *w = w.wrapping_add(i as u64);
+        }
+        std::hint::black_box(&other);
         let start = std::time::Instant::now();
         let trace = |rays: &[microwalk::embree::Ray]| {
             rays.iter()

@@ -121,6 +121,11 @@ struct BenchArgs {
     /// the same name with "-memory" before the extension.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Repeat each row's traces back to back, not in turns with the other rows of its N (the
+    /// default: the rows then meet the machine's changes of speed alike, and none finds its
+    /// previous trace's data still in the processor's caches).
+    #[arg(long)]
+    back_to_back: bool,
     /// A short run: 80x60 rays, a 2 GiB budget, subdiv up to L = 64, 10 s a row.
     #[arg(long)]
     quick: bool,
@@ -406,6 +411,7 @@ fn bench(args: BenchArgs) -> Result<()> {
     }
     config.oracle_rate = args.oracle_rate;
     config.patches = args.scene.patches;
+    config.back_to_back = args.back_to_back;
     let device = Device::new()?;
     let show = Progress::new("bench");
     let start = std::time::Instant::now();

@@ -319,6 +319,9 @@ pub struct BenchConfig {
     pub row_seconds: f64,
     /// The walk's patches per side (`None`: the automatic choice).
     pub patches: Option<u32>,
+    /// Each row's repeated traces back to back, rather than in turns with the other rows of
+    /// its N (see [`interleaved`]).
+    pub back_to_back: bool,
 }
 
 /// Powers of two from `lo` to `hi`.
@@ -345,6 +348,7 @@ impl BenchConfig {
             budget: 8 << 30,
             row_seconds: 30.0,
             patches: None,
+            back_to_back: false,
         }
     }
 
@@ -570,6 +574,9 @@ pub struct BenchReport {
     pub budget_bytes: u64,
     /// The per-row time budget, seconds.
     pub row_seconds: f64,
+    /// Whether each row's repeated traces ran back to back ([`BenchConfig::back_to_back`]),
+    /// not in turns with the other rows of its N.
+    pub back_to_back: bool,
     /// One row per method and resolution.
     pub rows: Vec<Row>,
     /// Configurations over the budget.
@@ -615,104 +622,209 @@ pub const GUARD_EPS: f32 = 2e-5;
 /// A reference's guarded hits on every ray set, and the pinholes patched.
 type Guarded = (BTreeMap<u32, Vec<Option<Hit>>>, usize);
 
-/// Builds, traces within `row_seconds` (keeping the hits), and drops the scene; a subdiv row
-/// that is a reference also traces every ray set guarded.
-#[allow(clippy::too_many_arguments)]
-fn measure(
-    device: &Device,
-    spec: &SceneSpec,
+/// A row built and traced once, kept for its repeated traces ([`Pending::repeat`]).
+struct Pending {
     method: Method,
     n: u32,
-    config: &BenchConfig,
-    rays: &[Ray],
-    guard_sets: Option<&RaySets>,
-) -> Result<(Measured, Option<Guarded>)> {
-    let built = build_with_patches(device, spec, method, n, config.budget, config.patches)?;
-    let log = method
-        .is_walk()
-        .then(|| built.scene.geometry(0).and_then(geometry::callback_log))
-        .flatten()
-        .cloned();
-    if let Some(l) = &log {
-        l.reset_counters();
-    }
-    let budget = Duration::from_secs_f64(config.row_seconds.max(0.0));
-    let cpu0 = metrics::process_cpu_time();
-    let traced = metrics::trace_within(&built.scene, rays, budget);
-    let mut cpu = cpu0.zip(metrics::process_cpu_time()).map(|(a, b)| b - a);
-    let mut elapsed = traced.elapsed;
-    let (first_elapsed, first_cpu) = (elapsed, cpu);
-    // Complete traces are repeated (same rays, same hits) and the fastest kept (wall and CPU
-    // time apart): for up to 0.2 s in all, and at least twice where the first took less than a
-    // quarter of the row's time (the walk's first trace fills its cache, which later ones read,
-    // as a renderer's later frames do).
-    let (mut spent, mut repeats) = (elapsed, 1);
-    let short = elapsed < budget / 4;
-    while !traced.stopped_early()
-        && repeats < 20
-        && (spent.as_secs_f64() < 0.2 || (short && repeats < 3))
-    {
-        let cpu0 = metrics::process_cpu_time();
-        let (_, again) = metrics::trace(&built.scene, rays);
-        let again_cpu = cpu0.zip(metrics::process_cpu_time()).map(|(a, b)| b - a);
-        cpu = cpu.zip(again_cpu).map(|(a, b)| a.min(b));
-        elapsed = elapsed.min(again);
-        spent += again;
-        repeats += 1;
-    }
-    let (mut cells_per_walk, mut walks_per_ray) = (None, None);
-    let (mut cells_per_ray, mut height_evals_per_ray, mut bounds_per_ray) = (None, None, None);
-    if let Some(l) = &log {
-        if let Some(e) = l.take_error() {
-            return Err(e);
+    built: Built,
+    log: Option<Arc<geometry::CallbackLog>>,
+    traced: metrics::Traced,
+    first_elapsed: Duration,
+    first_cpu: Option<Duration>,
+    /// The fastest trace so far, wall and CPU time apart.
+    elapsed: Duration,
+    cpu: Option<Duration>,
+    /// Time spent tracing, and the traces (the first one included).
+    spent: Duration,
+    repeats: usize,
+    /// Whether the first trace took less than a quarter of the row's time.
+    short: bool,
+}
+
+impl Pending {
+    /// Builds the row and traces its rays once within `row_seconds` (keeping the hits).
+    fn start(
+        device: &Device,
+        spec: &SceneSpec,
+        method: Method,
+        n: u32,
+        config: &BenchConfig,
+        rays: &[Ray],
+    ) -> Result<Pending> {
+        let built = build_with_patches(device, spec, method, n, config.budget, config.patches)?;
+        let log = method
+            .is_walk()
+            .then(|| built.scene.geometry(0).and_then(geometry::callback_log))
+            .flatten()
+            .cloned();
+        if let Some(l) = &log {
+            l.reset_counters();
         }
-        let c = l.counters();
-        // The counters cover the first (maybe partial) trace and the repeats.
-        let all = (traced.traced + rays.len() * (repeats - 1)).max(1) as f64;
-        cells_per_walk = Some(c.cells as f64 / c.walks.max(1) as f64);
-        walks_per_ray = Some(c.walks as f64 / all);
-        cells_per_ray = Some(c.cells as f64 / all);
-        height_evals_per_ray = Some(c.heights as f64 / all);
-        bounds_per_ray = Some(c.bounds as f64 / all);
-    }
-    let cache = built.mesh.as_deref().and_then(walk_cache);
-    let guarded = guard_sets.map(|sets| {
-        let mut pinholes = 0;
-        let hits = sets
-            .iter()
-            .map(|(&k, set)| {
-                let (h, p) = metrics::trace_guarded(&built.scene, set, GUARD_EPS);
-                pinholes += p;
-                (k, h)
-            })
-            .collect();
-        (hits, pinholes)
-    });
-    Ok((
-        Measured {
+        let budget = Duration::from_secs_f64(config.row_seconds.max(0.0));
+        let cpu0 = metrics::process_cpu_time();
+        let traced = metrics::trace_within(&built.scene, rays, budget);
+        let cpu = cpu0.zip(metrics::process_cpu_time()).map(|(a, b)| b - a);
+        let elapsed = traced.elapsed;
+        Ok(Pending {
             method,
             n,
-            build_ms: built.build_ms,
-            memory_bytes: built.memory_bytes(),
-            embree_bytes: built.embree_bytes,
-            heap_bytes: built.heap_bytes,
-            embree_peak_bytes: built.embree_peak_bytes,
-            heap_peak_bytes: built.heap_peak_bytes,
-            trace_ms: elapsed.as_secs_f64() * 1e3,
-            trace_cpu_ms: cpu.map(|c| c.as_secs_f64() * 1e3),
-            first_trace_ms: first_elapsed.as_secs_f64() * 1e3,
-            first_trace_cpu_ms: first_cpu.map(|c| c.as_secs_f64() * 1e3),
+            built,
+            log,
+            short: elapsed < budget / 4,
             traced,
-            cells_per_walk,
-            walks_per_ray,
-            cells_per_ray,
-            height_evals_per_ray,
-            bounds_per_ray,
-            cache,
-            cache_at_build: built.cache_bytes,
-        },
-        guarded,
-    ))
+            first_elapsed: elapsed,
+            first_cpu: cpu,
+            elapsed,
+            cpu,
+            spent: elapsed,
+            repeats: 1,
+        })
+    }
+
+    /// Whether the row traces its rays again: complete traces are repeated (same rays, same
+    /// hits) and the fastest kept, for up to 0.2 s in all, and at least twice where the first
+    /// took less than a quarter of the row's time (the walk's first trace fills its cache,
+    /// which later ones read, as a renderer's later frames do).
+    fn wants_more(&self) -> bool {
+        !self.traced.stopped_early()
+            && self.repeats < 20
+            && (self.spent.as_secs_f64() < 0.2 || (self.short && self.repeats < 3))
+    }
+
+    /// Traces the row's rays again, keeping the fastest trace.
+    fn repeat(&mut self, rays: &[Ray]) {
+        let cpu0 = metrics::process_cpu_time();
+        let (_, again) = metrics::trace(&self.built.scene, rays);
+        let again_cpu = cpu0.zip(metrics::process_cpu_time()).map(|(a, b)| b - a);
+        self.cpu = self.cpu.zip(again_cpu).map(|(a, b)| a.min(b));
+        self.elapsed = self.elapsed.min(again);
+        self.spent += again;
+        self.repeats += 1;
+    }
+
+    /// What the row measured, and its scene dropped; a subdiv row that is a reference first
+    /// traces every ray set guarded.
+    fn finish(
+        self,
+        rays: &[Ray],
+        guard_sets: Option<&RaySets>,
+    ) -> Result<(Measured, Option<Guarded>)> {
+        let Pending {
+            method,
+            n,
+            built,
+            log,
+            traced,
+            first_elapsed,
+            first_cpu,
+            elapsed,
+            cpu,
+            repeats,
+            ..
+        } = self;
+        let (mut cells_per_walk, mut walks_per_ray) = (None, None);
+        let (mut cells_per_ray, mut height_evals_per_ray, mut bounds_per_ray) = (None, None, None);
+        if let Some(l) = &log {
+            if let Some(e) = l.take_error() {
+                return Err(e);
+            }
+            let c = l.counters();
+            // The counters cover the first (maybe partial) trace and the repeats.
+            let all = (traced.traced + rays.len() * (repeats - 1)).max(1) as f64;
+            cells_per_walk = Some(c.cells as f64 / c.walks.max(1) as f64);
+            walks_per_ray = Some(c.walks as f64 / all);
+            cells_per_ray = Some(c.cells as f64 / all);
+            height_evals_per_ray = Some(c.heights as f64 / all);
+            bounds_per_ray = Some(c.bounds as f64 / all);
+        }
+        let cache = built.mesh.as_deref().and_then(walk_cache);
+        let guarded = guard_sets.map(|sets| {
+            let mut pinholes = 0;
+            let hits = sets
+                .iter()
+                .map(|(&k, set)| {
+                    let (h, p) = metrics::trace_guarded(&built.scene, set, GUARD_EPS);
+                    pinholes += p;
+                    (k, h)
+                })
+                .collect();
+            (hits, pinholes)
+        });
+        Ok((
+            Measured {
+                method,
+                n,
+                build_ms: built.build_ms,
+                memory_bytes: built.memory_bytes(),
+                embree_bytes: built.embree_bytes,
+                heap_bytes: built.heap_bytes,
+                embree_peak_bytes: built.embree_peak_bytes,
+                heap_peak_bytes: built.heap_peak_bytes,
+                trace_ms: elapsed.as_secs_f64() * 1e3,
+                trace_cpu_ms: cpu.map(|c| c.as_secs_f64() * 1e3),
+                first_trace_ms: first_elapsed.as_secs_f64() * 1e3,
+                first_trace_cpu_ms: first_cpu.map(|c| c.as_secs_f64() * 1e3),
+                traced,
+                cells_per_walk,
+                walks_per_ray,
+                cells_per_ray,
+                height_evals_per_ray,
+                bounds_per_ray,
+                cache,
+                cache_at_build: built.cache_bytes,
+            },
+            guarded,
+        ))
+    }
+}
+
+/// The rows of `plan` measured together, by index: those of one N but subdiv's, whose builds'
+/// estimates fit `budget` together, so that their repeated traces take turns (one each, round
+/// after round): a change in the machine's speed meets them alike, and no row finds in the
+/// processor's caches what its own previous trace of the same rays left there (a renderer
+/// does other work between two frames). Any other row, and every row where `back_to_back`,
+/// alone.
+fn interleaved(
+    plan: &[(Method, u32)],
+    triangles: usize,
+    budget: u64,
+    back_to_back: bool,
+) -> Vec<Vec<usize>> {
+    if back_to_back {
+        return (0..plan.len()).map(|i| vec![i]).collect();
+    }
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    let mut ns: Vec<u32> = plan
+        .iter()
+        .filter(|p| p.0 != Method::Subdiv)
+        .map(|p| p.1)
+        .collect();
+    ns.sort_unstable();
+    ns.dedup();
+    for n in ns {
+        let mut group = Vec::new();
+        let mut bytes = 0u64;
+        for (i, &(method, m)) in plan.iter().enumerate() {
+            if method == Method::Subdiv || m != n {
+                continue;
+            }
+            let estimate = estimate_bytes(method, triangles, n);
+            if !group.is_empty() && bytes.saturating_add(estimate) > budget {
+                groups.push(std::mem::take(&mut group));
+                bytes = 0;
+            }
+            group.push(i);
+            bytes = bytes.saturating_add(estimate);
+        }
+        groups.push(group);
+    }
+    groups.extend(
+        plan.iter()
+            .enumerate()
+            .filter(|p| p.1.0 == Method::Subdiv)
+            .map(|p| vec![p.0]),
+    );
+    groups
 }
 
 /// The rays of each N.
@@ -879,88 +991,103 @@ pub fn run(
         ),
     });
 
-    let mut measured: Vec<Measured> = Vec::new();
+    // Measured group by group (`interleaved`), kept in the plan's order.
+    let mut measured: Vec<(usize, Measured)> = Vec::new();
     let (mut reference, mut check): (Option<Guarded>, Option<Guarded>) = (None, None);
-    for (i, &(method, n)) in plan.iter().enumerate() {
-        let index = i + 1;
-        let what = format!(
-            "{} {} {n}",
-            method.name(),
-            if method == Method::Subdiv {
-                "L ="
-            } else {
-                "N ="
-            }
-        );
-        progress(Event::Started {
-            index,
-            total,
-            what: what.clone(),
-        });
-        let row_start = Instant::now();
-        let is_ref = method == Method::Subdiv && n == oracle_rate;
-        let is_check = method == Method::Subdiv && n == check_rate;
-        let measured_row = measure(
-            device,
-            spec,
-            method,
-            n,
-            config,
-            &sets[&n],
-            (is_ref || is_check).then_some(&sets),
-        );
-        let (m, guarded) = match measured_row {
-            Ok(m) => m,
-            // Larger than the estimate said, found while building: skipped, saying so.
-            Err(Error::TooLarge {
-                what,
-                bytes,
-                budget,
-            }) => {
-                let reason = format!(
-                    "{what} needs {} > budget {}",
-                    human_bytes(bytes as i64),
-                    human_bytes(budget as i64)
-                );
-                progress(Event::Finished {
-                    index,
-                    total,
-                    line: format!("{what}: skipped, {reason}"),
-                });
-                skipped.push(Skipped { method, n, reason });
-                continue;
-            }
-            Err(e) => return Err(e),
+    let what = |(method, n): (Method, u32)| {
+        let rate = if method == Method::Subdiv {
+            "L ="
+        } else {
+            "N ="
         };
-        let mut line = format!(
-            "{what}: build {:.1} ms, trace {:.1} ms, {:.3} Mrays/s ({} on the CPU clock), {}",
-            m.build_ms,
-            m.trace_ms,
-            m.traced.traced as f64 / (m.trace_ms * 1e3),
-            m.trace_cpu_ms.map_or("-".to_string(), |c| format!(
-                "{:.3}",
-                m.traced.traced as f64 * rayon::current_num_threads() as f64 / (c * 1e3)
-            )),
-            human_bytes(m.memory_bytes)
-        );
-        if m.traced.stopped_early() {
-            line += &format!(
-                ", stopped after {:.0} s with {} of {} rays",
-                config.row_seconds,
-                m.traced.traced,
-                m.traced.hits.len()
+        format!("{} {rate} {n}", method.name())
+    };
+    for group in interleaved(&plan, triangles, config.budget, config.back_to_back) {
+        let mut pending: Vec<(usize, Pending, Instant)> = Vec::new();
+        for &i in &group {
+            let (method, n) = plan[i];
+            let index = i + 1;
+            progress(Event::Started {
+                index,
+                total,
+                what: what(plan[i]),
+            });
+            let row_start = Instant::now();
+            match Pending::start(device, spec, method, n, config, &sets[&n]) {
+                Ok(p) => pending.push((i, p, row_start)),
+                // Larger than the estimate said, found while building: skipped, saying so.
+                Err(Error::TooLarge {
+                    what,
+                    bytes,
+                    budget,
+                }) => {
+                    let reason = format!(
+                        "{what} needs {} > budget {}",
+                        human_bytes(bytes as i64),
+                        human_bytes(budget as i64)
+                    );
+                    progress(Event::Finished {
+                        index,
+                        total,
+                        line: format!("{what}: skipped, {reason}"),
+                    });
+                    skipped.push(Skipped { method, n, reason });
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        // The group's repeated traces take turns, one trace a row a round.
+        loop {
+            let mut traced = false;
+            for (_, p, _) in &mut pending {
+                if p.wants_more() {
+                    p.repeat(&sets[&p.n]);
+                    traced = true;
+                }
+            }
+            if !traced {
+                break;
+            }
+        }
+        for (i, p, row_start) in pending {
+            let (method, n) = plan[i];
+            let index = i + 1;
+            let is_ref = method == Method::Subdiv && n == oracle_rate;
+            let is_check = method == Method::Subdiv && n == check_rate;
+            let (m, guarded) = p.finish(&sets[&n], (is_ref || is_check).then_some(&sets))?;
+            let mut line = format!(
+                "{}: build {:.1} ms, trace {:.1} ms, {:.3} Mrays/s ({} on the CPU clock), {}",
+                what(plan[i]),
+                m.build_ms,
+                m.trace_ms,
+                m.traced.traced as f64 / (m.trace_ms * 1e3),
+                m.trace_cpu_ms.map_or("-".to_string(), |c| format!(
+                    "{:.3}",
+                    m.traced.traced as f64 * rayon::current_num_threads() as f64 / (c * 1e3)
+                )),
+                human_bytes(m.memory_bytes)
             );
+            if m.traced.stopped_early() {
+                line += &format!(
+                    ", stopped after {:.0} s with {} of {} rays",
+                    config.row_seconds,
+                    m.traced.traced,
+                    m.traced.hits.len()
+                );
+            }
+            line += &format!(" ({:.1} s)", row_start.elapsed().as_secs_f64());
+            progress(Event::Finished { index, total, line });
+            if is_check {
+                check = guarded.clone();
+            }
+            if is_ref {
+                reference = guarded;
+            }
+            measured.push((i, m));
         }
-        line += &format!(" ({:.1} s)", row_start.elapsed().as_secs_f64());
-        progress(Event::Finished { index, total, line });
-        if is_check {
-            check = guarded.clone();
-        }
-        if is_ref {
-            reference = guarded;
-        }
-        measured.push(m);
     }
+    measured.sort_by_key(|m| m.0);
+    let measured: Vec<Measured> = measured.into_iter().map(|m| m.1).collect();
     progress(Event::Started {
         index: total - 1,
         total,
@@ -1055,6 +1182,7 @@ pub fn run(
         scene_diagonal: diagonal,
         budget_bytes: config.budget,
         row_seconds: config.row_seconds,
+        back_to_back: config.back_to_back,
         rows,
         skipped,
         ratios,
@@ -1160,6 +1288,15 @@ pub fn table(report: &BenchReport) -> String {
         report.oracle_pinholes,
         report.oracle_check_pinholes,
         report.scene_diagonal
+    );
+    let _ = writeln!(
+        s,
+        "{}",
+        if report.back_to_back {
+            "each row's repeated traces back to back (--back-to-back)"
+        } else {
+            "the repeated traces of the rows of one N in turns, one each a round"
+        }
     );
     if report.ray_kind == RayKind::Diffuse {
         let _ = writeln!(
@@ -1323,4 +1460,43 @@ pub fn table(report: &BenchReport) -> String {
         );
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The rows of one N take turns together, in the plan's order, within the budget; subdiv's
+    /// rows and, back to back, every row, alone.
+    #[test]
+    fn rows_of_one_n_take_turns_within_the_budget() {
+        let plan = [
+            (Method::Walk, 16),
+            (Method::Walk, 64),
+            (Method::Pretess, 16),
+            (Method::Pretess, 64),
+            (Method::Grid, 64),
+            (Method::Subdiv, 16),
+            (Method::Subdiv, 32),
+        ];
+        let triangles = 2048;
+        let all = 8 << 30;
+        assert_eq!(
+            interleaved(&plan, triangles, all, false),
+            vec![vec![0, 2], vec![1, 3, 4], vec![5], vec![6]]
+        );
+        assert_eq!(
+            interleaved(&plan, triangles, all, true),
+            (0..plan.len()).map(|i| vec![i]).collect::<Vec<_>>()
+        );
+        // A budget that holds pretess at N = 64 but not grid beside it.
+        let pretess = estimate_bytes(Method::Pretess, triangles, 64);
+        let walk = estimate_bytes(Method::Walk, triangles, 64);
+        assert!(estimate_bytes(Method::Grid, triangles, 64) < pretess);
+        let budget = walk + pretess;
+        assert_eq!(
+            interleaved(&plan, triangles, budget, false),
+            vec![vec![0, 2], vec![1, 3], vec![4], vec![5], vec![6]]
+        );
+    }
 }
