@@ -40,8 +40,9 @@ enum Command {
     /// oracle).
     ///
     /// How long it takes (measured on 2 cores shared with other work): a full run (every
-    /// method on terrain, 256x192 rays, an 8 GiB budget) about 5 minutes, peaking at 6 GB of
-    /// memory; `--quick --methods walk,pretess,grid` 40 to 70 seconds.
+    /// method on terrain, 256x192 rays, an 8 GiB budget) about 1.5 minutes, peaking at 6 GB of
+    /// memory; `--quick --size 256x192 --methods walk,pretess,grid --min-n 64 --max-n 64` about
+    /// 5 seconds.
     ///
     /// Progress goes to standard error: a bar on a terminal, else a line per finished row.
     Bench(BenchArgs),
