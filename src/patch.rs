@@ -59,21 +59,23 @@ pub(crate) fn cache_slot(levels: u32, depth: u32, index: usize, c: usize) -> Opt
 /// The patches per side a mesh of `triangles` base triangles at resolution `N` gets unless
 /// told otherwise, keeping the patches (`triangles x P²`) within [`PRIMITIVE_BUDGET`] and at
 /// least two cells a side: the fewest that make patches of at most 8 (`rows::MAX_SIDE`) cells a
-/// side (traced by testing every microtriangle, `leaf::rows`, cheaper than a walk)
-/// where the budget holds them; else, or where that is more, the largest divisor of `N` not
-/// above 8 (`MAX_PER_SIDE`) or `N / 8`; 1 if none does. Small meshes get many patches
-/// (Embree's BVH skips the empty parts of a triangle's shell at less cost than the walk's
-/// hierarchy inside fewer, larger patches); large ones one per triangle, the walk's hierarchy
-/// inside it doing that work instead, so that the build costs what the base mesh does.
+/// side (traced by testing every microtriangle, `leaf::rows`, cheaper than a walk) where the
+/// budget holds them; else the largest divisor of `N` not above 8 (`MAX_PER_SIDE`) or `N / 8`
+/// that it holds; 1 if none does. Large meshes get one patch a triangle, the walk's hierarchy
+/// inside it culling what Embree's BVH would, so that the build costs what the base mesh does.
+/// Smaller patches than 8 cells a side are not sought: below N = 64 they traced up to half as
+/// fast again, or slower, for two to five times the memory (docs/benchmarks.md, "Patches for
+/// small N").
 pub fn auto_per_side(n: u32, triangles: usize) -> u32 {
     let fits =
         |p: u32| n.is_multiple_of(p) && triangles as u64 * (p as u64).pow(2) <= PRIMITIVE_BUDGET;
-    let most = MAX_PER_SIDE.max(n / rows::MAX_SIDE as u32);
-    let walked = (1..=most.min(n / 2)).rev().find(|&p| fits(p)).unwrap_or(1);
     let rows = (n.div_ceil(rows::MAX_SIDE as u32)..=n / 2)
         .find(|&p| n.is_multiple_of(p))
         .filter(|&p| fits(p));
-    rows.map_or(walked, |p| p.max(walked))
+    rows.unwrap_or_else(|| {
+        let most = MAX_PER_SIDE.max(n / rows::MAX_SIDE as u32);
+        (1..=most.min(n / 2)).rev().find(|&p| fits(p)).unwrap_or(1)
+    })
 }
 
 /// A patch of a base triangle, or a sub-triangle of one (see [`Patch::children`]): a
@@ -357,7 +359,10 @@ mod tests {
         assert_eq!(auto_per_side(128, 1), 16);
         assert_eq!(auto_per_side(100, 1), 20);
         assert_eq!(auto_per_side(1024, 1), 128);
-        assert_eq!(auto_per_side(16, 1), 8);
+        assert_eq!(auto_per_side(16, 1), 2);
+        assert_eq!(auto_per_side(32, 1), 4);
+        assert_eq!(auto_per_side(48, 1), 6);
+        assert_eq!(auto_per_side(8, 1), 1);
         assert_eq!(auto_per_side(7, 1), 1);
         assert_eq!(auto_per_side(11, 1), 1);
         assert_eq!(cached_per_patch(CACHED_LEVELS), MAX_CACHED_PER_PATCH);
@@ -367,7 +372,7 @@ mod tests {
     fn auto_per_side_keeps_the_primitives_within_the_budget() {
         // The built-in terrain keeps 64 patches a triangle; a 512 x 512-quad terrain one.
         assert_eq!(auto_per_side(64, 2048), 8);
-        assert_eq!(auto_per_side(16, 2048), 8);
+        assert_eq!(auto_per_side(16, 2048), 2);
         assert_eq!(auto_per_side(64, 12_288), 8);
         assert_eq!(auto_per_side(64, 524_288), 1);
         assert_eq!(auto_per_side(16, 524_288), 1);
