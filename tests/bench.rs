@@ -174,7 +174,7 @@ fn rows_in_turns_measure_what_rows_back_to_back_measure() {
     let config = bench::BenchConfig {
         methods: vec![
             Method::Walk,
-            Method::WalkDefault,
+            Method::WalkCompact,
             Method::Pretess,
             Method::Grid,
         ],

@@ -1,7 +1,7 @@
 //! Times the walk's build phases on a built-in scene: the mesh (bounds of triangles and
 //! patches) and Embree's BVH over the patch boxes, best of `repeats`.
 //! `cargo run --release --example build_time -- terrain 64 [repeats] [threads]` (`QUALITY=low`,
-//! `medium` or `high`: that Embree build quality; `NOCOMPACT=1`: without compact nodes; `BOXES=1`:
+//! `medium` or `high`: that Embree build quality; `COMPACT=1`: with compact nodes; `BOXES=1`:
 //! time the patch boxes alone; `PATCHES=P`: P patches a side)
 
 use std::sync::Arc;
@@ -52,7 +52,7 @@ fn main() -> microwalk::Result<()> {
         let scene = match std::env::var("QUALITY").as_deref() {
             Ok(q) => {
                 let mut scene = microwalk::embree::Scene::new(&device)?;
-                if std::env::var("NOCOMPACT").is_err() {
+                if std::env::var("COMPACT").is_ok() {
                     scene.set_flags(microwalk::ffi::RTC_SCENE_FLAG_COMPACT);
                 }
                 scene.set_build_quality(match q {

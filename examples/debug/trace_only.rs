@@ -7,8 +7,8 @@
 //!   bench traces; `DIFFUSE=1` with it: one cosine-distributed bounce from each camera hit, as
 //!   `bench --rays diffuse`;
 //! - `PRETESS=1`: the same microtriangles pre-tessellated (Embree's default flags, as the
-//!   bench's `pretess`), for comparison; `DEFAULT_FLAGS=1`: the walk's scene with
-//!   Embree's default flags (its 8-wide BVH over the patches) rather than the compact flag;
+//!   bench's `pretess`), for comparison; `COMPACT=1`: the walk's scene with
+//!   `RTC_SCENE_FLAG_COMPACT` (Embree's 4-wide BVH over the patches);
 //! - `TWICE=1`: each ray traced twice in a row (the second finds what it reads in the
 //!   processor's caches: the difference from one trace is the time spent waiting on memory);
 //! - `THREADS=T`: T threads taking chunks of 256 rays in turn; `RAYON=1`: the bench's own
@@ -52,8 +52,8 @@ fn main() -> microwalk::Result<()> {
     let meshed = built.elapsed();
     let scene = if std::env::var("PRETESS").is_ok() {
         pretess_scene_with_flags(&device, &mesh, 4 << 30, microwalk::ffi::RTC_SCENE_FLAG_NONE)?
-    } else if std::env::var_os("DEFAULT_FLAGS").is_some() {
-        walk_scene_with_flags(&device, &mesh, microwalk::ffi::RTC_SCENE_FLAG_NONE)?
+    } else if std::env::var_os("COMPACT").is_some() {
+        walk_scene_with_flags(&device, &mesh, microwalk::ffi::RTC_SCENE_FLAG_COMPACT)?
     } else {
         walk_scene(&device, &mesh)?
     };

@@ -130,8 +130,8 @@ struct BenchArgs {
     /// A short run: 80x60 rays, a 2 GiB budget, subdiv up to L = 64, 10 s a row.
     #[arg(long)]
     quick: bool,
-    /// The rows to run, comma-separated (default: all): walk in a scene with Embree's compact
-    /// flag (a 4-wide BVH), walk-default with its default flags (8-wide), walk-flat the walk
+    /// The rows to run, comma-separated (default: all): walk in a scene with Embree's default
+    /// flags (an 8-wide BVH), walk-compact with its compact flag (4-wide), walk-flat the walk
     /// without patches, pretess Embree's triangles with its default flags, pretess-robust with
     /// its robust flag, grid Embree's grid primitive. The reference subdiv rates are built either way.
     #[arg(long, value_delimiter = ',', value_parser = method_parser())]
@@ -180,7 +180,7 @@ struct RenderArgs {
     /// The method tracing the image (as `bench --methods` names them).
     #[arg(long, value_parser = method_parser(), default_value = "walk")]
     method: Method,
-    /// Grid resolution N (walk, walk-default, walk-flat, pretess, pretess-robust, grid) or tessellation rate
+    /// Grid resolution N (walk, walk-compact, walk-flat, pretess, pretess-robust, grid) or tessellation rate
     /// L (subdiv).
     #[arg(long, default_value_t = 64)]
     n: u32,

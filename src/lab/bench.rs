@@ -1,6 +1,6 @@
 //! `bench`: the ways of getting a displaced surface into Embree, side by side on the same
-//! scene and the same rays: `walk` (ours, at grid resolution N, in a scene with Embree's compact
-//! flag; `walk-default`, with its default flags; and `walk-flat`, without the patch
+//! scene and the same rays: `walk` (ours, at grid resolution N, in a scene with Embree's default
+//! flags; `walk-compact`, with its compact flag; and `walk-flat`, without the patch
 //! hierarchy), `pretess` (the walk's microtriangles as plain Embree triangles, with
 //! Embree's default scene flags: what a user picks for speed), `pretess-robust` (the same in
 //! Embree's robust mode), `grid` (the same points in Embree's grid primitive,
@@ -45,10 +45,10 @@ use crate::mesh::DisplacedMesh;
 pub enum Method {
     /// The walk of this crate.
     Walk,
-    /// The walk in a scene with Embree's default flags (its 8-wide BVH over the patches, where
-    /// `walk` has `RTC_SCENE_FLAG_COMPACT` and a 4-wide one).
-    #[serde(rename = "walk-default")]
-    WalkDefault,
+    /// The walk in a scene with `RTC_SCENE_FLAG_COMPACT` (Embree's 4-wide BVH over the patches,
+    /// where `walk` has Embree's default flags and its 8-wide one).
+    #[serde(rename = "walk-compact")]
+    WalkCompact,
     /// The walk without patches (the paper's walk over whole triangles, to measure what the
     /// patch hierarchy gains).
     #[serde(rename = "walk-flat")]
@@ -69,7 +69,7 @@ impl Method {
     /// Every method, in the order the bench runs them.
     pub const ALL: [Method; 7] = [
         Method::Walk,
-        Method::WalkDefault,
+        Method::WalkCompact,
         Method::WalkFlat,
         Method::Pretess,
         Method::PretessRobust,
@@ -81,7 +81,7 @@ impl Method {
     pub fn name(self) -> &'static str {
         match self {
             Method::Walk => "walk",
-            Method::WalkDefault => "walk-default",
+            Method::WalkCompact => "walk-compact",
             Method::WalkFlat => "walk-flat",
             Method::Pretess => "pretess",
             Method::PretessRobust => "pretess-robust",
@@ -91,7 +91,7 @@ impl Method {
     }
 
     fn is_walk(self) -> bool {
-        matches!(self, Method::Walk | Method::WalkDefault | Method::WalkFlat)
+        matches!(self, Method::Walk | Method::WalkCompact | Method::WalkFlat)
     }
 }
 
@@ -146,7 +146,7 @@ pub fn estimate_bytes(method: Method, triangles: usize, n: u32) -> u64 {
     match method {
         // Measured (terrain, terrain-big): about 110 bytes a patch (Embree's BVH over them,
         // their bounds) and 180 a base triangle.
-        Method::Walk | Method::WalkDefault => {
+        Method::Walk | Method::WalkCompact => {
             t * (180 + 110 * (crate::patch::auto_per_side(n, triangles) as u64).pow(2))
         }
         Method::WalkFlat => t * 300,
@@ -234,7 +234,7 @@ pub fn build_with_patches(
     let start = Instant::now();
     let mesh_n = if method == Method::Subdiv { 1 } else { n };
     let (per_side, hierarchy) = match method {
-        Method::Walk | Method::WalkDefault => (patches, true),
+        Method::Walk | Method::WalkCompact => (patches, true),
         Method::WalkFlat => (Some(1), false),
         _ => (None, true),
     };
@@ -248,13 +248,13 @@ pub fn build_with_patches(
     .build()?;
     let mut walk_mesh = None;
     let scene = match method {
-        Method::Walk | Method::WalkDefault | Method::WalkFlat => {
+        Method::Walk | Method::WalkCompact | Method::WalkFlat => {
             let mesh = Arc::new(mesh);
             walk_mesh = Some(mesh.clone());
-            let flags = if method == Method::WalkDefault {
-                ffi::RTC_SCENE_FLAG_NONE
-            } else {
+            let flags = if method == Method::WalkCompact {
                 ffi::RTC_SCENE_FLAG_COMPACT
+            } else {
+                ffi::RTC_SCENE_FLAG_NONE
             };
             compare::walk_scene_with_flags(device, &mesh, flags)?
         }
@@ -937,7 +937,7 @@ pub fn run(
     let mut plan: Vec<(Method, u32)> = Vec::new();
     for &m in &config.methods {
         let ns = match m {
-            Method::Walk | Method::WalkDefault | Method::WalkFlat => &config.walk_ns,
+            Method::Walk | Method::WalkCompact | Method::WalkFlat => &config.walk_ns,
             Method::Pretess | Method::PretessRobust | Method::Grid => &config.pretess_ns,
             Method::Subdiv => continue,
         };

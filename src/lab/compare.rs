@@ -94,15 +94,15 @@ pub fn walk_cell<D: Displacement>(mesh: &DisplacedMesh<D>, hit: &Hit) -> (u32, c
     (hit.prim_id, mesh.locate(hit.prim_id, hit.u, hit.v).cell)
 }
 
-/// A committed scene holding `mesh` traced by the walk, with `RTC_SCENE_FLAG_COMPACT`: Embree
-/// then builds a 4-wide BVH over the patches rather than an 8-wide one, which on large meshes
-/// takes less memory and traces as fast (docs/benchmarks.md, "Compact or default BVH").
+/// A committed scene holding `mesh` traced by the walk, with Embree's default scene flags (what
+/// a renderer's scene has unless it asks otherwise; as for pretess and grid).
 pub fn walk_scene<D: Displacement>(device: &Device, mesh: &Arc<DisplacedMesh<D>>) -> Result<Scene> {
-    walk_scene_with_flags(device, mesh, crate::ffi::RTC_SCENE_FLAG_COMPACT)
+    walk_scene_with_flags(device, mesh, crate::ffi::RTC_SCENE_FLAG_NONE)
 }
 
-/// [`walk_scene`] with scene `flags` (`RTC_SCENE_FLAG_NONE`: Embree's default, what a
-/// renderer's scene has unless it asks otherwise).
+/// [`walk_scene`] with scene `flags`. With `RTC_SCENE_FLAG_COMPACT` Embree builds a 4-wide BVH
+/// over the patches rather than an 8-wide one: less memory from about 500,000 patches on, about
+/// 5% slower to trace (docs/benchmarks.md, "Compact or default BVH").
 pub fn walk_scene_with_flags<D: Displacement>(
     device: &Device,
     mesh: &Arc<DisplacedMesh<D>>,

@@ -260,7 +260,7 @@ fn against_error(
             .map_err(plot_error)?;
         let colours = [
             (Method::Walk, RGBColor(200, 30, 30)),
-            (Method::WalkDefault, RGBColor(150, 20, 90)),
+            (Method::WalkCompact, RGBColor(150, 20, 90)),
             (Method::WalkFlat, RGBColor(230, 150, 30)),
             (Method::Pretess, RGBColor(30, 90, 200)),
             (Method::PretessRobust, RGBColor(120, 60, 180)),
