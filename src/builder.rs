@@ -60,10 +60,10 @@ impl<D: Displacement> DisplacedMeshBuilder<D> {
     /// microtriangle is tested, the fastest way through a patch; patches of 12 or 16 cells are
     /// too, two levels down, where the cache keeps their tiles) where that fits, else the
     /// largest divisor of `N` up to 8 or `N / 8` that does (`P = 8` at `N = 64` up to 16,384
-    /// triangles, 1 from 262,144; `N / 8` below where 8 divides `N`). More, smaller patches can trace faster
-    /// (Embree's BVH culls their boxes for less than a callback costs) for a longer build and
-    /// more memory (Embree keeps each primitive); fewer, larger ones build faster: README, "How
-    /// fast, and how much memory". The microtriangles do not change.
+    /// triangles, 1 from 262,144; `N / 8` below where 8 divides `N`). More, smaller patches
+    /// can trace faster (Embree's BVH culls their boxes for less than a callback costs) for a
+    /// longer build and more memory (Embree keeps each primitive); fewer, larger ones build
+    /// faster: README, "How fast, and how much memory". The microtriangles do not change.
     pub fn patches(mut self, per_side: u32) -> Self {
         self.patches = Some(per_side);
         self

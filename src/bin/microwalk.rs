@@ -133,7 +133,8 @@ struct BenchArgs {
     /// The rows to run, comma-separated (default: all): walk in a scene with Embree's default
     /// flags (an 8-wide BVH), walk-compact with its compact flag (4-wide), walk-flat the walk
     /// without patches, pretess Embree's triangles with its default flags, pretess-robust with
-    /// its robust flag, grid Embree's grid primitive. The reference subdiv rates are built either way.
+    /// its robust flag, grid Embree's grid primitive. The reference subdiv rates are built
+    /// either way.
     #[arg(long, value_delimiter = ',', value_parser = method_parser())]
     methods: Option<Vec<Method>>,
     /// primary: the camera's rays; diffuse: one cosine-distributed bounce from each camera hit
@@ -180,8 +181,8 @@ struct RenderArgs {
     /// The method tracing the image (as `bench --methods` names them).
     #[arg(long, value_parser = method_parser(), default_value = "walk")]
     method: Method,
-    /// Grid resolution N (walk, walk-compact, walk-flat, pretess, pretess-robust, grid) or tessellation rate
-    /// L (subdiv).
+    /// Grid resolution N (walk, walk-compact, walk-flat, pretess, pretess-robust, grid) or
+    /// tessellation rate L (subdiv).
     #[arg(long, default_value_t = 64)]
     n: u32,
     /// Image size, WxH pixels.
