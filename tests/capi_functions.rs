@@ -205,7 +205,12 @@ fn a_callback_traced_from_many_threads_hits_exactly_like_the_rust_displacement()
             &mut d,
         )
     });
-    let mesh = c_mesh(&data, n, d);
+    // No cache: every walk computes its heights through the callback, on its own thread.
+    let options = MwMeshOptions {
+        cache_bytes: 0,
+        ..default_options(n)
+    };
+    let mesh = c_mesh_with(&data, &options, d);
     // SAFETY: live handles, each freed once. The mesh holds the displacement.
     unsafe { mw_displacement_free(d) };
 
@@ -221,8 +226,30 @@ fn a_callback_traced_from_many_threads_hits_exactly_like_the_rust_displacement()
     let reference = walk_scene(&device, &rust_mesh).unwrap();
 
     let rays = rays::random_rays(&rust_mesh, 6000, 11);
-    let c_hits: Vec<Option<Hit>> = rays.par_iter().map(|r| scene.intersect1(r)).collect();
-    let c_occluded: Vec<bool> = rays.par_iter().map(|r| scene.occluded1(r)).collect();
+    // Threads of their own, each tracing its share (a pool's second thread may wake only once
+    // the first has traced everything).
+    let workers = rayon::current_num_threads().max(2);
+    let share = rays.len().div_ceil(workers);
+    let (c_hits, c_occluded): (Vec<Option<Hit>>, Vec<bool>) = std::thread::scope(|s| {
+        let parts: Vec<_> = rays
+            .chunks(share)
+            .map(|part| {
+                let scene = &scene;
+                s.spawn(move || {
+                    let hits: Vec<Option<Hit>> = part.iter().map(|r| scene.intersect1(r)).collect();
+                    let occluded: Vec<bool> = part.iter().map(|r| scene.occluded1(r)).collect();
+                    (hits, occluded)
+                })
+            })
+            .collect();
+        let (mut hits, mut occluded) = (Vec::new(), Vec::new());
+        for part in parts {
+            let (h, o) = part.join().unwrap();
+            hits.extend(h);
+            occluded.extend(o);
+        }
+        (hits, occluded)
+    });
     for (i, r) in rays.iter().enumerate() {
         let want = reference.intersect1(r);
         assert_eq!(c_hits[i].is_some(), want.is_some(), "ray {i}");
@@ -235,9 +262,10 @@ fn a_callback_traced_from_many_threads_hits_exactly_like_the_rust_displacement()
     assert!(hits > 3000, "only {hits} of {} rays hit", rays.len());
     assert!(CALLS.load(Ordering::Relaxed) > 0);
     let threads = THREADS.lock().unwrap().as_ref().map_or(0, |t| t.len());
-    if rayon::current_num_threads() > 1 {
-        assert!(threads > 1, "the callback ran on {threads} thread(s) only");
-    }
+    assert!(
+        threads >= workers,
+        "the callback ran on {threads} thread(s) of {workers}"
+    );
 
     // SAFETY: no thread traces the scene now; it is released after the detach.
     ok(unsafe { mw_detach(scene.as_raw(), id) });
