@@ -669,6 +669,15 @@ fn project(
     out
 }
 
+/// Four `f64`s into an AVX register.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+fn load(x: &[f64; 4]) -> std::arch::x86_64::__m256d {
+    // SAFETY: `x` is four readable `f64`s; an unaligned load takes any address.
+    unsafe { std::arch::x86_64::_mm256_loadu_pd(x.as_ptr()) }
+}
+
 impl HullRay {
     /// The ray `line` against the regions of the triangle whose corners' exact lines (base
     /// point, blended normal) are `corners`, in a grid of `n` cells a side, displaced points
@@ -786,8 +795,6 @@ impl HullRay {
         range: [f64; 2],
     ) -> Option<f64> {
         use std::arch::x86_64::*;
-        // SAFETY: `x` is four readable `f64`s; an unaligned load takes any address.
-        let load = |x: &[f64; 4]| unsafe { _mm256_loadu_pd(x.as_ptr()) };
         let (p, m) = (
             self.points.map(|x| load(&x)),
             self.normals.map(|x| load(&x)),
@@ -850,16 +857,14 @@ impl HullRay {
     #[target_feature(enable = "avx")]
     fn slab_entries_avx(&self, slabs: &[f32; 4 * SLAB_WORDS], range: [f64; 2]) -> [Option<f64>; 4] {
         use std::arch::x86_64::*;
-        let (o, s) = (self.origin_rel.as_ptr(), slabs.as_ptr());
+        let (o, s) = (load(&self.origin_rel), slabs.as_ptr());
         let mut out = [None; 4];
         for (c, out) in out.iter_mut().enumerate() {
-            // SAFETY: `origin_rel` is four readable `f64`s, and child `c`'s slabs are the
-            // eight readable `f32`s from `c * SLAB_WORDS` (c < 4); unaligned loads take any
-            // address.
-            let (o, min, max) = unsafe {
+            // SAFETY: child `c`'s slabs are the eight readable `f32`s from `c * SLAB_WORDS`
+            // (c < 4); unaligned loads take any address.
+            let (min, max) = unsafe {
                 let at = s.add(c * SLAB_WORDS);
                 (
-                    _mm256_loadu_pd(o),
                     _mm256_cvtps_pd(_mm_loadu_ps(at)),
                     _mm256_cvtps_pd(_mm_loadu_ps(at.add(4))),
                 )
@@ -1013,9 +1018,6 @@ impl HullRay {
     #[target_feature(enable = "avx")]
     #[inline]
     fn span_avx(&self, corners: [&Projected; 3], bounds: [f32; 2]) -> Option<(f64, f64)> {
-        use std::arch::x86_64::*;
-        // SAFETY: `x` is four readable `f64`s; an unaligned load takes any address.
-        let load = |x: &[f64; 4]| unsafe { _mm256_loadu_pd(x.as_ptr()) };
         self.corner_span_avx(corners.map(|c| (load(&c.p), load(&c.m))), bounds)
     }
 
@@ -1029,8 +1031,6 @@ impl HullRay {
         bounds: [f32; 2],
     ) -> Option<(f64, f64)> {
         use std::arch::x86_64::*;
-        // SAFETY: `x` is four readable `f64`s; an unaligned load takes any address.
-        let load = |x: &[f64; 4]| unsafe { _mm256_loadu_pd(x.as_ptr()) };
         let (lo, hi) = (
             _mm256_set1_pd(bounds[0] as f64),
             _mm256_set1_pd(bounds[1] as f64),
@@ -1063,8 +1063,6 @@ impl HullRay {
         o: std::arch::x86_64::__m256d,
     ) -> Option<(f64, f64)> {
         use std::arch::x86_64::*;
-        // SAFETY: `x` is four readable `f64`s; an unaligned load takes any address.
-        let load = |x: &[f64; 4]| unsafe { _mm256_loadu_pd(x.as_ptr()) };
         let (neg_inf, inf, zero) = (
             _mm256_set1_pd(f64::NEG_INFINITY),
             _mm256_set1_pd(f64::INFINITY),
