@@ -394,18 +394,9 @@ impl TileCache {
         Lookup::Filled
     }
 
-    /// Word `index` of tile `tile` (whose blocks are `len` words), if the cache holds the tile
-    /// (a hit, counted as one); `None` otherwise (not counted: the caller then fills the tile
-    /// with [`Self::get_or_fill`], which counts the miss).
-    #[inline]
-    pub fn get_word(&self, tile: u64, len: usize, index: usize) -> Option<u32> {
-        let mut w = [0u32];
-        self.get_words(tile, len, index, &mut w).then_some(w[0])
-    }
-
     /// Words `offset..offset + out.len()` of tile `tile` (whose blocks are `len` words) into
-    /// `out`, if the cache holds the tile (a hit, counted as one); false otherwise (not counted,
-    /// as for [`Self::get_word`]).
+    /// `out`, if the cache holds the tile (a hit, counted as one); false otherwise (not counted:
+    /// the caller then fills the tile with [`Self::get_or_fill`], which counts the miss).
     #[inline]
     pub fn get_words<W: Word>(&self, tile: u64, len: usize, offset: usize, out: &mut [W]) -> bool {
         let found = self.lookup(tile, len, offset, out);
@@ -423,7 +414,7 @@ impl TileCache {
     }
 
     /// Tile `tile`'s block of `len` words, to be read in place, if the cache holds it (a hit,
-    /// counted as one); `None` otherwise (not counted, as for [`Self::get_word`]). What is read
+    /// counted as one); `None` otherwise (not counted, as for [`Self::get_words`]). What is read
     /// from it is the tile's only if [`Found::intact`] says so afterwards.
     #[inline]
     pub fn find(&self, tile: u64, len: usize) -> Option<Found<'_>> {
