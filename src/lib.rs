@@ -47,7 +47,7 @@ pub mod walk;
 pub use builder::DisplacedMeshBuilder;
 pub use cache::CacheStats;
 pub use displacement::{
-    BasePoint, BaseTriangle, Builtin, Constant, Displacement, Fbm, HeightMap, Sine,
+    BasePoint, BaseTriangle, Builtin, Constant, Displacement, Fbm, HeightMap, PointLanes, Sine,
 };
 pub use embree::{Device, Geometry, Hit, Ray, Scene};
 pub use error::{Error, Result};

@@ -11,7 +11,9 @@ use rayon::prelude::*;
 use strength_reduce::StrengthReducedU32;
 
 use crate::cache::{CacheStats, DEFAULT_CACHE_BYTES, Found, Lookup, TileCache};
-use crate::displacement::{BasePoint, BaseTriangle, Displacement, round_down, round_up};
+use crate::displacement::{
+    BasePoint, BaseTriangle, Displacement, PointLanes, round_down, round_up,
+};
 use crate::error::{Error, Result};
 use crate::grid::{Cell, GridVertex};
 use crate::leaf::rows;
@@ -290,6 +292,25 @@ impl BaseCorners {
         }
     }
 
+    /// Base points, uv and barycentrics (`g / N`) of [`LANES`] grid vertices at once, given by
+    /// their coordinates `g[k][lane]`, each `[coordinate][lane]`: [`Self::interpolate`]'s values
+    /// up to the sign of a zero, as [`Self::lines`].
+    #[inline(always)]
+    pub(crate) fn points(&self, g: &[[i32; LANES]; 3]) -> Lanes<3, 2, 3> {
+        let nf = self.n as f32;
+        let w = g.map(|g| g.map(|x| x as f32 / nf));
+        let c = &self.c;
+        let blend = |f: fn(&(Vec3, Vec3, Vec2)) -> f32| -> [f32; LANES] {
+            let (a, b, d) = (f(&c[0]), f(&c[1]), f(&c[2]));
+            std::array::from_fn(|l| a * w[0][l] + b * w[1][l] + d * w[2][l])
+        };
+        (
+            [blend(|c| c.0.x), blend(|c| c.0.y), blend(|c| c.0.z)],
+            [blend(|c| c.2.x), blend(|c| c.2.y)],
+            w,
+        )
+    }
+
     /// Base points and blended normals of [`LANES`] grid vertices at once, given by their
     /// coordinates `g[k][lane]`: `(base, normal)`, each `[axis][lane]`. [`Self::interpolate`]'s
     /// values up to the sign of a zero: its interior formula, which gives corners and edge
@@ -327,8 +348,47 @@ fn next_uid() -> u64 {
     NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
 }
 
+/// `(row, column)` in its own frame ([`Patch::local`]) of vertex number `i` of a region of `m`
+/// cells a side, in [`Patch::for_each_vertex`]'s order (past its last vertex, along the row
+/// beyond its last).
+const fn vertex_at(m: i32, i: usize) -> (i32, i32) {
+    let (mut a, mut first) = (0, 0);
+    while a <= m && first + (m - a + 1) as usize <= i {
+        first += (m - a + 1) as usize;
+        a += 1;
+    }
+    (a, (i - first) as i32)
+}
+
+/// Entries of a table of [`VERTEX_AT`]: the vertices of a region of [`MAX_TILE_CELLS`] cells a
+/// side, in whole runs of [`LANES`].
+const VERTEX_TABLE: usize = ((MAX_TILE_CELLS + 1) * (MAX_TILE_CELLS + 2) / 2) as usize;
+const VERTEX_RUNS: usize = VERTEX_TABLE.div_ceil(LANES) * LANES;
+
+/// [`vertex_at`] by `m` up to [`MAX_TILE_CELLS`]: the rows, then the columns, by vertex number
+/// (zero past the last vertex, with room for a load of 16 bytes from the last run).
+static VERTEX_AT: [[[u8; VERTEX_RUNS + LANES]; 2]; MAX_TILE_CELLS as usize + 1] = {
+    let mut t = [[[0; VERTEX_RUNS + LANES]; 2]; MAX_TILE_CELLS as usize + 1];
+    let mut m = 0;
+    while m <= MAX_TILE_CELLS {
+        let mut i = 0;
+        while i < ((m + 1) * (m + 2) / 2) as usize {
+            let (a, b) = vertex_at(m, i);
+            t[m as usize][0][i] = a as u8;
+            t[m as usize][1][i] = b as u8;
+            i += 1;
+        }
+        m += 1;
+    }
+    t
+};
+
 /// Grid vertices [`BaseCorners::lines`] takes at once.
 pub(crate) const LANES: usize = 8;
+
+/// Three groups of values of [`LANES`] grid vertices, by coordinate and lane.
+pub(crate) type Lanes<const A: usize, const B: usize, const C: usize> =
+    ([[f32; LANES]; A], [[f32; LANES]; B], [[f32; LANES]; C]);
 
 /// `f` of each triangle `0..count`, computed in parallel; on failure the error of the first
 /// failing triangle, as a serial scan finds it (so the error a mesh gets does not depend on
@@ -768,39 +828,156 @@ impl<D: Displacement> DisplacedMesh<D> {
         }
     }
 
-    /// The clamped heights of `region`'s grid vertices, computed (a few at a time, which the
-    /// displacement may evaluate side by side).
+    /// The clamped heights of `region`'s grid vertices, computed [`LANES`] at a time: their
+    /// base points interpolated side by side ([`BaseCorners::points`]), then evaluated by the
+    /// displacement (which may evaluate them side by side too, [`Displacement::heights_lanes`]).
     pub(crate) fn region_heights(&self, c: &BaseCorners, region: &Patch, out: &mut [f32]) {
-        const BATCH: usize = 8;
-        let nf = self.n as f32;
-        let blank = BasePoint {
-            prim: c.prim,
-            bary: [0.0; 3],
-            position: Vec3::ZERO,
-            uv: Vec2::ZERO,
-        };
-        let mut batch = [blank; BATCH];
-        let mut filled = 0;
-        region.for_each_vertex(|i, g| {
-            let (position, _, uv) = c.interpolate(&g);
-            batch[i % BATCH] = BasePoint {
+        #[cfg(target_arch = "x86_64")]
+        if region.m <= MAX_TILE_CELLS && std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor supports AVX2, the only feature `region_heights_avx2`
+            // enables.
+            return unsafe { self.region_heights_avx2(c, region, out) };
+        }
+        self.region_heights_portable(c, region, out)
+    }
+
+    /// [`Self::region_heights`] in any vectors (the portable path).
+    pub(crate) fn region_heights_portable(&self, c: &BaseCorners, region: &Patch, out: &mut [f32]) {
+        let count = region.vertex_count();
+        let mut start = 0;
+        while start < count {
+            // The next vertices in `Patch::for_each_vertex`'s order (lanes past the last vertex
+            // get grid points outside the region, computed and not used).
+            let v: [GridVertex; LANES] = std::array::from_fn(|l| {
+                let (a, b) = match VERTEX_AT.get(region.m as usize) {
+                    Some([rows, columns]) => (rows[start + l] as i32, columns[start + l] as i32),
+                    None => vertex_at(region.m, start + l),
+                };
+                region.local(a, b)
+            });
+            let g = [0, 1, 2].map(|k| v.map(|v| v[k]));
+            let (position, uv, bary) = c.points(&g);
+            let at = PointLanes {
                 prim: c.prim,
-                bary: g.map(|x| x as f32 / nf),
+                bary,
                 position,
                 uv,
             };
-            if i % BATCH == BATCH - 1 {
-                self.displacement
-                    .heights(&batch, &mut out[i + 1 - BATCH..=i]);
-                filled = i + 1;
-            }
-        });
+            let len = LANES.min(count - start);
+            self.lane_heights(c, at, &g, &mut out[start..start + len]);
+            start += len;
+        }
+        self.clamp(c.prim, &mut out[..count]);
+    }
+
+    /// [`Self::region_heights`] of a region of at most [`MAX_TILE_CELLS`] cells a side, its
+    /// base points interpolated in AVX2 registers: the same operations in the same order,
+    /// lane by lane, as [`BaseCorners::points`].
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn region_heights_avx2(&self, c: &BaseCorners, region: &Patch, out: &mut [f32]) {
+        use std::arch::x86_64::*;
+        debug_assert!(region.m <= MAX_TILE_CELLS);
         let count = region.vertex_count();
-        self.displacement
-            .heights(&batch[..count - filled], &mut out[filled..count]);
-        let [lo, hi] = self.info[c.prim as usize].bounds;
-        for h in &mut out[..count] {
-            // As in `height`: NaN becomes the lower bound, all else is clamped.
+        let [rows, columns] = &VERTEX_AT[region.m as usize];
+        let origin = region.local(0, 0).map(|x| _mm256_set1_epi32(x));
+        let s = _mm256_set1_epi32(if region.upper { -1 } else { 1 });
+        let nf = _mm256_set1_ps(c.n as f32);
+        let corner = |k: usize, f: fn(&(Vec3, Vec3, Vec2)) -> f32| _mm256_set1_ps(f(&c.c[k]));
+        let zero = _mm256_setzero_ps();
+        let mut start = 0;
+        while start < count {
+            let load = |t: &[u8; VERTEX_RUNS + LANES]| {
+                let run = &t[start..start + 2 * LANES];
+                // SAFETY: `run` is 16 readable bytes; the load has no alignment requirement.
+                _mm256_cvtepu8_epi32(unsafe { _mm_loadu_si128(run.as_ptr().cast()) })
+            };
+            let (a, b) = (load(rows), load(columns));
+            let g = [
+                _mm256_add_epi32(origin[0], _mm256_mullo_epi32(s, a)),
+                _mm256_add_epi32(origin[1], _mm256_mullo_epi32(s, b)),
+                _mm256_sub_epi32(origin[2], _mm256_mullo_epi32(s, _mm256_add_epi32(a, b))),
+            ];
+            let w = g.map(|g| _mm256_div_ps(_mm256_cvtepi32_ps(g), nf));
+            let blend = |f: fn(&(Vec3, Vec3, Vec2)) -> f32| {
+                let terms = [0, 1, 2].map(|k| _mm256_mul_ps(corner(k, f), w[k]));
+                _mm256_add_ps(_mm256_add_ps(terms[0], terms[1]), terms[2])
+            };
+            let position = [blend(|c| c.0.x), blend(|c| c.0.y), blend(|c| c.0.z)];
+            let uv = [blend(|c| c.2.x), blend(|c| c.2.y)];
+            let mut zeros = _mm256_setzero_ps();
+            for v in position.iter().chain(&uv) {
+                zeros = _mm256_or_ps(zeros, _mm256_cmp_ps::<_CMP_EQ_OQ>(*v, zero));
+            }
+            let mut edge = _mm256_setzero_si256();
+            for g in &g {
+                edge = _mm256_or_si256(edge, _mm256_cmpeq_epi32(*g, _mm256_setzero_si256()));
+            }
+            let own = _mm256_movemask_ps(_mm256_and_ps(zeros, _mm256_castsi256_ps(edge))) as u32;
+            let lanes = |v: __m256| {
+                let mut x = [0.0f32; LANES];
+                // SAFETY: `x` has room for the eight values; the store needs no alignment.
+                unsafe { _mm256_storeu_ps(x.as_mut_ptr(), v) };
+                x
+            };
+            let at = PointLanes {
+                prim: c.prim,
+                bary: w.map(lanes),
+                position: position.map(lanes),
+                uv: uv.map(lanes),
+            };
+            let len = LANES.min(count - start);
+            let out = &mut out[start..start + len];
+            if own & ((1 << len) - 1) == 0 {
+                self.displacement.heights_lanes(&at, out);
+            } else {
+                let g = g.map(|g| {
+                    let mut x = [0i32; LANES];
+                    // SAFETY: `x` has room for the eight values; the store needs no alignment.
+                    unsafe { _mm256_storeu_si256(x.as_mut_ptr().cast(), g) };
+                    x
+                });
+                self.lane_heights(c, at, &g, out);
+            }
+            start += len;
+        }
+        self.clamp(c.prim, &mut out[..count]);
+    }
+
+    /// The unclamped heights of the first `out.len()` points of `at`, grid vertices `g` (by
+    /// coordinate and lane), interpolated side by side, into `out`: the points on the
+    /// triangle's edges with a zero coordinate first taken from [`BaseCorners::interpolate`],
+    /// which has formulas of its own there whose zeros may have the other sign (which a
+    /// displacement could tell apart).
+    #[inline(always)]
+    fn lane_heights(
+        &self,
+        c: &BaseCorners,
+        mut at: PointLanes,
+        g: &[[i32; LANES]; 3],
+        out: &mut [f32],
+    ) {
+        let vertices: [GridVertex; LANES] = std::array::from_fn(|l| [g[0][l], g[1][l], g[2][l]]);
+        for (l, v) in vertices.iter().enumerate().take(out.len()) {
+            let zero =
+                (0..3).any(|k| at.position[k][l] == 0.0) || (0..2).any(|k| at.uv[k][l] == 0.0);
+            if v.contains(&0) && zero {
+                let (p, _, t) = c.interpolate(v);
+                for k in 0..3 {
+                    at.position[k][l] = p[k];
+                }
+                (at.uv[0][l], at.uv[1][l]) = (t.x, t.y);
+            }
+        }
+        self.displacement.heights_lanes(&at, out);
+    }
+
+    /// Clamps heights of triangle `prim` into its bounds, as [`Self::height`] does.
+    #[inline(always)]
+    fn clamp(&self, prim: u32, heights: &mut [f32]) {
+        let [lo, hi] = self.info[prim as usize].bounds;
+        for h in heights {
+            // NaN becomes the lower bound, all else is clamped.
             *h = if *h >= lo { h.min(hi) } else { lo };
         }
     }
@@ -1569,6 +1746,125 @@ mod tests {
                     .expect("NaN bounds are refused");
                 let text = e.to_string();
                 assert!(text.contains("bounds of triangle 0 are invalid"), "{text}");
+            }
+        }
+    }
+
+    /// A height that tells the sign of a zero in every coordinate of its point and uv apart.
+    #[derive(Debug, Clone, Copy)]
+    struct SignOfZero;
+
+    impl crate::displacement::Displacement for SignOfZero {
+        fn height(&self, at: &crate::displacement::BasePoint) -> f32 {
+            let values = at.position.to_array().into_iter().chain(at.uv.to_array());
+            let signs = values
+                .enumerate()
+                .map(|(k, x)| if x.is_sign_negative() { 1 << k } else { 0 })
+                .sum::<u32>();
+            0.001 * signs as f32 + 0.01 * at.position.x - 0.02 * at.uv.y
+        }
+
+        fn bounds(&self, _triangle: &crate::displacement::BaseTriangle) -> [f32; 2] {
+            [-1.0, 1.0]
+        }
+    }
+
+    /// A square over `[-1, 1]²` in the plane z = -0 (positive zero at two corners), its uv its
+    /// (x, y) (negative zero on one side), cut into `cells²` quads.
+    fn signed_zero_square(cells: u32) -> super::MeshData {
+        use glam::{Vec2, Vec3};
+        let mut positions = Vec::new();
+        let mut uvs = Vec::new();
+        for j in 0..=cells {
+            for i in 0..=cells {
+                let (x, y) = (
+                    2.0 * i as f32 / cells as f32 - 1.0,
+                    2.0 * j as f32 / cells as f32 - 1.0,
+                );
+                let z = if (i + j) % cells == 0 { 0.0 } else { -0.0 };
+                positions.push(Vec3::new(x, y, z));
+                uvs.push(Vec2::new(if i == 0 { -0.0 } else { x }, y));
+            }
+        }
+        let row = cells + 1;
+        let mut triangles = Vec::new();
+        for j in 0..cells {
+            for i in 0..cells {
+                let a = j * row + i;
+                triangles.push([a, a + 1, a + row + 1]);
+                triangles.push([a, a + row + 1, a + row]);
+            }
+        }
+        super::MeshData {
+            normals: vec![Vec3::Z; positions.len()],
+            uvs: Some(uvs),
+            positions,
+            triangles,
+        }
+    }
+
+    /// `region_heights` of every region of `mesh` down to tiles of `sides` cells, against
+    /// `displaced`'s heights vertex by vertex.
+    fn assert_region_heights_are_displaced<D: crate::displacement::Displacement>(
+        mesh: &super::DisplacedMesh<D>,
+        what: &str,
+    ) {
+        for id in 0..mesh.patch_count() {
+            let mut regions = vec![mesh.patch(id)];
+            while let Some(region) = regions.pop() {
+                let c = mesh.base_corners(region.prim);
+                let mut out = vec![f32::NAN; region.vertex_count()];
+                mesh.region_heights(&c, &region, &mut out);
+                let mut portable = vec![f32::NAN; region.vertex_count()];
+                mesh.region_heights_portable(&c, &region, &mut portable);
+                assert_eq!(
+                    out.iter().map(|h| h.to_bits()).collect::<Vec<_>>(),
+                    portable.iter().map(|h| h.to_bits()).collect::<Vec<_>>(),
+                    "{what}: patch {id}, region of {} cells, portable",
+                    region.m
+                );
+                let mut i = 0;
+                region.for_each_vertex(|number, g| {
+                    let want = mesh.displaced(&c, &g).height;
+                    assert_eq!(
+                        out[number].to_bits(),
+                        want.to_bits(),
+                        "{what}: patch {id}, region of {} cells, vertex {number} {g:?}",
+                        region.m
+                    );
+                    i += 1;
+                });
+                assert_eq!(i, out.len());
+                if region.m >= 2 && region.m % 2 == 0 {
+                    regions.extend(region.children());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn region_heights_are_the_heights_of_displaced_bit_for_bit() {
+        use crate::displacement::{Builtin, Fbm, HeightMap};
+        // Regions of 1 to 40 cells a side (beyond the tiles' 16, the portable path), on a mesh
+        // whose zeros have both signs, and on displacements that evaluate in lanes.
+        for (n, p) in [(40, 1), (16, 1), (12, 1), (24, 2), (9, 3), (7, 1)] {
+            let data = signed_zero_square(2);
+            let mesh = super::DisplacedMesh::new(data.clone(), n, SignOfZero)
+                .unwrap()
+                .with_patches(p)
+                .unwrap();
+            assert_region_heights_are_displaced(&mesh, &format!("sign of zero, N = {n}"));
+            let texels: Vec<u16> = (0..64 * 48).map(|i| (i * 7919 % 65536) as u16).collect();
+            let map = HeightMap::from_luma16(64, 48, texels, 0.1, -0.05).unwrap();
+            for (name, d) in [
+                ("fbm", Builtin::Fbm(Fbm::TERRAIN)),
+                ("height map", Builtin::HeightMap(map.clone())),
+            ] {
+                let mesh = super::DisplacedMesh::new(data.clone(), n, d)
+                    .unwrap()
+                    .with_patches(p)
+                    .unwrap();
+                assert_region_heights_are_displaced(&mesh, &format!("{name}, N = {n}"));
             }
         }
     }

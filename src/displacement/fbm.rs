@@ -4,7 +4,7 @@
 use glam::{DVec3, Vec3};
 
 use super::noise::*;
-use super::{BasePoint, BaseTriangle, Displacement, EPS, round_down, round_up};
+use super::{BasePoint, BaseTriangle, Displacement, EPS, PointLanes, round_down, round_up};
 
 /// One octave's noise over a triangle, in noise units (see [`Fbm`]).
 struct OctaveBounds {
@@ -797,6 +797,11 @@ impl Displacement for Fbm {
             let p = [0, 1, 2].map(|k| std::array::from_fn(|l| c[l.min(c.len() - 1)].position[k]));
             o.copy_from_slice(&self.lanes_best(&p)[..c.len()]);
         }
+    }
+
+    fn heights_lanes(&self, at: &PointLanes, out: &mut [f32]) {
+        let h = self.lanes_best(&at.position);
+        out.copy_from_slice(&h[..out.len()]);
     }
 
     fn grid_bounds(&self, t: &BaseTriangle, side: u32, out: &mut [[f32; 2]]) -> bool {

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use glam::Vec2;
 
 use super::noise::lerp;
-use super::{BasePoint, BaseTriangle, Displacement, EPS};
+use super::{BasePoint, BaseTriangle, Displacement, EPS, POINT_LANES, PointLanes};
 use crate::error::{Error, Result};
 
 // Height map
@@ -295,6 +295,17 @@ impl Displacement for HeightMap {
         }
     }
 
+    fn heights_lanes(&self, at: &PointLanes, out: &mut [f32]) {
+        if self.width <= LANE_DIMENSION && self.height <= LANE_DIMENSION {
+            let uv = std::array::from_fn(|l| Vec2::new(at.uv[0][l], at.uv[1][l]));
+            out.copy_from_slice(&self.sample_lanes(uv)[..out.len()]);
+        } else {
+            for (l, o) in out.iter_mut().enumerate() {
+                *o = self.sample(at.point(l).uv);
+            }
+        }
+    }
+
     fn bounds(&self, t: &BaseTriangle) -> [f32; 2] {
         let [a, b, c] = t.uvs;
         let (lo, hi) = (a.min(b).min(c), a.max(b).max(c));
@@ -361,7 +372,7 @@ impl HeightMap {
 }
 
 /// Texture coordinates [`HeightMap::sample_lanes`] samples side by side.
-const SAMPLE_LANES: usize = 8;
+const SAMPLE_LANES: usize = POINT_LANES;
 
 /// The largest width and height [`HeightMap::sample_lanes`] takes: texel-space coordinates
 /// below 2^23.

@@ -23,6 +23,40 @@ pub struct BasePoint {
     pub uv: Vec2,
 }
 
+/// Points a height is asked for at once by [`Displacement::heights_lanes`].
+pub const POINT_LANES: usize = 8;
+
+/// [`POINT_LANES`] points of one base triangle side by side, each value by coordinate and lane
+/// (`position[1][l]` is lane `l`'s y): a tile's grid vertices as the walk asks for their heights.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PointLanes {
+    /// The base triangle (Embree's `primID`).
+    pub prim: u32,
+    /// Barycentric coordinates, as [`BasePoint::bary`].
+    pub bary: [[f32; POINT_LANES]; 3],
+    /// Undisplaced positions, as [`BasePoint::position`].
+    pub position: [[f32; POINT_LANES]; 3],
+    /// Texture coordinates, as [`BasePoint::uv`].
+    pub uv: [[f32; POINT_LANES]; 2],
+}
+
+impl PointLanes {
+    /// Lane `l`'s point.
+    #[inline]
+    pub fn point(&self, l: usize) -> BasePoint {
+        BasePoint {
+            prim: self.prim,
+            bary: [self.bary[0][l], self.bary[1][l], self.bary[2][l]],
+            position: Vec3::new(
+                self.position[0][l],
+                self.position[1][l],
+                self.position[2][l],
+            ),
+            uv: Vec2::new(self.uv[0][l], self.uv[1][l]),
+        }
+    }
+}
+
 /// A triangle as the displacement sees it when asked for bounds: a base triangle, or a
 /// sub-triangle of one (a patch, or a level of a hierarchy over its grid).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -72,6 +106,15 @@ pub trait Displacement: Send + Sync + 'static {
         for (o, a) in out.iter_mut().zip(at) {
             *o = self.height(a);
         }
+    }
+
+    /// The heights at the first `out.len()` (at most [`POINT_LANES`]) points of `at`, given side
+    /// by side: `out[l]` is bit for bit `height(&at.point(l))`, or NaN where it is NaN. The
+    /// other lanes hold points of the same plane, possibly outside the triangle, which an
+    /// implementation may evaluate and drop. The default asks [`Self::heights`].
+    fn heights_lanes(&self, at: &PointLanes, out: &mut [f32]) {
+        let points: [BasePoint; POINT_LANES] = std::array::from_fn(|l| at.point(l));
+        self.heights(&points[..out.len()], out);
     }
 }
 
@@ -249,6 +292,15 @@ impl Displacement for Builtin {
             Builtin::Sine(d) => d.heights(at, out),
             Builtin::Fbm(d) => d.heights(at, out),
             Builtin::HeightMap(d) => d.heights(at, out),
+        }
+    }
+
+    fn heights_lanes(&self, at: &PointLanes, out: &mut [f32]) {
+        match self {
+            Builtin::Constant(d) => d.heights_lanes(at, out),
+            Builtin::Sine(d) => d.heights_lanes(at, out),
+            Builtin::Fbm(d) => d.heights_lanes(at, out),
+            Builtin::HeightMap(d) => d.heights_lanes(at, out),
         }
     }
 }
