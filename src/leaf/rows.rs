@@ -731,34 +731,23 @@ fn child_boxes_lanes(
     boxes: &mut [f32],
     v: &mut Vertices,
 ) {
+    // The region's points once (lanes past its vertices are its first vertex again, [`LOCAL`],
+    // with its height), each child's box from those of its vertices.
+    let count = region.vertex_count();
+    v.heights[..count].copy_from_slice(&heights[..count]);
+    let first = v.heights[0];
+    v.heights[count..count.div_ceil(LANES) * LANES].fill(first);
+    v.fill(corners, region, None);
     for c in 0..CHILDREN {
-        let child = region.child(c);
-        for (h, &i) in v.heights.iter_mut().zip(child_at(region, &child)) {
-            *h = heights[i as usize];
-        }
-        // Lanes past the child's vertices are its first vertex again ([`LOCAL`]), with its
-        // height: they leave the bounds as they are.
-        let (count, lanes) = (
-            child.vertex_count(),
-            child.vertex_count().div_ceil(LANES) * LANES,
-        );
-        let first = v.heights[0];
-        v.heights[count..lanes].fill(first);
-        v.fill(corners, &child, None);
+        let at = child_at(region, &region.child(c));
         for k in 0..3 {
-            let (mut lo, mut hi) = ([f32::INFINITY; LANES], [f32::NEG_INFINITY; LANES]);
-            for run in v.point[k][..lanes].chunks_exact(LANES) {
-                for l in 0..LANES {
-                    lo[l] = if run[l] < lo[l] { run[l] } else { lo[l] };
-                    hi[l] = if run[l] > hi[l] { run[l] } else { hi[l] };
-                }
+            let point = &v.point[k];
+            let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+            for &i in at {
+                let x = point[i as usize];
+                lo = if x < lo { x } else { lo };
+                hi = if x > hi { x } else { hi };
             }
-            let lo = lo
-                .into_iter()
-                .fold(f32::INFINITY, |a, x| if x < a { x } else { a });
-            let hi = hi
-                .into_iter()
-                .fold(f32::NEG_INFINITY, |a, x| if x > a { x } else { a });
             // Twice `PAD`, less at most half an ulp of rounding.
             let pad = lo.abs().max(hi.abs()) * (2.0 * PAD as f32) + f32::MIN_POSITIVE;
             boxes[k * CHILDREN + c] = lo - pad;
