@@ -7,7 +7,7 @@ use glam::Vec3;
 
 use super::{Failure, MwStatus, array, finite, guard, guard_void, out_slot};
 use crate::displacement::{
-    BasePoint, BaseTriangle, Builtin, Constant, Displacement, Fbm, HeightMap, Sine,
+    BasePoint, BaseTriangle, Builtin, Constant, Displacement, Fbm, HeightMap, PointLanes, Sine,
 };
 use crate::error::Error;
 
@@ -110,6 +110,20 @@ impl Displacement for CDisplacement {
         match &*self.0 {
             Kind::Builtin(d) => d.grid_bounds(triangle, side, out),
             Kind::Callback(d) => d.grid_bounds(triangle, side, out),
+        }
+    }
+
+    fn heights(&self, at: &[BasePoint], out: &mut [f32]) {
+        match &*self.0 {
+            Kind::Builtin(d) => d.heights(at, out),
+            Kind::Callback(d) => d.heights(at, out),
+        }
+    }
+
+    fn heights_lanes(&self, at: &PointLanes, out: &mut [f32]) {
+        match &*self.0 {
+            Kind::Builtin(d) => d.heights_lanes(at, out),
+            Kind::Callback(d) => d.heights_lanes(at, out),
         }
     }
 }
