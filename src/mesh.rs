@@ -383,6 +383,10 @@ static VERTEX_AT: [[[u8; VERTEX_RUNS + LANES]; 2]; MAX_TILE_CELLS as usize + 1] 
     t
 };
 
+/// The cell ([`Cell::from_index`]) of a region's grid of two cells a side, its corners the
+/// region's in order, that is each of its children ([`Patch::children`]).
+const CHILD_CELL: [usize; 4] = [3, 2, 0, 1];
+
 /// Grid vertices [`BaseCorners::lines`] takes at once.
 pub(crate) const LANES: usize = 8;
 
@@ -1174,11 +1178,15 @@ impl<D: Displacement> DisplacedMesh<D> {
             (depth, index): (u32, usize),
             out: &mut [f32],
         ) {
+            if patch::cache_slot(mesh.cached_levels, depth, index, 0).is_none() {
+                return;
+            }
+            let children = mesh.children_bounds(c, region, bounds);
             for (k, child) in region.children().iter().enumerate() {
                 let Some(slot) = patch::cache_slot(mesh.cached_levels, depth, index, k) else {
                     return;
                 };
-                let b = mesh.bounds_within(c, child, bounds);
+                let b = children[k];
                 let at = mesh.sibling_words() * (slot / 4);
                 out[at + 2 * k..at + 2 * k + 2].copy_from_slice(&b);
                 if let Some(frame) = frame {
@@ -1204,10 +1212,40 @@ impl<D: Displacement> DisplacedMesh<D> {
         );
     }
 
+    /// The bounds of `region`'s four children (in [`Patch::children`]'s order; `region` of the
+    /// triangle with corners `c`), each clamped into `within`, bounds known to contain the
+    /// region's heights: the displacement's over the region's grid of two cells a side
+    /// ([`Displacement::grid_bounds`], whose cells are the children) where it has them, else
+    /// each child's [`Self::bounds_within`]. What the walk's hierarchy below a patch uses; for
+    /// the cached levels, what [`Self::cached_child_bounds`] gives where the cache holds them.
+    pub(crate) fn children_bounds(
+        &self,
+        c: &BaseCorners,
+        region: &Patch,
+        within: [f32; 2],
+    ) -> [[f32; 2]; 4] {
+        let corners = region.corners.map(|g| c.interpolate(&g));
+        let sub = BaseTriangle {
+            prim: c.prim,
+            positions: corners.map(|c| c.0),
+            uvs: corners.map(|c| c.2),
+        };
+        let mut cells = [[0.0f32; 2]; 4];
+        if !self.displacement.grid_bounds(&sub, 2, &mut cells) {
+            return region
+                .children()
+                .map(|child| self.bounds_within(c, &child, within));
+        }
+        let [lo, hi] = within;
+        CHILD_CELL.map(|i| match cells[i] {
+            [a, b] if a <= b => [a.clamp(lo, hi), b.clamp(lo, hi)],
+            _ => within,
+        })
+    }
+
     /// The displacement's bounds over `region` (of the triangle with corners `c`) clamped into
     /// `within`, bounds known to contain its heights (those of the region it was split from);
-    /// `within` itself if the displacement's are not a range. For a sub-triangle of a patch's
-    /// cached levels, what [`Self::cached_child_bounds`] gives where the cache holds them.
+    /// `within` itself if the displacement's are not a range.
     pub(crate) fn bounds_within(
         &self,
         c: &BaseCorners,
@@ -1839,6 +1877,27 @@ mod tests {
                     regions.extend(region.children());
                 }
             }
+        }
+    }
+
+    #[test]
+    fn child_cells_are_the_children() {
+        // A region's corners and edge midpoints in its grid of two cells a side, as
+        // `Patch::child_points` orders them.
+        let points = [
+            [2, 0, 0],
+            [0, 2, 0],
+            [0, 0, 2],
+            [1, 1, 0],
+            [0, 1, 1],
+            [1, 0, 1],
+        ];
+        for (k, corners) in crate::patch::CHILD_CORNERS.iter().enumerate() {
+            let mut child = corners.map(|i| points[i]);
+            let mut cell = crate::grid::Cell::from_index(super::CHILD_CELL[k] as u32, 2).vertices();
+            child.sort();
+            cell.sort();
+            assert_eq!(child, cell, "child {k}");
         }
     }
 

@@ -497,6 +497,8 @@ impl<D: Displacement> Walker<'_, D> {
                     }
                 }
             } else {
+                // The four children's bounds, computed together when the first is needed.
+                let mut group: Option<[[f32; 2]; 4]> = None;
                 for (c, entry) in order.iter_mut().enumerate() {
                     entry.1 = c;
                     let child = region.child_among(&child_points, c);
@@ -506,8 +508,10 @@ impl<D: Displacement> Walker<'_, D> {
                     if hull.entry(corners, bounds, range).is_none() {
                         continue;
                     }
-                    self.stats.bounds += 1;
-                    let b = self.mesh.bounds_within(&self.corners, &child, bounds);
+                    let b = group.get_or_insert_with(|| {
+                        self.stats.bounds += 4;
+                        self.mesh.children_bounds(&self.corners, &region, bounds)
+                    })[c];
                     entry.2 = b;
                     if let Some(t) = hull.entry(corners, b, range) {
                         entry.0 = entered(t, b);
@@ -516,6 +520,9 @@ impl<D: Displacement> Walker<'_, D> {
             }
         } else {
             let cached = self.mesh.cached_child_bounds(top, depth, index);
+            // Without them, the four children's bounds, computed together when the first is
+            // needed.
+            let mut group: Option<[[f32; 2]; 4]> = None;
             for c in 0..4 {
                 order[c].1 = c;
                 let child = &region.child_among(&child_points, c);
@@ -535,8 +542,10 @@ impl<D: Displacement> Walker<'_, D> {
                         if self.entry(&loose).is_none() {
                             continue;
                         }
-                        self.stats.bounds += 1;
-                        self.mesh.bounds_within(&self.corners, child, bounds)
+                        group.get_or_insert_with(|| {
+                            self.stats.bounds += 4;
+                            self.mesh.children_bounds(&self.corners, &region, bounds)
+                        })[c]
                     }
                 };
                 order[c].2 = b;

@@ -176,11 +176,13 @@ fn bounds_blocks_hold_what_the_walk_computes() {
                 let mut stack = vec![(patch, mesh.patch_bounds(top), 0u32, 0usize)];
                 let mut seen = 0;
                 while let Some((region, bounds, depth, index)) = stack.pop() {
+                    let group = mesh.children_bounds(&c, &region, bounds);
                     for (k, child) in region.children().into_iter().enumerate() {
                         if mesh.cache_slot(top, depth, index, k).is_none() {
                             continue;
                         }
-                        let lazy = mesh.bounds_within(&c, &child, bounds);
+                        let lazy = group[k];
+                        assert!(bounds[0] <= lazy[0] && lazy[1] <= bounds[1]);
                         let cached = mesh.cached_child_bounds(top, depth, index).map(|b| b[k]);
                         assert_eq!(cached.is_some(), limit > 0);
                         if let Some(b) = cached {

@@ -89,11 +89,13 @@ pub trait Displacement: Send + Sync + 'static {
     /// lies inside its shell.
     fn bounds(&self, triangle: &BaseTriangle) -> [f32; 2];
 
-    /// Bounds over every cell of the grid of `side` cells a side over a base triangle, at
-    /// once: `out[i]` (`side²` entries) for cell [`crate::grid::Cell::from_index`]`(i, side)`,
-    /// with the same contract as [`Self::bounds`] on that sub-triangle. Returns `false`, and
-    /// leaves `out` alone, where it has nothing better than asking [`Self::bounds`] cell by
-    /// cell (the default); the mesh asks it for its patches.
+    /// Bounds over every cell of the grid of `side` cells a side over a triangle (a base
+    /// triangle or any sub-triangle of one, as for [`Self::bounds`]), at once: `out[i]`
+    /// (`side²` entries) for cell [`crate::grid::Cell::from_index`]`(i, side)`, with the same
+    /// contract as [`Self::bounds`] on that sub-triangle. Returns `false`, and leaves `out`
+    /// alone, where it has nothing better than asking [`Self::bounds`] cell by cell (the
+    /// default). The mesh asks it for its patches (over base triangles) and, with `side` 2,
+    /// for the four children of each region of the hierarchy inside a patch.
     fn grid_bounds(&self, triangle: &BaseTriangle, side: u32, out: &mut [[f32; 2]]) -> bool {
         let _ = (triangle, side, out);
         false
