@@ -1224,6 +1224,23 @@ impl<D: Displacement> DisplacedMesh<D> {
         region: &Patch,
         within: [f32; 2],
     ) -> [[f32; 2]; 4] {
+        self.children_grid_bounds(c, region, within)
+            .unwrap_or_else(|| {
+                region
+                    .children()
+                    .map(|child| self.bounds_within(c, &child, within))
+            })
+    }
+
+    /// [`Self::children_bounds`] where the displacement has grid bounds over the region; else
+    /// `None`, and each child's are its [`Self::bounds_within`], which a walk computes for the
+    /// children it needs.
+    pub(crate) fn children_grid_bounds(
+        &self,
+        c: &BaseCorners,
+        region: &Patch,
+        within: [f32; 2],
+    ) -> Option<[[f32; 2]; 4]> {
         let corners = region.corners.map(|g| c.interpolate(&g));
         let sub = BaseTriangle {
             prim: c.prim,
@@ -1232,15 +1249,13 @@ impl<D: Displacement> DisplacedMesh<D> {
         };
         let mut cells = [[0.0f32; 2]; 4];
         if !self.displacement.grid_bounds(&sub, 2, &mut cells) {
-            return region
-                .children()
-                .map(|child| self.bounds_within(c, &child, within));
+            return None;
         }
         let [lo, hi] = within;
-        CHILD_CELL.map(|i| match cells[i] {
+        Some(CHILD_CELL.map(|i| match cells[i] {
             [a, b] if a <= b => [a.clamp(lo, hi), b.clamp(lo, hi)],
             _ => within,
-        })
+        }))
     }
 
     /// The displacement's bounds over `region` (of the triangle with corners `c`) clamped into

@@ -462,6 +462,34 @@ impl<D: Displacement> Walker<'_, D> {
         }
     }
 
+    /// The bounds of child `c` of `region` (`child`; `bounds` the region's), from `group`, the
+    /// four children's, computed when the first is asked for
+    /// ([`DisplacedMesh::children_grid_bounds`]; where the displacement has no grid bounds over
+    /// the region, each child's own, [`DisplacedMesh::bounds_within`], as it is asked for).
+    #[inline]
+    fn child_bounds(
+        &mut self,
+        group: &mut Option<Option<[[f32; 2]; 4]>>,
+        region: &Patch,
+        child: &Patch,
+        c: usize,
+        bounds: [f32; 2],
+    ) -> [f32; 2] {
+        let mesh = self.mesh;
+        let grid = *group.get_or_insert_with(|| {
+            let grid = mesh.children_grid_bounds(&self.corners, region, bounds);
+            self.stats.bounds += 4 * grid.is_some() as u64;
+            grid
+        });
+        grid.map_or_else(
+            || {
+                self.stats.bounds += 1;
+                mesh.bounds_within(&self.corners, child, bounds)
+            },
+            |g| g[c],
+        )
+    }
+
     /// The hierarchy inside a patch: tests the ray against the shells of `region`'s four
     /// children (bounds from patch `top`'s cache for the first levels, else computed now, for
     /// children whose shell with `region`'s bounds the ray enters) and visits those it enters,
@@ -498,7 +526,7 @@ impl<D: Displacement> Walker<'_, D> {
                 }
             } else {
                 // The four children's bounds, computed together when the first is needed.
-                let mut group: Option<[[f32; 2]; 4]> = None;
+                let mut group = None;
                 for (c, entry) in order.iter_mut().enumerate() {
                     entry.1 = c;
                     let child = region.child_among(&child_points, c);
@@ -508,10 +536,7 @@ impl<D: Displacement> Walker<'_, D> {
                     if hull.entry(corners, bounds, range).is_none() {
                         continue;
                     }
-                    let b = group.get_or_insert_with(|| {
-                        self.stats.bounds += 4;
-                        self.mesh.children_bounds(&self.corners, &region, bounds)
-                    })[c];
+                    let b = self.child_bounds(&mut group, &region, &child, c, bounds);
                     entry.2 = b;
                     if let Some(t) = hull.entry(corners, b, range) {
                         entry.0 = entered(t, b);
@@ -522,7 +547,7 @@ impl<D: Displacement> Walker<'_, D> {
             let cached = self.mesh.cached_child_bounds(top, depth, index);
             // Without them, the four children's bounds, computed together when the first is
             // needed.
-            let mut group: Option<[[f32; 2]; 4]> = None;
+            let mut group = None;
             for c in 0..4 {
                 order[c].1 = c;
                 let child = &region.child_among(&child_points, c);
@@ -542,10 +567,7 @@ impl<D: Displacement> Walker<'_, D> {
                         if self.entry(&loose).is_none() {
                             continue;
                         }
-                        group.get_or_insert_with(|| {
-                            self.stats.bounds += 4;
-                            self.mesh.children_bounds(&self.corners, &region, bounds)
-                        })[c]
+                        self.child_bounds(&mut group, &region, child, c, bounds)
                     }
                 };
                 order[c].2 = b;
