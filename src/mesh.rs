@@ -1822,32 +1822,36 @@ mod tests {
         }
     }
 
+    /// The `(cells + 1)²` vertices of a grid over `[-1, 1]²` in rows: `(i, j, x, y)`.
+    fn square_grid(cells: u32) -> impl Iterator<Item = (u32, u32, f32, f32)> {
+        let at = move |i: u32| 2.0 * i as f32 / cells as f32 - 1.0;
+        (0..=cells).flat_map(move |j| (0..=cells).map(move |i| (i, j, at(i), at(j))))
+    }
+
+    /// Two triangles for each of the `cells²` quads of a grid of `(cells + 1)²` vertices in
+    /// rows.
+    fn grid_triangles(cells: u32) -> Vec<[u32; 3]> {
+        let row = cells + 1;
+        (0..cells * cells)
+            .flat_map(|q| {
+                let a = (q / cells) * row + q % cells;
+                [[a, a + 1, a + row + 1], [a, a + row + 1, a + row]]
+            })
+            .collect()
+    }
+
     /// A square over `[-1, 1]²` in the plane z = -0 (positive zero at two corners), its uv its
     /// (x, y) (negative zero on one side), cut into `cells²` quads.
     fn signed_zero_square(cells: u32) -> super::MeshData {
         use glam::{Vec2, Vec3};
         let mut positions = Vec::new();
         let mut uvs = Vec::new();
-        for j in 0..=cells {
-            for i in 0..=cells {
-                let (x, y) = (
-                    2.0 * i as f32 / cells as f32 - 1.0,
-                    2.0 * j as f32 / cells as f32 - 1.0,
-                );
-                let z = if (i + j) % cells == 0 { 0.0 } else { -0.0 };
-                positions.push(Vec3::new(x, y, z));
-                uvs.push(Vec2::new(if i == 0 { -0.0 } else { x }, y));
-            }
+        for (i, j, x, y) in square_grid(cells) {
+            let z = if (i + j) % cells == 0 { 0.0 } else { -0.0 };
+            positions.push(Vec3::new(x, y, z));
+            uvs.push(Vec2::new(if i == 0 { -0.0 } else { x }, y));
         }
-        let row = cells + 1;
-        let mut triangles = Vec::new();
-        for j in 0..cells {
-            for i in 0..cells {
-                let a = j * row + i;
-                triangles.push([a, a + 1, a + row + 1]);
-                triangles.push([a, a + row + 1, a + row]);
-            }
-        }
+        let triangles = grid_triangles(cells);
         super::MeshData {
             normals: vec![Vec3::Z; positions.len()],
             uvs: Some(uvs),
@@ -1946,25 +1950,10 @@ mod tests {
     /// A terrain-like height field: `cells²` quads over `[-1, 1]²`, displaced by fbm.
     fn fbm_terrain(cells: u32, n: u32) -> super::DisplacedMesh<crate::displacement::Fbm> {
         use glam::{Vec2, Vec3};
-        let mut positions = Vec::new();
-        for j in 0..=cells {
-            for i in 0..=cells {
-                let (x, y) = (
-                    2.0 * i as f32 / cells as f32 - 1.0,
-                    2.0 * j as f32 / cells as f32 - 1.0,
-                );
-                positions.push(Vec3::new(x, y, 0.1 * (1.3 * x).sin() * y));
-            }
-        }
-        let row = cells + 1;
-        let mut triangles = Vec::new();
-        for j in 0..cells {
-            for i in 0..cells {
-                let a = j * row + i;
-                triangles.push([a, a + 1, a + row + 1]);
-                triangles.push([a, a + row + 1, a + row]);
-            }
-        }
+        let positions: Vec<Vec3> = square_grid(cells)
+            .map(|(_, _, x, y)| Vec3::new(x, y, 0.1 * (1.3 * x).sin() * y))
+            .collect();
+        let triangles = grid_triangles(cells);
         let data = super::MeshData {
             normals: vec![Vec3::Z; positions.len()],
             uvs: Some(vec![Vec2::ZERO; positions.len()]),
