@@ -119,6 +119,16 @@ typedef struct mw_displacement mw_displacement;
 typedef float (*mw_height_fn)(void *user, unsigned int prim, float u, float v,
                               const float p[3]);
 
+/* The caller's heights of count (1 to 8) points of base triangle prim at once, side by side, as
+ * the cache asks for a tile's grid vertices: point l at (u[l], v[l]), undisplaced position
+ * (p[l], p[8 + l], p[16 + l]) (all valid during the call; lanes from count on hold points of
+ * the triangle's plane, which it may read and ignore). It writes out[0] to out[count - 1]
+ * (out has room for 8), each bit for bit what the mw_height_fn given with it returns for that
+ * point. Called as mw_height_fn is: thread-safe, not changing the scenes, never throwing. */
+typedef void (*mw_heights_fn)(void *user, unsigned int prim, unsigned int count,
+                              const float u[8], const float v[8], const float p[24],
+                              float out[8]);
+
 /* Frees the user pointer of a callback displacement; called once, from whichever thread drops
  * the last reference (mw_displacement_free, mw_mesh_free, mw_detach, mw_geometry_release). */
 typedef void (*mw_free_fn)(void *user);
@@ -203,6 +213,20 @@ mw_status mw_displacement_height_map_file(const char *path, float amplitude, flo
 mw_status mw_displacement_callback(mw_height_fn height, const float *bounds,
                                    size_t triangle_count, void *user, mw_free_fn free_user,
                                    mw_displacement **out);
+
+/* As mw_displacement_callback, with heights for 8 points at a time beside height for one (the
+ * cache fills its tiles through heights; single points, such as mw_mesh_microtriangle's, go
+ * through height): for a renderer whose height evaluates points side by side (SIMD noise, a
+ * texture sampler). Both must give the same value at the same point.
+ * Returns: MW_OK
+ *   MW_ERROR_NULL_POINTER       height, heights, bounds or out is NULL
+ *   MW_ERROR_INVALID_ARGUMENT   bounds or out is misaligned, or triangle_count is too large
+ *   MW_ERROR_EMPTY_MESH         triangle_count is 0
+ *   MW_ERROR_INVALID_BOUNDS     a bound is NaN or infinite, or a triangle's min > max
+ * Last error: set on failure, cleared on success. */
+mw_status mw_displacement_callback_lanes(mw_height_fn height, mw_heights_fn heights,
+                                         const float *bounds, size_t triangle_count, void *user,
+                                         mw_free_fn free_user, mw_displacement **out);
 
 /* Releases the handle. NULL is ignored.
  * Last error: unchanged. */

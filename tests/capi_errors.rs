@@ -479,6 +479,19 @@ unsafe extern "C" fn flat(
     0.0
 }
 
+unsafe extern "C" fn flat_lanes(
+    _user: *mut c_void,
+    _prim: c_uint,
+    count: c_uint,
+    _u: *const f32,
+    _v: *const f32,
+    _p: *const f32,
+    out: *mut f32,
+) {
+    // SAFETY: the header's contract: `out` has room for 8, `count` is at most 8.
+    unsafe { std::slice::from_raw_parts_mut(out, count as usize) }.fill(0.0);
+}
+
 unsafe extern "C" fn count_free(user: *mut c_void) {
     assert_eq!(user as usize, 0xC0FFEE);
     FREED.fetch_add(1, Ordering::SeqCst);
@@ -1597,6 +1610,91 @@ fn every_documented_code_comes_back_and_the_last_error_follows_the_rule() {
             }),
         ),
         (
+            "mw_displacement_callback_lanes",
+            Ok,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_callback_lanes(
+                        Some(flat),
+                        Some(flat_lanes),
+                        bounds.as_ptr(),
+                        1,
+                        null_mut(),
+                        None,
+                        o,
+                    )
+                })
+            }),
+        ),
+        (
+            "mw_displacement_callback_lanes",
+            NullPointer,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_callback_lanes(
+                        Some(flat),
+                        None,
+                        bounds.as_ptr(),
+                        1,
+                        null_mut(),
+                        None,
+                        o,
+                    )
+                })
+            }),
+        ),
+        (
+            "mw_displacement_callback_lanes",
+            InvalidArgument,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_callback_lanes(
+                        Some(flat),
+                        Some(flat_lanes),
+                        misaligned(&bounds),
+                        1,
+                        null_mut(),
+                        None,
+                        o,
+                    )
+                })
+            }),
+        ),
+        (
+            "mw_displacement_callback_lanes",
+            EmptyMesh,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_callback_lanes(
+                        Some(flat),
+                        Some(flat_lanes),
+                        bounds.as_ptr(),
+                        0,
+                        null_mut(),
+                        None,
+                        o,
+                    )
+                })
+            }),
+        ),
+        (
+            "mw_displacement_callback_lanes",
+            InvalidBounds,
+            Box::new(|| {
+                made(|o| unsafe {
+                    mw_displacement_callback_lanes(
+                        Some(flat),
+                        Some(flat_lanes),
+                        inverted.as_ptr(),
+                        1,
+                        null_mut(),
+                        None,
+                        o,
+                    )
+                })
+            }),
+        ),
+        (
             "mw_mesh_new",
             Ok,
             Box::new(|| new_mesh_with(p, n, UVS.as_ptr(), 3, i, 1, 4, d)),
@@ -2038,7 +2136,7 @@ fn every_documented_code_comes_back_and_the_last_error_follows_the_rule() {
         .collect();
     let declared: BTreeSet<&str> = docs.keys().map(|k| k.as_str()).collect();
     assert_eq!(tested, declared);
-    assert_eq!(declared.len(), 24);
+    assert_eq!(declared.len(), 25);
 
     drop(cases);
     unsafe {

@@ -273,6 +273,98 @@ fn a_callback_traced_from_many_threads_hits_exactly_like_the_rust_displacement()
     assert_eq!(RIPPLE_FREED.load(Ordering::SeqCst), 1);
 }
 
+static LANE_CALLS: AtomicU64 = AtomicU64::new(0);
+
+/// `ripple` for up to 8 points at once through the C signature of `mw_heights_fn`.
+unsafe extern "C" fn ripple_lanes(
+    user: *mut c_void,
+    prim: c_uint,
+    count: c_uint,
+    u: *const f32,
+    v: *const f32,
+    p: *const f32,
+    out: *mut f32,
+) {
+    assert!((1..=8).contains(&count), "{count} points");
+    LANE_CALLS.fetch_add(1, Ordering::Relaxed);
+    // SAFETY: the header's contract: 8 floats of u and v, 24 of p, room for 8 in out.
+    let (u, v, p, out) = unsafe {
+        (
+            std::slice::from_raw_parts(u, 8),
+            std::slice::from_raw_parts(v, 8),
+            std::slice::from_raw_parts(p, 24),
+            std::slice::from_raw_parts_mut(out, 8),
+        )
+    };
+    for l in 0..count as usize {
+        let point = [p[l], p[8 + l], p[16 + l]];
+        // SAFETY: as `ripple` is called by the mesh.
+        out[l] = unsafe { ripple(user, prim, u[l], v[l], point.as_ptr()) };
+    }
+}
+
+#[test]
+fn a_lanes_callback_fills_the_cache_and_hits_exactly_like_the_rust_displacement() {
+    let _serial = serial();
+    let data = scenes::terrain(6).mesh;
+    for n in [16, 64, 256] {
+        let rust_mesh = DisplacedMesh::new(data.clone(), n, RIPPLE).unwrap();
+        let bounds: Vec<f32> = (0..rust_mesh.triangle_count() as u32)
+            .flat_map(|t| RIPPLE.bounds(&rust_mesh.base_triangle(t)))
+            .collect();
+        let mut d = null_mut();
+        // SAFETY: `bounds` holds 2 floats per triangle; RIPPLE is a static, alive for ever.
+        ok(unsafe {
+            mw_displacement_callback_lanes(
+                Some(ripple),
+                Some(ripple_lanes),
+                bounds.as_ptr(),
+                rust_mesh.triangle_count(),
+                &RIPPLE as *const Sine as *mut c_void,
+                None,
+                &mut d,
+            )
+        });
+        let mesh = c_mesh(&data, n, d);
+        // SAFETY: a live handle, freed once; the mesh holds the displacement.
+        unsafe { mw_displacement_free(d) };
+        let device = Device::new().unwrap();
+        let reference = walk_scene(&device, &Arc::new(rust_mesh)).unwrap();
+        let rays = rays::random_rays(&reference_mesh(&data, n), 3000, 17);
+        let before = LANE_CALLS.load(Ordering::Relaxed);
+        let hits = trace_attached(&device, mesh, |scene| {
+            rays.iter()
+                .map(|r| {
+                    scene
+                        .intersect1(r)
+                        .map(|h| (h.prim_id, h.t.to_bits(), h.u.to_bits()))
+                })
+                .collect::<Vec<_>>()
+        });
+        let want: Vec<_> = rays
+            .iter()
+            .map(|r| {
+                reference
+                    .intersect1(r)
+                    .map(|h| (h.prim_id, h.t.to_bits(), h.u.to_bits()))
+            })
+            .collect();
+        if let Some(i) = (0..rays.len()).find(|&i| hits[i] != want[i]) {
+            panic!("N = {n}, ray {i}: {:?} against {:?}", hits[i], want[i]);
+        }
+        assert!(hits.iter().flatten().count() > 1000, "N = {n}");
+        assert!(
+            LANE_CALLS.load(Ordering::Relaxed) > before,
+            "N = {n}: heights never called"
+        );
+    }
+}
+
+/// The Rust mesh of `data` with `RIPPLE` at resolution `n`.
+fn reference_mesh(data: &MeshData, n: u32) -> DisplacedMesh<Sine> {
+    DisplacedMesh::new(data.clone(), n, RIPPLE).unwrap()
+}
+
 unsafe extern "C" fn nan(_: *mut c_void, _: c_uint, _: f32, _: f32, _: *const f32) -> f32 {
     f32::NAN
 }

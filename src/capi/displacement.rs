@@ -7,13 +7,26 @@ use glam::Vec3;
 
 use super::{Failure, MwStatus, array, finite, guard, guard_void, out_slot};
 use crate::displacement::{
-    BasePoint, BaseTriangle, Builtin, Constant, Displacement, Fbm, HeightMap, PointLanes, Sine,
+    BasePoint, BaseTriangle, Builtin, Constant, Displacement, Fbm, HeightMap, POINT_LANES,
+    PointLanes, Sine,
 };
 use crate::error::Error;
 
 /// `mw_height_fn`: `float height(void *user, unsigned prim, float u, float v, const float p[3])`.
 pub type MwHeightFn =
     unsafe extern "C" fn(user: *mut c_void, prim: c_uint, u: f32, v: f32, p: *const f32) -> f32;
+
+/// `mw_heights_fn`: `void heights(void *user, unsigned prim, unsigned count, const float u[8],
+/// const float v[8], const float p[24], float out[8])`, `p` by coordinate, then lane.
+pub type MwHeightsFn = unsafe extern "C" fn(
+    user: *mut c_void,
+    prim: c_uint,
+    count: c_uint,
+    u: *const f32,
+    v: *const f32,
+    p: *const f32,
+    out: *mut f32,
+);
 
 /// `mw_free_fn`: `void free_user(void *user)`.
 pub type MwFreeFn = unsafe extern "C" fn(user: *mut c_void);
@@ -25,6 +38,8 @@ pub const MAX_OCTAVES: u32 = 64;
 /// A caller's height function with caller-given per-triangle bounds.
 pub struct Callback {
     height: MwHeightFn,
+    /// The caller's function for [`POINT_LANES`] points at once, if it gave one.
+    heights: Option<MwHeightsFn>,
     user: *mut c_void,
     free_user: Option<MwFreeFn>,
     bounds: Vec<[f32; 2]>,
@@ -44,6 +59,31 @@ impl Displacement for Callback {
         // SAFETY: `height` is the caller's function with its `user` pointer; `p` is three
         // floats alive for the call. A NaN result is clamped by the mesh like any height.
         unsafe { (self.height)(self.user, at.prim, at.bary[1], at.bary[2], p.as_ptr()) }
+    }
+
+    fn heights_lanes(&self, at: &PointLanes, out: &mut [f32]) {
+        let Some(heights) = self.heights else {
+            for (l, o) in out.iter_mut().enumerate() {
+                *o = self.height(&at.point(l));
+            }
+            return;
+        };
+        let mut lanes = [0.0f32; POINT_LANES];
+        // SAFETY: `heights` is the caller's function with its `user` pointer; `u`, `v` are
+        // POINT_LANES floats, `p` 3 * POINT_LANES, `out` room for POINT_LANES, all alive for the
+        // call; `count` is at most POINT_LANES.
+        unsafe {
+            heights(
+                self.user,
+                at.prim,
+                out.len() as c_uint,
+                at.bary[1].as_ptr(),
+                at.bary[2].as_ptr(),
+                at.position.as_flattened().as_ptr(),
+                lanes.as_mut_ptr(),
+            )
+        };
+        out.copy_from_slice(&lanes[..out.len()]);
     }
 
     fn bounds(&self, triangle: &BaseTriangle) -> [f32; 2] {
@@ -356,44 +396,94 @@ pub unsafe extern "C" fn mw_displacement_callback(
     out: *mut *mut MwDisplacement,
 ) -> MwStatus {
     guard("mw_displacement_callback", || {
+        let height = height.ok_or_else(|| Failure::null("height"))?;
         // SAFETY: the function's contract.
-        let out = unsafe { out_slot(out, "out") }?;
-        let Some(height) = height else {
-            return Err(Failure::null("height"));
-        };
-        if triangle_count == 0 {
-            return Err(Failure::new(
-                MwStatus::EmptyMesh,
-                "triangle_count is 0: a callback displacement needs bounds for every triangle",
-            ));
-        }
-        let count = triangle_count.checked_mul(2).ok_or_else(|| {
-            Failure::invalid(format!("triangle_count {triangle_count} is too large"))
-        })?;
-        // SAFETY: the function's contract.
-        let flat = unsafe { array(bounds, count, "bounds") }?;
-        let bounds: Vec<[f32; 2]> = flat.chunks_exact(2).map(|b| [b[0], b[1]]).collect();
-        if let Some((triangle, b)) = bounds
-            .iter()
-            .enumerate()
-            .find(|(_, b)| !(b[0].is_finite() && b[1].is_finite() && b[0] <= b[1]))
-        {
-            return Err(Error::InvalidBounds {
-                triangle,
-                min: b[0],
-                max: b[1],
-            }
-            .into());
-        }
-        // Only now does the displacement own `user` (and free it when dropped).
-        *out = new_handle(Kind::Callback(Callback {
-            height,
-            user,
-            free_user,
-            bounds,
-        }));
-        Ok(())
+        unsafe { callback(height, None, bounds, triangle_count, user, free_user, out) }
     })
+}
+
+/// `mw_displacement_callback_lanes`: the caller's height function, and its function for
+/// [`POINT_LANES`] points at once, with per-triangle bounds.
+///
+/// # Safety
+/// As [`mw_displacement_callback`]; `heights` is NULL or a function as the header describes.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mw_displacement_callback_lanes(
+    height: Option<MwHeightFn>,
+    heights: Option<MwHeightsFn>,
+    bounds: *const f32,
+    triangle_count: usize,
+    user: *mut c_void,
+    free_user: Option<MwFreeFn>,
+    out: *mut *mut MwDisplacement,
+) -> MwStatus {
+    guard("mw_displacement_callback_lanes", || {
+        let height = height.ok_or_else(|| Failure::null("height"))?;
+        let heights = heights.ok_or_else(|| Failure::null("heights"))?;
+        // SAFETY: the function's contract.
+        unsafe {
+            callback(
+                height,
+                Some(heights),
+                bounds,
+                triangle_count,
+                user,
+                free_user,
+                out,
+            )
+        }
+    })
+}
+
+/// The callback displacement of [`mw_displacement_callback`] and
+/// [`mw_displacement_callback_lanes`], into `out`.
+///
+/// # Safety
+/// As [`mw_displacement_callback`].
+unsafe fn callback(
+    height: MwHeightFn,
+    heights: Option<MwHeightsFn>,
+    bounds: *const f32,
+    triangle_count: usize,
+    user: *mut c_void,
+    free_user: Option<MwFreeFn>,
+    out: *mut *mut MwDisplacement,
+) -> Result<(), Failure> {
+    // SAFETY: the caller's contract.
+    let out = unsafe { out_slot(out, "out") }?;
+    if triangle_count == 0 {
+        return Err(Failure::new(
+            MwStatus::EmptyMesh,
+            "triangle_count is 0: a callback displacement needs bounds for every triangle",
+        ));
+    }
+    let count = triangle_count
+        .checked_mul(2)
+        .ok_or_else(|| Failure::invalid(format!("triangle_count {triangle_count} is too large")))?;
+    // SAFETY: the caller's contract.
+    let flat = unsafe { array(bounds, count, "bounds") }?;
+    let bounds: Vec<[f32; 2]> = flat.chunks_exact(2).map(|b| [b[0], b[1]]).collect();
+    if let Some((triangle, b)) = bounds
+        .iter()
+        .enumerate()
+        .find(|(_, b)| !(b[0].is_finite() && b[1].is_finite() && b[0] <= b[1]))
+    {
+        return Err(Error::InvalidBounds {
+            triangle,
+            min: b[0],
+            max: b[1],
+        }
+        .into());
+    }
+    // Only now does the displacement own `user` (and free it when dropped).
+    *out = new_handle(Kind::Callback(Callback {
+        height,
+        heights,
+        user,
+        free_user,
+        bounds,
+    }));
+    Ok(())
 }
 
 /// `mw_displacement_free`: releases the handle (meshes made with it keep their own reference).
