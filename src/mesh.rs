@@ -292,6 +292,17 @@ impl BaseCorners {
         }
     }
 
+    /// The sub-triangle of the grid with corners `corners` (grid vertices) as the displacement
+    /// sees it when asked for bounds.
+    pub(crate) fn sub_triangle(&self, corners: &[GridVertex; 3]) -> BaseTriangle {
+        let corners = corners.map(|g| self.interpolate(&g));
+        BaseTriangle {
+            prim: self.prim,
+            positions: corners.map(|c| c.0),
+            uvs: corners.map(|c| c.2),
+        }
+    }
+
     /// Base points, uv and barycentrics (`g / N`) of [`LANES`] grid vertices at once, given by
     /// their coordinates `g[k][lane]`, each `[coordinate][lane]`: [`Self::interpolate`]'s values
     /// up to the sign of a zero, as [`Self::lines`].
@@ -382,6 +393,24 @@ static VERTEX_AT: [[[u8; VERTEX_RUNS + LANES]; 2]; MAX_TILE_CELLS as usize + 1] 
     }
     t
 };
+
+/// A height clamped into a triangle's bounds `[lo, hi]`: NaN becomes the lower bound.
+#[inline(always)]
+fn clamp_height(h: f32, [lo, hi]: [f32; 2]) -> f32 {
+    if h >= lo { h.min(hi) } else { lo }
+}
+
+/// The displacement's bounds `[a, b]` of a sub-triangle clamped into `within`, bounds known to
+/// contain its heights; `within` itself if they are not a range.
+#[inline]
+fn clamp_bounds([a, b]: [f32; 2], within: [f32; 2]) -> [f32; 2] {
+    let [lo, hi] = within;
+    if a <= b {
+        [a.clamp(lo, hi), b.clamp(lo, hi)]
+    } else {
+        within
+    }
+}
 
 /// The cell ([`Cell::from_index`]) of a region's grid of two cells a side, its corners the
 /// region's in order, that is each of its children ([`Patch::children`]).
@@ -848,12 +877,13 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// [`Self::region_heights`] in any vectors (the portable path).
     pub(crate) fn region_heights_portable(&self, c: &BaseCorners, region: &Patch, out: &mut [f32]) {
         let count = region.vertex_count();
+        let table = VERTEX_AT.get(region.m as usize);
         let mut start = 0;
         while start < count {
             // The next vertices in `Patch::for_each_vertex`'s order (lanes past the last vertex
             // get grid points outside the region, computed and not used).
             let v: [GridVertex; LANES] = std::array::from_fn(|l| {
-                let (a, b) = match VERTEX_AT.get(region.m as usize) {
+                let (a, b) = match table {
                     Some([rows, columns]) => (rows[start + l] as i32, columns[start + l] as i32),
                     None => vertex_at(region.m, start + l),
                 };
@@ -979,10 +1009,9 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// Clamps heights of triangle `prim` into its bounds, as [`Self::height`] does.
     #[inline(always)]
     fn clamp(&self, prim: u32, heights: &mut [f32]) {
-        let [lo, hi] = self.info[prim as usize].bounds;
+        let bounds = self.info[prim as usize].bounds;
         for h in heights {
-            // NaN becomes the lower bound, all else is clamped.
-            *h = if *h >= lo { h.min(hi) } else { lo };
+            *h = clamp_height(*h, bounds);
         }
     }
 
@@ -997,10 +1026,10 @@ impl<D: Displacement> DisplacedMesh<D> {
             position: base,
             uv,
         };
-        let [lo, hi] = self.info[prim as usize].bounds;
-        let h = self.displacement.height(&at);
-        // NaN heights become the lower bound; all others are clamped into the bounds.
-        if h >= lo { h.min(hi) } else { lo }
+        clamp_height(
+            self.displacement.height(&at),
+            self.info[prim as usize].bounds,
+        )
     }
 
     /// The paper's walk: every patch walked whole, with no hierarchy inside (for measuring
@@ -1241,21 +1270,12 @@ impl<D: Displacement> DisplacedMesh<D> {
         region: &Patch,
         within: [f32; 2],
     ) -> Option<[[f32; 2]; 4]> {
-        let corners = region.corners.map(|g| c.interpolate(&g));
-        let sub = BaseTriangle {
-            prim: c.prim,
-            positions: corners.map(|c| c.0),
-            uvs: corners.map(|c| c.2),
-        };
         let mut cells = [[0.0f32; 2]; 4];
+        let sub = c.sub_triangle(&region.corners);
         if !self.displacement.grid_bounds(&sub, 2, &mut cells) {
             return None;
         }
-        let [lo, hi] = within;
-        Some(CHILD_CELL.map(|i| match cells[i] {
-            [a, b] if a <= b => [a.clamp(lo, hi), b.clamp(lo, hi)],
-            _ => within,
-        }))
+        Some(CHILD_CELL.map(|i| clamp_bounds(cells[i], within)))
     }
 
     /// The displacement's bounds over `region` (of the triangle with corners `c`) clamped into
@@ -1279,19 +1299,7 @@ impl<D: Displacement> DisplacedMesh<D> {
         corners: &[GridVertex; 3],
         within: [f32; 2],
     ) -> [f32; 2] {
-        let corners = corners.map(|g| c.interpolate(&g));
-        let sub = BaseTriangle {
-            prim: c.prim,
-            positions: corners.map(|c| c.0),
-            uvs: corners.map(|c| c.2),
-        };
-        let [lo, hi] = within;
-        let [a, b] = self.displacement.bounds(&sub);
-        if a <= b {
-            [a.clamp(lo, hi), b.clamp(lo, hi)]
-        } else {
-            within
-        }
+        clamp_bounds(self.displacement.bounds(&c.sub_triangle(corners)), within)
     }
 
     /// The bounds of triangle `prim`'s patches, by patch index, clamped into its triangle's:
@@ -1302,17 +1310,12 @@ impl<D: Displacement> DisplacedMesh<D> {
             out[0] = triangle;
             return;
         }
-        let [lo, hi] = triangle;
         if self
             .displacement
             .grid_bounds(&self.base_triangle(prim), self.per_side, out)
         {
             for b in out.iter_mut() {
-                *b = if b[0] <= b[1] {
-                    [b[0].clamp(lo, hi), b[1].clamp(lo, hi)]
-                } else {
-                    triangle
-                };
+                *b = clamp_bounds(*b, triangle);
             }
             return;
         }
