@@ -731,12 +731,10 @@ fn child_boxes_lanes(
     boxes: &mut [f32],
     v: &mut Vertices,
 ) {
-    // The region's points once (lanes past its vertices are its first vertex again, [`LOCAL`],
-    // with its height), each child's box from those of its vertices.
+    // The region's points once (the lanes past its vertices are computed from whatever the
+    // table holds there, and not read), each child's box from those of its vertices.
     let count = region.vertex_count();
     v.heights[..count].copy_from_slice(&heights[..count]);
-    let first = v.heights[0];
-    v.heights[count..count.div_ceil(LANES) * LANES].fill(first);
     v.fill(corners, region, None);
     for c in 0..CHILDREN {
         let at = child_at(region, &region.child(c));
