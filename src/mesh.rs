@@ -780,7 +780,7 @@ impl<D: Displacement> DisplacedMesh<D> {
     /// The clamped heights of `region`'s grid vertices (of the triangle with corners `c`), by
     /// [`Patch::vertex_number`], into `out` (of [`Patch::vertex_count`] values): from tile
     /// `tile` of the cache (see [`Self::tile`]), or computed and cached. Nothing is written
-    /// when another thread is filling the tile ([`Lookup::Busy`]). Bit-identical to
+    /// when another thread is filling the tile or the cache declines it ([`Lookup::Busy`], [`Lookup::Declined`]). Bit-identical to
     /// [`displaced`](Self::displaced)'s heights.
     pub(crate) fn tile_heights(
         &self,
@@ -854,7 +854,7 @@ impl<D: Displacement> DisplacedMesh<D> {
         {
             Some(Lookup::Hit) => false,
             Some(Lookup::Filled) => true,
-            Some(Lookup::Busy) | None => {
+            Some(Lookup::Busy | Lookup::Declined) | None => {
                 fill(out);
                 true
             }
@@ -1170,7 +1170,7 @@ impl<D: Displacement> DisplacedMesh<D> {
             self.sub_bounds_block(top, words)
         }) {
             Lookup::Hit | Lookup::Filled => Some(words),
-            Lookup::Busy => None,
+            Lookup::Busy | Lookup::Declined => None,
         }
     }
 

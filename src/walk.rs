@@ -726,7 +726,7 @@ impl<D: Displacement> Walker<'_, D> {
                 self.stats.heights += count as u64;
                 Heights::Ready
             }
-            Lookup::Busy => Heights::Computed,
+            Lookup::Busy | Lookup::Declined => Heights::Computed,
         }
     }
 

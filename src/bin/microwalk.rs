@@ -249,9 +249,20 @@ struct SceneArgs {
     /// side that fit: P = 8 at N = 64 for meshes up to 16,384 triangles, fewer for larger ones).
     #[arg(long)]
     patches: Option<u32>,
+    /// The walk's height-cache limit (default 256MiB; 0: no cache).
+    #[arg(long, value_parser = parse_bytes)]
+    cache: Option<u64>,
 }
 
 impl SceneArgs {
+    /// How the walk makes its mesh.
+    fn walk(&self) -> microwalk::lab::bench::WalkSetup {
+        microwalk::lab::bench::WalkSetup {
+            patches: self.patches,
+            cache_bytes: self.cache.map(|b| usize::try_from(b).unwrap_or(usize::MAX)),
+        }
+    }
+
     fn load(&self) -> Result<SceneSpec> {
         let mut spec = scenes::builtin(&self.scene)?;
         if let Some(path) = &self.obj {
@@ -328,6 +339,9 @@ fn compare(args: CompareArgs) -> Result<()> {
     let mut mesh = DisplacedMesh::builder(spec.mesh, spec.displacement).resolution(args.n);
     if let Some(p) = args.scene.patches {
         mesh = mesh.patches(p);
+    }
+    if let Some(b) = args.scene.walk().cache_bytes {
+        mesh = mesh.cache_bytes(b);
     }
     let mesh = Arc::new(mesh.build()?);
     let triangles = mesh.triangle_count();
@@ -412,7 +426,7 @@ fn bench(args: BenchArgs) -> Result<()> {
         config.subdiv_rates = bench::doublings(4, l.min(4096));
     }
     config.oracle_rate = args.oracle_rate;
-    config.patches = args.scene.patches;
+    config.walk = args.scene.walk();
     config.back_to_back = args.back_to_back;
     let device = Device::new()?;
     let show = Progress::new("bench");
@@ -461,13 +475,13 @@ fn render(args: RenderArgs) -> Result<()> {
     let device = Device::new()?;
     let method = args.method;
     let show = Progress::new("render");
-    let built = bench::build_with_patches(
+    let built = bench::build_with(
         &device,
         &spec,
         method,
         args.n,
         args.budget,
-        args.scene.patches,
+        args.scene.walk(),
     )?;
     show.finished(&format!(
         "{} built in {:.1} ms",

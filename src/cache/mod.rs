@@ -24,12 +24,18 @@
 //!   writing there and no one has begun its next lap (one lap at a time writes a segment, its
 //!   writers counted); if
 //!   one may be, it keeps its values to itself, so a slow writer never overwrites a newer block.
+//! - once the ring has wrapped, a miss gets a block only as [`admission`] says: every miss while
+//!   few misses are of tiles the ring recently overwrote, one in sixteen (and the tiles
+//!   overwritten moments ago) while most are, so that rays sweeping over more tiles than the
+//!   cache holds still find some of them, instead of each tile being overwritten just before
+//!   it is wanted again. A miss not kept ([`Lookup::Declined`]) is computed by its caller.
 //!
 //! The values are the walk's own (the caller fills a tile with exactly what it would compute),
 //! so what the cache holds never changes a result, only what it costs. They are 32-bit words
 //! ([`Word`]): heights, children's boxes and, for the hierarchy inside patches, height bounds
 //! (all `f32`).
 
+mod admission;
 pub mod shards;
 #[cfg(all(test, feature = "lab"))]
 mod walk_tests;
@@ -37,6 +43,7 @@ mod walk_tests;
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering, fence};
 
+use admission::Admission;
 use shards::Shards;
 use strength_reduce::StrengthReducedU64;
 
@@ -125,6 +132,9 @@ pub enum Lookup {
     Filled,
     /// It was not, and another thread is filling it: nothing was written to the buffer.
     Busy,
+    /// It was not, and the cache, pressed for room, keeps no block of it now (see
+    /// `cache::admission`): nothing was written to the buffer.
+    Declined,
 }
 
 /// A tile's block in the cache, read in place ([`TileCache::find`]): its words are loaded one
@@ -212,6 +222,8 @@ pub struct TileCache {
     allocated: AtomicU64,
     /// Hits and misses, per thread.
     counts: Shards<2>,
+    /// Which misses get a block once the ring has wrapped.
+    admission: Admission,
 }
 
 impl TileCache {
@@ -219,9 +231,7 @@ impl TileCache {
     /// `None` if `limit` leaves no room for one such tile (0 disables the cache).
     pub fn new(limit: usize, tiles: u64, tile_values: usize) -> Option<TileCache> {
         let counts = Shards::<2>::default();
-        let fixed = std::mem::size_of::<TileCache>()
-            + counts.bytes()
-            + MAX_SEGMENTS * std::mem::size_of::<Segment>();
+        let fixed = std::mem::size_of::<TileCache>() + counts.bytes();
         let block_bytes = (tile_values as u64 + HEADER) * 4;
         let limit = (limit as u64).checked_sub(fixed as u64)?;
         if tiles == 0 || limit < block_bytes + 8 {
@@ -252,12 +262,19 @@ impl TileCache {
         // The tags and the list of their pages.
         let page = std::mem::size_of::<OnceLock<Box<[AtomicU64]>>>() as u64;
         let table = slots * 8 + slots.div_ceil(PAGE_TAGS as u64) * page;
-        let arena_words = limit.checked_sub(table)? / 4;
-        let block_words = block_bytes / 4;
-        let count = (arena_words / block_words).min(MAX_SEGMENTS as u64);
+        // The ghosts of overwritten tiles (`admission`).
+        let admission = Admission::new(
+            limit / admission::GHOST_SHARE,
+            limit.saturating_sub(table) / block_bytes,
+        );
+        // The segments, each with at least a block's room.
+        let rest = limit.checked_sub(table + admission.ghost_bytes())?;
+        let segment = std::mem::size_of::<Segment>() as u64;
+        let count = (rest / (block_bytes + segment)).min(MAX_SEGMENTS as u64);
         if count == 0 {
             return None;
         }
+        let arena_words = (rest - count * segment) / 4;
         Some(TileCache {
             tags: (0..slots.div_ceil(PAGE_TAGS as u64))
                 .map(|_| OnceLock::new())
@@ -271,7 +288,19 @@ impl TileCache {
             next: AtomicU64::new(0),
             allocated: AtomicU64::new(0),
             counts,
+            admission,
         })
+    }
+
+    /// Whether a miss of `tile` gets a block: always before the ring first wraps, then as
+    /// `admission` says.
+    #[inline]
+    fn admits(&self, tile: u64) -> bool {
+        let next = self.next.load(Ordering::Relaxed);
+        if next < self.arena_words() {
+            return true;
+        }
+        self.admission.admits(tile)
     }
 
     #[inline]
@@ -349,6 +378,9 @@ impl TileCache {
             return Lookup::Hit;
         }
         self.counts.add([0, 1]);
+        if !self.admits(tile) {
+            return Lookup::Declined;
+        }
         // The slot of the group to fill: the first empty one, else the one not being filled
         // whose block is oldest (the ring overwrites older blocks first).
         let first = self.slot(tile);
@@ -516,7 +548,47 @@ impl TileCache {
             self.allocated.fetch_add(sw * 4, Ordering::Relaxed);
             (0..sw).map(|_| AtomicU32::new(0)).collect()
         });
+        segment.end.fetch_max(start + words, Ordering::Relaxed);
+        if start % sw == 0 && start + sw >= self.arena_words() {
+            self.remember_next_segment(start);
+        }
         Some((start, writing))
+    }
+
+    /// Remembers as ghosts (`admission`) the tiles of the segment the ring overwrites after
+    /// the one whose first block begins at `start`, while they are still intact: its blocks of
+    /// the last lap, header after header (read as they are: a header another thread has begun
+    /// to overwrite may end the list early, which only makes the ghosts fewer).
+    #[cold]
+    #[inline(never)]
+    fn remember_next_segment(&self, start: u64) {
+        let (sw, arena) = (self.segment_words, self.arena_words());
+        let segment = &self.segments[(start / sw + 1) as usize % self.segments.len()];
+        let Some(words) = segment.words.get() else {
+            return;
+        };
+        // The segment's last lap began at `first`, and its blocks end at `end`.
+        let first = start + sw - arena;
+        let end = segment.end.load(Ordering::Relaxed);
+        if end <= first || end > first + sw {
+            return;
+        }
+        let (ghosts, made) = self.admission.ghosts();
+        if made {
+            self.allocated
+                .fetch_add(self.admission.ghost_bytes(), Ordering::Relaxed);
+        }
+        let (mut at, stop) = (0, (end - first) as usize);
+        while at + HEADER as usize <= stop {
+            let key = words[at].load(Ordering::Relaxed) as u64
+                | (words[at + 1].load(Ordering::Relaxed) as u64) << 32;
+            let (tile, len) = (key & ((1 << 48) - 1), (key >> 48) as usize);
+            if len == 0 || at + HEADER as usize + len > stop {
+                break;
+            }
+            self.admission.overwritten(ghosts, tile);
+            at += HEADER as usize + len;
+        }
     }
 
     /// The cache's footprint and lookups.
@@ -571,6 +643,8 @@ fn prefetch_lines(words: &[AtomicU32]) {
 struct Segment {
     /// Allocated on first use.
     words: OnceLock<Box<[AtomicU32]>>,
+    /// The virtual end of the blocks allocated in it in its latest lap.
+    end: AtomicU64,
     /// The lap of the ring whose threads are writing blocks of the segment (above
     /// [`WRITER_BITS`]) and how many they are (below).
     writers: AtomicU64,
@@ -657,6 +731,22 @@ mod tests {
         }
     }
 
+    /// Tiles for thread `thread` of 8 drawn from `seed`: mostly a few hot ones, sometimes one
+    /// no thread has asked for before (never a ghost, so the cache stays unpressed and its ring
+    /// turns as fast as the misses come).
+    fn fresh_tiles(seed: u64, thread: u64) -> impl FnMut() -> u64 {
+        let (mut r, mut k) = (crate::leaf::Rng(seed), 0);
+        move || {
+            let x = r.bits();
+            if x.is_multiple_of(4) {
+                k += 1;
+                16 + 8 * k + thread
+            } else {
+                x % 16
+            }
+        }
+    }
+
     #[test]
     fn holds_what_fits_and_never_more() {
         let c = TileCache::new(1 << 20, 100, 45).unwrap();
@@ -678,6 +768,65 @@ mod tests {
         assert!(s.bytes <= 1 << 20, "{s:?}");
         assert!(TileCache::new(0, 100, 45).is_none());
         assert!(TileCache::new(100, 100, 45).is_none());
+    }
+
+    /// Hits of `sweeps` sweeps over `tiles` (in order, one thread), their values checked.
+    fn sweep(c: &TileCache, tiles: std::ops::Range<u64>, sweeps: usize) -> u64 {
+        let (mut out, mut want) = ([0.0; 45], [0.0; 45]);
+        let mut hits = 0;
+        for _ in 0..sweeps {
+            for t in tiles.clone() {
+                values(t, &mut want);
+                match c.get_or_fill(t, &mut out, |o| values(t, o)) {
+                    Lookup::Hit => {
+                        hits += 1;
+                        assert_eq!(out, want, "tile {t}");
+                    }
+                    Lookup::Filled => assert_eq!(out, want, "tile {t}"),
+                    Lookup::Busy | Lookup::Declined => {}
+                }
+            }
+        }
+        hits
+    }
+
+    /// Sweeps over four times the tiles a cache holds, again and again (a renderer's passes):
+    /// a ring that overwrites its oldest block would have overwritten each tile just before it
+    /// is wanted again, and hit never; pressed, the cache keeps some blocks long enough to be
+    /// read again, about as many as it holds.
+    #[test]
+    fn sweeps_larger_than_the_cache_still_hit() {
+        let limit = 200_000;
+        let c = TileCache::new(limit, 1 << 20, 45).unwrap();
+        let holds = c.arena_words() / (45 + HEADER);
+        let tiles = 4 * holds;
+        sweep(&c, 0..tiles, 10);
+        assert!(c.admission.pressed());
+        let hits = sweep(&c, 0..tiles, 10);
+        // Of the 10 * tiles lookups, about 10 * holds could hit.
+        assert!(
+            hits * 2 > 10 * holds,
+            "{hits} hits of {} lookups",
+            10 * tiles
+        );
+        assert!(c.stats().bytes <= limit as u64, "{:?}", c.stats());
+    }
+
+    /// A cache whose ring has wrapped many times over tiles it never sees again (a view that
+    /// moves on) keeps every new tile: the second sweep over each new set of tiles hits them
+    /// all.
+    #[test]
+    fn a_cache_that_moves_on_keeps_every_new_tile() {
+        let c = TileCache::new(200_000, 1 << 20, 45).unwrap();
+        let holds = c.arena_words() / (45 + HEADER);
+        let set = holds / 3;
+        for k in 0..30 {
+            let tiles = k * set..(k + 1) * set;
+            sweep(&c, tiles.clone(), 1);
+            assert_eq!(sweep(&c, tiles, 2), 2 * set, "set {k}");
+        }
+        assert!(c.next.load(Ordering::Relaxed) > 5 * c.arena_words());
+        assert!(!c.admission.pressed());
     }
 
     /// Tiles hashed to one slot are kept side by side in its group: as many in use as it has
@@ -768,29 +917,38 @@ mod tests {
 
     #[test]
     fn many_threads_a_tiny_limit_and_random_tiles_never_see_wrong_values() {
-        for limit in [8_000, 16_000, 64_000] {
-            let c = TileCache::new(limit, 5000, 45).unwrap();
+        for (limit, fresh) in [8_000, 16_000, 64_000]
+            .into_iter()
+            .flat_map(|l| [(l, false), (l, true)])
+        {
+            let c = TileCache::new(limit, 1 << 20, 45).unwrap();
             let total = std::thread::scope(|scope| {
                 let handles: Vec<_> = (0..8u64)
                     .map(|th| {
                         let c = &c;
                         scope.spawn(move || {
-                            let mut tiles = random_tiles(0x9e37_79b9_u64 + th);
+                            let seed = 0x9e37_79b9_u64 + th;
+                            let mut tiles: Box<dyn FnMut() -> u64> = if fresh {
+                                Box::new(fresh_tiles(seed, th))
+                            } else {
+                                Box::new(random_tiles(seed))
+                            };
                             let mut out = [0.0; 45];
                             let mut want = [0.0; 45];
-                            let mut served = 0;
+                            let mut answered = 0;
                             for _ in 0..20_000 {
                                 let t = tiles();
                                 values(t, &mut want);
                                 match c.get_or_fill(t, &mut out, |o| values(t, o)) {
                                     Lookup::Hit | Lookup::Filled => {
                                         assert_eq!(out, want, "tile {t}");
-                                        served += 1;
+                                        answered += 1;
                                     }
+                                    Lookup::Declined => answered += 1,
                                     Lookup::Busy => {}
                                 }
                             }
-                            served
+                            answered
                         })
                     })
                     .collect();
@@ -799,7 +957,8 @@ mod tests {
             let s = c.stats();
             assert!(s.bytes <= limit as u64, "{limit}: {s:?}");
             assert_eq!(s.hits + s.misses, 8 * 20_000);
-            assert!(total > 8 * 10_000, "{limit}: only {total} served");
+            // Only lookups of a tile another thread is filling go unanswered.
+            assert!(total > 8 * 10_000, "{limit}: only {total} answered");
             assert!(s.hits > 0, "{limit}: {s:?}");
         }
     }
@@ -809,13 +968,13 @@ mod tests {
     #[test]
     fn in_place_reads_vouched_intact_are_the_tiles_own() {
         for limit in [8_000, 64_000] {
-            let c = TileCache::new(limit, 5000, 45).unwrap();
+            let c = TileCache::new(limit, 1 << 20, 45).unwrap();
             let [intact, torn] = std::thread::scope(|scope| {
                 let handles: Vec<_> = (0..8u64)
                     .map(|th| {
                         let c = &c;
                         scope.spawn(move || {
-                            let mut tiles = random_tiles(0x2545_f491_u64 + th);
+                            let mut tiles = fresh_tiles(0x2545_f491_u64 + th, th);
                             let (mut out, mut want) = ([0.0f32; 45], [0.0f32; 45]);
                             let mut counts = [0u64; 2];
                             for _ in 0..20_000 {
@@ -845,8 +1004,10 @@ mod tests {
                     .map(|h| h.join().unwrap())
                     .fold([0, 0], |a, b| [a[0] + b[0], a[1] + b[1]])
             });
+            // Many reads vouched for; at the tiny limit, which holds a few blocks, many blocks
+            // overwritten while they were read, and caught.
             assert!(
-                intact > 10_000,
+                intact > 5_000 && (limit > 8_000 || torn > 1_000),
                 "limit {limit}: {intact} intact, {torn} torn"
             );
             assert!(c.stats().bytes <= limit as u64);

@@ -38,7 +38,8 @@ fn walked_regions<D: Displacement>(mesh: &DisplacedMesh<D>, top: u32) -> Vec<(Pa
 }
 
 /// Many threads read random tiles through a cache of `limit` bytes and check every height
-/// against `displaced`; returns how many tiles they were served (hit or filled).
+/// against `displaced`; returns how many lookups the cache answered (hit, filled, or declined
+/// to keep: all but those of a tile another thread was filling).
 fn hammer<D: Displacement>(mesh: &DisplacedMesh<D>, limit: usize, lookups: usize) -> u64 {
     let patches = mesh.patch_count();
     let served: u64 = (0..8u64)
@@ -86,6 +87,7 @@ fn hammer<D: Displacement>(mesh: &DisplacedMesh<D>, limit: usize, lookups: usize
                             );
                         });
                     }
+                    Lookup::Declined => served += 1,
                     Lookup::Busy => {}
                 }
             }
@@ -111,7 +113,7 @@ fn tiles_hold_the_walks_heights_under_contention_and_tiny_limits() {
             let lookups = 3000;
             let served = hammer(&mesh, limit, lookups);
             // Lookups of a tile another thread is filling (or, with a tiny limit, of one whose
-            // slot it shares) are the only ones not served.
+            // slot it shares) are the only ones not answered.
             assert!(
                 served * 4 >= 8 * lookups as u64 * 3,
                 "N={n} limit {limit}: {served} served"

@@ -202,18 +202,27 @@ pub fn build(
     n: u32,
     budget: u64,
 ) -> Result<Built> {
-    build_with_patches(device, spec, method, n, budget, None)
+    build_with(device, spec, method, n, budget, WalkSetup::default())
 }
 
-/// [`build`], the walk with `patches` patches a side (`None`: the automatic choice,
-/// [`crate::patch::auto_per_side`]).
-pub fn build_with_patches(
+/// How the walk's rows make their mesh (the other methods ignore it).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct WalkSetup {
+    /// Patches a side (`None`: the automatic choice, [`crate::patch::auto_per_side`]).
+    pub patches: Option<u32>,
+    /// The height cache's byte limit (`None`: the default,
+    /// [`crate::cache::DEFAULT_CACHE_BYTES`]).
+    pub cache_bytes: Option<usize>,
+}
+
+/// [`build`], the walk made as `walk` says.
+pub fn build_with(
     device: &Device,
     spec: &SceneSpec,
     method: Method,
     n: u32,
     budget: u64,
-    patches: Option<u32>,
+    walk: WalkSetup,
 ) -> Result<Built> {
     let estimate = estimate_bytes(method, spec.mesh.triangles.len(), n);
     if estimate > budget {
@@ -234,7 +243,7 @@ pub fn build_with_patches(
     let start = Instant::now();
     let mesh_n = if method == Method::Subdiv { 1 } else { n };
     let (per_side, hierarchy) = match method {
-        Method::Walk | Method::WalkCompact => (patches, true),
+        Method::Walk | Method::WalkCompact => (walk.patches, true),
         Method::WalkFlat => (Some(1), false),
         _ => (None, true),
     };
@@ -243,6 +252,10 @@ pub fn build_with_patches(
         .hierarchy(hierarchy);
     let mesh = match per_side {
         Some(p) => mesh.patches(p),
+        None => mesh,
+    };
+    let mesh = match walk.cache_bytes {
+        Some(b) => mesh.cache_bytes(b),
         None => mesh,
     }
     .build()?;
@@ -317,8 +330,8 @@ pub struct BenchConfig {
     /// Time one row's trace may take: no chunk of rays is started after it (the row then says
     /// how many rays it traced).
     pub row_seconds: f64,
-    /// The walk's patches per side (`None`: the automatic choice).
-    pub patches: Option<u32>,
+    /// How the walk's rows make their mesh: its patches, its cache's limit.
+    pub walk: WalkSetup,
     /// Each row's repeated traces back to back, rather than in turns with the other rows of
     /// its N (see [`interleaved`]).
     pub back_to_back: bool,
@@ -347,7 +360,7 @@ impl BenchConfig {
             oracle_rate: None,
             budget: 8 << 30,
             row_seconds: 30.0,
-            patches: None,
+            walk: WalkSetup::default(),
             back_to_back: false,
         }
     }
@@ -651,7 +664,7 @@ impl Pending {
         config: &BenchConfig,
         rays: &[Ray],
     ) -> Result<Pending> {
-        let built = build_with_patches(device, spec, method, n, config.budget, config.patches)?;
+        let built = build_with(device, spec, method, n, config.budget, config.walk)?;
         let log = method
             .is_walk()
             .then(|| built.scene.geometry(0).and_then(geometry::callback_log))
@@ -846,14 +859,7 @@ fn ray_sets(
             RayKind::Primary => (camera.clone(), "camera".to_string()),
             RayKind::Diffuse => {
                 progress(n);
-                let walk = build_with_patches(
-                    device,
-                    spec,
-                    Method::Walk,
-                    n,
-                    config.budget,
-                    config.patches,
-                )?;
+                let walk = build_with(device, spec, Method::Walk, n, config.budget, config.walk)?;
                 let (hits, _) = metrics::trace(&walk.scene, camera);
                 let bounces = rays::diffuse_bounces(camera, &hits, config.seed);
                 (

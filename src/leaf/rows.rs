@@ -1412,7 +1412,7 @@ mod tests {
         let mut r = Rng(0x9e37_79b9_7f4a_7c15);
         let (mut hits, mut rays) = (0, 0);
         for (n, per_side) in [(32, 2), (24, 2), (16, 1)] {
-            for (wild, limit) in [(false, 64 << 20), (true, 64 << 20), (false, 8 << 10)] {
+            for (wild, limit) in [(false, 64 << 20), (true, 64 << 20), (false, 6 << 10)] {
                 let mesh = mesh(&mut r, n, per_side, wild).with_cache_bytes(limit);
                 let batches: Vec<_> = (0..mesh.patch_count())
                     .map(|id| ray_batch(&mut r, &mesh, &mesh.patch(id), 40))
