@@ -289,7 +289,9 @@ typedef struct mw_mesh_options {
      * sub-triangles inside large patches) may hold: 0 for no cache, MW_CACHE_BYTES_DEFAULT for
      * the default (256 MiB); values beyond what memory can address are clamped. The cache
      * holds the values bit for bit, so the hits stay the same. Its footprint is allocated as
-     * tiles fill it; mw_mesh_cache_stats reports it. */
+     * tiles fill it; mw_mesh_cache_stats reports it. A limit below what the rays read slows
+     * them down to about the speed of no cache, not below it (once full, a cache whose misses
+     * are mostly of tiles it has just overwritten keeps only some of them). */
     uint64_t cache_bytes;
 } mw_mesh_options;
 

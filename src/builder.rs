@@ -80,7 +80,10 @@ impl<D: Displacement> DisplacedMeshBuilder<D> {
     /// The most bytes the cache may hold (0: no cache; the default is
     /// [`DEFAULT_CACHE_BYTES`](crate::cache::DEFAULT_CACHE_BYTES)). The cache keeps the heights
     /// walks compute and the bounds of the sub-triangles they descend through inside large
-    /// patches, bit for bit, so the hits do not change; only what they cost.
+    /// patches, bit for bit, so the hits do not change; only what they cost. A limit smaller
+    /// than what the rays read costs throughput gracefully, from the fully cached speed down to
+    /// about that of no cache, never below it: once the cache is full and most misses are of
+    /// tiles it recently overwrote, it keeps only some of them (see `cache::admission`).
     pub fn cache_bytes(mut self, limit: usize) -> Self {
         self.cache_bytes = Some(limit);
         self
