@@ -24,7 +24,7 @@
 //!   writing there and no one has begun its next lap (one lap at a time writes a segment, its
 //!   writers counted); if
 //!   one may be, it keeps its values to itself, so a slow writer never overwrites a newer block.
-//! - once the ring has wrapped, a miss gets a block only as [`admission`] says: every miss while
+//! - once the ring has wrapped, a miss gets a block only as `admission` says: every miss while
 //!   few misses are of tiles the ring recently overwrote, one in sixteen (and the tiles
 //!   overwritten moments ago) while most are, so that rays sweeping over more tiles than the
 //!   cache holds still find some of them, instead of each tile being overwritten just before
