@@ -336,13 +336,10 @@ fn write_json(target: &Option<String>, value: &serde_json::Value) -> Result<()> 
 fn compare(args: CompareArgs) -> Result<()> {
     let spec = args.scene.load()?;
     let device = Device::new()?;
-    let mut mesh = DisplacedMesh::builder(spec.mesh, spec.displacement).resolution(args.n);
-    if let Some(p) = args.scene.patches {
-        mesh = mesh.patches(p);
-    }
-    if let Some(b) = args.scene.walk().cache_bytes {
-        mesh = mesh.cache_bytes(b);
-    }
+    let mesh = args
+        .scene
+        .walk()
+        .apply(DisplacedMesh::builder(spec.mesh, spec.displacement).resolution(args.n));
     let mesh = Arc::new(mesh.build()?);
     let triangles = mesh.triangle_count();
     let start = std::time::Instant::now();

@@ -122,6 +122,12 @@ fn key(tile: u64, len: u64) -> u64 {
     tile | len << 48
 }
 
+/// The key in the header of the block `words` begin with (as it is now).
+#[inline]
+fn header(words: &[AtomicU32]) -> u64 {
+    words[0].load(Ordering::Relaxed) as u64 | (words[1].load(Ordering::Relaxed) as u64) << 32
+}
+
 /// What a lookup gave.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Lookup {
@@ -497,9 +503,7 @@ impl TileCache {
             return None;
         }
         let block = self.block(v, HEADER + len as u64)?;
-        let id = block[0].load(Ordering::Relaxed) as u64
-            | (block[1].load(Ordering::Relaxed) as u64) << 32;
-        (id == key(tile, len as u64)).then(|| Found {
+        (header(block) == key(tile, len as u64)).then(|| Found {
             cache: self,
             v,
             words: &block[HEADER as usize..],
@@ -580,8 +584,7 @@ impl TileCache {
         }
         let (mut at, stop) = (0, (end - first) as usize);
         while at + HEADER as usize <= stop {
-            let key = words[at].load(Ordering::Relaxed) as u64
-                | (words[at + 1].load(Ordering::Relaxed) as u64) << 32;
+            let key = header(&words[at..]);
             let (tile, len) = (key & ((1 << 48) - 1), (key >> 48) as usize);
             if len == 0 || at + HEADER as usize + len > stop {
                 break;

@@ -25,7 +25,8 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use crate::displacement::Builtin;
+use crate::builder::DisplacedMeshBuilder;
+use crate::displacement::{Builtin, Displacement};
 use crate::embree::{Device, Hit, Ray, Scene};
 use crate::error::{Error, Result};
 use crate::ffi;
@@ -215,6 +216,23 @@ pub struct WalkSetup {
     pub cache_bytes: Option<usize>,
 }
 
+impl WalkSetup {
+    /// `builder` with these patches and this cache limit where they are given.
+    pub fn apply<D: Displacement>(
+        self,
+        builder: DisplacedMeshBuilder<D>,
+    ) -> DisplacedMeshBuilder<D> {
+        let builder = match self.patches {
+            Some(p) => builder.patches(p),
+            None => builder,
+        };
+        match self.cache_bytes {
+            Some(b) => builder.cache_bytes(b),
+            None => builder,
+        }
+    }
+}
+
 /// [`build`], the walk made as `walk` says.
 pub fn build_with(
     device: &Device,
@@ -247,17 +265,15 @@ pub fn build_with(
         Method::WalkFlat => (Some(1), false),
         _ => (None, true),
     };
-    let mesh = DisplacedMesh::builder(spec.mesh.clone(), spec.displacement.clone())
-        .resolution(mesh_n)
-        .hierarchy(hierarchy);
-    let mesh = match per_side {
-        Some(p) => mesh.patches(p),
-        None => mesh,
-    };
-    let mesh = match walk.cache_bytes {
-        Some(b) => mesh.cache_bytes(b),
-        None => mesh,
+    let mesh = WalkSetup {
+        patches: per_side,
+        ..walk
     }
+    .apply(
+        DisplacedMesh::builder(spec.mesh.clone(), spec.displacement.clone())
+            .resolution(mesh_n)
+            .hierarchy(hierarchy),
+    )
     .build()?;
     let mut walk_mesh = None;
     let scene = match method {
